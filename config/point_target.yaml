@@ -1,0 +1,39 @@
+# Point-target tracking (paper Sections II and III-A), as a ROS 2 parameter file.
+# `/**` is shared by every sensor node and the world; `world` is the world node's own.
+# Paper values: r_c = 30 m, dt = 1 s, target speed 5 m/s, node speed limit 3 m/s, beta = 0.001.
+/**:
+  ros__parameters:
+    use_sim_time: true
+    dt: 1.0                 # s, paper
+    comm_radius: 30.0       # m, paper
+    max_speed: 3.0          # m/s, paper
+    beta: 0.001             # paper
+    sensing_radius: 25.0    # m: every point of the field lies within range of a node, most of two or more
+    amplitude: 100.0        # z = 100 / d: amplitude 4 at the edge of the sensing range
+    noise_var: 0.1          # sensing-noise variance |v| (amplitude units squared)
+    alpha: 1.0
+    mass: 1.0               # kg
+    stretch_start: 0.8      # phi starts to fall at 0.8 r_c
+    accel_psd: 1.0          # m^2/s^3: a 5 m/s target turning 0.3 rad/s accelerates ~1.5 m/s^2
+    speed_prior_sd: 5.0     # m/s
+    wake_radius: 25.0       # m: = sensing_radius
+    release_radius: 35.0    # m: sensing_radius + 10 m
+    lost_variance: 100.0    # m^2: a position spread of about 7 m per axis
+    min_detections: 2
+    iekf_iterations: 3
+    field: [0.0, 0.0, 120.0, 120.0]
+    mobile: true
+world:
+  ros__parameters:
+    nodes: 25               # 5 x 5 grid, 25 m apart, from (10, 10) to (110, 110)
+    steps: 200
+    seed: 1
+    layout: grid
+    layout_spacing: 25.0
+    layout_origin: [10.0, 10.0]
+    target_start: [60.0, 60.0]
+    target_speed: 5.0       # m/s, paper
+    target_heading_deg: 30.0
+    target_turn_sd: 0.3     # rad per step
+    step_deadline_s: 2.0
+    startup_timeout_s: 120.0

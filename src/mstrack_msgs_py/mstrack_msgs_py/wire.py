@@ -1,0 +1,142 @@
+"""The wire contract: topic names, QoS profiles, the fixed frame and the conversions between
+the project's rows (see `records`) and standard ROS 2 messages. Documented in WIRE.md."""
+
+from __future__ import annotations
+
+import array
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import TwistStamped
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from mstrack_msgs_py.records import ObservationColumns, ReportColumns
+
+FIXED_FRAME = "map"
+CLOCK_TOPIC = "/clock"
+UPLINK_TOPIC = "/mstrack/radio/uplink"
+DOWNLINK_TOPIC = "/mstrack/radio/downlink"
+WORLD_NODE_NAME = "world"
+END_OF_RUN_STEP = -1.0  # an observation with this step tells the node the run is over
+HELLO_STEP = -1.0  # a report with this step announces a node that is ready
+
+LOCKSTEP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# The world hears every node on one topic: deep enough for a whole step of all nodes.
+UPLINK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+
+def sensor_node_name(node_id: int) -> str:
+    """ROS node name of sensor `node_id`."""
+    return f"sensor_{node_id}"
+
+
+def observation_topic(node_id: int) -> str:
+    """World -> sensor: the node's pose and measurement of the step."""
+    return f"/mstrack/{sensor_node_name(node_id)}/observation"
+
+
+def cmd_topic(node_id: int) -> str:
+    """Sensor -> world: the node's control input of the step."""
+    return f"/mstrack/{sensor_node_name(node_id)}/cmd_vel"
+
+
+def step_time(step: int, dt: float) -> Time:
+    """Simulated time of `step` as a builtin_interfaces/Time."""
+    ns = int(round(step * dt * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def time_to_step(stamp: Time, dt: float) -> int:
+    """The step whose simulated time is `stamp`."""
+    return int(round((stamp.sec + stamp.nanosec * 1e-9) / dt))
+
+
+def rows_to_msg(rows: np.ndarray, label: str) -> Float64MultiArray:
+    """A (R, W) float64 array as a Float64MultiArray with dims [rows, `label` columns]."""
+    rows = np.ascontiguousarray(rows, dtype=np.float64)
+    msg = Float64MultiArray()
+    msg.layout.dim = [
+        MultiArrayDimension(label="rows", size=rows.shape[0], stride=rows.size),
+        MultiArrayDimension(label=label, size=rows.shape[1], stride=rows.shape[1]),
+    ]
+    data = array.array("d")
+    data.frombytes(rows.tobytes())
+    msg.data = data
+    return msg
+
+
+class WireError(ValueError):
+    """A message that does not follow the contract."""
+
+
+def msg_to_rows(msg: Float64MultiArray, width: int, max_rows: int) -> np.ndarray:
+    """The (R, width) rows of a Float64MultiArray; WireError if its shape is wrong."""
+    raw = msg.data
+    data = (
+        np.frombuffer(raw, dtype=np.float64)
+        if isinstance(raw, array.array)
+        else np.asarray(raw, float)
+    )
+    if data.size % width or data.size // width > max_rows:
+        raise WireError(f"{data.size} values do not form at most {max_rows} rows of {width}")
+    dims = msg.layout.dim
+    if len(dims) == 2 and (dims[0].size * dims[1].size != data.size or dims[1].size != width):
+        raise WireError(
+            f"layout {dims[0].size}x{dims[1].size} does not match "
+            f"{data.size} values of width {width}"
+        )
+    return data.reshape(-1, width)
+
+
+def observation_msg(row: np.ndarray) -> Float64MultiArray:
+    """One node's observation row as a message."""
+    return rows_to_msg(row[None, :], "step,x,y,detected,z,noise_var")
+
+
+def observation_from_msg(msg: Float64MultiArray) -> np.ndarray:
+    """The observation row (ObservationColumns.WIDTH,) of a message."""
+    return msg_to_rows(msg, ObservationColumns.WIDTH, 1)[0]
+
+
+REPORT_LABEL = "id,step,x,y,detected,z,noise_var,active,mean[4],cov[16],wake[8]"
+
+
+def reports_msg(rows: np.ndarray) -> Float64MultiArray:
+    """Report rows as a message (uplink: one row; downlink: all rows of a step)."""
+    return rows_to_msg(rows.reshape(-1, ReportColumns.WIDTH), REPORT_LABEL)
+
+
+def reports_from_msg(msg: Float64MultiArray, max_rows: int) -> np.ndarray:
+    """The report rows of a message."""
+    return msg_to_rows(msg, ReportColumns.WIDTH, max_rows)
+
+
+def cmd_msg(step: int, dt: float, displacement: np.ndarray) -> TwistStamped:
+    """A control input u (m per step) as a velocity u/dt in the fixed frame."""
+    msg = TwistStamped()
+    msg.header.stamp = step_time(step, dt)
+    msg.header.frame_id = FIXED_FRAME
+    msg.twist.linear.x = float(displacement[0] / dt)
+    msg.twist.linear.y = float(displacement[1] / dt)
+    return msg
+
+
+def cmd_from_msg(msg: TwistStamped, dt: float) -> tuple[int, np.ndarray]:
+    """(step, displacement u) of a control message; WireError if it breaks the contract."""
+    if msg.header.frame_id != FIXED_FRAME:
+        raise WireError(f"frame '{msg.header.frame_id}' is not the fixed frame '{FIXED_FRAME}'")
+    u = np.array([msg.twist.linear.x, msg.twist.linear.y]) * dt
+    if not np.all(np.isfinite(u)):
+        raise WireError("non-finite velocity")
+    return time_to_step(msg.header.stamp, dt), u

@@ -1,0 +1,320 @@
+"""One lockstep step of the distributed tracker for a batch of nodes.
+
+The rclpy sensor node calls `node_step` with a batch of one, the reference simulator with a
+batch of all nodes; both build the inputs with `neighbours_from_reports` from the same
+report rows, so there is one implementation of the algorithm.
+
+Per step k, for each node i (Section II-B, III-A):
+1. Neighbour estimates in the reports are posteriors of step k-1; they are predicted to k.
+2. Roles: a node without an estimate that detects the target or that a neighbour names in
+   its wake list adopts the best (smallest det P) neighbour estimate: the hand-off. With
+   no estimate around, a node that detects the target together with at least
+   `min_detections - 1` neighbours starts a track from its grid posterior.
+3. Active nodes (those holding an estimate) fuse their own and their neighbours' amplitudes
+   with the iterated extended information filter.
+4. A node drops its track when the estimate has left its release radius and it does not
+   detect the target, or when the position variance exceeds `lost_variance`.
+5. Active nodes take one step of max J; idle nodes stay where they are.
+6. Active nodes name the idle neighbours within `wake_radius` of the predicted target.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
+
+from mstrack_node.core.connectivity import rng_neighbours
+from mstrack_node.core.estimation import grid_initial_estimate, information_update, predict
+from mstrack_node.core.linalg import det2, inv2
+from mstrack_node.core.motion import MotionProblem, best_step
+from mstrack_node.core.quality import measurement_information
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Parameters shared by every node (see config/point_target.yaml for their meaning)."""
+
+    dt: float = 1.0
+    comm_radius: float = 30.0
+    sensing_radius: float = 25.0
+    amplitude: float = 100.0
+    max_speed: float = 3.0
+    alpha: float = 1.0
+    beta: float = 0.001
+    mass: float = 1.0
+    stretch_start: float = 0.8
+    accel_psd: float = 1.0
+    speed_prior_sd: float = 5.0
+    wake_radius: float = 25.0
+    release_radius: float = 35.0
+    lost_variance: float = 100.0
+    min_detections: int = 2
+    iekf_iterations: int = 3
+    field: tuple[float, float, float, float] = (0.0, 0.0, 120.0, 120.0)
+    mobile: bool = True
+
+
+@dataclass(frozen=True)
+class NodeState:
+    """What each node carries from one step to the next; arrays over a batch of B nodes."""
+
+    has_estimate: np.ndarray  # (B,) bool: active
+    mean: np.ndarray  # (B,4) posterior of the last step
+    cov: np.ndarray  # (B,4,4)
+    wake: np.ndarray  # (B,MAX_WAKE) ids named for waking, NO_WAKE where unused
+
+    @staticmethod
+    def initial(count: int) -> NodeState:
+        """Nodes that hold no estimate yet."""
+        cov = np.tile(np.eye(4), (count, 1, 1))
+        return NodeState(
+            np.zeros(count, bool), np.zeros((count, 4)), cov, np.full((count, MAX_WAKE), NO_WAKE)
+        )
+
+    def take(self, index: np.ndarray) -> NodeState:
+        """The sub-batch `index`."""
+        return NodeState(
+            self.has_estimate[index], self.mean[index], self.cov[index], self.wake[index]
+        )
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """One-hop neighbour reports of each node, padded to M and sorted by id."""
+
+    mask: np.ndarray  # (B,M) bool, False for padding
+    ids: np.ndarray  # (B,M)
+    pos: np.ndarray  # (B,M,2)
+    detected: np.ndarray  # (B,M) bool
+    z: np.ndarray  # (B,M)
+    noise_var: np.ndarray  # (B,M)
+    active: np.ndarray  # (B,M) bool
+    mean: np.ndarray  # (B,M,4)
+    cov: np.ndarray  # (B,M,4,4)
+    wake: np.ndarray  # (B,M,MAX_WAKE)
+
+
+def compose_reports(ids: np.ndarray, observations: np.ndarray, state: NodeState) -> np.ndarray:
+    """Report rows (B, ReportColumns.WIDTH) that the nodes broadcast at the start of a step."""
+    c, o = ReportColumns, ObservationColumns
+    rows = np.zeros((ids.shape[0], c.WIDTH))
+    rows[:, c.ID] = ids
+    rows[:, c.STEP] = observations[:, o.STEP]
+    rows[:, c.X] = observations[:, o.X]
+    rows[:, c.Y] = observations[:, o.Y]
+    rows[:, c.DETECTED] = observations[:, o.DETECTED]
+    rows[:, c.Z] = np.where(observations[:, o.DETECTED] > 0, observations[:, o.Z], 0.0)
+    rows[:, c.NOISE_VAR] = observations[:, o.NOISE_VAR]
+    rows[:, c.ACTIVE] = state.has_estimate
+    rows[:, c.MEAN] = np.where(state.has_estimate[:, None], state.mean, 0.0)
+    rows[:, c.COV] = np.where(state.has_estimate[:, None], state.cov.reshape(-1, 16), 0.0)
+    rows[:, c.WAKE] = state.wake
+    return rows
+
+
+def neighbours_from_reports(
+    receiver_ids: np.ndarray, receiver_pos: np.ndarray, reports: np.ndarray, comm_radius: float
+) -> Neighbours:
+    """The reports each receiver (B) keeps: other nodes within r_c, sorted by id."""
+    c = ReportColumns
+    order = np.argsort(reports[:, c.ID], kind="stable")
+    rows = reports[order]
+    d = np.sqrt(((rows[None, :, c.X : c.Y + 1] - receiver_pos[:, None, :]) ** 2).sum(axis=-1))
+    keep = (d <= comm_radius) & (rows[None, :, c.ID] != receiver_ids[:, None])
+    width = int(keep.sum(axis=1).max()) if keep.size else 0
+    # stable sort of "not kept" moves kept rows to the front in id order
+    slot = np.argsort(~keep, axis=1, kind="stable")[:, :width]
+    mask = np.take_along_axis(keep, slot, axis=1)
+    sel = rows[slot]  # (B,M,W)
+    sel = np.where(mask[..., None], sel, 0.0)
+    return Neighbours(
+        mask=mask,
+        ids=sel[..., c.ID],
+        pos=sel[..., c.X : c.Y + 1],
+        detected=mask & (sel[..., c.DETECTED] > 0),
+        z=sel[..., c.Z],
+        noise_var=np.where(mask, sel[..., c.NOISE_VAR], 1.0),
+        active=mask & (sel[..., c.ACTIVE] > 0),
+        mean=sel[..., c.MEAN],
+        cov=sel[..., c.COV].reshape(*mask.shape, 4, 4),
+        wake=np.where(mask[..., None], sel[..., c.WAKE], NO_WAKE),
+    )
+
+
+def _predict_batch(
+    mean: np.ndarray, cov: np.ndarray, p: TrackerParams
+) -> tuple[np.ndarray, np.ndarray]:
+    shape = mean.shape[:-1]
+    m, c = predict(mean.reshape(-1, 4), cov.reshape(-1, 4, 4), p.dt, p.accel_psd)
+    return m.reshape(*shape, 4), c.reshape(*shape, 4, 4)
+
+
+def node_step(
+    p: TrackerParams, ids: np.ndarray, observations: np.ndarray, state: NodeState, nbrs: Neighbours
+) -> tuple[NodeState, np.ndarray]:
+    """Advance every node of the batch by one step; returns the new state and u (B,2)."""
+    o = ObservationColumns
+    b = ids.shape[0]
+    own = observations[:, o.X : o.Y + 1]
+    detected = observations[:, o.DETECTED] > 0
+    z = np.where(detected, observations[:, o.Z], 0.0)
+    own_var = observations[:, o.NOISE_VAR]
+
+    # 1. predictions of own and neighbour tracks to step k
+    mean, cov = _predict_batch(state.mean, state.cov, p)
+    nbr_mean, nbr_cov = _predict_batch(
+        nbrs.mean, np.where(nbrs.active[..., None, None], nbrs.cov, np.eye(4)), p
+    )
+
+    # 2. hand-off and track start
+    has = state.has_estimate.copy()
+    woken = np.any(nbrs.active[..., None] & (nbrs.wake == ids[:, None, None]), axis=(1, 2))
+    nbr_det = np.where(nbrs.active, det2(nbr_cov[..., :2, :2]), np.inf)
+    donor = np.argmin(nbr_det, axis=1) if nbrs.mask.shape[1] else np.zeros(b, int)
+    has_donor = np.any(nbrs.active, axis=1)
+    adopt = ~has & (detected | woken) & has_donor
+    if np.any(adopt):
+        mean = np.where(
+            adopt[:, None], nbr_mean[np.arange(b), donor] if has_donor.any() else mean, mean
+        )
+        cov = np.where(adopt[:, None, None], nbr_cov[np.arange(b), donor], cov)
+    all_pos = np.concatenate([own[:, None, :], nbrs.pos], axis=1)
+    all_det = np.concatenate([detected[:, None], nbrs.detected], axis=1)
+    all_z = np.concatenate([z[:, None], nbrs.z], axis=1)
+    all_var = np.concatenate([own_var[:, None], nbrs.noise_var], axis=1)
+    all_present = np.concatenate([np.ones((b, 1), bool), nbrs.mask], axis=1)
+    start = ~has & ~adopt & detected & (all_det.sum(axis=1) >= p.min_detections)
+    if np.any(start):
+        s = np.flatnonzero(start)
+        m0, c0 = grid_initial_estimate(
+            own[s],
+            all_pos[s],
+            all_z[s],
+            all_var[s],
+            all_det[s],
+            all_present[s],
+            p.amplitude,
+            p.sensing_radius,
+            p.speed_prior_sd,
+        )
+        mean[s], cov[s] = m0, c0
+
+    # 3. fusion of own and neighbour measurements (tracks just started have used them)
+    fuse = (has | adopt) & np.any(all_det, axis=1)
+    if np.any(fuse):
+        f = np.flatnonzero(fuse)
+        mean[f], cov[f] = information_update(
+            mean[f],
+            cov[f],
+            all_pos[f],
+            all_z[f],
+            all_var[f],
+            all_det[f],
+            p.amplitude,
+            p.iekf_iterations,
+        )
+    active = has | adopt | start
+    mean[:, :2] = np.clip(mean[:, :2], p.field[:2], p.field[2:])  # the target is in the field
+
+    # 3b. a track that the sensing ranges contradict restarts from the grid posterior
+    conflict = active & ~start & _contradicted(p, mean, cov, all_pos, all_det, all_present)
+    restart = conflict & detected & (all_det.sum(axis=1) >= p.min_detections)
+    if np.any(restart):
+        s = np.flatnonzero(restart)
+        mean[s], cov[s] = grid_initial_estimate(
+            own[s],
+            all_pos[s],
+            all_z[s],
+            all_var[s],
+            all_det[s],
+            all_present[s],
+            p.amplitude,
+            p.sensing_radius,
+            p.speed_prior_sd,
+        )
+    active = active & ~(conflict & ~restart)
+
+    # 4. release
+    dist = np.sqrt(((mean[:, :2] - own) ** 2).sum(axis=-1))
+    var_pos = cov[:, 0, 0] + cov[:, 1, 1]
+    release = active & ((~detected & (dist > p.release_radius)) | (var_pos > p.lost_variance))
+    active = active & ~release
+
+    # 5. motion of active nodes
+    u = np.zeros((b, 2))
+    next_mean, next_cov = predict(mean, cov, p.dt, p.accel_psd)
+    target = next_mean[:, :2]
+    edges = rng_neighbours(own, nbrs.pos, nbrs.mask, p.comm_radius)
+    movers = active if p.mobile else np.zeros(b, bool)
+    if np.any(movers):
+        mv = np.flatnonzero(movers)
+        sensing = nbrs.mask[mv] & (
+            np.sqrt(((nbrs.pos[mv] - target[mv, None, :]) ** 2).sum(axis=-1)) <= p.sensing_radius
+        )
+        base = inv2(next_cov[mv, :2, :2]) + measurement_information(
+            target[mv], nbrs.pos[mv], nbrs.noise_var[mv], sensing, p.amplitude
+        )
+        problem = MotionProblem(
+            own=own[mv],
+            own_var=own_var[mv],
+            target=target[mv],
+            base_info=base,
+            nbr=nbrs.pos[mv],
+            edges=edges[mv],
+            amplitude=p.amplitude,
+            comm_radius=p.comm_radius,
+            stretch_start=p.stretch_start,
+            alpha=p.alpha,
+            beta=p.beta,
+            mass=p.mass,
+            dt=p.dt,
+            max_step=p.max_speed * p.dt,
+            field=p.field,
+        )
+        u[mv] = best_step(problem)
+
+    # 6. wake list: idle neighbours the target is heading for
+    near = np.sqrt(((nbrs.pos - target[:, None, :]) ** 2).sum(axis=-1)) <= p.wake_radius
+    wake_mask = active[:, None] & nbrs.mask & ~nbrs.active & near
+    wake = np.full((b, MAX_WAKE), NO_WAKE)
+    if nbrs.mask.shape[1]:
+        slot = np.argsort(~wake_mask, axis=1, kind="stable")[:, :MAX_WAKE]
+        chosen = np.take_along_axis(wake_mask, slot, axis=1)
+        wake[:, : slot.shape[1]] = np.where(
+            chosen, np.take_along_axis(nbrs.ids, slot, axis=1), NO_WAKE
+        )
+
+    mean = np.where(active[:, None], mean, 0.0)
+    cov = np.where(active[:, None, None], cov, np.eye(4))
+    return replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake), u
+
+
+def _contradicted(
+    p: TrackerParams,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    pos: np.ndarray,
+    det: np.ndarray,
+    present: np.ndarray,
+) -> np.ndarray:
+    """Whether an estimate lies well inside the range of a silent sensor or well outside the
+    range of a detecting one; the margin grows with the estimate's own uncertainty."""
+    d = np.sqrt(((pos - mean[:, None, :2]) ** 2).sum(axis=-1))
+    margin = (2.0 * np.sqrt(cov[:, 0, 0] + cov[:, 1, 1]) + 1.0)[:, None]
+    silent = present & ~det & (d < p.sensing_radius - margin)
+    far = det & (d > p.sensing_radius + margin)
+    return np.any(silent | far, axis=1)
+
+
+def network_estimate(state: NodeState) -> tuple[np.ndarray, float, int]:
+    """The network's estimate: the active node with the smallest det P_pos (lowest id on ties).
+
+    Returns (mean (4,), det P_pos, index) or (NaNs, NaN, -1) when no node is active.
+    """
+    if not np.any(state.has_estimate):
+        return np.full(4, np.nan), float("nan"), -1
+    dets = np.where(state.has_estimate, det2(state.cov[:, :2, :2]), np.inf)
+    i = int(np.argmin(dets))
+    return state.mean[i].copy(), float(dets[i]), i

@@ -1,0 +1,133 @@
+"""Parameters every sensor node shares with the world (`/**:` in a scenario file).
+
+One table drives the rclpy parameter declarations (descriptors with ranges), the scenario
+validation of `mstrack run` / `mstrack sim`, and the core's `TrackerParams`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from mstrack_node.core.tracker import TrackerParams
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: its name, type, default, allowed range and meaning."""
+
+    name: str
+    kind: type  # float, int, bool, str, or list (of floats)
+    default: Any
+    low: float | None = None
+    high: float | None = None
+    description: str = ""
+    length: int | None = None  # for lists: exact length
+    choices: tuple[str, ...] | None = None
+
+    def allowed(self) -> str:
+        """Human-readable statement of the allowed values."""
+        if self.kind is bool:
+            return "true or false"
+        if self.kind is str:
+            return "one of " + ", ".join(self.choices or ())
+        if self.kind is list:
+            return f"a list of {self.length} numbers" if self.length else "a list of numbers"
+        kind = "an integer" if self.kind is int else "a number"
+        lo = "-inf" if self.low is None else f"{self.low:g}"
+        hi = "inf" if self.high is None else f"{self.high:g}"
+        return f"{kind} in [{lo}, {hi}]"
+
+
+SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("use_sim_time", bool, True, description="take time from the world's /clock"),
+    ParamSpec("dt", float, 1.0, 0.01, 60.0, "sampling interval of one lockstep step (s)"),
+    ParamSpec("comm_radius", float, 30.0, 1.0, 1e4, "communication radius r_c (m)"),
+    ParamSpec(
+        "sensing_radius", float, 25.0, 0.5, 1e4, "sensing radius r_s of the amplitude sensor (m)"
+    ),
+    ParamSpec("amplitude", float, 100.0, 1e-6, 1e9, "source constant a of z = a/||p - eta|| + v"),
+    ParamSpec("noise_var", float, 0.1, 1e-9, 1e6, "variance of the sensing noise v"),
+    ParamSpec("max_speed", float, 3.0, 0.0, 1e3, "node speed limit (m/s), enforced by the world"),
+    ParamSpec("alpha", float, 1.0, 0.0, 1e9, "weight of the connectivity potential U in J"),
+    ParamSpec("beta", float, 0.001, 0.0, 1e9, "weight of the kinetic energy C in J"),
+    ParamSpec("mass", float, 1.0, 1e-6, 1e6, "node mass m in C (kg)"),
+    ParamSpec(
+        "stretch_start",
+        float,
+        0.8,
+        0.0,
+        0.99,
+        "edge length, as a fraction of r_c, where phi starts to fall",
+    ),
+    ParamSpec(
+        "accel_psd",
+        float,
+        1.0,
+        1e-9,
+        1e6,
+        "process-noise density of the constant-velocity model (m^2/s^3)",
+    ),
+    ParamSpec(
+        "speed_prior_sd",
+        float,
+        5.0,
+        1e-6,
+        1e3,
+        "prior standard deviation of a new track's velocity (m/s)",
+    ),
+    ParamSpec(
+        "wake_radius",
+        float,
+        25.0,
+        0.0,
+        1e4,
+        "active nodes wake idle neighbours within this distance of the predicted target (m)",
+    ),
+    ParamSpec(
+        "release_radius",
+        float,
+        35.0,
+        0.0,
+        1e4,
+        "a node drops its track when the estimate is farther than this and it does not detect (m)",
+    ),
+    ParamSpec(
+        "lost_variance",
+        float,
+        100.0,
+        1e-6,
+        1e12,
+        "a node drops its track when trace(P_pos) exceeds this (m^2)",
+    ),
+    ParamSpec(
+        "min_detections",
+        int,
+        2,
+        1,
+        1000,
+        "detections (own and neighbours') needed to start a track",
+    ),
+    ParamSpec("iekf_iterations", int, 3, 1, 50, "relinearisations of the iterated EKF update"),
+    ParamSpec(
+        "field",
+        list,
+        [0.0, 0.0, 120.0, 120.0],
+        description="field box [xmin, ymin, xmax, ymax] (m)",
+        length=4,
+    ),
+    ParamSpec(
+        "mobile", bool, True, description="false: nodes never move (the --static comparison)"
+    ),
+)
+
+SHARED_BY_NAME = {s.name: s for s in SHARED_PARAMETERS}
+
+
+def tracker_params(values: dict[str, Any]) -> TrackerParams:
+    """The core's parameters from validated shared values."""
+    names = TrackerParams.__dataclass_fields__.keys()
+    kwargs = {k: values[k] for k in names if k in values}
+    if "field" in kwargs:
+        kwargs["field"] = tuple(float(v) for v in kwargs["field"])
+    return TrackerParams(**kwargs)

@@ -1,0 +1,87 @@
+"""Declaring the parameter tables on an rclpy node, with descriptors and ranges."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterUninitializedException,
+)
+from rclpy.node import Node
+
+from mstrack_node.parameters import ParamSpec
+
+_TYPES = {
+    bool: ParameterType.PARAMETER_BOOL,
+    int: ParameterType.PARAMETER_INTEGER,
+    float: ParameterType.PARAMETER_DOUBLE,
+    str: ParameterType.PARAMETER_STRING,
+    list: ParameterType.PARAMETER_DOUBLE_ARRAY,
+}
+
+
+class ParameterError(ValueError):
+    """A parameter given to a node that it cannot run with."""
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """The ParameterDescriptor of a spec: type, description, range."""
+    desc = ParameterDescriptor(
+        name=spec.name,
+        type=_TYPES[spec.kind],
+        description=spec.description,
+        additional_constraints=f"allowed: {spec.allowed()}",
+        read_only=True,
+    )
+    if spec.kind is float and (spec.low is not None or spec.high is not None):
+        desc.floating_point_range = [
+            FloatingPointRange(
+                from_value=float(spec.low if spec.low is not None else -1e308),
+                to_value=float(spec.high if spec.high is not None else 1e308),
+                step=0.0,
+            )
+        ]
+    if spec.kind is int and (spec.low is not None or spec.high is not None):
+        desc.integer_range = [
+            IntegerRange(
+                from_value=int(spec.low if spec.low is not None else -(2**62)),
+                to_value=int(spec.high if spec.high is not None else 2**62),
+                step=1,
+            )
+        ]
+    return desc
+
+
+def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
+    """Declare every spec on `node` and return the values; ParameterError names the bad one."""
+    values: dict[str, Any] = {}
+    for spec in specs:
+        default = list(spec.default) if spec.kind is list else spec.default
+        try:
+            if node.has_parameter(spec.name):  # use_sim_time: rclpy declares it itself
+                value = node.get_parameter(spec.name).value
+            else:
+                value = node.declare_parameter(spec.name, default, descriptor(spec)).value
+        except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
+            raise ParameterError(
+                f"parameter '{spec.name}': {exc}; allowed: {spec.allowed()}"
+            ) from None
+        except ParameterUninitializedException:
+            raise ParameterError(
+                f"parameter '{spec.name}' is required; allowed: {spec.allowed()}"
+            ) from None
+        if spec.kind is list:
+            value = [float(v) for v in (value or [])]  # an empty list cannot carry its type
+            if spec.length is not None and len(value) != spec.length:
+                raise ParameterError(
+                    f"parameter '{spec.name}': {value} has {len(value)} entries; "
+                    f"allowed: {spec.allowed()}"
+                )
+        if spec.kind is str and spec.choices and value not in spec.choices:
+            raise ParameterError(f"parameter '{spec.name}': {value!r}; allowed: {spec.allowed()}")
+        values[spec.name] = value
+    return values

@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>mstrack_node</name>
+  <version>0.1.0</version>
+  <description>
+    One mstrack mobile sensor node: the pure numpy/scipy algorithm core and the thin rclpy
+    node around it.
+  </description>
+  <maintainer email="mstrack@example.com">mstrack maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <depend>mstrack_msgs_py</depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

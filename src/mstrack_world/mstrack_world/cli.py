@@ -1,0 +1,119 @@
+"""The `mstrack` command line: `run` (ROS 2 processes) and `sim` (reference simulator)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from mstrack_world.scenario import ScenarioError, load_scenario
+
+EXIT_BAD_INPUT = 2
+
+
+def _scenario_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "config", help="scenario file (ROS 2 parameter file), e.g. config/point_target.yaml"
+    )
+    p.add_argument("--nodes", type=int, help="number of sensor nodes (world.nodes)")
+    p.add_argument("--steps", type=int, help="number of steps (world.steps)")
+    p.add_argument("--seed", type=int, help="random seed (world.seed)")
+    p.add_argument("--out", type=Path, help="output folder (default runs/<scenario>-<mode>)")
+    p.add_argument("--static", action="store_true", help="nodes never move (mobile: false)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of `mstrack`."""
+    parser = argparse.ArgumentParser(
+        prog="mstrack", description="Mobile sensor network tracking (ROS 2 Jazzy)."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser(
+        "run", help="run a scenario as ROS 2 processes: the world and one per sensor node"
+    )
+    _scenario_arguments(run)
+    sim = sub.add_parser("sim", help="run a scenario in one process with the reference simulator")
+    _scenario_arguments(sim)
+    return parser
+
+
+def _overrides(args: argparse.Namespace) -> dict:
+    out = {}
+    for key in ("nodes", "steps", "seed"):
+        value = getattr(args, key)
+        if value is not None:
+            out[key] = value
+    if args.static:
+        out["mobile"] = False
+    return out
+
+
+def _output_dir(args: argparse.Namespace, mode: str) -> Path:
+    out = args.out if args.out is not None else Path("runs") / f"{Path(args.config).stem}-{mode}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise ScenarioError(
+            f"--out {out}: cannot write there ({exc.strerror}); allowed: a writable folder"
+        ) from None
+    return out
+
+
+def _print_summary(out: Path) -> None:
+    path = out / "summary.json"
+    if not path.exists():
+        return
+    s = json.loads(path.read_text())
+    keys = (
+        "rmse_m",
+        "mean_det_p",
+        "coverage",
+        "connected",
+        "active_nodes_mean",
+        "distance_m",
+        "steps_per_s",
+    )
+    print("  ".join(f"{k}={s.get(k)}" for k in keys))
+    print(f"wrote {path} and {out / 'run.npz'}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `mstrack` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        scenario = load_scenario(args.config, _overrides(args))
+        out = _output_dir(args, args.command)
+    except ScenarioError as exc:
+        print(f"mstrack {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.command == "sim":
+        from mstrack_world.reference_sim import simulate
+        from mstrack_world.run_record import write_run
+
+        def progress(k: int, total: int) -> None:
+            if not args.quiet and (k == total or k % max(1, total // 100) == 0):
+                print(
+                    f"\rstep {k}/{total}",
+                    end="" if k < total else "\n",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
+        summary, arrays = simulate(scenario, progress)
+        write_run(out, summary, arrays)
+        _print_summary(out)
+        return 0
+    from mstrack_world.launcher import launch
+
+    code = launch(scenario, out, quiet=args.quiet)
+    _print_summary(out)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

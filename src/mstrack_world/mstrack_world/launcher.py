@@ -1,0 +1,220 @@
+"""`mstrack run`: the world and one OS process per sensor node, started, watched and stopped.
+
+The launcher writes the resolved scenario as a ROS 2 parameter file, starts the processes
+with the same environment (domain id, localhost discovery), shows the world's progress,
+and stops everything cleanly at the end, on Ctrl-C or on SIGTERM.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import yaml
+
+from mstrack_msgs_py import wire
+from mstrack_world.scenario import Scenario
+
+STOP_GRACE_S = 10.0
+
+
+def ros_environment(base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment every process of a run gets: localhost discovery and one domain id."""
+    env = dict(os.environ if base is None else base)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def write_parameter_file(scenario: Scenario, path: Path, out_dir: Path) -> None:
+    """The scenario, overrides applied, as a ROS 2 parameter file for every process."""
+    doc = scenario.ros_parameters()
+    world = doc["world"]["ros__parameters"]
+    world.update(output_dir=str(out_dir.resolve()), scenario_name=scenario.path, progress=True)
+    for section in doc.values():  # rcl's YAML parser rejects empty sequences
+        params = section["ros__parameters"]
+        for key in [k for k, v in params.items() if v == []]:
+            del params[key]
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+
+
+def sensor_command(node_id: int, params_file: Path) -> list[str]:
+    """Command line of sensor process `node_id` (as `ros2 run mstrack_node sensor_node`)."""
+    return [
+        sys.executable,
+        "-m",
+        "mstrack_node.sensor_node",
+        "--ros-args",
+        "-r",
+        f"__node:={wire.sensor_node_name(node_id)}",
+        "--params-file",
+        str(params_file),
+        "-p",
+        f"node_id:={node_id}",
+    ]
+
+
+def world_command(params_file: Path) -> list[str]:
+    """Command line of the world process."""
+    return [
+        sys.executable,
+        "-m",
+        "mstrack_world.world_node",
+        "--ros-args",
+        "--params-file",
+        str(params_file),
+        "-p",
+        "use_sim_time:=false",
+    ]
+
+
+@dataclass
+class ProcessGroup:
+    """The processes of one run."""
+
+    world: subprocess.Popen | None = None
+    sensors: list[subprocess.Popen] = field(default_factory=list)
+    logs: list[IO] = field(default_factory=list)
+    killed: bool = False
+
+    def all(self) -> list[subprocess.Popen]:
+        return ([self.world] if self.world else []) + self.sensors
+
+    def stop(self, grace_s: float = STOP_GRACE_S) -> None:
+        """SIGINT to every live process, SIGKILL to any still alive after `grace_s`."""
+        for p in self.all():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + grace_s
+        for p in self.all():
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+                self.killed = True
+        for f in self.logs:
+            f.close()
+
+
+def clean_shared_memory() -> None:
+    """Remove Fast DDS shared-memory segments left by killed processes."""
+    tool = Path(sys.executable).parent / "fastdds"
+    if tool.exists():
+        subprocess.run([str(tool), "shm", "clean"], capture_output=True, timeout=60, check=False)
+
+
+class InterruptedRunError(Exception):
+    pass
+
+
+def launch(scenario: Scenario, out_dir: Path, quiet: bool = False) -> int:
+    """Run the scenario as separate processes; returns the exit code for `mstrack run`."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    logs = out_dir / "logs"
+    logs.mkdir(exist_ok=True)
+    for stale in ("summary.json", "run.npz"):
+        (out_dir / stale).unlink(missing_ok=True)
+    params_file = out_dir / "params.yaml"
+    write_parameter_file(scenario, params_file, out_dir)
+    env = ros_environment()
+    n = scenario.world["nodes"]
+    steps = scenario.world["steps"]
+    group = ProcessGroup()
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        raise InterruptedRunError
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    code = 0
+    try:
+        world_log = open(logs / "world.log", "w")  # noqa: SIM115
+        group.logs.append(world_log)
+        group.world = subprocess.Popen(
+            world_command(params_file),
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=world_log,
+            text=True,
+            start_new_session=True,
+        )
+        for i in range(n):
+            log = open(logs / f"sensor_{i}.log", "w")  # noqa: SIM115
+            group.logs.append(log)
+            group.sensors.append(
+                subprocess.Popen(
+                    sensor_command(i, params_file),
+                    env=env,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                )
+            )
+        if not quiet:
+            print(
+                f"mstrack run: world and {n} sensor processes, "
+                f"domain {env['ROS_DOMAIN_ID']}, logs in {logs}",
+                file=sys.stderr,
+            )
+        _follow_progress(group.world, steps, quiet)
+        world_code = group.world.wait()
+        if world_code != 0:
+            print(
+                f"mstrack run: the world process exited with code {world_code}; "
+                f"see {logs / 'world.log'}",
+                file=sys.stderr,
+            )
+            code = 1
+        _wait_sensors(group, timeout_s=5.0)
+    except InterruptedRunError:
+        print("\nmstrack run: interrupted, stopping all processes", file=sys.stderr)
+        code = 130
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        group.stop()
+        if group.killed:
+            clean_shared_memory()
+    dead = [i for i, p in enumerate(group.sensors) if p.returncode not in (0, -signal.SIGINT, None)]
+    if dead and not quiet:
+        print(
+            f"mstrack run: sensor processes {dead} ended abnormally; see their logs",
+            file=sys.stderr,
+        )
+    return code
+
+
+def _follow_progress(world: subprocess.Popen, steps: int, quiet: bool) -> None:
+    assert world.stdout is not None
+    start = None
+    for line in world.stdout:
+        parts = line.split()
+        if len(parts) == 3 and parts[0] == "progress" and not quiet:
+            k = int(parts[1])
+            start = start if start is not None else time.monotonic()
+            rate = (k - 1) / max(time.monotonic() - start, 1e-9)
+            bar = "#" * int(30 * k / max(steps, 1))
+            print(
+                f"\r[{bar:<30}] step {k}/{steps}  {rate:6.1f} steps/s",
+                end="",
+                file=sys.stderr,
+                flush=True,
+            )
+    if not quiet:
+        print(file=sys.stderr)
+
+
+def _wait_sensors(group: ProcessGroup, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    for p in group.sensors:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            return

@@ -1,0 +1,240 @@
+"""Scenario files: ROS 2 parameter files with `/**:` (shared by every node) and `world:`.
+
+`load_scenario` validates every key against the parameter tables before anything starts and
+raises `ScenarioError` with one message naming the key, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from mstrack_node.core.tracker import TrackerParams
+from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
+
+from mstrack_world.core.world import WorldParams, disc_graph_connected, grid_layout
+
+WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("nodes", int, 25, 1, 1000, "number of sensor nodes"),
+    ParamSpec("steps", int, 200, 1, 10_000_000, "number of lockstep steps"),
+    ParamSpec("seed", int, 1, 0, 2**31 - 1, "seed of every random draw of the world"),
+    ParamSpec(
+        "layout", str, "grid", description="initial node layout", choices=("grid", "positions")
+    ),
+    ParamSpec("layout_spacing", float, 25.0, 0.0, 1e4, "grid spacing (m)"),
+    ParamSpec(
+        "layout_origin",
+        list,
+        [10.0, 10.0],
+        description="position of the first grid node (m)",
+        length=2,
+    ),
+    ParamSpec("layout_columns", int, 0, 0, 1000, "grid columns; 0 takes ceil(sqrt(nodes))"),
+    ParamSpec("positions", list, [], description="layout 'positions': [x0, y0, x1, y1, ...] (m)"),
+    ParamSpec(
+        "target_start", list, [60.0, 60.0], description="initial target position (m)", length=2
+    ),
+    ParamSpec("target_speed", float, 5.0, 0.0, 1e3, "constant target speed (m/s)"),
+    ParamSpec("target_heading_deg", float, 30.0, -360.0, 360.0, "initial target heading (degrees)"),
+    ParamSpec(
+        "target_turn_sd",
+        float,
+        0.3,
+        0.0,
+        10.0,
+        "standard deviation of the target's turn per step (rad)",
+    ),
+    ParamSpec(
+        "step_deadline_s",
+        float,
+        2.0,
+        0.001,
+        600.0,
+        "wall-clock time the world waits for a step's messages (s)",
+    ),
+    ParamSpec(
+        "startup_timeout_s",
+        float,
+        120.0,
+        1.0,
+        3600.0,
+        "wall-clock time the world waits for all nodes at start (s)",
+    ),
+)
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override that cannot run; the message says what and why."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario."""
+
+    path: str
+    shared: dict[str, Any]
+    world: dict[str, Any]
+
+    @property
+    def tracker(self) -> TrackerParams:
+        """Parameters of the algorithm core."""
+        return tracker_params(self.shared)
+
+    @property
+    def world_params(self) -> WorldParams:
+        """Parameters of the world core."""
+        s, w = self.shared, self.world
+        return WorldParams(
+            field=tuple(s["field"]),
+            dt=s["dt"],
+            sensing_radius=s["sensing_radius"],
+            amplitude=s["amplitude"],
+            noise_var=s["noise_var"],
+            max_speed=s["max_speed"],
+            target_start=tuple(w["target_start"]),
+            target_speed=w["target_speed"],
+            target_heading_deg=w["target_heading_deg"],
+            target_turn_sd=w["target_turn_sd"],
+            seed=w["seed"],
+        )
+
+    def initial_positions(self) -> np.ndarray:
+        """Initial node positions (N,2)."""
+        w = self.world
+        if w["layout"] == "positions":
+            return np.array(w["positions"][: 2 * w["nodes"]], dtype=float).reshape(-1, 2)
+        return grid_layout(
+            w["nodes"], w["layout_spacing"], tuple(w["layout_origin"]), w["layout_columns"]
+        )
+
+    def ros_parameters(self) -> dict[str, dict[str, Any]]:
+        """The scenario as a ROS 2 parameter file mapping, overrides applied."""
+        return {
+            "/**": {"ros__parameters": dict(self.shared)},
+            "world": {"ros__parameters": dict(self.world)},
+        }
+
+
+def _coerce(spec: ParamSpec, value: Any, where: str) -> Any:
+    def fail(reason: str) -> ScenarioError:
+        return ScenarioError(f"{where}.{spec.name}: {value!r} {reason}; allowed: {spec.allowed()}")
+
+    if spec.kind is bool:
+        if not isinstance(value, bool):
+            raise fail("is not a boolean")
+        return value
+    if spec.kind is str:
+        if not isinstance(value, str) or (spec.choices and value not in spec.choices):
+            raise fail("is not an allowed choice")
+        return value
+    if spec.kind is list:
+        if not isinstance(value, list) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in value
+        ):
+            raise fail("is not a list of finite numbers")
+        if spec.length is not None and len(value) != spec.length:
+            raise fail(f"has {len(value)} entries")
+        return [float(v) for v in value]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise fail("has the wrong type")
+    if spec.kind is int:
+        if isinstance(value, float):
+            raise fail("is not an integer")
+    else:
+        value = float(value)
+        if not math.isfinite(value):
+            raise fail("is not finite")
+    if (spec.low is not None and value < spec.low) or (spec.high is not None and value > spec.high):
+        raise fail("is out of range")
+    return value
+
+
+def _section(doc: dict[str, Any], key: str, path: str) -> dict[str, Any]:
+    part = doc.get(key, {})
+    if part is None:
+        return {}
+    if not isinstance(part, dict) or set(part) - {"ros__parameters"}:
+        raise ScenarioError(f"{path}: section '{key}' must hold only 'ros__parameters'")
+    params = part.get("ros__parameters", {}) or {}
+    if not isinstance(params, dict):
+        raise ScenarioError(f"{path}: '{key}.ros__parameters' must be a mapping of parameter names")
+    return params
+
+
+def _validated(specs: tuple[ParamSpec, ...], given: dict[str, Any], where: str) -> dict[str, Any]:
+    known = {s.name: s for s in specs}
+    for key in given:
+        if key not in known:
+            raise ScenarioError(
+                f"{where}.{key}: unknown parameter; known: {', '.join(sorted(known))}"
+            )
+    return {
+        name: _coerce(spec, given.get(name, spec.default), where) for name, spec in known.items()
+    }
+
+
+def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Read, validate and return a scenario; `overrides` replace `world:` or `/**:` keys."""
+    path = str(path)
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read the scenario file ({exc.strerror})") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{path}: not valid YAML ({exc})") from None
+    if not isinstance(doc, dict):
+        raise ScenarioError(
+            f"{path}: expected a ROS 2 parameter file with '/**:' and 'world:' sections"
+        )
+    for key in doc:
+        if key not in ("/**", "world"):
+            raise ScenarioError(
+                f"{path}: unknown section '{key}'; allowed sections: '/**', 'world'"
+            )
+    shared_in = dict(_section(doc, "/**", path))
+    world_in = dict(_section(doc, "world", path))
+    shared_names = {s.name for s in SHARED_PARAMETERS}
+    for key, value in (overrides or {}).items():
+        (shared_in if key in shared_names else world_in)[key] = value
+    shared = _validated(SHARED_PARAMETERS, shared_in, "/**")
+    world = _validated(WORLD_PARAMETERS, world_in, "world")
+    scenario = Scenario(path=path, shared=shared, world=world)
+    check_consistency(scenario)
+    return scenario
+
+
+def check_consistency(s: Scenario) -> None:
+    """ScenarioError unless the layout, field and target start make a runnable scenario."""
+    f = s.shared["field"]
+    if not (f[0] < f[2] and f[1] < f[3]):
+        raise ScenarioError(f"/**.field: {f} is empty; allowed: xmin < xmax and ymin < ymax")
+    w = s.world
+    if w["layout"] == "positions" and len(w["positions"]) < 2 * w["nodes"]:
+        raise ScenarioError(
+            f"world.positions: {len(w['positions'])} numbers for {w['nodes']} nodes; "
+            f"allowed: at least 2 * nodes = {2 * w['nodes']} numbers"
+        )
+    pos = s.initial_positions()
+    lo, hi = np.array(f[:2]), np.array(f[2:])
+    outside = np.flatnonzero(np.any((pos < lo) | (pos > hi), axis=1))
+    if outside.size:
+        i = int(outside[0])
+        raise ScenarioError(
+            f"world.layout: node {i} starts at {pos[i].tolist()}, outside the field {f}; "
+            "allowed: every node inside the field (change layout_spacing, layout_origin or field)"
+        )
+    t = np.array(w["target_start"])
+    if np.any(t < lo) or np.any(t > hi):
+        raise ScenarioError(f"world.target_start: {w['target_start']} is outside the field {f}")
+    if not disc_graph_connected(pos, s.shared["comm_radius"]):
+        raise ScenarioError(
+            f"world.layout: the {len(pos)} nodes do not start connected within comm_radius "
+            f"{s.shared['comm_radius']:g} m; allowed: a connected layout (reduce layout_spacing)"
+        )

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+import yaml
+
 from mstrack_world.scenario import ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
@@ -21,6 +23,13 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="random seed (world.seed)")
     p.add_argument("--out", type=Path, help="output folder (default runs/<scenario>-<mode>)")
     p.add_argument("--static", action="store_true", help="nodes never move (mobile: false)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any scenario parameter, e.g. --set noise_var=0.5 (value read as YAML)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
@@ -41,6 +50,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _overrides(args: argparse.Namespace) -> dict:
     out = {}
+    for item in args.set:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ScenarioError(f"--set {item!r}: expected KEY=VALUE, e.g. --set noise_var=0.5")
+        try:
+            out[key.strip()] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ScenarioError(f"--set {item!r}: the value is not valid YAML") from None
     for key in ("nodes", "steps", "seed"):
         value = getattr(args, key)
         if value is not None:

@@ -97,17 +97,18 @@ def _disc_exit(
     """Largest t in [0, 1] with origin + t*step inside the disc for all of [0, t].
 
     origin (B,1,2) or (B,C,2), step (B,C,2), centre (B,K,2), radius (B,K) -> (B,C,K).
-    An origin outside a disc yields 0: the node may not move at all.
+    An origin outside a disc (an RNG edge already longer than r_c - 2 EDGE_MARGIN_M, e.g. a
+    layout spaced exactly r_c) counts as on the boundary of the concentric disc through it:
+    the node may move inwards only, so the edge does not grow, but it is not frozen.
     """
     rel = origin[:, :, None, :] - centre[:, None, :, :]  # (B,C,K,2)
     w = step[:, :, None, :]
     aa = (w * w).sum(axis=-1)
     bb = (w * rel).sum(axis=-1)
-    cc = (rel * rel).sum(axis=-1) - radius[:, None, :] ** 2
+    cc = np.minimum((rel * rel).sum(axis=-1) - radius[:, None, :] ** 2, 0.0)
     disc = bb * bb - aa * cc
     root = (-bb + np.sqrt(np.maximum(disc, 0.0))) / np.where(aa > 0, aa, 1.0)
-    t = np.where(aa > 0, np.clip(root, 0.0, 1.0), 1.0)
-    return np.where(cc > 0, 0.0, t)
+    return np.where(aa > 0, np.clip(root, 0.0, 1.0), 1.0)
 
 
 def feasible_fraction(

@@ -1,0 +1,53 @@
+"""Shared by the system tests: find, and clean up after, the processes of a run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+VENV_BIN = Path(sys.executable).parent
+
+
+def processes_mentioning(text: str) -> list[int]:
+    """PIDs of live processes whose command line contains `text`."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (entry / "stat").read_text().split()[2]
+        except OSError:
+            continue
+        if text in cmd and state != "Z":
+            pids.append(int(entry.name))
+    return pids
+
+
+def kill_leftovers(text: str) -> list[int]:
+    """SIGKILL every process mentioning `text`, clean Fast DDS shared memory; returns PIDs."""
+    pids = processes_mentioning(text)
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    if pids:
+        subprocess.run(
+            [str(VENV_BIN / "fastdds"), "shm", "clean"], capture_output=True, check=False
+        )
+    return pids
+
+
+def mstrack(*args: str, timeout: float = 300, **kwargs) -> subprocess.CompletedProcess:
+    """Run the `mstrack` command line with this interpreter."""
+    return subprocess.run(
+        [sys.executable, "-m", "mstrack_world.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        **kwargs,
+    )

@@ -1,0 +1,105 @@
+"""Integration: the world and several sensor nodes in one process on rclpy executors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rclpy
+from mstrack_node.sensor_node import SensorNode, spin_until
+from mstrack_world.reference_sim import simulate
+from mstrack_world.scenario import load_scenario
+from mstrack_world.world_node import WorldNode
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64MultiArray
+
+from mstrack_msgs_py import wire
+from mstrack_msgs_py.records import ReportColumns
+
+pytestmark = pytest.mark.integration
+
+NODES = 9  # a 3 x 3 grid around the target's start
+STEPS = 40
+
+
+def _parameters(values: dict) -> list[Parameter]:
+    return [Parameter(k, value=v) for k, v in values.items() if v != []]
+
+
+def _run_in_process(executor_kind: str, rogue: bool = False):
+    scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": STEPS})
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        world = WorldNode(
+            context=context,
+            parameter_overrides=_parameters(
+                {**scenario.world, **scenario.shared, "use_sim_time": False}
+            ),
+        )
+        sensors = [
+            SensorNode(
+                node_id=i,
+                context=context,
+                parameter_overrides=_parameters({**scenario.shared, "node_id": i}),
+            )
+            for i in range(NODES)
+        ]
+        executor = (
+            EventsExecutor(context=context)
+            if executor_kind == "events"
+            else SingleThreadedExecutor(context=context)
+        )
+        for node in (world, *sensors):
+            executor.add_node(node)
+        if rogue:
+            intruder = rclpy.create_node("intruder", context=context)
+            pub = intruder.create_publisher(
+                Float64MultiArray, wire.DOWNLINK_TOPIC, wire.LOCKSTEP_QOS
+            )
+            bad_rows = np.full((2, ReportColumns.WIDTH), np.nan)
+
+            def spam():
+                pub.publish(Float64MultiArray(data=[1.0, 2.0, 3.0]))  # wrong width
+                pub.publish(wire.reports_msg(bad_rows))  # non-finite rows
+
+            intruder.create_timer(0.02, spam)
+            executor.add_node(intruder)
+        spin_until(executor, world.done, context=context)
+        assert world.done.done(), "the world did not finish"
+        for _ in range(20):  # let the end-of-run message reach every sensor
+            executor.spin_once(timeout_sec=0.05)
+        finished = [s.done.done() for s in sensors]
+        dropped = sum(sum(s.dropped.values()) for s in sensors)
+        arrays = world.recorder.arrays()
+        executor.shutdown()
+        return arrays, finished, dropped
+    finally:
+        rclpy.shutdown(context=context)
+
+
+@pytest.mark.parametrize("executor_kind", ["single", "events"])
+def test_world_and_nine_sensor_nodes_match_the_reference_simulator(executor_kind):
+    """Nine real rclpy sensor nodes and the world on one executor reproduce `mstrack sim`."""
+    arrays, finished, _ = _run_in_process(executor_kind)
+    _, reference = simulate(
+        load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": STEPS})
+    )
+    assert all(finished), "every sensor node hears the end of the run"
+    assert arrays["active"].any(), "the target must be tracked for the comparison to mean something"
+    np.testing.assert_array_equal(arrays["active"], reference["active"])
+    for key in ("nodes", "moves", "node_estimate", "estimate", "det_p"):
+        np.testing.assert_allclose(arrays[key], reference[key], rtol=0, atol=1e-9, err_msg=key)
+
+
+def test_malformed_downlink_messages_are_dropped_not_fatal():
+    """A rogue publisher of wrong-width and NaN bundles changes nothing but the drop count."""
+    arrays, finished, dropped = _run_in_process("single", rogue=True)
+    _, reference = simulate(
+        load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": STEPS})
+    )
+    assert all(finished)
+    assert dropped > 0
+    np.testing.assert_allclose(arrays["nodes"], reference["nodes"], rtol=0, atol=1e-9)

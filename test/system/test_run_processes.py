@@ -1,0 +1,200 @@
+"""System tests: `mstrack run` with real OS processes against `mstrack sim`."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from helpers_processes import mstrack, processes_mentioning
+
+pytestmark = pytest.mark.system
+
+CONFIG = "config/point_target.yaml"
+SUMMARY_KEYS = {
+    "scenario",
+    "mode",
+    "seed",
+    "nodes",
+    "steps",
+    "dt_s",
+    "rmse_m",
+    "mean_det_p",
+    "coverage",
+    "connected",
+    "active_nodes_mean",
+    "moved_nodes",
+    "distance_m",
+    "wall_s",
+    "steps_per_s",
+}
+ARRAY_SHAPES = {"t": 1, "target": 2, "estimate": 2, "nodes": 3, "active": 2, "det_p": 1}
+
+
+def _load(out):
+    summary = json.loads((out / "summary.json").read_text())
+    arrays = dict(np.load(out / "run.npz"))
+    return summary, arrays
+
+
+def test_run_matches_sim_exactly(run_dir, tmp_path):
+    """25 sensor processes and the reference simulator give the same trajectories and
+    estimates (issue: max abs difference at most 1e-6 m when no message is lost)."""
+    sim_dir = tmp_path / "sim"
+    ros = mstrack("run", CONFIG, "--steps", "120", "--seed", "3", "--out", str(run_dir), "--quiet")
+    assert ros.returncode == 0, ros.stderr
+    sim = mstrack("sim", CONFIG, "--steps", "120", "--seed", "3", "--out", str(sim_dir), "--quiet")
+    assert sim.returncode == 0, sim.stderr
+    s_ros, a_ros = _load(run_dir)
+    s_sim, a_sim = _load(sim_dir)
+    assert SUMMARY_KEYS <= set(s_ros) and SUMMARY_KEYS <= set(s_sim)
+    assert (s_ros["mode"], s_sim["mode"]) == ("ros", "sim")
+    assert s_ros["failed_nodes"] == [] and s_ros["complete"] is True
+    for key, ndim in ARRAY_SHAPES.items():
+        assert a_ros[key].ndim == ndim and a_ros[key].shape == a_sim[key].shape, key
+    assert a_ros["nodes"].shape == (120, 25, 2)
+    assert a_ros["moves"].any(), "the nodes must have moved for the comparison to mean something"
+    np.testing.assert_array_equal(a_ros["active"], a_sim["active"])
+    for key in ("nodes", "estimate", "node_estimate", "det_p", "target"):
+        diff = np.abs(a_ros[key] - a_sim[key])
+        assert np.array_equal(np.isnan(a_ros[key]), np.isnan(a_sim[key])), key
+        assert np.nanmax(diff) <= 1e-6, f"{key} differs by {np.nanmax(diff)}"
+    for key in ("rmse_m", "mean_det_p", "coverage", "connected", "distance_m"):
+        assert s_ros[key] == pytest.approx(s_sim[key], abs=1e-9), key
+
+
+def test_static_run_does_not_move(run_dir):
+    """--static: no node moves, in the ROS system too."""
+    res = mstrack(
+        "run", CONFIG, "--nodes", "9", "--steps", "30", "--static", "--out", str(run_dir), "--quiet"
+    )
+    assert res.returncode == 0, res.stderr
+    summary, arrays = _load(run_dir)
+    assert summary["moved_nodes"] == 0 and summary["distance_m"] == 0.0
+    assert not arrays["moves"].any()
+
+
+def test_ctrl_c_stops_every_process_and_keeps_what_was_recorded(run_dir):
+    """SIGINT to `mstrack run` mid-run: exit 130, no process left, summary of the steps so far."""
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mstrack_world.cli",
+            "run",
+            CONFIG,
+            "--nodes",
+            "9",
+            "--steps",
+            "100000",
+            "--out",
+            str(run_dir),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (run_dir / "logs" / "world.log").exists():
+        time.sleep(0.2)
+    while (
+        time.monotonic() < deadline
+        and "starting" not in (run_dir / "logs" / "world.log").read_text()
+    ):
+        time.sleep(0.2)
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    assert not processes_mentioning(str(run_dir)), "processes of the run survived Ctrl-C"
+    summary, arrays = _load(run_dir)
+    assert summary["complete"] is False
+    assert 0 < summary["steps"] == arrays["t"].shape[0] < 100000
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sensor_node_by_hand_shuts_down_cleanly(sig, tmp_path):
+    """A sensor node started by hand (as with `ros2 run`) ends with code 0 on SIGINT/SIGTERM."""
+    marker = str(tmp_path)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mstrack_node.sensor_node",
+            "--ros-args",
+            "--params-file",
+            CONFIG,
+            "-p",
+            "node_id:=7",
+            "-p",
+            f"hello_period_s:={0.5}",
+            "-r",
+            f"__node:=by_hand_{tmp_path.name}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        time.sleep(3.0)
+        assert proc.poll() is None, proc.stdout.read()
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=20)
+        assert proc.returncode == 0, out
+        assert "Traceback" not in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert not processes_mentioning(marker)
+
+
+def test_sensor_node_rejects_out_of_range_parameter():
+    """A bad parameter stops the node at start with code 2 and names the parameter."""
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mstrack_node.sensor_node",
+            "--ros-args",
+            "--params-file",
+            CONFIG,
+            "-p",
+            "node_id:=1",
+            "-p",
+            "max_speed:=-3.0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 2, res.stderr
+    assert "max_speed" in res.stderr and "allowed" in res.stderr
+
+
+@pytest.mark.parametrize("command", ["run", "sim"])
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["does/not/exist.yaml"], "cannot read"),
+        ([CONFIG, "--set", "nosuchkey=1"], "nosuchkey"),
+        ([CONFIG, "--set", "max_speed=-1"], "max_speed"),
+        ([CONFIG, "--set", "dt=fast"], "dt"),
+        ([CONFIG, "--nodes", "0"], "nodes"),
+        ([CONFIG, "--nodes", "4", "--set", "layout_spacing=35"], "connected"),
+    ],
+)
+def test_bad_input_exits_2_before_anything_starts(command, args, named, tmp_path):
+    """Bad input: exit code 2, one message naming the key and what is allowed; no process."""
+    out = tmp_path / "out"
+    res = mstrack(command, *args, "--out", str(out), "--quiet", timeout=60)
+    assert res.returncode == 2, res.stderr
+    lines = [line for line in res.stderr.strip().splitlines() if line]
+    assert len(lines) == 1 and named in lines[0], res.stderr
+    assert not (out / "logs").exists()
+    assert not processes_mentioning(str(out))

@@ -1,0 +1,211 @@
+"""Scenario files: validation by load_scenario with messages that name the offending key."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mstrack_node.parameters import SHARED_PARAMETERS
+from mstrack_world.scenario import WORLD_PARAMETERS, ScenarioError, load_scenario
+
+CONFIG = Path(__file__).resolve().parents[2] / "config" / "point_target.yaml"
+
+
+def write(tmp_path, doc, name="scenario.yaml"):
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(doc) if not isinstance(doc, str) else doc)
+    return path
+
+
+def base_doc():
+    return yaml.safe_load(CONFIG.read_text())
+
+
+def with_value(section, key, value):
+    doc = base_doc()
+    doc[section]["ros__parameters"][key] = value
+    return doc
+
+
+def test_default_scenario_loads_with_overrides():
+    """config/point_target.yaml is valid; overrides land in the right section."""
+    s = load_scenario(CONFIG, {"steps": 7, "alpha": 2.5, "mobile": False, "seed": 3})
+    assert s.world["steps"] == 7 and s.world["seed"] == 3
+    assert s.shared["alpha"] == 2.5 and s.shared["mobile"] is False
+    assert s.tracker.alpha == 2.5 and s.tracker.mobile is False
+    assert s.world_params.seed == 3
+    assert isinstance(s.tracker.field, tuple) and len(s.tracker.field) == 4
+    pos = s.initial_positions()
+    assert pos.shape == (s.world["nodes"], 2)
+    params = s.ros_parameters()
+    assert params["/**"]["ros__parameters"]["alpha"] == 2.5
+    assert params["world"]["ros__parameters"]["steps"] == 7
+
+
+def test_loaded_scenario_holds_every_declared_parameter():
+    """After validation every declared parameter has a value, none more."""
+    s = load_scenario(CONFIG)
+    assert set(s.shared) == {p.name for p in SHARED_PARAMETERS}
+    assert set(s.world) == {p.name for p in WORLD_PARAMETERS}
+
+
+def test_empty_sections_take_defaults(tmp_path):
+    """`/**:` and `world:` may be empty; every parameter then has its declared default."""
+    s = load_scenario(write(tmp_path, {"/**": None, "world": {"ros__parameters": {}}}))
+    for spec in SHARED_PARAMETERS:
+        assert s.shared[spec.name] == spec.default
+    for spec in WORLD_PARAMETERS:
+        assert s.world[spec.name] == spec.default
+
+
+def test_integer_is_accepted_for_a_float():
+    """dt: 2 is the number 2.0."""
+    s = load_scenario(CONFIG, {"dt": 2})
+    assert s.shared["dt"] == 2.0 and isinstance(s.shared["dt"], float)
+
+
+def test_missing_file_is_reported(tmp_path):
+    """A missing file raises ScenarioError naming the path."""
+    missing = tmp_path / "nope.yaml"
+    with pytest.raises(ScenarioError, match="nope.yaml"):
+        load_scenario(missing)
+
+
+def test_malformed_yaml_is_reported(tmp_path):
+    """Invalid YAML raises ScenarioError naming the file."""
+    path = write(tmp_path, "/**:\n  ros__parameters: [dt: 1\n", "bad.yaml")
+    with pytest.raises(ScenarioError, match=r"bad\.yaml.*not valid YAML"):
+        load_scenario(path)
+
+
+def test_non_mapping_document_is_reported(tmp_path):
+    """A YAML list is not a parameter file."""
+    with pytest.raises(ScenarioError, match="expected a ROS 2 parameter file"):
+        load_scenario(write(tmp_path, "- 1\n- 2\n"))
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "where"),
+    [("/**", "comm_radus", "/**.comm_radus"), ("world", "node_count", "world.node_count")],
+)
+def test_unknown_key_is_reported(tmp_path, section, key, where):
+    """A misspelt parameter is an error naming it, not silently ignored."""
+    with pytest.raises(ScenarioError, match=re.escape(f"{where}: unknown parameter")):
+        load_scenario(write(tmp_path, with_value(section, key, 1.0)))
+
+
+def test_unknown_override_is_reported():
+    """Overrides go through the same validation."""
+    with pytest.raises(ScenarioError, match="world.stepz: unknown parameter"):
+        load_scenario(CONFIG, {"stepz": 3})
+
+
+def test_unknown_section_is_reported(tmp_path):
+    """Only '/**' and 'world' sections are allowed."""
+    doc = base_doc()
+    doc["sensor_3"] = {"ros__parameters": {}}
+    with pytest.raises(ScenarioError, match="unknown section 'sensor_3'"):
+        load_scenario(write(tmp_path, doc))
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "value", "where"),
+    [
+        ("/**", "dt", "fast", "/**.dt"),  # string for a float
+        ("/**", "comm_radius", "30", "/**.comm_radius"),  # quoted number
+        ("world", "nodes", 25.0, "world.nodes"),  # float for an int
+        ("world", "steps", 12.5, "world.steps"),
+        ("/**", "alpha", True, "/**.alpha"),  # bool for a float
+        ("world", "seed", False, "world.seed"),  # bool for an int
+        ("/**", "mobile", 1, "/**.mobile"),  # number for a bool
+        ("world", "layout", "ring", "world.layout"),  # not a choice
+        ("/**", "field", "0 0 120 120", "/**.field"),  # string for a list
+        ("/**", "field", [0.0, 0.0, "x", 120.0], "/**.field"),
+    ],
+)
+def test_wrong_type_is_reported(tmp_path, section, key, value, where):
+    """A value of the wrong type names the key, the value and what is allowed."""
+    with pytest.raises(ScenarioError, match="allowed") as err:
+        load_scenario(write(tmp_path, with_value(section, key, value)))
+    assert str(err.value).startswith(f"{where}: {value!r}")
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "where"),
+    [
+        ("dt", 0.0, "/**.dt"),
+        ("comm_radius", -1.0, "/**.comm_radius"),
+        ("stretch_start", 1.0, "/**.stretch_start"),
+        ("min_detections", 0, "/**.min_detections"),
+        ("nodes", 0, "world.nodes"),
+        ("seed", -1, "world.seed"),
+        ("target_turn_sd", 11.0, "world.target_turn_sd"),
+        ("noise_var", float("inf"), "/**.noise_var"),
+    ],
+)
+def test_value_out_of_range_is_reported(key, value, where):
+    """A value outside the declared range names the key and the allowed range."""
+    with pytest.raises(ScenarioError, match=r"allowed: a number|allowed: an integer") as err:
+        load_scenario(CONFIG, {key: value})
+    assert str(err.value).startswith(f"{where}: ")
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "where"),
+    [
+        ("field", [0.0, 0.0, 120.0], "/**.field"),
+        ("layout_origin", [10.0, 10.0, 10.0], "world.layout_origin"),
+        ("target_start", [60.0], "world.target_start"),
+    ],
+)
+def test_wrong_length_list_is_reported(key, value, where):
+    """Fixed-length lists must have exactly their length."""
+    with pytest.raises(ScenarioError, match=f"has {len(value)} entries") as err:
+        load_scenario(CONFIG, {key: value})
+    assert str(err.value).startswith(f"{where}: ")
+
+
+def test_empty_field_is_reported():
+    """xmin < xmax and ymin < ymax."""
+    with pytest.raises(ScenarioError, match=r"/\*\*\.field: .* is empty"):
+        load_scenario(CONFIG, {"field": [10.0, 0.0, 10.0, 120.0]})
+
+
+def test_disconnected_layout_is_reported():
+    """Nodes that do not start connected within r_c are refused, naming the layout."""
+    with pytest.raises(ScenarioError, match="world.layout: .*do not start connected"):
+        load_scenario(CONFIG, {"nodes": 4, "layout_spacing": 40.0, "comm_radius": 30.0})
+    load_scenario(CONFIG, {"nodes": 4, "layout_spacing": 30.0, "comm_radius": 30.0})
+
+
+def test_node_outside_field_is_reported():
+    """A grid that reaches past the field names the first node outside it."""
+    with pytest.raises(ScenarioError, match=r"world.layout: node 0 starts at \[-5.0, 10.0\]"):
+        load_scenario(CONFIG, {"layout_origin": [-5.0, 10.0]})
+    with pytest.raises(ScenarioError, match="world.layout: node 2 .*outside the field"):
+        load_scenario(
+            CONFIG,
+            {
+                "nodes": 3,
+                "layout": "positions",
+                "positions": [10.0, 10.0, 20.0, 10.0, 20.0, 130.0],
+            },
+        )
+
+
+def test_explicit_positions_layout():
+    """layout 'positions' reads x0, y0, x1, y1, ... and needs 2 numbers per node; numbers
+    beyond 2 * nodes (even an odd count) are ignored."""
+    s = load_scenario(
+        CONFIG, {"nodes": 2, "layout": "positions", "positions": [10.0, 10.0, 30.0, 10.0, 99.0]}
+    )
+    np.testing.assert_allclose(s.initial_positions(), [[10.0, 10.0], [30.0, 10.0]])
+    with pytest.raises(ScenarioError, match="world.positions: 3 numbers for 2 nodes"):
+        load_scenario(CONFIG, {"nodes": 2, "layout": "positions", "positions": [10.0, 10.0, 30.0]})
+
+
+def test_target_outside_field_is_reported():
+    """The target must start inside the field."""
+    with pytest.raises(ScenarioError, match="world.target_start"):
+        load_scenario(CONFIG, {"target_start": [60.0, 500.0]})

@@ -1,0 +1,323 @@
+"""One lockstep step of the distributed tracker (Section II-B, III-A) for a batch of nodes."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
+from mstrack_node.core.connectivity import rng_neighbours
+from mstrack_node.core.estimation import predict
+from mstrack_node.core.tracker import (
+    NodeState,
+    TrackerParams,
+    compose_reports,
+    neighbours_from_reports,
+    network_estimate,
+    node_step,
+)
+from mstrack_world.core.world import World
+from mstrack_world.scenario import load_scenario
+
+CONFIG = Path(__file__).resolve().parents[2] / "config" / "point_target.yaml"
+OBS = ObservationColumns
+POS = slice(OBS.X, OBS.Y + 1)
+
+
+def run_default(steps, overrides=None, per_step=None):
+    """The reference simulator's loop on config/point_target.yaml; calls per_step(...) each step."""
+    scenario = load_scenario(CONFIG, {"steps": steps, **(overrides or {})})
+    params = scenario.tracker
+    world = World(scenario.world_params, scenario.initial_positions())
+    n = world.positions.shape[0]
+    ids = np.arange(n, dtype=float)
+    state = NodeState.initial(n)
+    for k in range(steps):
+        obs = world.observe()
+        reports = compose_reports(ids, obs, state)
+        nbrs = neighbours_from_reports(ids, obs[:, POS], reports, params.comm_radius)
+        new_state, u = node_step(params, ids, obs, state, nbrs)
+        if per_step is not None:
+            per_step(k, params, ids, obs, reports, state, new_state, u)
+        state = new_state
+        world.advance(u)
+    return state
+
+
+@pytest.mark.parametrize("seed", [1, 7])
+def test_batch_of_one_equals_batch_of_all_on_default_scenario(seed):
+    """Each node stepped alone (as the rclpy node does, reports in arrival order) gives the
+    identical state, wake list and u as the whole batch (as the reference simulator does)."""
+    rng = np.random.default_rng(60 + seed)
+    seen = {"active": 0, "moved": 0, "adopted": 0, "max_diff": 0.0}
+
+    def check(k, params, ids, obs, reports, state, new_state, u):
+        for i in range(ids.shape[0]):
+            arrival = reports[rng.permutation(reports.shape[0])]
+            one = neighbours_from_reports(
+                ids[i : i + 1], obs[i : i + 1, POS], arrival, params.comm_radius
+            )
+            s_i, u_i = node_step(
+                params, ids[i : i + 1], obs[i : i + 1], state.take(np.array([i])), one
+            )
+            assert s_i.has_estimate[0] == new_state.has_estimate[i], (k, i)
+            np.testing.assert_array_equal(s_i.wake[0], new_state.wake[i])
+            for got, want in (
+                (s_i.mean[0], new_state.mean[i]),
+                (s_i.cov[0], new_state.cov[i]),
+                (u_i[0], u[i]),
+            ):
+                diff = float(np.max(np.abs(got - want)))
+                seen["max_diff"] = max(seen["max_diff"], diff)
+                assert diff <= 1e-12, (k, i, got, want)
+        seen["active"] += int(new_state.has_estimate.sum())
+        seen["moved"] += int(np.count_nonzero(np.linalg.norm(u, axis=1) > 0))
+        seen["adopted"] += int(np.count_nonzero(new_state.has_estimate & ~state.has_estimate))
+
+    run_default(40, {"seed": seed}, per_step=check)
+    assert seen["active"] > 30 and seen["moved"] > 30 and seen["adopted"] > 5, seen
+    assert seen["max_diff"] == 0.0  # in fact bit-identical
+
+
+def test_idle_nodes_do_not_move_and_previous_rng_edges_stay_within_comm_radius():
+    """u = 0 for every node without an estimate; no RNG edge of step k exceeds r_c at k+1."""
+    counts = {"idle": 0}
+
+    def check(k, params, ids, obs, reports, state, new_state, u):
+        idle = ~new_state.has_estimate
+        counts["idle"] += int(idle.sum())
+        np.testing.assert_array_equal(u[idle], 0.0)
+        pos = obs[:, POS]
+        nbrs = neighbours_from_reports(ids, pos, reports, params.comm_radius)
+        edges = rng_neighbours(pos, nbrs.pos, nbrs.mask, params.comm_radius)
+        new = pos + u
+        for i in range(len(ids)):
+            for m in np.flatnonzero(edges[i]):
+                j = int(nbrs.ids[i, m])
+                assert np.linalg.norm(new[i] - new[j]) <= params.comm_radius
+
+    run_default(30, per_step=check)
+    assert counts["idle"] > 0
+
+
+def test_static_network_never_moves():
+    """mobile=False (the --static comparison): u = 0 for all nodes, yet nodes track."""
+    tracked = {"active": 0}
+
+    def check(k, params, ids, obs, reports, state, new_state, u):
+        np.testing.assert_array_equal(u, 0.0)
+        tracked["active"] += int(new_state.has_estimate.sum())
+
+    run_default(20, {"mobile": False}, per_step=check)
+    assert tracked["active"] > 0
+
+
+# --- hand-off, built by hand ------------------------------------------------------------
+
+# Explicit radii: the hand-made geometries below depend on them, not on tuned defaults.
+PARAMS = replace(
+    TrackerParams(),
+    comm_radius=30.0,
+    sensing_radius=20.0,
+    wake_radius=20.0,
+    release_radius=30.0,
+    lost_variance=400.0,
+    dt=1.0,
+    accel_psd=1.0,
+)
+
+
+def observation(x, y, detected=False, z=0.0, var=0.1):
+    row = np.zeros(OBS.WIDTH)
+    row[OBS.X], row[OBS.Y], row[OBS.DETECTED], row[OBS.Z], row[OBS.NOISE_VAR] = (
+        x,
+        y,
+        detected,
+        z,
+        var,
+    )
+    return row
+
+
+def states(active, means, covs, wakes):
+    """NodeState of several nodes from per-node lists."""
+    n = len(active)
+    wake = np.full((n, MAX_WAKE), NO_WAKE)
+    for i, w in enumerate(wakes):
+        wake[i, : len(w)] = w
+    return NodeState(np.array(active), np.array(means, float), np.array(covs, float), wake)
+
+
+def step_node(index, ids, obs, state):
+    """node_step for node `index` alone, from the reports of all."""
+    reports = compose_reports(ids, obs, state)
+    nbrs = neighbours_from_reports(
+        ids[index : index + 1], obs[index : index + 1, POS], reports, PARAMS.comm_radius
+    )
+    return node_step(
+        PARAMS, ids[index : index + 1], obs[index : index + 1], state.take(np.array([index])), nbrs
+    )
+
+
+HANDOFF_MEAN = [60.0, 85.0, 0.0, -2.0]  # heading for node 1 at (60, 60)
+HANDOFF_COV = np.diag([1.0, 1.0, 0.5, 0.5])
+
+
+def handoff_case(wake_of_0, active_0=True):
+    ids = np.array([0.0, 1.0])
+    obs = np.stack([observation(40.0, 60.0), observation(60.0, 60.0)])  # nobody detects
+    state = states(
+        [active_0, False], [HANDOFF_MEAN, np.zeros(4)], [HANDOFF_COV, np.eye(4)], [wake_of_0, []]
+    )
+    return ids, obs, state
+
+
+def test_woken_idle_node_adopts_neighbours_predicted_estimate():
+    """Hand-off: an idle node named in an active neighbour's wake list takes that
+    neighbour's estimate predicted to this step (eq. 11) when it detects nothing itself."""
+    ids, obs, state = handoff_case([1.0])
+    new, _ = step_node(1, ids, obs, state)
+    mean, cov = predict(np.array([HANDOFF_MEAN]), HANDOFF_COV[None], PARAMS.dt, PARAMS.accel_psd)
+    assert new.has_estimate[0]
+    np.testing.assert_allclose(new.mean[0], mean[0], rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(new.cov[0], cov[0], rtol=1e-14, atol=1e-14)
+
+
+def test_idle_node_not_named_in_a_wake_list_stays_idle():
+    """Without a wake entry (or with an idle waker) an idle node that detects nothing stays idle."""
+    for wake, active in (([], True), ([0.0], True), ([1.0], False)):
+        ids, obs, state = handoff_case(wake, active)
+        new, u = step_node(1, ids, obs, state)
+        assert not new.has_estimate[0]
+        np.testing.assert_array_equal(u, 0.0)
+
+
+def test_woken_node_adopts_the_best_neighbour_estimate():
+    """With several active neighbours the adopted estimate is the one of smallest det P_pos."""
+    ids = np.array([0.0, 1.0, 2.0])
+    obs = np.stack([observation(40.0, 60.0), observation(60.0, 60.0), observation(80.0, 60.0)])
+    tight = np.diag([0.2, 0.2, 0.5, 0.5])
+    other_mean = [61.0, 84.0, 0.0, -2.0]
+    state = states(
+        [True, False, True],
+        [HANDOFF_MEAN, np.zeros(4), other_mean],
+        [HANDOFF_COV, np.eye(4), tight],
+        [[1.0], [], []],
+    )
+    new, _ = step_node(1, ids, obs, state)
+    mean, _ = predict(np.array([other_mean]), tight[None], PARAMS.dt, PARAMS.accel_psd)
+    assert new.has_estimate[0]
+    np.testing.assert_allclose(new.mean[0], mean[0], rtol=1e-14)
+
+
+def sensed(x, y, target=(60.0, 85.0)):
+    """Observation of a node at (x, y) of a target at `target`, noise-free, within r_s only."""
+    d = float(np.hypot(x - target[0], y - target[1]))
+    inside = d <= PARAMS.sensing_radius
+    return observation(x, y, inside, PARAMS.amplitude / d if inside else 0.0)
+
+
+def test_active_node_wakes_idle_neighbours_near_predicted_target():
+    """Step 6: the wake list holds the idle neighbours within wake_radius of mu(k+1|k), by id."""
+    ids = np.array([5.0, 3.0, 9.0, 7.0, 1.0])
+    obs = np.stack(
+        [
+            sensed(42.0, 62.0),  # 5: the active node, 29 m from the target
+            sensed(60.0, 62.0),  # 3: idle, 21 m from the predicted target (60, 83): not woken
+            sensed(55.0, 80.0),  # 9: idle, 6 m from it: woken
+            sensed(64.0, 70.0),  # 7: idle, 14 m: woken
+            sensed(50.0, 75.0),  # 1: near, but already active: not woken
+        ]
+    )
+    state = states(
+        [True, False, False, False, True],
+        [HANDOFF_MEAN, np.zeros(4), np.zeros(4), np.zeros(4), HANDOFF_MEAN],
+        [HANDOFF_COV, np.eye(4), np.eye(4), np.eye(4), HANDOFF_COV],
+        [[], [], [], [], []],
+    )
+    new, _ = step_node(0, ids, obs, state)
+    assert new.has_estimate[0]
+    assert np.linalg.norm(new.mean[0, :2] - [60.0, 85.0]) < 1.0
+    assert list(new.wake[0]) == [7.0, 9.0] + [NO_WAKE] * (MAX_WAKE - 2)
+
+
+def test_neighbours_from_reports_keeps_others_within_radius_sorted_by_id():
+    """The one-hop neighbourhood: other nodes within r_c, sorted by id, padding masked."""
+    ids = np.array([4.0, 2.0, 0.0, 1.0])
+    obs = np.stack(
+        [
+            observation(0.0, 0.0),
+            observation(10.0, 0.0),
+            observation(50.0, 0.0),
+            observation(0.0, 30.0),
+        ]
+    )
+    state = NodeState.initial(4)
+    reports = compose_reports(ids, obs, state)
+    nbrs = neighbours_from_reports(ids[[0, 2]], obs[[0, 2], POS], reports, 30.0)
+    assert nbrs.mask.shape == (2, 2)
+    np.testing.assert_array_equal(nbrs.mask, [[True, True], [False, False]])
+    np.testing.assert_array_equal(nbrs.ids[0], [1.0, 2.0])
+    np.testing.assert_array_equal(nbrs.pos[0], [[0.0, 30.0], [10.0, 0.0]])
+    assert not nbrs.active.any() and not nbrs.detected.any()
+    assert reports.shape == (4, ReportColumns.WIDTH)
+
+
+def test_network_estimate_picks_smallest_det_with_lowest_id_on_ties():
+    """The network's estimate is the active node's with the smallest det P_pos."""
+    cov = np.tile(np.eye(4), (3, 1, 1))
+    cov[1, :2, :2] *= 0.5
+    cov[2, :2, :2] *= 0.5
+    state = NodeState(
+        np.array([True, True, True]),
+        np.arange(12.0).reshape(3, 4),
+        cov,
+        np.full((3, MAX_WAKE), NO_WAKE),
+    )
+    mean, det_p, index = network_estimate(state)
+    assert index == 1 and det_p == pytest.approx(0.25)
+    np.testing.assert_array_equal(mean, [4.0, 5.0, 6.0, 7.0])
+    mean, det_p, index = network_estimate(NodeState.initial(3))
+    assert index == -1 and np.isnan(det_p) and np.all(np.isnan(mean))
+
+
+def test_track_start_in_a_sliver_stays_near_the_target():
+    """A track started where no grid cell meets every range limit (see test_estimation) is
+    consistent with the target (Mahalanobis distance < 13.8), not a tight one at the origin."""
+    truth = np.array([50.4, 30.05])
+    nodes = [(50.0, 50.0), (52.4, 50.0), (61.5, 46.6)]  # detects, silent, detects
+    ids = np.array([0.0, 1.0, 2.0])
+    obs = np.stack([sensed(x, y, truth) for x, y in nodes])
+    np.testing.assert_array_equal(obs[:, OBS.DETECTED], [1.0, 0.0, 1.0])
+    new, _ = step_node(0, ids, obs, NodeState.initial(3))
+    assert new.has_estimate[0]
+    err = new.mean[0, :2] - truth
+    assert err @ np.linalg.solve(new.cov[0, :2, :2], err) < 13.8
+    assert np.linalg.norm(new.mean[0, :2] - nodes[0]) <= PARAMS.sensing_radius
+
+
+def test_square_spaced_at_comm_radius_still_moves():
+    """Four nodes on a square of side exactly r_c (accepted as connected) around the target:
+    with both RNG edges of each node at r_c, active nodes can still close in diagonally, and
+    every RNG edge stays within r_c."""
+    moved = {"count": 0}
+
+    def check(k, params, ids, obs, reports, state, new_state, u):
+        moved["count"] += int(np.count_nonzero(np.linalg.norm(u, axis=1) > 0))
+        pos = obs[:, POS]
+        nbrs = neighbours_from_reports(ids, pos, reports, params.comm_radius)
+        edges = rng_neighbours(pos, nbrs.pos, nbrs.mask, params.comm_radius)
+        new = pos + u
+        for i in range(len(ids)):
+            for m in np.flatnonzero(edges[i]):
+                j = int(nbrs.ids[i, m])
+                assert np.linalg.norm(new[i] - new[j]) <= params.comm_radius
+
+    square = {
+        "nodes": 4,
+        "layout_spacing": 30.0,
+        "comm_radius": 30.0,
+        "layout_origin": [45.0, 45.0],
+    }
+    run_default(10, square, per_step=check)
+    assert moved["count"] > 5

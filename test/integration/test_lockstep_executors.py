@@ -5,10 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import rclpy
-from mstrack_node.sensor_node import SensorNode, spin_until
-from mstrack_world.reference_sim import simulate
-from mstrack_world.scenario import load_scenario
-from mstrack_world.world_node import WorldNode
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
@@ -17,6 +13,10 @@ from std_msgs.msg import Float64MultiArray
 
 from mstrack_msgs_py import wire
 from mstrack_msgs_py.records import ReportColumns
+from mstrack_node.sensor_node import SensorNode, spin_until
+from mstrack_world.reference_sim import simulate
+from mstrack_world.scenario import load_scenario
+from mstrack_world.world_node import WorldNode
 
 pytestmark = pytest.mark.integration
 

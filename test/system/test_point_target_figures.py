@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import pytest
+
 from mstrack_world.reference_sim import simulate
 from mstrack_world.scenario import load_scenario
 

@@ -1,6 +1,7 @@
 """Constant-velocity prediction (eq. 11) and the iterated extended information filter (eq. 12)."""
 
 import numpy as np
+
 from mstrack_node.core.estimation import (
     grid_initial_estimate,
     information_update,

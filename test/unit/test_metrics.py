@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from mstrack_world.core.metrics import run_metrics
 
 NAN = float("nan")

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from mstrack_node.core.connectivity import EDGE_MARGIN_M, rng_neighbours
 from mstrack_node.core.motion import (
     MotionProblem,

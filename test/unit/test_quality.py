@@ -1,6 +1,7 @@
 """Tracking quality Q = -det(P+_pos) (eq. 13) and its gradient in the own position (eq. 15-18)."""
 
 import numpy as np
+
 from mstrack_node.core.quality import (
     measurement_information,
     tracking_quality,

@@ -1,6 +1,7 @@
 """Report rows: layout and the validation that keeps malformed radio reports out."""
 
 import numpy as np
+
 from mstrack_msgs_py.records import NO_WAKE, ReportColumns, empty_reports, validate_reports
 
 C = ReportColumns

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+
 from mstrack_node.parameters import SHARED_PARAMETERS
 from mstrack_world.scenario import WORLD_PARAMETERS, ScenarioError, load_scenario
 

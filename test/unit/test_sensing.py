@@ -1,6 +1,7 @@
 """The acoustic amplitude model z = a / ||p - eta|| (eq. 9) and its derivatives (eq. 10)."""
 
 import numpy as np
+
 from mstrack_node.core.sensing import (
     MIN_RANGE_M,
     amplitude,

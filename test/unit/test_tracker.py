@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
 from mstrack_node.core.connectivity import rng_neighbours
 from mstrack_node.core.estimation import predict

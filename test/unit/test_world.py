@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from mstrack_msgs_py.records import ObservationColumns as Obs
 from mstrack_world.core.world import World, WorldParams, disc_graph_connected, grid_layout
 

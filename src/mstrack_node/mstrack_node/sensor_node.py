@@ -14,9 +14,6 @@ from collections import Counter
 import numpy as np
 import rclpy
 from geometry_msgs.msg import TwistStamped
-from mstrack_msgs_py.records import ObservationColumns as Obs
-from mstrack_msgs_py.records import ReportColumns as Rep
-from mstrack_msgs_py.records import validate_reports
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
@@ -25,6 +22,9 @@ from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray
 
 from mstrack_msgs_py import wire
+from mstrack_msgs_py.records import ObservationColumns as Obs
+from mstrack_msgs_py.records import ReportColumns as Rep
+from mstrack_msgs_py.records import validate_reports
 from mstrack_node.core.tracker import NodeState, compose_reports, neighbours_from_reports, node_step
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
 from mstrack_node.ros_parameters import ParameterError, declare_parameters

@@ -7,9 +7,9 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+
 from mstrack_msgs_py.records import ObservationColumns as Obs
 from mstrack_node.core.tracker import NodeState, compose_reports, neighbours_from_reports, node_step
-
 from mstrack_world.core.world import World
 from mstrack_world.run_record import RunRecorder, summarize
 from mstrack_world.scenario import Scenario

@@ -9,9 +9,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from mstrack_node.core.linalg import det2
 from mstrack_node.core.tracker import NodeState, network_estimate
-
 from mstrack_world.core.metrics import run_metrics
 
 

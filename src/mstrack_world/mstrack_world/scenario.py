@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 import yaml
+
 from mstrack_node.core.tracker import TrackerParams
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
-
 from mstrack_world.core.world import WorldParams, disc_graph_connected, grid_layout
 
 WORLD_PARAMETERS: tuple[ParamSpec, ...] = (

@@ -16,13 +16,6 @@ from collections import Counter
 import numpy as np
 import rclpy
 from geometry_msgs.msg import TwistStamped
-from mstrack_msgs_py.records import ObservationColumns as Obs
-from mstrack_msgs_py.records import ReportColumns as Rep
-from mstrack_msgs_py.records import validate_reports
-from mstrack_node.core.tracker import NodeState
-from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
-from mstrack_node.ros_parameters import ParameterError, declare_parameters
-from mstrack_node.sensor_node import make_executor, spin_until
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -31,6 +24,13 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
 from mstrack_msgs_py import wire
+from mstrack_msgs_py.records import ObservationColumns as Obs
+from mstrack_msgs_py.records import ReportColumns as Rep
+from mstrack_msgs_py.records import validate_reports
+from mstrack_node.core.tracker import NodeState
+from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
+from mstrack_node.ros_parameters import ParameterError, declare_parameters
+from mstrack_node.sensor_node import make_executor, spin_until
 from mstrack_world.core.world import World
 from mstrack_world.run_record import RunRecorder, summarize, write_run
 from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency

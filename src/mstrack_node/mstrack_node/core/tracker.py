@@ -23,8 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
 
+from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
 from mstrack_node.core.connectivity import rng_neighbours
 from mstrack_node.core.estimation import grid_initial_estimate, information_update, predict
 from mstrack_node.core.linalg import det2, inv2

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from mstrack_msgs_py.records import ObservationColumns
 from mstrack_node.core.sensing import amplitude
 

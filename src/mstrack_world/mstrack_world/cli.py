@@ -113,13 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         from mstrack_world.run_record import write_run
 
         def progress(k: int, total: int) -> None:
-            if not args.quiet and (k == total or k % max(1, total // 100) == 0):
-                print(
-                    f"\rstep {k}/{total}",
-                    end="" if k < total else "\n",
-                    file=sys.stderr,
-                    flush=True,
-                )
+            if not args.quiet and (k == total or k % max(1, total // 10) == 0):
+                print(f"step {k}/{total}", file=sys.stderr, flush=True)
 
         summary, arrays = simulate(scenario, progress)
         write_run(out, summary, arrays)

@@ -192,22 +192,23 @@ def launch(scenario: Scenario, out_dir: Path, quiet: bool = False) -> int:
 
 
 def _follow_progress(world: subprocess.Popen, steps: int, quiet: bool) -> None:
+    """Show the world's 'progress k K' lines: a live bar on a terminal, every 10 % otherwise."""
     assert world.stdout is not None
+    tty = sys.stderr.isatty()
     start = None
     for line in world.stdout:
         parts = line.split()
-        if len(parts) == 3 and parts[0] == "progress" and not quiet:
-            k = int(parts[1])
-            start = start if start is not None else time.monotonic()
-            rate = (k - 1) / max(time.monotonic() - start, 1e-9)
+        if len(parts) != 3 or parts[0] != "progress" or quiet:
+            continue
+        k = int(parts[1])
+        start = start if start is not None else time.monotonic()
+        rate = (k - 1) / max(time.monotonic() - start, 1e-9)
+        if tty:
             bar = "#" * int(30 * k / max(steps, 1))
-            print(
-                f"\r[{bar:<30}] step {k}/{steps}  {rate:6.1f} steps/s",
-                end="",
-                file=sys.stderr,
-                flush=True,
-            )
-    if not quiet:
+            print(f"\r[{bar:<30}] step {k}/{steps}  {rate:6.1f} steps/s", end="", file=sys.stderr)
+        elif k == steps or k % max(1, steps // 10) == 0:
+            print(f"step {k}/{steps}  {rate:6.1f} steps/s", file=sys.stderr)
+    if tty and not quiet:
         print(file=sys.stderr)
 
 

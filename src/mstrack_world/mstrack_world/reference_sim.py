@@ -33,21 +33,12 @@ def simulate(
         reports = compose_reports(ids, obs, state)
         nbrs = neighbours_from_reports(ids, obs[:, Obs.X : Obs.Y + 1], reports, params.comm_radius)
         state, u = node_step(params, ids, obs, state, nbrs)
-        positions, target = world.positions.copy(), world.target.copy()
+        positions, target = world.positions.copy(), world.target_state
         moves = world.advance(u)
         recorder.add(k * params.dt, target, positions, moves, state, alive)
         if progress is not None:
             progress(k + 1, steps)
     wall = time.perf_counter() - start
     arrays = recorder.arrays()
-    summary = summarize(
-        arrays,
-        scenario.path,
-        "sim",
-        scenario.world["seed"],
-        params.dt,
-        params.comm_radius,
-        params.sensing_radius,
-        wall,
-    )
+    summary = summarize(arrays, scenario, "sim", wall)
     return summary, arrays

@@ -12,7 +12,9 @@ import numpy as np
 
 from mstrack_node.core.linalg import det2
 from mstrack_node.core.tracker import NodeState, network_estimate
+from mstrack_world.core.evaluation import nees, nees_band, pcrlb
 from mstrack_world.core.metrics import run_metrics
+from mstrack_world.scenario import Scenario
 
 
 @dataclass
@@ -31,15 +33,19 @@ class RunRecorder:
         state: NodeState,
         alive: np.ndarray,
     ) -> None:
-        """Record step k: true target, node positions at the start of the step, the moves
-        the world applied, and every node's state after the step."""
+        """Record step k: true target state [x, y, vx, vy], node positions at the start of
+        the step, the moves the world applied, and every node's state after the step."""
         mean, det_p, best = network_estimate(state)
+        cov = state.cov[best] if best >= 0 else np.full((4, 4), np.nan)
         node_det = np.where(state.has_estimate, det2(state.cov[:, :2, :2]), np.nan)
         node_est = np.where(state.has_estimate[:, None], state.mean[:, :2], np.nan)
         row = {
             "t": np.float64(t),
-            "target": np.asarray(target, float).copy(),
+            "target": np.asarray(target[:2], float).copy(),
+            "target_velocity": np.asarray(target[2:4], float).copy(),
             "estimate": mean[:2],
+            "estimate_state": mean,
+            "estimate_cov": cov.copy(),
             "det_p": np.float64(det_p),
             "best_node": np.int64(best),
             "nodes": np.asarray(nodes, float).copy(),
@@ -59,16 +65,14 @@ class RunRecorder:
 
 def summarize(
     arrays: dict[str, np.ndarray],
-    scenario_path: str,
+    scenario: Scenario,
     mode: str,
-    seed: int,
-    dt: float,
-    comm_radius: float,
-    sensing_radius: float,
     wall_s: float,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The summary of a run (README, "Metrics")."""
+    """The summary of a run (README, "Metrics"); adds the per-step `pcrlb` (K,4,4) and
+    `nees` (K,) to `arrays`."""
+    sh = scenario.shared
     steps = int(arrays["t"].shape[0])
     metrics = run_metrics(
         arrays["target"],
@@ -78,17 +82,46 @@ def summarize(
         arrays["moves"],
         arrays["active"],
         arrays["alive"],
-        comm_radius,
-        sensing_radius,
+        sh["comm_radius"],
+        sh["sensing_radius"],
     )
+    bounds = pcrlb(
+        arrays["target"],
+        arrays["nodes"],
+        arrays["alive"],
+        sh["dt"],
+        sh["accel_psd"],
+        sh["amplitude"],
+        sh["noise_var"],
+        sh["sensing_radius"],
+        prior_position_sd=sh["sensing_radius"] / 2.0,
+        prior_speed_sd=sh["speed_prior_sd"],
+    )
+    truth = np.concatenate([arrays["target"], arrays["target_velocity"]], axis=1)
+    step_nees = nees(arrays["estimate_state"] - truth, arrays["estimate_cov"])
+    arrays["pcrlb"] = bounds
+    arrays["nees"] = step_nees
+    has = np.isfinite(arrays["estimate"]).all(axis=1)
+    bound_rmse = (
+        float(np.sqrt(np.mean(bounds[has, 0, 0] + bounds[has, 1, 1])))
+        if has.any()
+        else float("nan")
+    )
+    band = nees_band(int(has.sum()))
+    nees_mean = float(np.mean(step_nees[has])) if has.any() else float("nan")
     summary: dict[str, Any] = {
-        "scenario": scenario_path,
+        "scenario": scenario.path,
         "mode": mode,
-        "seed": seed,
+        "seed": scenario.world["seed"],
         "nodes": int(arrays["nodes"].shape[1]),
         "steps": steps,
-        "dt_s": dt,
+        "dt_s": sh["dt"],
         **metrics,
+        "pcrlb_rmse_m": bound_rmse,
+        "rmse_over_pcrlb": metrics["rmse_m"] / bound_rmse if bound_rmse > 0 else float("nan"),
+        "nees_mean": nees_mean,
+        "nees_band": list(band),
+        "nees_inside": bool(band[0] <= nees_mean <= band[1]),
         "wall_s": round(wall_s, 4),
         "steps_per_s": round(steps / wall_s, 3) if wall_s > 0 else None,
     }

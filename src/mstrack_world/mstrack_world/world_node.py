@@ -212,7 +212,7 @@ class WorldNode(Node):
             u[j] = uj
         alive = np.zeros(self.n, bool)
         alive[list(self.reports)] = True
-        positions, target = self.world.positions.copy(), self.world.target.copy()
+        positions, target = self.world.positions.copy(), self.world.target_state
         moves = self.world.advance(u)
         self.pending = (self.step * self.dt, target, positions, moves, alive)
         self.step += 1
@@ -260,15 +260,10 @@ class WorldNode(Node):
             return
         arrays = self.recorder.arrays()
         wall = time.perf_counter() - self.wall_start if self.wall_start else 0.0
-        s = self.scenario.shared
         summary = summarize(
             arrays,
-            self.scenario.path,
+            self.scenario,
             "ros",
-            self.scenario.world["seed"],
-            self.dt,
-            s["comm_radius"],
-            s["sensing_radius"],
             wall,
             extra={
                 "failed_nodes": sorted(self.failed),

@@ -49,6 +49,11 @@ class World:
         """Current target velocity (m/s)."""
         return self.params.target_speed * np.array([np.cos(self.heading), np.sin(self.heading)])
 
+    @property
+    def target_state(self) -> np.ndarray:
+        """The target's true state [x, y, vx, vy]."""
+        return np.concatenate([self.target, self.target_velocity])
+
     def observe(self) -> np.ndarray:
         """Observation rows (N, ObservationColumns.WIDTH) of step `step` for every node."""
         p, o = self.params, ObservationColumns

@@ -14,7 +14,9 @@
     alpha: 1.0
     mass: 1.0               # kg
     stretch_start: 0.8      # phi starts to fall at 0.8 r_c
-    accel_psd: 1.0          # m^2/s^3: a 5 m/s target turning 0.3 rad/s accelerates ~1.5 m/s^2
+    accel_psd: 3.0          # m^2/s^3: a 5 m/s target turning N(0, 0.3^2) rad per step gains a
+                            # velocity increment of sd 1.5 m/s that acts over the whole step;
+                            # W then has velocity variance 3 and position variance 1 per step
     speed_prior_sd: 5.0     # m/s
     wake_radius: 25.0       # m: = sensing_radius
     release_radius: 35.0    # m: sensing_radius + 10 m
@@ -23,6 +25,7 @@
     iekf_iterations: 3
     field: [0.0, 0.0, 120.0, 120.0]
     mobile: true
+    idle_return: false      # true: idle nodes return home (beyond the paper, which keeps them still)
 world:
   ros__parameters:
     nodes: 25               # 5 x 5 grid, 25 m apart, from (10, 10) to (110, 110)

@@ -299,3 +299,18 @@ def test_grid_initial_estimate_with_contradicting_ranges_is_uniform():
     )
     np.testing.assert_allclose(mean[0, :2], [50.0, 50.0], atol=1e-9)
     assert np.all(np.diag(cov[0])[:2] > 0.9 * 40.0**2 / 12)
+
+
+def test_predict_mirrors_a_mean_that_leaves_the_field():
+    """With a field the predicted mean is reflected at the border, normal velocity reversed,
+    and the covariance transformed by the same sign map; inside, predict is unchanged."""
+    field = (0.0, 0.0, 100.0, 100.0)
+    mean = np.array([[98.0, 50.0, 5.0, 1.0], [50.0, 50.0, 1.0, -2.0]])
+    cov = np.tile(np.eye(4) + 0.1, (2, 1, 1))
+    m0, c0 = predict(mean, cov, 1.0, 2.0)
+    m, c = predict(mean, cov, 1.0, 2.0, field)
+    np.testing.assert_allclose(m[0], [97.0, 51.0, -5.0, 1.0])
+    s = np.array([-1.0, 1.0, -1.0, 1.0])
+    np.testing.assert_allclose(c[0], c0[0] * s[:, None] * s[None, :])
+    np.testing.assert_array_equal(m[1], m0[1])
+    np.testing.assert_array_equal(c[1], c0[1])

@@ -119,3 +119,39 @@ def test_moving_towards_target_improves_quality_when_far():
     assert q[0] < q[1] < q[2]
     grad = tracking_quality_gradient(base, target, own[:, :1], np.array([0.1]), A)[0, 0]
     assert grad[0] < 0 and abs(grad[1]) < 1e-12 * abs(grad[0])
+
+
+def test_tracking_quality_gradient_with_linearization_variance_matches_finite_differences():
+    """With cov_pos the own measurement's variance is r + 1/2 tr(G P G P); the analytic
+    gradient (including d r_eff / d eta_i) matches central differences."""
+    rng = np.random.default_rng(31)
+    b, c = 8, 5
+    target = rng.uniform(40, 60, (b, 2))
+    own = target[:, None] + rng.uniform(-15, 15, (b, c, 2))
+    q, _ = np.linalg.qr(rng.normal(size=(b, 2, 2)))
+    cov = np.einsum("bij,bj,bkj->bik", q, rng.uniform(0.2, 2.0, (b, 2)), q)
+    base = np.einsum("bij,bj,bkj->bik", q, rng.uniform(0.1, 3.0, (b, 2)), q)
+    var = rng.uniform(0.05, 0.5, b)
+    got = tracking_quality_gradient(base, target, own, var, 100.0, cov)
+    eps = 1e-5
+    fd = np.zeros_like(got)
+    for k in range(2):
+        d = np.zeros(2)
+        d[k] = eps
+        fd[..., k] = (
+            tracking_quality(base, target, own + d, var, 100.0, cov)
+            - tracking_quality(base, target, own - d, var, 100.0, cov)
+        ) / (2 * eps)
+    np.testing.assert_allclose(got, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())
+
+
+def test_linearization_variance_gives_quality_a_standoff():
+    """Q with cov_pos is largest at a finite distance from the predicted target, not at it."""
+    target = np.array([[50.0, 50.0]])
+    d = np.linspace(0.6, 20.0, 400)
+    own = target[:, None] + np.stack([d, np.zeros_like(d)], axis=-1)[None]
+    q = tracking_quality(
+        np.eye(2)[None] * 0.5, target, own, np.array([0.1]), 100.0, np.eye(2)[None] * 0.5
+    )
+    best = d[np.argmax(q[0])]
+    assert 2.0 < best < 15.0

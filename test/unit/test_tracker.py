@@ -80,14 +80,24 @@ def test_batch_of_one_equals_batch_of_all_on_default_scenario(seed):
     assert seen["max_diff"] == 0.0  # in fact bit-identical
 
 
-def test_idle_nodes_do_not_move_and_previous_rng_edges_stay_within_comm_radius():
-    """u = 0 for every node without an estimate; no RNG edge of step k exceeds r_c at k+1."""
-    counts = {"idle": 0}
+@pytest.mark.parametrize("idle_return", [False, True])
+def test_idle_nodes_only_return_home_and_previous_rng_edges_stay_within_comm_radius(idle_return):
+    """Without idle_return (the paper) u = 0 for every node without an estimate; with it an
+    idle node moves only towards its deployment position. No RNG edge of step k exceeds r_c
+    at k+1 either way."""
+    counts = {"idle": 0, "returned": 0}
 
     def check(k, params, ids, obs, reports, state, new_state, u):
         idle = ~new_state.has_estimate
         counts["idle"] += int(idle.sum())
-        np.testing.assert_array_equal(u[idle], 0.0)
+        if not idle_return:
+            np.testing.assert_array_equal(u[idle], 0.0)
+        else:
+            home = new_state.home[idle]
+            before = np.linalg.norm(home - obs[idle][:, POS], axis=1)
+            after = np.linalg.norm(home - (obs[idle][:, POS] + u[idle]), axis=1)
+            assert np.all(after <= before + 1e-9)
+            counts["returned"] += int(np.count_nonzero(after < before - 1e-9))
         pos = obs[:, POS]
         nbrs = neighbours_from_reports(ids, pos, reports, params.comm_radius)
         edges = rng_neighbours(pos, nbrs.pos, nbrs.mask, params.comm_radius)
@@ -97,8 +107,8 @@ def test_idle_nodes_do_not_move_and_previous_rng_edges_stay_within_comm_radius()
                 j = int(nbrs.ids[i, m])
                 assert np.linalg.norm(new[i] - new[j]) <= params.comm_radius
 
-    run_default(30, per_step=check)
-    assert counts["idle"] > 0
+    run_default(30, {"idle_return": idle_return}, per_step=check)
+    assert counts["idle"] > 0 and (counts["returned"] > 0) == idle_return
 
 
 def test_static_network_never_moves():

@@ -119,6 +119,13 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "mobile", bool, True, description="false: nodes never move (the --static comparison)"
     ),
+    ParamSpec(
+        "idle_return",
+        bool,
+        False,
+        description="beyond the paper: idle nodes move back towards their deployment "
+        "position (false, the default: idle nodes stay still, as in the paper)",
+    ),
 )
 
 SHARED_BY_NAME = {s.name: s for s in SHARED_PARAMETERS}

@@ -31,13 +31,44 @@ def process_noise(dt: float, accel_psd: float) -> np.ndarray:
 
 
 def predict(
-    mean: np.ndarray, cov: np.ndarray, dt: float, accel_psd: float
+    mean: np.ndarray,
+    cov: np.ndarray,
+    dt: float,
+    accel_psd: float,
+    field: tuple[float, float, float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Time update mu(k|k-1) = F mu, P(k|k-1) = F P F^T + W (eq. 11 with velocity)."""
+    """Time update mu(k|k-1) = F mu, P(k|k-1) = F P F^T + W (eq. 11 with velocity).
+
+    With `field`, the target cannot leave the field box: a predicted mean beyond a border
+    is mirrored back inside with its normal velocity reversed (the reflecting-wall
+    constant-velocity model), the covariance transformed by the same linear map.
+    """
     f = transition_matrix(dt)
     mean_p = matvec(f, mean)
     cov_p = matmul(matmul(f, cov), f.T) + process_noise(dt, accel_psd)
+    if field is not None:
+        mean_p, cov_p = reflect_at_field(mean_p, cov_p, field)
     return mean_p, symmetrize(cov_p)
+
+
+def reflect_at_field(
+    mean: np.ndarray, cov: np.ndarray, field: tuple[float, float, float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mirror states (B,4) whose position left the field back in, reversing the velocity
+    normal to that border; cov (B,4,4) becomes S P S with S = diag(+-1) of that map."""
+    mean = mean.copy()
+    sign = np.ones(mean.shape)
+    for axis in range(2):
+        lo, hi = field[axis], field[axis + 2]
+        below = mean[:, axis] < lo
+        above = mean[:, axis] > hi
+        mirrored = np.where(below, 2 * lo - mean[:, axis], 2 * hi - mean[:, axis])
+        flip = below | above
+        mean[:, axis] = np.where(flip, mirrored, mean[:, axis])
+        mean[:, axis + 2] = np.where(flip, -mean[:, axis + 2], mean[:, axis + 2])
+        sign[:, axis] = np.where(flip, -1.0, 1.0)
+        sign[:, axis + 2] = sign[:, axis]
+    return mean, cov * sign[:, :, None] * sign[:, None, :]
 
 
 def information_update(

@@ -48,13 +48,14 @@ class MotionProblem:
     dt: float
     max_step: float  # speed limit times dt
     field: tuple[float, float, float, float]
+    cov_pos: np.ndarray | None = None  # (B,2,2) predicted position covariance: own r_eff
 
 
 def objective(problem: MotionProblem, steps: np.ndarray) -> np.ndarray:
     """J for candidate displacements steps (B,C,2) -> (B,C)."""
     p = problem
     cand = p.own[:, None, :] + steps
-    q = tracking_quality(p.base_info, p.target, cand, p.own_var, p.amplitude)
+    q = tracking_quality(p.base_info, p.target, cand, p.own_var, p.amplitude, p.cov_pos)
     u = node_potential(cand, p.nbr, p.edges, p.comm_radius, p.stretch_start)
     c = kinetic_energy(steps, p.dt, p.mass)
     return q + p.alpha * u - p.beta * c
@@ -64,7 +65,7 @@ def objective_gradient(problem: MotionProblem, steps: np.ndarray) -> np.ndarray:
     """dJ/du at candidate displacements (B,C,2)."""
     p = problem
     cand = p.own[:, None, :] + steps
-    gq = tracking_quality_gradient(p.base_info, p.target, cand, p.own_var, p.amplitude)
+    gq = tracking_quality_gradient(p.base_info, p.target, cand, p.own_var, p.amplitude, p.cov_pos)
     gu = node_potential_gradient(cand, p.nbr, p.edges, p.comm_radius, p.stretch_start)
     gc = kinetic_energy_gradient(steps, p.dt, p.mass)
     return gq + p.alpha * gu - p.beta * gc

@@ -53,3 +53,34 @@ def linearization_variance(
     g = amplitude_jacobian_sensor_derivative(target, sensor, a)
     gp = (g[..., :, :, None] * cov_pos[..., None, :, :]).sum(axis=-2)
     return 0.5 * (gp * np.swapaxes(gp, -1, -2)).sum(axis=(-1, -2))
+
+
+def linearization_variance_sensor_gradient(
+    target: np.ndarray, sensor: np.ndarray, cov_pos: np.ndarray, a: float
+) -> np.ndarray:
+    """Gradient of `linearization_variance` with respect to the sensor position (..., 2).
+
+    With D = a (I/d^3 - 3 e e^T/d^5), e = p - eta: d(1/2 tr(D P D P))/d eta_k
+    = -tr(D P (dD/de_k) P), with
+    dD/de_k = a (-3 e_k I/d^5 - 3 (u_k e^T + e u_k^T)/d^5 + 15 e_k e e^T/d^7).
+    """
+    e, d = _offset(target, sensor)
+    g = amplitude_jacobian_sensor_derivative(target, sensor, a)
+    gp = (g[..., :, :, None] * cov_pos[..., None, :, :]).sum(axis=-2)  # D P
+    eye = np.eye(2)
+    outer_e = e[..., :, None] * e[..., None, :]
+    d5 = (d**5)[..., None, None]
+    d7 = (d**7)[..., None, None]
+    out = []
+    for k in range(2):
+        ek = e[..., k][..., None, None]
+        uk_e = np.zeros(e.shape[:-1] + (2, 2))
+        uk_e[..., k, :] = e
+        dd = a * (
+            -3.0 * ek * eye / d5
+            - 3.0 * (uk_e + np.swapaxes(uk_e, -1, -2)) / d5
+            + 15.0 * ek * outer_e / d7
+        )
+        dp = (dd[..., :, :, None] * cov_pos[..., None, :, :]).sum(axis=-2)  # dD P
+        out.append(-(gp * np.swapaxes(dp, -1, -2)).sum(axis=(-1, -2)))
+    return np.stack(out, axis=-1)

@@ -11,10 +11,18 @@ Per step k, for each node i (Section II-B, III-A):
    no estimate around, a node that detects the target together with at least
    `min_detections - 1` neighbours starts a track from its grid posterior.
 3. Active nodes (those holding an estimate) fuse their own and their neighbours' amplitudes
-   with the iterated extended information filter.
+   with the iterated extended information filter. Predictions respect the field: a
+   predicted mean beyond a border is mirrored back with its normal velocity reversed.
+   A track restarts from the grid posterior when the sensing ranges contradict it or when
+   the detecting sensors' residuals fail a chi-square test (the update found a wrong mode).
 4. A node drops its track when the estimate has left its release radius and it does not
    detect the target, or when the position variance exceeds `lost_variance`.
-5. Active nodes take one step of max J; idle nodes stay where they are.
+5. Active nodes take one step of max J, with Q evaluated on the information the filter will
+   actually use (noise plus linearization variance under the predicted covariance): Q then
+   has a finite standoff instead of a pole at the target. Idle nodes stay where they are,
+   as in the paper; with `idle_return` (off by default, beyond the paper) they return
+   towards their deployment position under the same speed, connectivity and field
+   limits, so that hand-offs leave no coverage holes behind.
 6. Active nodes name the idle neighbours within `wake_radius` of the predicted target.
 """
 
@@ -23,13 +31,15 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.stats import chi2
 
 from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
-from mstrack_node.core.connectivity import rng_neighbours
+from mstrack_node.core.connectivity import feasible_fraction, rng_neighbours
 from mstrack_node.core.estimation import grid_initial_estimate, information_update, predict
 from mstrack_node.core.linalg import det2, inv2
 from mstrack_node.core.motion import MotionProblem, best_step
 from mstrack_node.core.quality import measurement_information
+from mstrack_node.core.sensing import amplitude, linearization_variance
 
 
 @dataclass(frozen=True)
@@ -54,6 +64,7 @@ class TrackerParams:
     iekf_iterations: int = 3
     field: tuple[float, float, float, float] = (0.0, 0.0, 120.0, 120.0)
     mobile: bool = True
+    idle_return: bool = False
 
 
 @dataclass(frozen=True)
@@ -64,19 +75,28 @@ class NodeState:
     mean: np.ndarray  # (B,4) posterior of the last step
     cov: np.ndarray  # (B,4,4)
     wake: np.ndarray  # (B,MAX_WAKE) ids named for waking, NO_WAKE where unused
+    home: np.ndarray | None = None  # (B,2) deployment position; NaN (or None) before the first step
 
     @staticmethod
     def initial(count: int) -> NodeState:
         """Nodes that hold no estimate yet."""
         cov = np.tile(np.eye(4), (count, 1, 1))
         return NodeState(
-            np.zeros(count, bool), np.zeros((count, 4)), cov, np.full((count, MAX_WAKE), NO_WAKE)
+            np.zeros(count, bool),
+            np.zeros((count, 4)),
+            cov,
+            np.full((count, MAX_WAKE), NO_WAKE),
+            np.full((count, 2), np.nan),
         )
 
     def take(self, index: np.ndarray) -> NodeState:
         """The sub-batch `index`."""
         return NodeState(
-            self.has_estimate[index], self.mean[index], self.cov[index], self.wake[index]
+            self.has_estimate[index],
+            self.mean[index],
+            self.cov[index],
+            self.wake[index],
+            None if self.home is None else self.home[index],
         )
 
 
@@ -147,7 +167,7 @@ def _predict_batch(
     mean: np.ndarray, cov: np.ndarray, p: TrackerParams
 ) -> tuple[np.ndarray, np.ndarray]:
     shape = mean.shape[:-1]
-    m, c = predict(mean.reshape(-1, 4), cov.reshape(-1, 4, 4), p.dt, p.accel_psd)
+    m, c = predict(mean.reshape(-1, 4), cov.reshape(-1, 4, 4), p.dt, p.accel_psd, p.field)
     return m.reshape(*shape, 4), c.reshape(*shape, 4, 4)
 
 
@@ -218,8 +238,16 @@ def node_step(
     active = has | adopt | start
     mean[:, :2] = np.clip(mean[:, :2], p.field[:2], p.field[2:])  # the target is in the field
 
-    # 3b. a track that the sensing ranges contradict restarts from the grid posterior
-    conflict = active & ~start & _contradicted(p, mean, cov, all_pos, all_det, all_present)
+    # 3b. a track that the sensing ranges or the residuals contradict restarts from the grid
+    # posterior
+    conflict = (
+        active
+        & ~start
+        & (
+            _contradicted(p, mean, cov, all_pos, all_det, all_present)
+            | _residual_outlier(p, mean, cov, all_pos, all_z, all_var, all_det)
+        )
+    )
     restart = conflict & detected & (all_det.sum(axis=1) >= p.min_detections)
     if np.any(restart):
         s = np.flatnonzero(restart)
@@ -244,7 +272,7 @@ def node_step(
 
     # 5. motion of active nodes
     u = np.zeros((b, 2))
-    next_mean, next_cov = predict(mean, cov, p.dt, p.accel_psd)
+    next_mean, next_cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
     target = next_mean[:, :2]
     edges = rng_neighbours(own, nbrs.pos, nbrs.mask, p.comm_radius)
     movers = active if p.mobile else np.zeros(b, bool)
@@ -253,8 +281,14 @@ def node_step(
         sensing = nbrs.mask[mv] & (
             np.sqrt(((nbrs.pos[mv] - target[mv, None, :]) ** 2).sum(axis=-1)) <= p.sensing_radius
         )
-        base = inv2(next_cov[mv, :2, :2]) + measurement_information(
-            target[mv], nbrs.pos[mv], nbrs.noise_var[mv], sensing, p.amplitude
+        # every measurement of step k+1 carries the information the filter will give it:
+        # noise plus linearization variance under the predicted covariance
+        pred_pos = next_cov[mv, :2, :2]
+        nbr_r = nbrs.noise_var[mv] + linearization_variance(
+            target[mv, None, :], nbrs.pos[mv], pred_pos[:, None], p.amplitude
+        )
+        base = inv2(pred_pos) + measurement_information(
+            target[mv], nbrs.pos[mv], nbr_r, sensing, p.amplitude
         )
         problem = MotionProblem(
             own=own[mv],
@@ -272,8 +306,25 @@ def node_step(
             dt=p.dt,
             max_step=p.max_speed * p.dt,
             field=p.field,
+            cov_pos=pred_pos,
         )
         u[mv] = best_step(problem)
+
+    # 5b. idle nodes return towards their deployment position under the same limits
+    home = own if state.home is None else np.where(np.isnan(state.home), own, state.home)
+    if p.mobile and p.idle_return:
+        idle = np.flatnonzero(~active)
+        if idle.size:
+            limit = p.max_speed * p.dt
+            step = home[idle] - own[idle]
+            norm = np.sqrt((step * step).sum(axis=-1))
+            step = (
+                step * np.where(norm > limit, limit / np.where(norm > 0, norm, 1.0), 1.0)[:, None]
+            )
+            t = feasible_fraction(
+                own[idle], step[:, None], nbrs.pos[idle], edges[idle], p.comm_radius, limit, p.field
+            )
+            u[idle] = step * t[:, 0, None]
 
     # 6. wake list: idle neighbours the target is heading for
     near = np.sqrt(((nbrs.pos - target[:, None, :]) ** 2).sum(axis=-1)) <= p.wake_radius
@@ -288,7 +339,7 @@ def node_step(
 
     mean = np.where(active[:, None], mean, 0.0)
     cov = np.where(active[:, None, None], cov, np.eye(4))
-    return replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake), u
+    return replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake, home=home), u
 
 
 def _contradicted(
@@ -306,6 +357,33 @@ def _contradicted(
     silent = present & ~det & (d < p.sensing_radius - margin)
     far = det & (d > p.sensing_radius + margin)
     return np.any(silent | far, axis=1)
+
+
+RESIDUAL_GATE_PROB = 0.999  # chi-square quantile of the residual test of a track
+
+
+def _residual_outlier(
+    p: TrackerParams,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    pos: np.ndarray,
+    z: np.ndarray,
+    var: np.ndarray,
+    det: np.ndarray,
+) -> np.ndarray:
+    """Whether the detecting sensors' normalised residuals at the posterior,
+    sum_j (z_j - h_j(x+))^2 / r_eff_j, exceed the RESIDUAL_GATE_PROB quantile of the
+    chi-square distribution with one degree of freedom per detection: the iterated update
+    has converged to a wrong mode (e.g. the far side of a close sensor's range circle)."""
+    x = mean[:, None, :2]
+    r = var + linearization_variance(x, pos, cov[:, None, :2, :2], p.amplitude)
+    e2 = np.where(det, (z - amplitude(x, pos, p.amplitude)) ** 2 / np.where(det, r, 1.0), 0.0)
+    total = np.zeros(mean.shape[0])
+    for m in range(pos.shape[1]):  # fixed order: results do not depend on the batch
+        total = total + e2[:, m]
+    count = det.sum(axis=1)
+    limit = np.where(count > 0, chi2.ppf(RESIDUAL_GATE_PROB, np.maximum(count, 1)), np.inf)
+    return total > limit
 
 
 def network_estimate(state: NodeState) -> tuple[np.ndarray, float, int]:

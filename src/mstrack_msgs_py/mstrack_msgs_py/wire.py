@@ -9,6 +9,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import TwistStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from mstrack_msgs_py.records import ObservationColumns, ReportColumns
@@ -49,6 +50,66 @@ def observation_topic(node_id: int) -> str:
 def cmd_topic(node_id: int) -> str:
     """Sensor -> world: the node's control input of the step."""
     return f"/mstrack/{sensor_node_name(node_id)}/cmd_vel"
+
+
+def scan_topic(node_id: int) -> str:
+    """World -> sensor: the node's range scan of the step (sensor_msgs/LaserScan)."""
+    return f"/mstrack/{sensor_node_name(node_id)}/scan"
+
+
+def scan_frame(node_id: int) -> str:
+    """Frame of a node's scan: origin at the node, axes parallel to `map` (no rotation)."""
+    return f"{sensor_node_name(node_id)}_scan"
+
+
+def scan_msg(
+    node_id: int,
+    step: int,
+    dt: float,
+    ranges: np.ndarray,
+    angle_min: float,
+    angle_increment: float,
+    range_max: float,
+) -> LaserScan:
+    """A node's map-aligned range scan as a LaserScan; beams without a return are +inf."""
+    msg = LaserScan()
+    msg.header.stamp = step_time(step, dt)
+    msg.header.frame_id = scan_frame(node_id)
+    msg.angle_min = float(angle_min)
+    msg.angle_increment = float(angle_increment)
+    msg.angle_max = float(np.float32(angle_min) + np.float32(angle_increment) * (len(ranges) - 1))
+    msg.range_min = 0.0
+    msg.range_max = float(range_max)
+    data = array.array("f")
+    data.frombytes(np.ascontiguousarray(ranges, dtype=np.float32).tobytes())
+    msg.ranges = data
+    return msg
+
+
+def scan_from_msg(
+    msg: LaserScan, node_id: int, dt: float
+) -> tuple[int, np.ndarray, float, float, float]:
+    """(step, ranges as float64, angle_min, angle_increment, range_max) of a scan;
+    WireError if it breaks the contract."""
+    if msg.header.frame_id != scan_frame(node_id):
+        raise WireError(f"frame '{msg.header.frame_id}' is not '{scan_frame(node_id)}'")
+    raw = msg.ranges
+    ranges = (
+        np.frombuffer(raw, dtype=np.float32)
+        if isinstance(raw, array.array)
+        else np.asarray(raw, np.float32)
+    ).astype(np.float64)
+    if ranges.size == 0 or not np.isfinite(msg.angle_increment) or msg.range_max <= 0:
+        raise WireError("an empty scan or a bad angle_increment / range_max")
+    if np.any(np.isnan(ranges)) or np.any(ranges < 0):
+        raise WireError("NaN or negative ranges")
+    return (
+        time_to_step(msg.header.stamp, dt),
+        ranges,
+        float(msg.angle_min),
+        float(msg.angle_increment),
+        float(msg.range_max),
+    )
 
 
 def step_time(step: int, dt: float) -> Time:

@@ -30,7 +30,7 @@ class ParamSpec:
         if self.kind is bool:
             return "true or false"
         if self.kind is str:
-            return "one of " + ", ".join(self.choices or ())
+            return "one of " + ", ".join(self.choices) if self.choices else "a string"
         if self.kind is list:
             return f"a list of {self.length} numbers" if self.length else "a list of numbers"
         kind = "an integer" if self.kind is int else "a number"
@@ -126,6 +126,66 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         description="beyond the paper: idle nodes move back towards their deployment "
         "position (false, the default: idle nodes stay still, as in the paper)",
     ),
+    ParamSpec(
+        "target_kind",
+        str,
+        "point",
+        description="point: a point target and amplitude sensors (Section III); source: an "
+        "emission source and density sensors (Section IV)",
+        choices=("point", "source"),
+    ),
+    ParamSpec(
+        "range_sensor",
+        bool,
+        False,
+        description="the nodes have range sensors: the world sends each a LaserScan every step "
+        "(required when there are obstacles)",
+    ),
+    ParamSpec("safe_distance", float, 3.0, 0.01, 1e3, "safe distance delta_3 of eq. (19) (m)"),
+    ParamSpec(
+        "obstacle_margin",
+        float,
+        0.5,
+        0.01,
+        1e3,
+        "hard clearance every node path keeps from every scan point (m)",
+    ),
+    ParamSpec(
+        "obstacle_max_speed",
+        float,
+        0.0,
+        0.0,
+        1e3,
+        "speed no obstacle exceeds (m/s): end points keep obstacle_margin + this * dt",
+    ),
+    ParamSpec("source_rate", float, 100.0, 1e-9, 1e12, "gas emitted by the source (mass/s)"),
+    ParamSpec("diffusion", float, 1.0, 1e-9, 1e6, "diffusion parameter sigma of eq. (22) (m^2/s)"),
+    ParamSpec("plume_cell", float, 2.0, 0.01, 1e4, "grid step dq of the density field (m)"),
+    ParamSpec(
+        "wind",
+        list,
+        [0.0, 0.0],
+        description="beyond the paper: uniform wind [wx, wy] advecting the gas (m/s)",
+        length=2,
+    ),
+    ParamSpec("model_puffs", int, 30, 1, 1000, "steps of emission in the node's plume model"),
+    ParamSpec(
+        "model_rel_error",
+        float,
+        0.2,
+        0.0,
+        10.0,
+        "relative model error of the node's plume model (adds (this * rho_hat)^2 to the "
+        "measurement variance)",
+    ),
+    ParamSpec(
+        "gas_threshold",
+        float,
+        0.5,
+        0.0,
+        1e12,
+        "a node detects the gas when its density measurement reaches this",
+    ),
 )
 
 SHARED_BY_NAME = {s.name: s for s in SHARED_PARAMETERS}
@@ -135,6 +195,7 @@ def tracker_params(values: dict[str, Any]) -> TrackerParams:
     """The core's parameters from validated shared values."""
     names = TrackerParams.__dataclass_fields__.keys()
     kwargs = {k: values[k] for k in names if k in values}
-    if "field" in kwargs:
-        kwargs["field"] = tuple(float(v) for v in kwargs["field"])
+    for key in ("field", "wind"):
+        if key in kwargs:
+            kwargs[key] = tuple(float(v) for v in kwargs[key])
     return TrackerParams(**kwargs)

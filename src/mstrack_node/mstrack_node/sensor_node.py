@@ -19,13 +19,20 @@ from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
+from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64MultiArray
 
 from mstrack_msgs_py import wire
 from mstrack_msgs_py.records import ObservationColumns as Obs
 from mstrack_msgs_py.records import ReportColumns as Rep
 from mstrack_msgs_py.records import validate_reports
-from mstrack_node.core.tracker import NodeState, compose_reports, neighbours_from_reports, node_step
+from mstrack_node.core.tracker import (
+    NodeState,
+    Scans,
+    compose_reports,
+    neighbours_from_reports,
+    node_step,
+)
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
 
@@ -62,6 +69,9 @@ class SensorNode(Node):
                 "parameter 'node_id' is required; allowed: an integer in [0, 100000]"
             )
         self.params = tracker_params(shared)
+        self.range_sensor = bool(shared["range_sensor"])
+        self.scans: dict[int, Scans] = {}  # scans by step, until their step is done
+        self.reported = False  # the report of the pending observation has gone out
         self.max_nodes = int(own["max_nodes"])
         self.exit_at_end = bool(own["exit_at_end"])
         self.ids = np.array([float(self.node_id)])
@@ -85,6 +95,10 @@ class SensorNode(Node):
         self.create_subscription(
             Float64MultiArray, wire.DOWNLINK_TOPIC, self._on_downlink, wire.LOCKSTEP_QOS
         )
+        if self.range_sensor:
+            self.create_subscription(
+                LaserScan, wire.scan_topic(self.node_id), self._on_scan, wire.LOCKSTEP_QOS
+            )
         self._hello = self.create_timer(
             own["hello_period_s"], self._say_hello, clock=Clock(clock_type=ClockType.STEADY_TIME)
         )
@@ -131,6 +145,30 @@ class SensorNode(Node):
             return
         self.last_step = int(step)
         self.pending = row
+        self.reported = False
+        self._report_when_ready()
+
+    def _on_scan(self, msg: LaserScan) -> None:
+        try:
+            step, ranges, a0, da, rmax = wire.scan_from_msg(msg, self.node_id, self.params.dt)
+        except wire.WireError as exc:
+            self._drop("malformed scan", str(exc))
+            return
+        if step < self.last_step:
+            self._drop("stale scan", f"step {step}, last {self.last_step}")
+            return
+        self.scans[step] = Scans(ranges[None, :], a0, da, rmax)
+        self._report_when_ready()
+
+    def _report_when_ready(self) -> None:
+        """Report the pending observation once its scan (if the node has a range sensor) is
+        in: the downlink that follows then always finds both."""
+        if self.pending is None or self.reported:
+            return
+        if self.range_sensor and int(self.pending[Obs.STEP]) not in self.scans:
+            return
+        self.reported = True
+        row = self.pending
         self.uplink.publish(wire.reports_msg(compose_reports(self.ids, row[None, :], self.state)))
 
     def _on_downlink(self, msg: Float64MultiArray) -> None:
@@ -148,12 +186,16 @@ class SensorNode(Node):
         rows = rows[rows[:, Rep.STEP] == step]
         if not np.any(rows[:, Rep.ID] == self.node_id):
             return  # not this step's bundle (stale or future): wait for the right one
+        if not self.reported:
+            return  # cannot happen: the world bundles only reports that were sent
         obs = self.pending[None, :]
         self.pending = None
+        scans = self.scans.pop(int(step), None) if self.range_sensor else None
+        self.scans = {k: v for k, v in self.scans.items() if k > step}
         nbrs = neighbours_from_reports(
             self.ids, obs[:, Obs.X : Obs.Y + 1], rows, self.params.comm_radius
         )
-        self.state, u = node_step(self.params, self.ids, obs, self.state, nbrs)
+        self.state, u = node_step(self.params, self.ids, obs, self.state, nbrs, scans)
         self.cmd.publish(wire.cmd_msg(int(step), self.params.dt, u[0]))
         self.steps_done += 1
 

@@ -11,7 +11,13 @@ from typing import Any
 import numpy as np
 
 from mstrack_node.core.linalg import det2
-from mstrack_node.core.tracker import NodeState, network_estimate
+from mstrack_node.core.tracker import (
+    NodeState,
+    Scans,
+    TrackerParams,
+    network_estimate,
+    obstacle_view,
+)
 from mstrack_world.core.evaluation import nees, nees_band, pcrlb
 from mstrack_world.core.metrics import run_metrics
 from mstrack_world.scenario import Scenario
@@ -32,9 +38,11 @@ class RunRecorder:
         moves: np.ndarray,
         state: NodeState,
         alive: np.ndarray,
+        extras: dict[str, np.ndarray] | None = None,
     ) -> None:
         """Record step k: true target state [x, y, vx, vy], node positions at the start of
-        the step, the moves the world applied, and every node's state after the step."""
+        the step, the moves the world applied, and every node's state after the step;
+        `extras` (obstacles: `virtual`, `clearance`, `collisions`) are recorded as given."""
         mean, det_p, best = network_estimate(state)
         cov = state.cov[best] if best >= 0 else np.full((4, 4), np.nan)
         node_det = np.where(state.has_estimate, det2(state.cov[:, :2, :2]), np.nan)
@@ -54,13 +62,28 @@ class RunRecorder:
             "alive": np.asarray(alive, bool).copy(),
             "node_estimate": node_est,
             "node_det_p": node_det,
+            **(extras or {}),
         }
         for key, value in row.items():
             self.rows.setdefault(key, []).append(value)
 
+    def add_density(self, step: int, rho: np.ndarray) -> None:
+        """Keep the density field (float32) of `step`."""
+        self.rows.setdefault("density", []).append(np.asarray(rho, np.float32).copy())
+        self.rows.setdefault("density_steps", []).append(np.int64(step))
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The recorded rows stacked over steps."""
         return {key: np.stack(values) for key, values in self.rows.items()}
+
+
+def virtual_record(p: TrackerParams, positions: np.ndarray, scans: Scans | None) -> np.ndarray:
+    """The virtual nodes (N,V,2) each node derives from its scan (NaN where none), computed
+    by the node core's own function, for run.npz."""
+    if scans is None:
+        return np.zeros((positions.shape[0], 0, 2))
+    view = obstacle_view(p, positions, scans)
+    return np.where(view.virtual_mask[..., None], view.virtual, np.nan)
 
 
 def summarize(
@@ -125,8 +148,35 @@ def summarize(
         "wall_s": round(wall_s, 4),
         "steps_per_s": round(steps / wall_s, 3) if wall_s > 0 else None,
     }
+    summary.update(obstacle_and_source_metrics(arrays, scenario))
     summary.update(extra or {})
     return summary
+
+
+def obstacle_and_source_metrics(arrays: dict[str, np.ndarray], scenario: Scenario) -> dict:
+    """min_clearance_m and collisions (README, "Metrics"); with an emission source also
+    source_error_m and visible; adds `source` and `source_estimate` to arrays."""
+    out: dict[str, Any] = {}
+    clear = arrays.get("clearance")
+    finite = clear[np.isfinite(clear)] if clear is not None else np.zeros(0)
+    out["min_clearance_m"] = float(finite.min()) if finite.size else None
+    out["collisions"] = int(arrays["collisions"].sum()) if "collisions" in arrays else 0
+    if scenario.shared["target_kind"] == "source":
+        arrays["source"] = arrays["target"]
+        arrays["source_estimate"] = arrays["estimate"]
+        burn = scenario.world["source_burn_in_steps"]
+        err2 = np.sum((arrays["estimate"] - arrays["target"]) ** 2, axis=1)[burn:]
+        ok = np.isfinite(err2)
+        out["source_error_m"] = float(np.sqrt(err2[ok].mean())) if ok.any() else None
+        out["source_burn_in_steps"] = burn
+        out["source_tracked_after_burn_in"] = float(ok.mean()) if ok.size else 0.0
+        steps = arrays["t"].shape[0]
+        d = np.linalg.norm(arrays["nodes"] - arrays["target"][:, None, :], axis=2)
+        seen = np.any(
+            arrays["active"] & arrays["alive"] & (d <= scenario.shared["sensing_radius"]), axis=1
+        )
+        out["visible"] = float(seen.mean()) if steps else 0.0
+    return out
 
 
 def write_run(out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:

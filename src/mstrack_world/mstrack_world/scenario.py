@@ -16,7 +16,11 @@ import yaml
 
 from mstrack_node.core.tracker import TrackerParams
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
+from mstrack_world.core.obstacles import ObstacleField, ObstacleSyntaxError, parse_obstacles
+from mstrack_world.core.plume import PlumeParams, substeps
 from mstrack_world.core.world import WorldParams, disc_graph_connected, grid_layout
+
+MAX_PLUME_SUBSTEPS = 1000  # more sub-steps per step than this: the scenario is refused
 
 WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("nodes", int, 25, 1, 1000, "number of sensor nodes"),
@@ -47,6 +51,49 @@ WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
         0.0,
         10.0,
         "standard deviation of the target's turn per step (rad)",
+    ),
+    ParamSpec(
+        "obstacles",
+        str,
+        "",
+        description="obstacles, ';'-separated: disk(cx, cy, r) or polygon(x1, y1, x2, y2, ...), "
+        "each optionally followed by velocity(vx, vy) or path(speed, dx1, dy1, ...)",
+    ),
+    ParamSpec("scan_beams", int, 360, 8, 100_000, "beams of each node's range scan"),
+    ParamSpec("scan_range", float, 9.0, 0.1, 1e4, "range limit of the range scan (m)"),
+    ParamSpec(
+        "target_path",
+        list,
+        [],
+        description="waypoints [x0, y0, x1, y1, ...] the target's heading is pulled towards "
+        "(a road); empty: none",
+    ),
+    ParamSpec(
+        "target_path_gain",
+        float,
+        0.0,
+        0.0,
+        1.0,
+        "fraction of the heading error to the next waypoint corrected per step",
+    ),
+    ParamSpec(
+        "target_clearance",
+        float,
+        2.0,
+        0.0,
+        1e3,
+        "distance the target keeps from obstacles (it reflects off them) (m)",
+    ),
+    ParamSpec(
+        "source_burn_in_steps",
+        int,
+        10,
+        0,
+        1_000_000,
+        "steps before source_error_m starts counting",
+    ),
+    ParamSpec(
+        "density_every", int, 10, 1, 1_000_000, "run.npz keeps the density field every N steps"
     ),
     ParamSpec(
         "step_deadline_s",
@@ -100,6 +147,22 @@ class Scenario:
             target_heading_deg=w["target_heading_deg"],
             target_turn_sd=w["target_turn_sd"],
             seed=w["seed"],
+            target_kind=s["target_kind"],
+            obstacles=w["obstacles"],
+            scan_beams=w["scan_beams"],
+            scan_range=w["scan_range"],
+            target_path=tuple(w["target_path"]),
+            target_path_gain=w["target_path_gain"],
+            target_clearance=w["target_clearance"],
+            plume=PlumeParams(
+                field=tuple(s["field"]),
+                cell=s["plume_cell"],
+                diffusion=s["diffusion"],
+                rate=s["source_rate"],
+                wind=tuple(s["wind"]),
+            )
+            if s["target_kind"] == "source"
+            else None,
         )
 
     def initial_positions(self) -> np.ndarray:
@@ -233,8 +296,87 @@ def check_consistency(s: Scenario) -> None:
     t = np.array(w["target_start"])
     if np.any(t < lo) or np.any(t > hi):
         raise ScenarioError(f"world.target_start: {w['target_start']} is outside the field {f}")
+    check_obstacles_and_plume(s, pos)
     if not disc_graph_connected(pos, s.shared["comm_radius"]):
         raise ScenarioError(
             f"world.layout: the {len(pos)} nodes do not start connected within comm_radius "
             f"{s.shared['comm_radius']:g} m; allowed: a connected layout (reduce layout_spacing)"
+        )
+
+
+def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
+    """ScenarioError unless obstacles, range scan and plume make sense together."""
+    sh, w = s.shared, s.world
+    try:
+        obstacles = parse_obstacles(w["obstacles"])
+    except ObstacleSyntaxError as exc:
+        raise ScenarioError(f"world.obstacles: {exc}") from None
+    fastest = max((o.max_speed for o in obstacles), default=0.0)
+    if fastest > sh["obstacle_max_speed"] + 1e-12:
+        i = int(np.argmax([o.max_speed for o in obstacles]))
+        raise ScenarioError(
+            f"/**.obstacle_max_speed: {sh['obstacle_max_speed']:g} m/s is below the speed "
+            f"{fastest:g} m/s of obstacle {i}; allowed: at least the fastest obstacle's speed"
+        )
+    if fastest > 0 and sh["obstacle_max_speed"] >= sh["max_speed"]:
+        raise ScenarioError(
+            f"/**.obstacle_max_speed: {sh['obstacle_max_speed']:g} m/s; allowed: below max_speed "
+            f"{sh['max_speed']:g} m/s, or a node could not get out of a moving obstacle's way"
+        )
+    field = ObstacleField(obstacles, tuple(sh["field"]), sh["dt"])
+    if obstacles and not sh["range_sensor"]:
+        raise ScenarioError(
+            "/**.range_sensor: false with obstacles; allowed: true (the nodes see obstacles "
+            "only through their range scans)"
+        )
+    if obstacles:
+        end = sh["obstacle_margin"] + sh["obstacle_max_speed"] * sh["dt"]
+        reach = end + sh["max_speed"] * sh["dt"]
+        if w["scan_range"] < max(reach, sh["safe_distance"]):
+            raise ScenarioError(
+                f"world.scan_range: {w['scan_range']:g} m; allowed: at least "
+                f"{max(reach, sh['safe_distance']):g} m (safe_distance, and obstacle_margin + "
+                "(obstacle_max_speed + max_speed) * dt: what one step can reach)"
+            )
+        spacing = 2.0 * np.pi * reach / w["scan_beams"]
+        if spacing > sh["obstacle_margin"]:
+            raise ScenarioError(
+                f"world.scan_beams: {w['scan_beams']} beams are {spacing:.3g} m apart at the "
+                f"reach of a step ({reach:g} m); allowed: at most obstacle_margin "
+                f"{sh['obstacle_margin']:g} m apart, i.e. at least "
+                f"{int(np.ceil(2 * np.pi * reach / sh['obstacle_margin']))} beams"
+            )
+        clear = field.clearance(pos)
+        bad = np.flatnonzero(clear < end)
+        if bad.size:
+            i = int(bad[0])
+            where = "inside an obstacle" if clear[i] <= 0 else f"{clear[i]:.3g} m from an obstacle"
+            raise ScenarioError(
+                f"world.layout: node {i} starts at {pos[i].tolist()}, {where}; allowed: at least "
+                f"obstacle_margin + obstacle_max_speed * dt = {end:g} m from every obstacle"
+            )
+        t = np.array(w["target_start"], float)
+        if field.clearance(t[None])[0] < w["target_clearance"]:
+            raise ScenarioError(
+                f"world.target_start: {w['target_start']} is inside or within target_clearance "
+                f"{w['target_clearance']:g} m of an obstacle"
+            )
+    if len(w["target_path"]) % 2:
+        raise ScenarioError(
+            f"world.target_path: {len(w['target_path'])} numbers; allowed: x, y pairs"
+        )
+    if sh["target_kind"] != "source":
+        return
+    f = sh["field"]
+    cell = sh["plume_cell"]
+    if cell > min(f[2] - f[0], f[3] - f[1]) / 4.0:
+        raise ScenarioError(
+            f"/**.plume_cell: {cell:g} m; allowed: at most a quarter of the field's smaller side"
+        )
+    n_sub = substeps(sh["diffusion"], tuple(sh["wind"]), cell, sh["dt"])
+    if n_sub > MAX_PLUME_SUBSTEPS:
+        raise ScenarioError(
+            f"/**.diffusion: sigma = {sh['diffusion']:g} m^2/s with plume_cell {cell:g} m and dt "
+            f"{sh['dt']:g} s needs {n_sub} sub-steps per step for stability (sigma dt_s / dq^2 "
+            f"<= 1/4); allowed: at most {MAX_PLUME_SUBSTEPS} (raise plume_cell or lower diffusion)"
         )

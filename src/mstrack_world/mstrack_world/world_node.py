@@ -21,6 +21,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64MultiArray
 
 from mstrack_msgs_py import wire
@@ -32,7 +33,8 @@ from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
 from mstrack_node.sensor_node import make_executor, spin_until
 from mstrack_world.core.world import World
-from mstrack_world.run_record import RunRecorder, summarize, write_run
+from mstrack_world.reference_sim import world_scans
+from mstrack_world.run_record import RunRecorder, summarize, virtual_record, write_run
 from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency
 
 WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
@@ -87,6 +89,16 @@ class WorldNode(Node):
             self.create_publisher(Float64MultiArray, wire.observation_topic(i), wire.LOCKSTEP_QOS)
             for i in range(self.n)
         ]
+        self.tracker = self.scenario.tracker
+        self.scan_pubs = (
+            [
+                self.create_publisher(LaserScan, wire.scan_topic(i), wire.LOCKSTEP_QOS)
+                for i in range(self.n)
+            ]
+            if self.world.has_obstacles
+            else []
+        )
+        self.virtual = np.zeros((self.n, 0, 2))
         self.create_subscription(
             Float64MultiArray, wire.UPLINK_TOPIC, self._on_uplink, wire.UPLINK_QOS
         )
@@ -169,8 +181,10 @@ class WorldNode(Node):
     def _all_connected(self) -> bool:
         if not self.ready.all() or self.downlink.get_subscription_count() < self.n:
             return False
-        return all(p.get_subscription_count() > 0 for p in self.obs_pubs) and all(
-            s.get_publisher_count() > 0 for s in self.cmd_subs
+        return (
+            all(p.get_subscription_count() > 0 for p in self.obs_pubs)
+            and all(p.get_subscription_count() > 0 for p in self.scan_pubs)
+            and all(s.get_publisher_count() > 0 for s in self.cmd_subs)
         )
 
     # ----------------------------------------------------------------- lockstep
@@ -186,6 +200,25 @@ class WorldNode(Node):
         self.reports, self.controls = {}, {}
         self.clock_pub.publish(ClockMsg(clock=wire.step_time(self.step, self.dt)))
         obs = self.world.observe()
+        scans = world_scans(self.world)
+        if scans is not None:
+            ranges = scans.ranges.astype(np.float32)
+            for i in range(self.n):
+                self.scan_pubs[i].publish(
+                    wire.scan_msg(
+                        i,
+                        self.step,
+                        self.dt,
+                        ranges[i],
+                        scans.angle_min,
+                        scans.angle_increment,
+                        scans.range_max,
+                    )
+                )
+        self.virtual = virtual_record(self.tracker, self.world.positions, scans)
+        if self.world.plume is not None and self.step % self.scenario.world["density_every"] == 0:
+            if self.step < self.steps:
+                self.recorder.add_density(self.step, self.world.plume.rho)
         for i in range(self.n):
             self.obs_pubs[i].publish(wire.observation_msg(obs[i]))
         self.phase = "final" if self.step >= self.steps else "reports"
@@ -213,8 +246,14 @@ class WorldNode(Node):
         alive = np.zeros(self.n, bool)
         alive[list(self.reports)] = True
         positions, target = self.world.positions.copy(), self.world.target_state
+        before = self.world.collisions
         moves = self.world.advance(u)
-        self.pending = (self.step * self.dt, target, positions, moves, alive)
+        extras = {
+            "virtual": self.virtual,
+            "clearance": self.world.last_clearance.copy(),
+            "collisions": np.int64(self.world.collisions - before),
+        }
+        self.pending = (self.step * self.dt, target, positions, moves, alive, extras)
         self.step += 1
         if self.progress:
             print(f"progress {self.step} {self.steps}", flush=True)
@@ -233,14 +272,14 @@ class WorldNode(Node):
         """Record step k-1: its reports of step k carry the posteriors of step k-1."""
         if self.pending is None:
             return
-        t, target, positions, moves, alive = self.pending
+        t, target, positions, moves, alive, extras = self.pending
         state = NodeState.initial(self.n)
         for j, row in self.reports.items():
             if alive[j] and row[Rep.ACTIVE] > 0:
                 state.has_estimate[j] = True
                 state.mean[j] = row[Rep.MEAN]
                 state.cov[j] = row[Rep.COV].reshape(4, 4)
-        self.recorder.add(t, target, positions, moves, state, alive)
+        self.recorder.add(t, target, positions, moves, state, alive, extras)
         self.pending = None
 
     def _end(self) -> None:

@@ -16,7 +16,17 @@ from mstrack_node.core.connectivity import (
     node_potential,
     node_potential_gradient,
 )
+from mstrack_node.core.obstacles import (
+    keepout_fraction,
+    obstacle_potential,
+    obstacle_potential_gradient,
+)
 from mstrack_node.core.quality import tracking_quality, tracking_quality_gradient
+from mstrack_node.core.source import (
+    SourceQualityProblem,
+    source_quality,
+    source_quality_gradient,
+)
 
 
 def kinetic_energy(step: np.ndarray, dt: float, mass: float) -> np.ndarray:
@@ -49,14 +59,37 @@ class MotionProblem:
     max_step: float  # speed limit times dt
     field: tuple[float, float, float, float]
     cov_pos: np.ndarray | None = None  # (B,2,2) predicted position covariance: own r_eff
+    # Q: "point" (eq. 13), "source" (eq. 24, `source` set) or "none" (an evading idle node)
+    quality: str = "point"
+    source: SourceQualityProblem | None = None
+    # obstacles (eq. 19-21): virtual nodes for phi', scan points for the hard constraint
+    virtual: np.ndarray | None = None  # (B,V,2)
+    virtual_mask: np.ndarray | None = None  # (B,V)
+    safe_distance: float = 3.0
+    keep_points: np.ndarray | None = None  # (B,K,2)
+    keep_mask: np.ndarray | None = None  # (B,K)
+    path_radius: float = 0.0
+    end_radius: float = 0.0
+
+
+def _quality(p: MotionProblem, cand: np.ndarray, gradient: bool) -> np.ndarray:
+    if p.quality == "none":
+        return np.zeros(cand.shape if gradient else cand.shape[:2])
+    if p.quality == "source":
+        assert p.source is not None
+        return (source_quality_gradient if gradient else source_quality)(p.source, cand)
+    f = tracking_quality_gradient if gradient else tracking_quality
+    return f(p.base_info, p.target, cand, p.own_var, p.amplitude, p.cov_pos)
 
 
 def objective(problem: MotionProblem, steps: np.ndarray) -> np.ndarray:
     """J for candidate displacements steps (B,C,2) -> (B,C)."""
     p = problem
     cand = p.own[:, None, :] + steps
-    q = tracking_quality(p.base_info, p.target, cand, p.own_var, p.amplitude, p.cov_pos)
+    q = _quality(p, cand, gradient=False)
     u = node_potential(cand, p.nbr, p.edges, p.comm_radius, p.stretch_start)
+    if p.virtual is not None:  # eq. (20): the virtual nodes' phi'
+        u = u + obstacle_potential(cand, p.virtual, p.virtual_mask, p.safe_distance)
     c = kinetic_energy(steps, p.dt, p.mass)
     return q + p.alpha * u - p.beta * c
 
@@ -65,8 +98,10 @@ def objective_gradient(problem: MotionProblem, steps: np.ndarray) -> np.ndarray:
     """dJ/du at candidate displacements (B,C,2)."""
     p = problem
     cand = p.own[:, None, :] + steps
-    gq = tracking_quality_gradient(p.base_info, p.target, cand, p.own_var, p.amplitude, p.cov_pos)
+    gq = _quality(p, cand, gradient=True)
     gu = node_potential_gradient(cand, p.nbr, p.edges, p.comm_radius, p.stretch_start)
+    if p.virtual is not None:  # eq. (21): the virtual nodes' phi'
+        gu = gu + obstacle_potential_gradient(cand, p.virtual, p.virtual_mask, p.safe_distance)
     gc = kinetic_energy_gradient(steps, p.dt, p.mass)
     return gq + p.alpha * gu - p.beta * gc
 
@@ -81,10 +116,31 @@ def _unit_directions(count: int, phase: float = 0.0) -> np.ndarray:
     return np.stack([np.cos(ang), np.sin(ang)], axis=-1)
 
 
-def _feasible(problem: MotionProblem, steps: np.ndarray) -> np.ndarray:
+def _feasible(problem: MotionProblem, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Candidates pulled back along their rays into the feasible set, and whether the
+    pulled-back step is feasible at all (only the obstacle end condition can rule out even
+    u = 0: a moving obstacle has come within margin + v_o dt)."""
     p = problem
     t = feasible_fraction(p.own, steps, p.nbr, p.edges, p.comm_radius, p.max_step, p.field)
-    return steps * t[..., None]
+    ok = np.ones(t.shape, bool)
+    if p.keep_points is not None:
+        t, ok = keepout_fraction(
+            p.own, steps, t, p.keep_points, p.keep_mask, p.path_radius, p.end_radius
+        )
+    return steps * t[..., None], ok
+
+
+def _escape(problem: MotionProblem, steps: np.ndarray) -> np.ndarray:
+    """When no candidate is feasible: the one (within speed, connectivity and field limits)
+    whose end point is farthest from the nearest scan point; (B,2)."""
+    p = problem
+    t = feasible_fraction(p.own, steps, p.nbr, p.edges, p.comm_radius, p.max_step, p.field)
+    cand = steps * t[..., None]
+    end = p.own[:, None, None, :] + cand[:, :, None, :]
+    d = np.sqrt(((end - p.keep_points[:, None, :, :]) ** 2).sum(axis=-1))
+    d = np.where(p.keep_mask[:, None, :], d, np.inf).min(axis=2)
+    pick = np.argmax(d, axis=1)
+    return cand[np.arange(cand.shape[0]), pick]
 
 
 def best_step(problem: MotionProblem) -> np.ndarray:
@@ -94,7 +150,9 @@ def best_step(problem: MotionProblem) -> np.ndarray:
     gradient direction and 16 fixed directions at five lengths, every candidate pulled back
     along its ray into the feasible set, then three rounds of a shrinking pattern search
     around the best. The step u = 0 is always a candidate, so J never gets worse than
-    standing still.
+    standing still, unless an obstacle rules standing still out; a candidate the obstacle
+    end condition rules out is never taken, and a node with no feasible candidate at all
+    takes the escape step (`_escape`).
     """
     p = problem
     b = p.own.shape[0]
@@ -106,9 +164,10 @@ def best_step(problem: MotionProblem) -> np.ndarray:
         axis=1,
     )
     lengths = np.array(_LENGTHS) * p.max_step
-    steps = (dirs[:, :, None, :] * lengths[None, None, :, None]).reshape(b, -1, 2)
-    steps = np.concatenate([np.zeros((b, 1, 2)), _feasible(p, steps)], axis=1)
-    value = objective(p, steps)
+    raw = (dirs[:, :, None, :] * lengths[None, None, :, None]).reshape(b, -1, 2)
+    raw = np.concatenate([np.zeros((b, 1, 2)), raw], axis=1)
+    steps, ok = _feasible(p, raw)
+    value = np.where(ok, objective(p, steps), -np.inf)
     pick = np.argmax(value, axis=1)
     best = steps[np.arange(b), pick]
     best_value = value[np.arange(b), pick]
@@ -116,11 +175,14 @@ def best_step(problem: MotionProblem) -> np.ndarray:
     ring = _unit_directions(8, phase=np.pi / 8.0)
     for _ in range(_REFINE_ROUNDS):
         trial = best[:, None, :] + radius * ring[None]
-        trial = _feasible(p, trial)
-        tv = objective(p, trial)
+        trial, ok = _feasible(p, trial)
+        tv = np.where(ok, objective(p, trial), -np.inf)
         k = np.argmax(tv, axis=1)
         better = tv[np.arange(b), k] > best_value
         best = np.where(better[:, None], trial[np.arange(b), k], best)
         best_value = np.where(better, tv[np.arange(b), k], best_value)
         radius *= 0.5
+    trapped = ~np.isfinite(best_value)
+    if p.keep_points is not None and np.any(trapped):
+        best = np.where(trapped[:, None], _escape(p, raw), best)
     return best

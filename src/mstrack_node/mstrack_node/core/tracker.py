@@ -24,6 +24,16 @@ Per step k, for each node i (Section II-B, III-A):
    towards their deployment position under the same speed, connectivity and field
    limits, so that hand-offs leave no coverage holes behind.
 6. Active nodes name the idle neighbours within `wake_radius` of the predicted target.
+
+With a range scan (obstacles, Section III-B) every step also turns the scan into virtual
+nodes (phi' in U, eq. 20-21) and the hard obstacle constraint of `core/obstacles.py`; an
+idle node that a moving obstacle comes too close to steps out of its way (beyond the
+paper, whose idle nodes never move: standing still would be a collision).
+
+With `target_kind: source` (Section IV) the measurement is the gas density at the node,
+the estimate is the source state [s, v] of `core/source.py`, a node detects when its
+density reaches `gas_threshold`, and Q is eq. (24)-(26); roles, hand-off and motion are
+those of the point target.
 """
 
 from __future__ import annotations
@@ -38,8 +48,18 @@ from mstrack_node.core.connectivity import feasible_fraction, rng_neighbours
 from mstrack_node.core.estimation import grid_initial_estimate, information_update, predict
 from mstrack_node.core.linalg import det2, inv2
 from mstrack_node.core.motion import MotionProblem, best_step
+from mstrack_node.core.obstacles import keepout_fraction, nearby, scan_points, virtual_nodes
 from mstrack_node.core.quality import measurement_information
 from mstrack_node.core.sensing import amplitude, linearization_variance
+from mstrack_node.core.source import (
+    PlumeModel,
+    source_initial_estimate,
+    source_quality_problem,
+    source_residual_outlier,
+    source_update,
+)
+
+MAX_VIRTUAL = 8  # virtual nodes a node keeps (the nearest)
 
 
 @dataclass(frozen=True)
@@ -65,6 +85,76 @@ class TrackerParams:
     field: tuple[float, float, float, float] = (0.0, 0.0, 120.0, 120.0)
     mobile: bool = True
     idle_return: bool = False
+    target_kind: str = "point"  # "point" (Section III) or "source" (Section IV)
+    safe_distance: float = 3.0  # delta_3 of eq. (19) (m)
+    obstacle_margin: float = 0.5  # the hard clearance kept from every scan point (m)
+    obstacle_max_speed: float = 0.0  # fastest obstacle (m/s): end points keep margin + v_o dt
+    source_rate: float = 100.0
+    diffusion: float = 1.0
+    plume_cell: float = 2.0
+    wind: tuple[float, float] = (0.0, 0.0)
+    model_puffs: int = 30
+    model_rel_error: float = 0.2
+    gas_threshold: float = 0.5
+
+    @property
+    def plume_model(self) -> PlumeModel:
+        """The node's model of the plume (core/source.py)."""
+        return PlumeModel(
+            self.source_rate,
+            self.diffusion,
+            self.dt,
+            self.plume_cell,
+            self.wind,
+            self.model_puffs,
+            self.model_rel_error,
+        )
+
+
+@dataclass(frozen=True)
+class Scans:
+    """Map-aligned range scans of a batch of nodes (a sensor_msgs/LaserScan each)."""
+
+    ranges: np.ndarray  # (B,A), inf where a beam hits nothing
+    angle_min: float
+    angle_increment: float
+    range_max: float
+
+
+@dataclass(frozen=True)
+class ObstacleView:
+    """What a batch of nodes makes of its scans: virtual nodes and the hard constraint."""
+
+    virtual: np.ndarray  # (B,MAX_VIRTUAL,2)
+    virtual_mask: np.ndarray
+    keep: np.ndarray  # (B,K,2) scan points within reach of a step
+    keep_mask: np.ndarray
+    path_radius: float
+    end_radius: float
+    safe_distance: float
+
+    def take(self, index: np.ndarray) -> dict:
+        """MotionProblem keyword arguments for the sub-batch `index`."""
+        return dict(
+            virtual=self.virtual[index],
+            virtual_mask=self.virtual_mask[index],
+            keep_points=self.keep[index],
+            keep_mask=self.keep_mask[index],
+            path_radius=self.path_radius,
+            end_radius=self.end_radius,
+            safe_distance=self.safe_distance,
+        )
+
+
+def obstacle_view(p: TrackerParams, own: np.ndarray, scans: Scans) -> ObstacleView:
+    """Virtual nodes (eq. 19) and the scan points that bound a step, for nodes at own (B,2)."""
+    pts, hit = scan_points(
+        own, scans.ranges, scans.angle_min, scans.angle_increment, scans.range_max
+    )
+    virt, vmask = virtual_nodes(pts, hit, scans.ranges, p.safe_distance, MAX_VIRTUAL)
+    end_radius = p.obstacle_margin + p.obstacle_max_speed * p.dt
+    keep, kmask = nearby(pts, hit, scans.ranges, end_radius + p.max_speed * p.dt + 1e-9)
+    return ObstacleView(virt, vmask, keep, kmask, p.obstacle_margin, end_radius, p.safe_distance)
 
 
 @dataclass(frozen=True)
@@ -76,6 +166,7 @@ class NodeState:
     cov: np.ndarray  # (B,4,4)
     wake: np.ndarray  # (B,MAX_WAKE) ids named for waking, NO_WAKE where unused
     home: np.ndarray | None = None  # (B,2) deployment position; NaN (or None) before the first step
+    last_z: np.ndarray | None = None  # (B,) own measurement of the last step (NaN before)
 
     @staticmethod
     def initial(count: int) -> NodeState:
@@ -87,6 +178,7 @@ class NodeState:
             cov,
             np.full((count, MAX_WAKE), NO_WAKE),
             np.full((count, 2), np.nan),
+            np.full(count, np.nan),
         )
 
     def take(self, index: np.ndarray) -> NodeState:
@@ -97,6 +189,7 @@ class NodeState:
             self.cov[index],
             self.wake[index],
             None if self.home is None else self.home[index],
+            None if self.last_z is None else self.last_z[index],
         )
 
 
@@ -172,9 +265,19 @@ def _predict_batch(
 
 
 def node_step(
-    p: TrackerParams, ids: np.ndarray, observations: np.ndarray, state: NodeState, nbrs: Neighbours
+    p: TrackerParams,
+    ids: np.ndarray,
+    observations: np.ndarray,
+    state: NodeState,
+    nbrs: Neighbours,
+    scans: Scans | None = None,
 ) -> tuple[NodeState, np.ndarray]:
-    """Advance every node of the batch by one step; returns the new state and u (B,2)."""
+    """Advance every node of the batch by one step; returns the new state and u (B,2).
+
+    `scans` (the nodes' range scans) enables obstacle avoidance; without it there are no
+    obstacles."""
+    if p.target_kind == "source":
+        return _source_step(p, ids, observations, state, nbrs, scans)
     o = ObservationColumns
     b = ids.shape[0]
     own = observations[:, o.X : o.Y + 1]
@@ -275,6 +378,7 @@ def node_step(
     next_mean, next_cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
     target = next_mean[:, :2]
     edges = rng_neighbours(own, nbrs.pos, nbrs.mask, p.comm_radius)
+    view = obstacle_view(p, own, scans) if scans is not None else None
     movers = active if p.mobile else np.zeros(b, bool)
     if np.any(movers):
         mv = np.flatnonzero(movers)
@@ -307,15 +411,36 @@ def node_step(
             max_step=p.max_speed * p.dt,
             field=p.field,
             cov_pos=pred_pos,
+            **(view.take(mv) if view is not None else {}),
         )
         u[mv] = best_step(problem)
 
-    # 5b. idle nodes return towards their deployment position under the same limits
+    home = _idle_motion(p, own, active, state, nbrs, edges, view, u)
+    wake = _wake_list(active, nbrs, target, p.wake_radius)
+    mean = np.where(active[:, None], mean, 0.0)
+    cov = np.where(active[:, None, None], cov, np.eye(4))
+    return replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake, home=home), u
+
+
+def _idle_motion(
+    p: TrackerParams,
+    own: np.ndarray,
+    active: np.ndarray,
+    state: NodeState,
+    nbrs: Neighbours,
+    edges: np.ndarray,
+    view: ObstacleView | None,
+    u: np.ndarray,
+) -> np.ndarray:
+    """5b. Idle nodes: with `idle_return` back towards home under the same limits; a node
+    that an obstacle comes too close to steps away (max alpha U - beta C under the hard
+    constraint). Writes u in place; returns the home positions."""
+    b = own.shape[0]
     home = own if state.home is None else np.where(np.isnan(state.home), own, state.home)
+    limit = p.max_speed * p.dt
     if p.mobile and p.idle_return:
         idle = np.flatnonzero(~active)
         if idle.size:
-            limit = p.max_speed * p.dt
             step = home[idle] - own[idle]
             norm = np.sqrt((step * step).sum(axis=-1))
             step = (
@@ -324,10 +449,59 @@ def node_step(
             t = feasible_fraction(
                 own[idle], step[:, None], nbrs.pos[idle], edges[idle], p.comm_radius, limit, p.field
             )
+            if view is not None:
+                t, ok = keepout_fraction(
+                    own[idle],
+                    step[:, None],
+                    t,
+                    view.keep[idle],
+                    view.keep_mask[idle],
+                    view.path_radius,
+                    view.end_radius,
+                )
+                t = np.where(ok, t, 0.0)
             u[idle] = step * t[:, 0, None]
+    if p.mobile and view is not None:
+        _, stay_ok = keepout_fraction(
+            own,
+            np.zeros((b, 1, 2)),
+            np.ones((b, 1)),
+            view.keep,
+            view.keep_mask,
+            view.path_radius,
+            view.end_radius,
+        )
+        danger = np.flatnonzero(~active & ~stay_ok[:, 0])
+        if danger.size:
+            problem = MotionProblem(
+                own=own[danger],
+                own_var=np.ones(danger.size),
+                target=own[danger],
+                base_info=np.tile(np.eye(2), (danger.size, 1, 1)),
+                nbr=nbrs.pos[danger],
+                edges=edges[danger],
+                amplitude=p.amplitude,
+                comm_radius=p.comm_radius,
+                stretch_start=p.stretch_start,
+                alpha=p.alpha,
+                beta=p.beta,
+                mass=p.mass,
+                dt=p.dt,
+                max_step=limit,
+                field=p.field,
+                quality="none",
+                **view.take(danger),
+            )
+            u[danger] = best_step(problem)
+    return home
 
-    # 6. wake list: idle neighbours the target is heading for
-    near = np.sqrt(((nbrs.pos - target[:, None, :]) ** 2).sum(axis=-1)) <= p.wake_radius
+
+def _wake_list(
+    active: np.ndarray, nbrs: Neighbours, target: np.ndarray, wake_radius: float
+) -> np.ndarray:
+    """6. wake list: idle neighbours within wake_radius of the predicted target."""
+    b = active.shape[0]
+    near = np.sqrt(((nbrs.pos - target[:, None, :]) ** 2).sum(axis=-1)) <= wake_radius
     wake_mask = active[:, None] & nbrs.mask & ~nbrs.active & near
     wake = np.full((b, MAX_WAKE), NO_WAKE)
     if nbrs.mask.shape[1]:
@@ -336,10 +510,142 @@ def node_step(
         wake[:, : slot.shape[1]] = np.where(
             chosen, np.take_along_axis(nbrs.ids, slot, axis=1), NO_WAKE
         )
+    return wake
 
+
+def _source_step(
+    p: TrackerParams,
+    ids: np.ndarray,
+    observations: np.ndarray,
+    state: NodeState,
+    nbrs: Neighbours,
+    scans: Scans | None,
+) -> tuple[NodeState, np.ndarray]:
+    """node_step for an emission source (Section IV; module docstring)."""
+    o = ObservationColumns
+    b = ids.shape[0]
+    step = int(observations[0, o.STEP]) if b else 0
+    model = replace(p.plume_model, emitted=step + 1)  # the leak began at step 0
+    own = observations[:, o.X : o.Y + 1]
+    z = observations[:, o.Z]
+    own_var = observations[:, o.NOISE_VAR]
+    detected = z >= p.gas_threshold
+    nbr_detected = nbrs.mask & (nbrs.z >= p.gas_threshold)
+
+    # 1. predictions of own and neighbour source tracks to step k
+    mean, cov = _predict_batch(state.mean, state.cov, p)
+    nbr_mean, nbr_cov = _predict_batch(
+        nbrs.mean, np.where(nbrs.active[..., None, None], nbrs.cov, np.eye(4)), p
+    )
+
+    # 2. hand-off (woken, or detecting gas near a neighbour's source estimate) and start
+    has = state.has_estimate.copy()
+    woken = np.any(nbrs.active[..., None] & (nbrs.wake == ids[:, None, None]), axis=(1, 2))
+    nbr_det = np.where(nbrs.active, det2(nbr_cov[..., :2, :2]), np.inf)
+    has_donor = np.any(nbrs.active, axis=1)
+    donor = np.argmin(nbr_det, axis=1) if nbrs.mask.shape[1] else np.zeros(b, int)
+    rows = np.arange(b)
+    donor_mean = nbr_mean[rows, donor] if nbrs.mask.shape[1] else mean
+    donor_cov = nbr_cov[rows, donor] if nbrs.mask.shape[1] else cov
+    donor_near = np.sqrt(((donor_mean[:, :2] - own) ** 2).sum(axis=-1)) <= p.wake_radius
+    adopt = ~has & has_donor & (woken | (detected & donor_near))
+    mean = np.where(adopt[:, None], donor_mean, mean)
+    cov = np.where(adopt[:, None, None], donor_cov, cov)
+    all_pos = np.concatenate([own[:, None, :], nbrs.pos], axis=1)
+    all_z = np.concatenate([z[:, None], nbrs.z], axis=1)
+    all_var = np.concatenate([own_var[:, None], nbrs.noise_var], axis=1)
+    all_present = np.concatenate([np.ones((b, 1), bool), nbrs.mask], axis=1)
+    all_det = np.concatenate([detected[:, None], nbr_detected], axis=1)
+    # a track starts only where the gas is fresh: the own density rose by 3 noise sd since
+    # the last step (the source approaches), not in the old trail it left behind
+    last = np.full(b, np.nan) if state.last_z is None else state.last_z
+    rising = np.isfinite(last) & (
+        z - np.where(np.isfinite(last), last, 0.0) > 3.0 * np.sqrt(own_var)
+    )
+    start = ~has & ~has_donor & detected & rising & (all_det.sum(axis=1) >= p.min_detections)
+    if np.any(start):
+        s = np.flatnonzero(start)
+        strongest = np.argmax(np.where(all_present[s], all_z[s], -np.inf), axis=1)
+        centre = all_pos[s, strongest]
+        mean[s], cov[s] = source_initial_estimate(
+            centre,
+            all_pos[s],
+            all_z[s],
+            all_var[s],
+            all_present[s],
+            model,
+            p.sensing_radius / 2.0,
+            p.speed_prior_sd,
+        )
+
+    # 3. correction with the own and neighbours' densities (low readings inform too)
+    active = has | adopt | start
+    if np.any(active):
+        f = np.flatnonzero(active)
+        mean[f], cov[f] = source_update(
+            mean[f],
+            cov[f],
+            all_pos[f],
+            all_z[f],
+            all_var[f],
+            all_present[f],
+            model,
+        )
+    mean[:, :2] = np.clip(mean[:, :2], p.field[:2], p.field[2:])
+
+    # 4. release: the source estimate has left, is lost, or the measurements contradict it
+    dist = np.sqrt(((mean[:, :2] - own) ** 2).sum(axis=-1))
+    var_pos = cov[:, 0, 0] + cov[:, 1, 1]
+    wrong = source_residual_outlier(mean, all_pos, all_z, all_var, all_present, model)
+    active = active & ~((dist > p.release_radius) | (var_pos > p.lost_variance) | wrong)
+
+    # 5. motion of active nodes: max J with Q of eq. (24)-(26)
+    u = np.zeros((b, 2))
+    next_mean, next_cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
+    target = next_mean[:, :2]
+    edges = rng_neighbours(own, nbrs.pos, nbrs.mask, p.comm_radius)
+    view = obstacle_view(p, own, scans) if scans is not None else None
+    movers = active if p.mobile else np.zeros(b, bool)
+    if np.any(movers):
+        mv = np.flatnonzero(movers)
+        quality = source_quality_problem(
+            own[mv],
+            next_mean[mv],
+            next_cov[mv, :2, :2],
+            nbrs.pos[mv],
+            nbrs.noise_var[mv],
+            nbrs.mask[mv],
+            own_var[mv],
+            p.sensing_radius,
+            model,
+        )
+        problem = MotionProblem(
+            own=own[mv],
+            own_var=own_var[mv],
+            target=target[mv],
+            base_info=np.tile(np.eye(2), (mv.size, 1, 1)),
+            nbr=nbrs.pos[mv],
+            edges=edges[mv],
+            amplitude=p.amplitude,
+            comm_radius=p.comm_radius,
+            stretch_start=p.stretch_start,
+            alpha=p.alpha,
+            beta=p.beta,
+            mass=p.mass,
+            dt=p.dt,
+            max_step=p.max_speed * p.dt,
+            field=p.field,
+            quality="source",
+            source=quality,
+            **(view.take(mv) if view is not None else {}),
+        )
+        u[mv] = best_step(problem)
+    home = _idle_motion(p, own, active, state, nbrs, edges, view, u)
+    wake = _wake_list(active, nbrs, target, p.wake_radius)
     mean = np.where(active[:, None], mean, 0.0)
     cov = np.where(active[:, None, None], cov, np.eye(4))
-    return replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake, home=home), u
+    new = replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake, home=home)
+    return replace(new, last_z=z.copy()), u
 
 
 def _contradicted(

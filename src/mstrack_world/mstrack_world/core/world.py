@@ -2,6 +2,21 @@
 speed, node kinematics eta_i(k+1) = eta_i(k) + u_i(k) (eq. 1) under the speed limit, and
 each node's noisy amplitude measurement inside its sensing range (eq. 9).
 
+With obstacles (Section III-B) the world also casts every node's range scan, moves the
+obstacles, and checks every move: a node's path may not enter an obstacle as it stands
+at step k and its end point may not lie in one at step k+1. A move that would is cut
+short 1 mm before the contact (so no node is ever integrated into an obstacle) and counted
+in `collisions`, as is a node that a moving obstacle runs into; the node's own hard
+constraint (mstrack_node/core/obstacles.py) is what keeps the count at zero.
+
+With `target_kind: source` (Section IV) the target is an emission source (a gas tank car)
+leaking into the plume of `core/plume.py`, and a node measures the density at its
+position, plus noise, everywhere.
+
+The target's heading is a random walk; with `target_path` it is also pulled towards the
+next waypoint (a road), and it reflects off the field borders and off the obstacles
+(keeping `target_clearance` from them).
+
 Random draws happen in a fixed order every step (all nodes' noise, then the target's turn),
 whether or not a node is alive, so a run is reproducible from its seed.
 """
@@ -14,6 +29,10 @@ import numpy as np
 
 from mstrack_msgs_py.records import ObservationColumns
 from mstrack_node.core.sensing import amplitude
+from mstrack_world.core.obstacles import ObstacleField, parse_obstacles, scan_angles
+from mstrack_world.core.plume import Plume, PlumeParams
+
+CONTACT_GAP_M = 1e-3  # a move cut short at an obstacle stops this far before it
 
 
 @dataclass(frozen=True)
@@ -31,6 +50,14 @@ class WorldParams:
     target_heading_deg: float
     target_turn_sd: float
     seed: int
+    target_kind: str = "point"
+    obstacles: str = ""
+    scan_beams: int = 360
+    scan_range: float = 9.0
+    target_path: tuple[float, ...] = ()
+    target_path_gain: float = 0.0
+    target_clearance: float = 2.0
+    plume: PlumeParams | None = None
 
 
 class World:
@@ -43,6 +70,30 @@ class World:
         self.target = np.array(params.target_start, dtype=float)
         self.heading = np.deg2rad(params.target_heading_deg)
         self.step = 0
+        self.obstacles = ObstacleField(parse_obstacles(params.obstacles), params.field, params.dt)
+        self.angle_min, self.angle_increment = scan_angles(params.scan_beams)
+        self.waypoints = np.array(params.target_path, float).reshape(-1, 2)
+        self.waypoint = 0
+        self.collisions = 0
+        self.last_clearance = self.obstacles.clearance(self.positions)
+        self.plume: Plume | None = None
+        if params.target_kind == "source":
+            assert params.plume is not None
+            self.plume = Plume(params.plume, params.dt)
+            self.plume.set_open(self.obstacles.open_cells(self.plume.centres()))
+            self.plume.emit(self.target)
+
+    @property
+    def has_obstacles(self) -> bool:
+        """Whether there are obstacles (and so range scans)."""
+        return self.obstacles.count > 0
+
+    def scans(self) -> np.ndarray:
+        """Every node's map-aligned range scan of step `step`: (N, scan_beams) float32, inf
+        where a beam hits nothing within scan_range (the values a LaserScan carries)."""
+        p = self.params
+        angles = float(self.angle_min) + float(self.angle_increment) * np.arange(p.scan_beams)
+        return self.obstacles.cast(self.positions, angles, p.scan_range).astype(np.float32)
 
     @property
     def target_velocity(self) -> np.ndarray:
@@ -59,6 +110,14 @@ class World:
         p, o = self.params, ObservationColumns
         n = self.positions.shape[0]
         noise = self.rng.normal(0.0, np.sqrt(p.noise_var), size=n)
+        if self.plume is not None:  # density everywhere (Section IV)
+            rows = np.zeros((n, o.WIDTH))
+            rows[:, o.STEP] = self.step
+            rows[:, o.X : o.Y + 1] = self.positions
+            rows[:, o.DETECTED] = 1.0
+            rows[:, o.Z] = self.plume.sample(self.positions) + noise
+            rows[:, o.NOISE_VAR] = p.noise_var
+            return rows
         d = np.linalg.norm(self.positions - self.target, axis=1)
         detected = d <= p.sensing_radius
         rows = np.zeros((n, o.WIDTH))
@@ -82,17 +141,68 @@ class World:
         u = u * scale[:, None]
         lo, hi = np.array(p.field[:2]), np.array(p.field[2:])
         new = np.clip(self.positions + u, lo, hi)
+        if self.has_obstacles:
+            new = self._stop_at_obstacles(self.positions, new)
+            self.obstacles.advance()
+            end = self.obstacles.clearance(new)
+            hit = end <= 0.0
+            self.collisions += int(np.count_nonzero(hit))  # a moving obstacle ran into it
+            self.last_clearance = np.minimum(self.last_clearance, end)
         applied = new - self.positions
         self.positions = new
         self._move_target()
+        if self.plume is not None:
+            if self.obstacles.moving:
+                self.plume.set_open(self.obstacles.open_cells(self.plume.centres()))
+            self.plume.diffuse()
+            self.plume.emit(self.target)
         self.step += 1
         return applied
+
+    def _stop_at_obstacles(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """Cut short every move whose path enters an obstacle (counted as a collision)."""
+        clear = self.obstacles.segment_clearance(start, end)
+        self.last_clearance = clear.copy()
+        bad = np.flatnonzero(clear <= 0.0)
+        if not bad.size:
+            return end
+        self.collisions += int(bad.size)
+        out = end.copy()
+        for i in bad:
+            lo_t, hi_t = 0.0, 1.0  # the largest fraction whose path stays clear (bisection)
+            for _ in range(40):
+                mid = 0.5 * (lo_t + hi_t)
+                seg_end = start[i] + mid * (end[i] - start[i])
+                ok = self.obstacles.segment_clearance(start[i : i + 1], seg_end[None])[0]
+                lo_t, hi_t = (mid, hi_t) if ok > CONTACT_GAP_M else (lo_t, mid)
+            out[i] = start[i] + lo_t * (end[i] - start[i])
+        self.last_clearance[bad] = self.obstacles.segment_clearance(start[bad], out[bad])
+        return out
 
     def _move_target(self) -> None:
         p = self.params
         self.heading += self.rng.normal(0.0, p.target_turn_sd)
+        if self.waypoint < len(self.waypoints):  # the road: pull towards the next waypoint
+            to = self.waypoints[self.waypoint] - self.target
+            if np.hypot(*to) <= max(p.target_speed * p.dt, 1e-9) * 2.0:
+                self.waypoint += 1
+            else:
+                want = np.arctan2(to[1], to[0])
+                err = np.angle(np.exp(1j * (want - self.heading)))
+                self.heading += p.target_path_gain * err
         pos = self.target + p.dt * self.target_velocity
         vel = self.target_velocity
+        if self.has_obstacles and self.obstacles.clearance(pos[None])[0] < p.target_clearance:
+            # reflect off the nearest obstacle surface; stay put if that is blocked too
+            near = self.obstacles.nearest_points(self.target)
+            q = near[int(np.argmin([np.hypot(*(self.target - x)) for x in near]))]
+            normal = self.target - q
+            normal = normal / max(np.hypot(*normal), 1e-12)
+            if vel @ normal < 0:
+                vel = vel - 2.0 * (vel @ normal) * normal
+            pos = self.target + p.dt * vel
+            if self.obstacles.clearance(pos[None])[0] < p.target_clearance:
+                pos = self.target.copy()
         lo, hi = np.array(p.field[:2]), np.array(p.field[2:])
         for axis in range(2):  # reflect off the field borders
             if pos[axis] < lo[axis]:

@@ -12,6 +12,7 @@ from rclpy.exceptions import (
     ParameterUninitializedException,
 )
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from mstrack_node.parameters import ParamSpec
 
@@ -61,9 +62,17 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
     values: dict[str, Any] = {}
     for spec in specs:
         default = list(spec.default) if spec.kind is list else spec.default
+        # an empty list carries no type: declare such a parameter as a typed, unset double
+        # array (its value is then the empty default unless the parameter file sets one)
+        untyped = spec.kind is list and not default
         try:
             if node.has_parameter(spec.name):  # use_sim_time: rclpy declares it itself
                 value = node.get_parameter(spec.name).value
+            elif untyped:
+                param = node.declare_parameter(
+                    spec.name, Parameter.Type.DOUBLE_ARRAY, descriptor(spec)
+                )
+                value = param.value if param.type_ != Parameter.Type.NOT_SET else []
             else:
                 value = node.declare_parameter(spec.name, default, descriptor(spec)).value
         except (InvalidParameterValueException, InvalidParameterTypeException) as exc:

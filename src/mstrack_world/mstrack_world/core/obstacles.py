@@ -180,9 +180,6 @@ def polygon_problem(vertices: np.ndarray) -> str:
     a, b = v, np.roll(v, -1, axis=0)
     if np.any(np.hypot(*(b - a).T) <= 0):
         return "two consecutive vertices coincide"
-    area = 0.5 * np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1])
-    if abs(area) <= 1e-12:
-        return "the polygon has zero area"
     i, j = np.triu_indices(n, k=1)
     adjacent = (j == i + 1) | ((i == 0) & (j == n - 1))
     i, j = i[~adjacent], j[~adjacent]
@@ -190,7 +187,10 @@ def polygon_problem(vertices: np.ndarray) -> str:
     if np.any(cross):
         k = int(np.flatnonzero(cross)[0])
         return f"the polygon is self-intersecting (edges {int(i[k])} and {int(j[k])} cross)"
-    if n == 3 or not adjacent.any():
+    area = 0.5 * np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1])
+    if abs(area) <= 1e-12:
+        return "the polygon has zero area"
+    if n == 3:
         return ""
     # adjacent edges that fold back onto each other overlap along a segment
     e1, e2 = b - a, np.roll(b - a, -1, axis=0)

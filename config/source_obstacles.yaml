@@ -18,7 +18,7 @@
     noise_var: 0.05         # density-noise variance (density units squared)
     source_rate: 100.0      # mass/s leaked by the car
     diffusion: 1.0          # sigma of eq. (22), m^2/s
-    plume_cell: 2.0         # m: sigma dt / dq^2 = 1/4, one sub-step per step
+    plume_cell: 2.0         # m: two sub-steps per step (sigma dt_s / dq^2 = 1/8)
     wind: [0.0, 0.0]        # no wind, as in the paper
     model_puffs: 60         # the node's plume model covers the last 60 s of emission
     model_rel_error: 0.3

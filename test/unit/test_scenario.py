@@ -210,3 +210,43 @@ def test_target_outside_field_is_reported():
     """The target must start inside the field."""
     with pytest.raises(ScenarioError, match="world.target_start"):
         load_scenario(CONFIG, {"target_start": [60.0, 500.0]})
+
+
+SOURCE = Path(__file__).resolve().parents[2] / "config" / "source_obstacles.yaml"
+OBSTACLES = Path(__file__).resolve().parents[2] / "config" / "point_obstacles.yaml"
+
+
+def test_obstacle_and_source_scenarios_load():
+    s = load_scenario(SOURCE)
+    assert s.tracker.target_kind == "source" and s.world_params.plume is not None
+    assert "disk" in s.world_params.obstacles
+    assert load_scenario(OBSTACLES).world_params.plume is None
+
+
+@pytest.mark.parametrize(
+    "config, key, value, where, reason",
+    [
+        (SOURCE, "diffusion", -1.0, "/**.diffusion", "out of range"),
+        (SOURCE, "plume_cell", 0.0, "/**.plume_cell", "out of range"),
+        (SOURCE, "diffusion", 5000.0, "/**.diffusion", "sub-steps"),
+        (SOURCE, "target_start", [250.0, 50.0], "world.target_start", "outside the field"),
+        (SOURCE, "obstacles", "polygon(1, 1, 5, 5)", "world.obstacles", "at least 3 vertices"),
+        (SOURCE, "obstacles", "polygon(0,0, 4,4, 4,0, 0,4)", "world.obstacles", "self-intersecting"),
+        (SOURCE, "obstacles", "disk(46, 50, 3)", "world.layout", "node 0 starts at"),
+        (SOURCE, "obstacles", "disk(40, 51, 2)", "world.target_start", "obstacle"),
+        (SOURCE, "range_sensor", False, "/**.range_sensor", "with obstacles"),
+        (SOURCE, "scan_beams", 16, "world.scan_beams", "apart"),
+        (SOURCE, "scan_range", 2.0, "world.scan_range", "at least"),
+        (OBSTACLES, "obstacle_max_speed", 0.1, "/**.obstacle_max_speed", "below the speed"),
+        (OBSTACLES, "obstacle_max_speed", 3.5, "/**.obstacle_max_speed", "below max_speed"),
+    ],
+)
+def test_bad_obstacles_and_plumes_exit_2_naming_the_key(config, key, value, where, reason, capsys):
+    """`mstrack sim` refuses them before anything runs: exit 2, one line naming the key."""
+    from mstrack_world.cli import main
+
+    code = main(["sim", str(config), "--set", f"{key}={yaml.safe_dump(value).strip()}",
+                 "--steps", "1", "--out", "/tmp/mstrack-never-written"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert where in err[0] and reason in err[0], err[0]

@@ -332,3 +332,49 @@ def test_square_spaced_at_comm_radius_still_moves():
     }
     run_default(10, square, per_step=check)
     assert moved["count"] > 5
+
+
+@pytest.mark.parametrize(
+    "config, steps, overrides",
+    [
+        ("point_obstacles.yaml", 25, {}),
+        ("source_obstacles.yaml", 12, {}),
+    ],
+)
+def test_batch_of_one_equals_batch_of_all_with_obstacles_and_source(config, steps, overrides):
+    """With range scans (and for an emission source) each node stepped alone gives the
+    identical state and u as the whole batch: `mstrack run` and `mstrack sim` agree."""
+    from mstrack_world.reference_sim import world_scans
+
+    scenario = load_scenario(CONFIG.parent / config, {"steps": steps, **overrides})
+    params = scenario.tracker
+    world = World(scenario.world_params, scenario.initial_positions())
+    n = world.positions.shape[0]
+    ids = np.arange(n, dtype=float)
+    state = NodeState.initial(n)
+    rng = np.random.default_rng(5)
+    seen = {"active": 0, "moved": 0}
+    for k in range(steps):
+        obs = world.observe()
+        scans = world_scans(world)
+        reports = compose_reports(ids, obs, state)
+        nbrs = neighbours_from_reports(ids, obs[:, POS], reports, params.comm_radius)
+        new_state, u = node_step(params, ids, obs, state, nbrs, scans)
+        for i in range(n):
+            arrival = reports[rng.permutation(n)]
+            one = neighbours_from_reports(
+                ids[i : i + 1], obs[i : i + 1, POS], arrival, params.comm_radius
+            )
+            scan_i = replace(scans, ranges=scans.ranges[i : i + 1])
+            s_i, u_i = node_step(
+                params, ids[i : i + 1], obs[i : i + 1], state.take(np.array([i])), one, scan_i
+            )
+            assert s_i.has_estimate[0] == new_state.has_estimate[i], (k, i)
+            np.testing.assert_array_equal(s_i.mean[0], new_state.mean[i])
+            np.testing.assert_array_equal(s_i.cov[0], new_state.cov[i])
+            np.testing.assert_array_equal(u_i[0], u[i])
+        seen["active"] += int(new_state.has_estimate.sum())
+        seen["moved"] += int(np.count_nonzero(np.linalg.norm(u, axis=1) > 0))
+        state = new_state
+        world.advance(u)
+    assert seen["active"] > 5 and seen["moved"] > 5, seen

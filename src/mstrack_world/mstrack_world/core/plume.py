@@ -4,13 +4,15 @@ rho is advanced by the explicit scheme of eq. (23) written in flux form: across 
 face between two open cells flows sigma * dt_s / dq^2 * (rho_j - rho_i) per sub-step, and
 nothing flows across the field border or into an obstacle cell (zero flux), so the total
 mass changes only by what the source emits. The scheme is stable and keeps rho >= 0 when
-lambda = sigma dt_s / dq^2 <= 1/4 (2-D); the world takes n = ceil(4 sigma dt / dq^2)
-sub-steps of dt_s = dt / n per step.
+lambda = sigma dt_s / dq^2 <= 1/4 (2-D). At the limit itself a cell's own weight 1 - 4 lambda
+vanishes and a point release splits into a checkerboard (stable, but each cell then holds
+twice or nothing), so the world keeps lambda <= 1/8: n = ceil(8 sigma dt / dq^2) sub-steps
+of dt_s = dt / n per step.
 
 Beyond the paper, an optional uniform wind w adds first-order upwind advection across the
-same open faces; the sub-steps then also satisfy 4 lambda + (|wx| + |wy|) dt_s / dq <= 1,
-which keeps every cell's update a convex combination of its and its neighbours' values:
-stable and non-negative.
+same open faces; the sub-steps then satisfy 4 lambda + (|wx| + |wy|) dt_s / dq <= 1/2,
+which keeps every cell's update a convex combination of its and its neighbours' values
+(with at least half its own): stable and non-negative.
 
 The source emits `rate` (mass per second) at its current position each step: rate * dt
 deposited bilinearly on the four nearest open cell centres (the weights of closed cells
@@ -39,8 +41,8 @@ class PlumeParams:
 
 def substeps(diffusion: float, wind: tuple[float, float], cell: float, dt: float) -> int:
     """Sub-steps per step that keep the scheme stable and non-negative (module docstring)."""
-    rate = 4.0 * diffusion / cell**2 + (abs(wind[0]) + abs(wind[1])) / cell
-    return max(1, math.ceil(rate * dt * (1.0 + 1e-12)))
+    rate = 8.0 * diffusion / cell**2 + 2.0 * (abs(wind[0]) + abs(wind[1])) / cell
+    return max(1, math.ceil(rate * dt - 1e-9))  # exactly 1/4 is allowed
 
 
 class Plume:

@@ -1,0 +1,105 @@
+"""The gas plume (eq. 22-23): stability sub-steps, mass conservation with closed borders and
+obstacles, the analytic Gaussian of an instantaneous release, non-negativity, wind."""
+
+import numpy as np
+import pytest
+
+from mstrack_world.core.obstacles import ObstacleField, parse_obstacles
+from mstrack_world.core.plume import Plume, PlumeParams, substeps
+
+FIELD = (0.0, 0.0, 100.0, 60.0)
+
+
+def plume(diffusion=1.0, cell=1.0, wind=(0.0, 0.0), dt=1.0, field=FIELD) -> Plume:
+    return Plume(PlumeParams(field, cell, diffusion, 50.0, wind), dt)
+
+
+def test_substeps_keep_lambda_at_most_an_eighth():
+    """lambda <= 1/8 (half the stability limit 1/4, see core/plume.py) with the fewest
+    sub-steps; with wind 4 lambda + CFL <= 1/2."""
+    for sigma, cell, dt in [(1.0, 2.0, 1.0), (1.0, 1.0, 1.0), (3.0, 0.5, 2.0), (0.01, 5.0, 1.0)]:
+        n = substeps(sigma, (0.0, 0.0), cell, dt)
+        assert sigma * (dt / n) / cell**2 <= 0.125 + 1e-12
+        assert n == 1 or sigma * (dt / (n - 1)) / cell**2 > 0.125
+    n = substeps(1.0, (2.0, -1.0), 1.0, 1.0)
+    assert 4 * (1.0 / n) + 3.0 * (1.0 / n) <= 0.5 + 1e-12
+
+
+@pytest.mark.parametrize("wind", [(0.0, 0.0), (1.5, -0.7)])
+def test_mass_is_conserved_without_a_source_with_closed_borders_and_obstacles(wind):
+    """No source: the total mass stays the same to rounding, though gas presses against the
+    borders and an obstacle; the field stays non-negative."""
+    p = plume(diffusion=2.0, wind=wind)
+    field = ObstacleField(parse_obstacles("disk(30, 30, 8); polygon(60,5, 80,5, 70,25)"),
+                          FIELD, 1.0)
+    p.set_open(field.open_cells(p.centres()))
+    rng = np.random.default_rng(2)
+    p.rho = np.where(p.open, rng.random(p.rho.shape), 0.0)
+    p.rho[:3, :] += 5.0  # against the west border
+    start, peak = p.mass, p.rho.max()
+    for _ in range(200):
+        p.diffuse()
+        assert p.rho.min() >= 0.0
+    assert p.mass == pytest.approx(start, rel=1e-12)
+    assert np.all(p.rho[~p.open] == 0.0)  # nothing leaks into an obstacle
+    if wind == (0.0, 0.0):
+        assert p.rho.max() < 0.5 * peak  # it has spread out
+
+
+def test_instantaneous_release_matches_the_analytic_gaussian():
+    """A mass M released in one cell spreads as M exp(-r^2 / (4 sigma t)) / (4 pi sigma t)
+    (the solution of eq. 22) with t shifted by dq^2 / (12 sigma), the variance of the
+    initial cell: after 40 s with sigma = 1 and dq = 1 the error is below 1 % of the peak."""
+    p = plume(diffusion=1.0, cell=1.0, field=(0.0, 0.0, 101.0, 101.0))
+    mass = 1000.0
+    p.rho[50, 50] = mass / p.params.cell**2
+    t = 40.0
+    for _ in range(int(t)):
+        p.diffuse()
+    c = p.centres() - 50.5
+    r2 = (c**2).sum(axis=-1)
+    t_eff = t + p.params.cell**2 / (12.0 * 1.0)
+    exact = mass * np.exp(-r2 / (4.0 * t_eff)) / (4.0 * np.pi * t_eff)
+    err = np.abs(p.rho - exact).max()
+    assert err <= 0.01 * exact.max()
+    assert p.mass == pytest.approx(mass, rel=1e-12)
+
+
+def test_field_stays_non_negative_from_a_spiky_start_and_with_wind():
+    p = plume(diffusion=0.5, cell=1.0, wind=(3.0, 2.0))
+    p.rho[::7, ::5] = 1e6
+    for _ in range(50):
+        p.diffuse()
+        assert p.rho.min() >= 0.0
+
+
+def test_wind_carries_the_centre_of_mass():
+    """Upwind advection moves the centre of mass with the wind (w t)."""
+    p = plume(diffusion=0.2, cell=1.0, wind=(1.0, 0.5), field=(0.0, 0.0, 200.0, 200.0))
+    p.rho[40, 40] = 100.0
+    c = p.centres()
+    before = (p.rho[..., None] * c).sum(axis=(0, 1)) / p.rho.sum()
+    for _ in range(30):
+        p.diffuse()
+    after = (p.rho[..., None] * c).sum(axis=(0, 1)) / p.rho.sum()
+    np.testing.assert_allclose(after - before, [30.0, 15.0], atol=0.05)
+
+
+def test_emission_adds_rate_dt_and_sampling_interpolates():
+    p = plume()
+    p.emit(np.array([10.3, 20.8]))
+    assert p.mass == pytest.approx(50.0)
+    com = (p.rho[..., None] * p.centres()).sum(axis=(0, 1)) / p.rho.sum()
+    np.testing.assert_allclose(com, [10.3, 20.8], atol=1e-9)  # bilinear: the mean is kept
+    p.rho[:] = 0.0
+    p.rho[4, 4], p.rho[5, 4] = 1.0, 3.0
+    assert p.sample(np.array([[5.0, 4.5]]))[0] == pytest.approx(2.0)  # halfway between centres
+
+
+def test_emission_next_to_an_obstacle_goes_to_open_cells_only():
+    p = plume()
+    field = ObstacleField(parse_obstacles("disk(20, 20, 5)"), FIELD, 1.0)
+    p.set_open(field.open_cells(p.centres()))
+    p.emit(np.array([25.2, 20.0]))
+    assert p.mass == pytest.approx(50.0)
+    assert np.all(p.rho[~p.open] == 0.0)

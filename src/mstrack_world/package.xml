@@ -13,6 +13,7 @@
   <depend>mstrack_msgs_py</depend>
   <depend>mstrack_node</depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

@@ -15,8 +15,14 @@ from mstrack_node.core.obstacles import (
     scan_points,
     virtual_nodes,
 )
-from mstrack_node.core.tracker import NodeState, Scans, TrackerParams, node_step
-from mstrack_node.core.tracker import compose_reports, neighbours_from_reports
+from mstrack_node.core.tracker import (
+    NodeState,
+    Scans,
+    TrackerParams,
+    compose_reports,
+    neighbours_from_reports,
+    node_step,
+)
 from mstrack_world.core.obstacles import (
     ObstacleField,
     ObstacleSyntaxError,
@@ -211,11 +217,13 @@ def test_keepout_fraction_keeps_path_and_end_clear():
 def test_standing_still_inside_the_end_radius_is_infeasible():
     own = np.zeros((1, 2))
     pts = np.array([[[0.8, 0.0]]])
-    t, ok = keepout_fraction(own, np.zeros((1, 1, 2)), np.ones((1, 1)), pts,
-                             np.ones((1, 1), bool), 0.5, 1.0)
+    t, ok = keepout_fraction(
+        own, np.zeros((1, 1, 2)), np.ones((1, 1)), pts, np.ones((1, 1), bool), 0.5, 1.0
+    )
     assert not ok[0, 0]
-    t, ok = keepout_fraction(own, np.array([[[-1.0, 0.0]]]), np.ones((1, 1)), pts,
-                             np.ones((1, 1), bool), 0.5, 1.0)
+    t, ok = keepout_fraction(
+        own, np.array([[[-1.0, 0.0]]]), np.ones((1, 1)), pts, np.ones((1, 1), bool), 0.5, 1.0
+    )
     assert ok[0, 0] and t[0, 0] == pytest.approx(1.0)
 
 
@@ -280,8 +288,9 @@ def test_world_never_integrates_a_node_into_an_obstacle():
 
 def test_point_obstacles_scenario_keeps_clear_and_connected():
     """config/point_obstacles.yaml, 60 steps: no collision, clearance >= obstacle_margin."""
-    summary, arrays = simulate(load_scenario(ROOT / "config" / "point_obstacles.yaml",
-                                             {"steps": 60}))
+    summary, arrays = simulate(
+        load_scenario(ROOT / "config" / "point_obstacles.yaml", {"steps": 60})
+    )
     assert summary["collisions"] == 0 and summary["connected"] == 1.0
     assert summary["min_clearance_m"] >= 0.5 - 1e-9
     assert arrays["virtual"].shape[:2] == (60, 25)

@@ -30,8 +30,9 @@ def test_mass_is_conserved_without_a_source_with_closed_borders_and_obstacles(wi
     """No source: the total mass stays the same to rounding, though gas presses against the
     borders and an obstacle; the field stays non-negative."""
     p = plume(diffusion=2.0, wind=wind)
-    field = ObstacleField(parse_obstacles("disk(30, 30, 8); polygon(60,5, 80,5, 70,25)"),
-                          FIELD, 1.0)
+    field = ObstacleField(
+        parse_obstacles("disk(30, 30, 8); polygon(60,5, 80,5, 70,25)"), FIELD, 1.0
+    )
     p.set_open(field.open_cells(p.centres()))
     rng = np.random.default_rng(2)
     p.rho = np.where(p.open, rng.random(p.rho.shape), 0.0)

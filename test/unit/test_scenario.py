@@ -231,7 +231,7 @@ def test_obstacle_and_source_scenarios_load():
         (SOURCE, "diffusion", 5000.0, "/**.diffusion", "sub-steps"),
         (SOURCE, "target_start", [250.0, 50.0], "world.target_start", "outside the field"),
         (SOURCE, "obstacles", "polygon(1, 1, 5, 5)", "world.obstacles", "at least 3 vertices"),
-        (SOURCE, "obstacles", "polygon(0,0, 4,4, 4,0, 0,4)", "world.obstacles", "self-intersecting"),
+        (SOURCE, "obstacles", "polygon(0,0,4,4,4,0,0,4)", "world.obstacles", "self-intersecting"),
         (SOURCE, "obstacles", "disk(46, 50, 3)", "world.layout", "node 0 starts at"),
         (SOURCE, "obstacles", "disk(40, 51, 2)", "world.target_start", "obstacle"),
         (SOURCE, "range_sensor", False, "/**.range_sensor", "with obstacles"),
@@ -245,8 +245,18 @@ def test_bad_obstacles_and_plumes_exit_2_naming_the_key(config, key, value, wher
     """`mstrack sim` refuses them before anything runs: exit 2, one line naming the key."""
     from mstrack_world.cli import main
 
-    code = main(["sim", str(config), "--set", f"{key}={yaml.safe_dump(value).strip()}",
-                 "--steps", "1", "--out", "/tmp/mstrack-never-written"])
+    code = main(
+        [
+            "sim",
+            str(config),
+            "--set",
+            f"{key}={yaml.safe_dump(value).strip()}",
+            "--steps",
+            "1",
+            "--out",
+            "/tmp/mstrack-never-written",
+        ]
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1, err
     assert where in err[0] and reason in err[0], err[0]

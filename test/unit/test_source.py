@@ -75,8 +75,15 @@ def test_source_quality_gradient_matches_finite_differences():
     nbr = np.array([[[44.0, 56.0], [30.0, 50.0]], [[52.0, 44.0], [0.0, 0.0]]])
     mask = np.array([[True, True], [True, False]])
     prob = source_quality_problem(
-        own, mean, np.tile(np.eye(2) * 2.0, (2, 1, 1)), nbr, np.full((2, 2), 0.05), mask,
-        np.array([0.05, 0.05]), 10.0, model,
+        own,
+        mean,
+        np.tile(np.eye(2) * 2.0, (2, 1, 1)),
+        nbr,
+        np.full((2, 2), 0.05),
+        mask,
+        np.array([0.05, 0.05]),
+        10.0,
+        model,
     )
     cand = own[:, None, :] + np.array([[0.0, 0.0], [1.3, -0.4], [-2.0, 1.0]])[None]
     g = source_quality_gradient(prob, cand)
@@ -94,8 +101,15 @@ def test_quality_draws_a_node_towards_the_source():
     own = np.array([[40.0, 50.0]])
     mean = np.array([[50.0, 50.0, 1.5, 0.0]])
     prob = source_quality_problem(
-        own, mean, np.eye(2)[None] * 2.0, np.zeros((1, 0, 2)), np.ones((1, 0)),
-        np.zeros((1, 0), bool), np.array([0.05]), 10.0, model,
+        own,
+        mean,
+        np.eye(2)[None] * 2.0,
+        np.zeros((1, 0, 2)),
+        np.ones((1, 0)),
+        np.zeros((1, 0), bool),
+        np.array([0.05]),
+        10.0,
+        model,
     )
     ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
     cand = own[:, None] + 3.0 * np.stack([np.cos(ang), np.sin(ang)], axis=1)[None]

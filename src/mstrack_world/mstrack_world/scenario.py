@@ -378,5 +378,6 @@ def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
         raise ScenarioError(
             f"/**.diffusion: sigma = {sh['diffusion']:g} m^2/s with plume_cell {cell:g} m and dt "
             f"{sh['dt']:g} s needs {n_sub} sub-steps per step for a stable, non-negative field "
-            f"(sigma dt_s / dq^2 <= 1/8); allowed: at most {MAX_PLUME_SUBSTEPS} (raise plume_cell or lower diffusion)"
+            f"(sigma dt_s / dq^2 <= 1/8); allowed: at most {MAX_PLUME_SUBSTEPS} "
+            "(raise plume_cell or lower diffusion)"
         )

@@ -1,0 +1,462 @@
+"""rosbag2 bags (MCAP storage, metadata version 9 as ROS 2 Jazzy writes it), without ROS.
+
+Built on the `rosbags` library: `BagWriter` writes serialized (CDR) messages as they came,
+`bag_info` summarizes a bag, `reindex` makes a bag readable again after its recorder was
+killed, `read_messages` decodes messages for reports.
+
+Crash safety: MCAP keeps messages in chunks that rosbags holds in memory until they are full
+(1 MiB). `BagWriter.checkpoint` closes the pending chunk and flushes it to the file, so a
+recorder that checkpoints every `checkpoint_period_s` loses at most that much after SIGKILL.
+Such a file has no summary and no footer, and metadata.yaml is missing; `reindex` scans the
+complete records, writes a complete file beside the old one (kept as `*.mcap.truncated`)
+and a new metadata.yaml.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import struct
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import yaml
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.errors import ReaderError, WriterError
+from rosbags.rosbag2.metadata import parse_qos
+from rosbags.typesys import Stores, get_typestore
+
+ROS_DISTRO = "jazzy"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+CHECKPOINT_PERIOD_S = 0.5
+
+
+class BagError(Exception):
+    """A bag that cannot be written or read as asked; the message says why."""
+
+
+@cache
+def typestore() -> Any:
+    """The ROS 2 Jazzy message definitions known to rosbags."""
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def message_definition(msgtype: str) -> str:
+    """The ros2msg definition (with its dependencies) of `msgtype`, e.g. std_msgs/msg/Header."""
+    try:
+        return typestore().generate_msgdef(msgtype, ros_version=2)[0]
+    except Exception:
+        raise BagError(
+            f"message type {msgtype!r} is not a ROS 2 Jazzy type known to rosbags; "
+            "allowed: the common_interfaces, rcl_interfaces and builtin_interfaces types"
+        ) from None
+
+
+def type_hash(msgtype: str) -> str:
+    """The RIHS01 type description hash of a known `msgtype`."""
+    message_definition(msgtype)
+    return typestore().hash_rihs01(msgtype)
+
+
+def qos_from_rclpy(profile: Any) -> Qos:
+    """A rosbags Qos from an rclpy QoSProfile (enum values are rmw's in both)."""
+
+    def t(duration: Any) -> QosTime:
+        ns = int(duration.nanoseconds)
+        return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+    return Qos(
+        QosHistory(int(profile.history)),
+        int(profile.depth),
+        QosReliability(int(profile.reliability)),
+        QosDurability(int(profile.durability)),
+        t(profile.deadline),
+        t(profile.lifespan),
+        QosLiveliness(int(profile.liveliness)),
+        t(profile.liveliness_lease_duration),
+        bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """One topic of a bag: name, type (pkg/msg/Type), type hash and the offered QoS."""
+
+    name: str
+    msgtype: str
+    type_description_hash: str = ""
+    offered_qos: tuple[Qos, ...] = ()
+
+
+def check_new_bag_dir(path: Path) -> None:
+    """BagError unless `path` does not exist and its parent can be created and written."""
+    if path.exists():
+        raise BagError(
+            f"{path} exists already; allowed: a folder that does not exist yet "
+            "(nothing already recorded is overwritten)"
+        )
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BagError(
+            f"cannot create {parent} ({exc.strerror}); allowed: a writable folder"
+        ) from None
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise BagError(f"{parent} is not writable; allowed: a writable folder")
+
+
+@dataclass
+class BagWriter:
+    """A rosbag2 bag being written: MCAP storage, Jazzy metadata (see the module docstring)."""
+
+    path: Path
+    checkpoint_period_s: float = CHECKPOINT_PERIOD_S
+    _writer: Writer | None = None
+    _connections: dict[str, Any] = field(default_factory=dict)
+    _last_checkpoint: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.path = Path(self.path)
+        check_new_bag_dir(self.path)
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.set_custom_data("recorder", "mstrack")
+        try:
+            self._writer.open()
+        except (WriterError, OSError) as exc:
+            raise BagError(f"cannot create the bag {self.path}: {exc}") from None
+        self._last_checkpoint = time.monotonic()
+
+    @property
+    def topics(self) -> list[str]:
+        """Names of the topics added so far."""
+        return list(self._connections)
+
+    def add_topic(self, spec: TopicSpec) -> None:
+        """Register a topic; its type must be known (see `message_definition`)."""
+        assert self._writer is not None
+        msgdef = message_definition(spec.msgtype)
+        self._connections[spec.name] = self._writer.add_connection(
+            spec.name,
+            spec.msgtype,
+            msgdef=msgdef,
+            rihs01=spec.type_description_hash or type_hash(spec.msgtype),
+            serialization_format="cdr",
+            offered_qos_profiles=list(spec.offered_qos),
+        )
+
+    def write(self, topic: str, timestamp_ns: int, data: bytes) -> None:
+        """Write one serialized message of a registered topic, as it came."""
+        assert self._writer is not None
+        self._writer.write(self._connections[topic], timestamp_ns, data)
+        self.checkpoint_if_due()
+
+    def checkpoint_if_due(self) -> None:
+        """`checkpoint` when `checkpoint_period_s` has passed since the last one."""
+        if time.monotonic() - self._last_checkpoint >= self.checkpoint_period_s:
+            self.checkpoint()
+
+    def checkpoint(self) -> None:
+        """Put every message written so far into the file (complete MCAP chunks)."""
+        self._last_checkpoint = time.monotonic()
+        storage = self._writer.storage if self._writer is not None else None
+        # rosbags (pinned 0.11.9) keeps the pending chunk in memory; close it early.
+        if storage is None or not getattr(storage, "chunk", None) or not storage.chunk.msgs:
+            return
+        storage.close_chunk()
+        storage.bio.flush()
+
+    def close(self) -> None:
+        """Write the summary, the footer and metadata.yaml: the bag is complete."""
+        if self._writer is None:
+            return
+        writer, self._writer = self._writer, None
+        writer.close()
+        _jazzy_metadata(self.path / "metadata.yaml")
+
+
+METADATA_ORDER = (
+    "version",
+    "storage_identifier",
+    "duration",
+    "starting_time",
+    "message_count",
+    "topics_with_message_count",
+    "compression_format",
+    "compression_mode",
+    "relative_file_paths",
+    "files",
+    "custom_data",
+    "ros_distro",
+)
+
+
+def _jazzy_metadata(metadata_path: Path, rename: dict[str, str] | None = None) -> None:
+    """Rewrite rosbags' metadata.yaml as rosbag2 Jazzy writes it: its key order, the distro
+    the bag was made on (rosbags names itself), a zero start time for an empty bag, no
+    wrapped lines; `rename` maps file names."""
+    doc = yaml.safe_load(metadata_path.read_text())["rosbag2_bagfile_information"]
+    doc["ros_distro"] = ROS_DISTRO
+    if not doc["message_count"]:
+        doc["starting_time"]["nanoseconds_since_epoch"] = 0
+        for f in doc["files"]:
+            f["starting_time"]["nanoseconds_since_epoch"] = 0
+    rename = rename or {}
+    doc["relative_file_paths"] = [rename.get(p, p) for p in doc["relative_file_paths"]]
+    for f in doc["files"]:
+        f["path"] = rename.get(f["path"], f["path"])
+    ordered = {k: doc[k] for k in METADATA_ORDER if k in doc}
+    ordered.update({k: v for k, v in doc.items() if k not in ordered})
+    tmp = metadata_path.with_suffix(".yaml.tmp")
+    tmp.write_text(
+        yaml.safe_dump({"rosbag2_bagfile_information": ordered}, sort_keys=False, width=10_000)
+    )
+    os.replace(tmp, metadata_path)
+
+
+# ---------------------------------------------------------------------------------- reading
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a bag as `bag_info` reports it."""
+
+    name: str
+    msgtype: str
+    count: int
+    type_description_hash: str
+    offered_qos: tuple[Qos, ...]
+
+
+@dataclass(frozen=True)
+class BagInfo:
+    """What `mstrack bag info` prints."""
+
+    path: Path
+    storage: str
+    files: tuple[str, ...]
+    message_count: int
+    start_ns: int
+    end_ns: int
+    topics: tuple[TopicInfo, ...]
+
+    @property
+    def duration_s(self) -> float:
+        return max(0, self.end_ns - self.start_ns) / 1e9
+
+
+def _open_reader(path: Path) -> Reader:
+    path = Path(path)
+    if not (path / "metadata.yaml").exists():
+        hint = (
+            f"; if its recorder was killed, run `mstrack bag reindex {path}`"
+            if any(path.glob("*.mcap"))
+            else ""
+        )
+        raise BagError(f"{path} is not a bag: it has no metadata.yaml{hint}")
+    try:
+        reader = Reader(path)
+        reader.open()
+    except ReaderError as exc:
+        raise BagError(f"cannot read the bag {path}: {exc}") from None
+    return reader
+
+
+def _metadata(path: Path) -> dict[str, Any]:
+    return yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+
+
+def bag_info(path: Path) -> BagInfo:
+    """Topics, types, counts, start and end of a bag."""
+    reader = _open_reader(path)
+    meta = _metadata(Path(path))
+    try:
+        counts: dict[str, int] = {}
+        for c in reader.connections:
+            counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+        topics = tuple(
+            TopicInfo(
+                c.topic, c.msgtype, counts[c.topic], c.digest, tuple(c.ext.offered_qos_profiles)
+            )
+            for c in sorted(reader.connections, key=lambda c: c.topic)
+        )
+        return BagInfo(
+            Path(path),
+            str(meta.get("storage_identifier", "")),
+            tuple(meta.get("relative_file_paths", ())),
+            reader.message_count,
+            reader.start_time if reader.message_count else 0,
+            reader.end_time if reader.message_count else 0,
+            topics,
+        )
+    finally:
+        reader.close()
+
+
+def format_info(info: BagInfo) -> str:
+    """`bag_info` as text, in the manner of `ros2 bag info`."""
+    lines = [
+        f"Files:             {', '.join(info.files)}",
+        f"Storage id:        {info.storage}",
+        f"Duration:          {info.duration_s:.3f}s",
+        f"Start:             {info.start_ns / 1e9:.3f}",
+        f"End:               {info.end_ns / 1e9:.3f}",
+        f"Messages:          {info.message_count}",
+        f"Topics:            {len(info.topics)}",
+    ]
+    width = max((len(t.name) for t in info.topics), default=0)
+    for t in info.topics:
+        lines.append(f"  {t.name:<{width}}  {t.msgtype:<36} {t.count:>8}")
+    return "\n".join(lines)
+
+
+def read_messages(path: Path, topics: list[str] | None = None) -> Iterator[tuple[str, int, Any]]:
+    """(topic, timestamp ns, decoded message) of a bag, in time order."""
+    reader = _open_reader(path)
+    store = typestore()
+    try:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        for conn, timestamp, raw in reader.messages(connections=conns):
+            yield conn.topic, timestamp, store.deserialize_cdr(raw, conn.msgtype)
+    finally:
+        reader.close()
+
+
+# ---------------------------------------------------------------------------------- reindex
+@dataclass
+class _Recovered:
+    schemas: dict[int, tuple[str, str]] = field(default_factory=dict)  # id -> (name, msgdef)
+    channels: dict[int, tuple[str, int, dict[str, str]]] = field(default_factory=dict)
+    messages: list[tuple[int, int, bytes]] = field(default_factory=list)
+    complete: bool = False  # the file ends with a footer
+
+
+def _string(buf: memoryview, pos: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", buf, pos)
+    return bytes(buf[pos + 4 : pos + 4 + n]).decode(), pos + 4 + n
+
+
+def _scan_records(buf: memoryview, out: _Recovered) -> None:
+    """Collect schemas, channels and messages of a sequence of MCAP records; stop at the
+    first incomplete record (the end of a file whose writer was killed)."""
+    pos = 0
+    while pos + 9 <= len(buf):
+        op, length = struct.unpack_from("<BQ", buf, pos)
+        start, end = pos + 9, pos + 9 + length
+        if end > len(buf):
+            return
+        body = buf[start:end]
+        if op == 0x03:  # schema
+            (sid,) = struct.unpack_from("<H", body, 0)
+            name, p = _string(body, 2)
+            _encoding, p = _string(body, p)
+            msgdef, _ = _string(body, p)
+            out.schemas[sid] = (name, msgdef)
+        elif op == 0x04:  # channel
+            cid, sid = struct.unpack_from("<HH", body, 0)
+            topic, p = _string(body, 4)
+            _encoding, p = _string(body, p)
+            (map_len,) = struct.unpack_from("<I", body, p)
+            p += 4
+            meta: dict[str, str] = {}
+            stop = p + map_len
+            while p < stop:
+                key, p = _string(body, p)
+                meta[key], p = _string(body, p)
+            out.channels[cid] = (topic, sid, meta)
+        elif op == 0x05:  # message
+            cid, _seq, log_time = struct.unpack_from("<HIQ", body, 0)
+            out.messages.append((cid, log_time, bytes(body[22:])))
+        elif op == 0x06:  # chunk
+            p = 8 + 8 + 8 + 4
+            compression, p = _string(body, p)
+            (size,) = struct.unpack_from("<Q", body, p)
+            if compression:
+                raise BagError(f"compressed chunks ({compression}) cannot be reindexed")
+            _scan_records(body[p + 8 : p + 8 + size], out)
+        elif op == 0x02:  # footer
+            out.complete = True
+            return
+        pos = end
+
+
+def _recover(path: Path) -> _Recovered:
+    data = path.read_bytes()
+    if not data.startswith(MCAP_MAGIC):
+        raise BagError(f"{path} is not an MCAP file")
+    out = _Recovered()
+    _scan_records(memoryview(data)[len(MCAP_MAGIC) :], out)
+    return out
+
+
+def reindex(path: Path) -> BagInfo:
+    """Make a bag whose recorder died readable: recover every complete message of its MCAP
+    files, write them into complete files and write metadata.yaml. A complete bag is left
+    as it is. Returns the bag's info."""
+    path = Path(path)
+    files = sorted(path.glob("*.mcap"))
+    if not path.is_dir() or not files:
+        raise BagError(f"{path} is not a bag folder: it holds no .mcap file")
+    if (path / "metadata.yaml").exists():
+        try:
+            return bag_info(path)
+        except BagError:
+            pass
+    if not os.access(path, os.W_OK):
+        raise BagError(f"{path} is not writable; reindex writes its files there")
+    recovered = [_recover(f) for f in files]
+    tmp = path / ".reindex"
+    shutil.rmtree(tmp, ignore_errors=True)
+    writer = Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_custom_data("recorder", "mstrack")
+    writer.open()
+    conns: dict[str, Any] = {}
+    for rec in recovered:
+        by_channel = {}
+        for cid, (topic, sid, meta) in rec.channels.items():
+            if topic not in conns:
+                msgtype, msgdef = rec.schemas[sid]
+                try:
+                    rihs01 = type_hash(msgtype)
+                except BagError:
+                    rihs01 = "RIHS01_" + "0" * 64  # unknown type: the hash cannot be computed
+                conns[topic] = writer.add_connection(
+                    topic,
+                    msgtype,
+                    msgdef=msgdef,
+                    rihs01=rihs01,
+                    offered_qos_profiles=parse_qos(meta.get("offered_qos_profiles", "")),
+                )
+            by_channel[cid] = conns[topic]
+        for cid, log_time, raw in sorted(rec.messages, key=lambda m: m[1]):
+            writer.write(by_channel[cid], log_time, raw)
+    writer.close()
+    # One complete file replaces the recovered ones, which are kept beside it.
+    target = files[0]
+    for f in files:
+        f.rename(f.with_name(f.name + ".truncated"))
+    (tmp / f"{tmp.name}.mcap").rename(target)
+    _jazzy_metadata(tmp / "metadata.yaml", {f"{tmp.name}.mcap": target.name})
+    (tmp / "metadata.yaml").rename(path / "metadata.yaml")
+    shutil.rmtree(tmp, ignore_errors=True)
+    return bag_info(path)
+
+
+def qos_yaml(qos: Qos) -> dict[str, Any]:
+    """A Qos as the mapping metadata.yaml holds (for printing)."""
+    return {
+        "history": qos.history.name.lower(),
+        "depth": qos.depth,
+        "reliability": qos.reliability.name.lower(),
+        "durability": qos.durability.name.lower(),
+    }

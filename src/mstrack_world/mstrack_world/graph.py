@@ -1,0 +1,85 @@
+"""What the recorder, the Foxglove bridge and the introspection commands share: the ROS
+graph seen through rclpy's graph API, message classes by type name, and subscriptions whose
+QoS suits every publisher of a topic (as `ros2 bag record` adapts its QoS)."""
+
+from __future__ import annotations
+
+import importlib
+import time
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+DISCOVERY_TIMEOUT_S = 5.0
+SUBSCRIPTION_DEPTH = 1000
+
+
+class GraphError(Exception):
+    """A topic or type that the running system does not have; the message says which."""
+
+
+def message_class(msgtype: str) -> type:
+    """The rclpy message class of a type name such as geometry_msgs/msg/TwistStamped."""
+    parts = msgtype.split("/")
+    if len(parts) != 3 or parts[1] != "msg":
+        raise GraphError(f"type {msgtype!r} is not of the form pkg/msg/Type")
+    try:
+        return getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
+    except (ImportError, AttributeError):
+        raise GraphError(
+            f"message type {msgtype!r} is not installed in this Python environment"
+        ) from None
+
+
+def is_hidden(topic: str) -> bool:
+    """Hidden topics (a name part starting with '_') are not recorded with --all."""
+    return any(part.startswith("_") for part in topic.split("/") if part)
+
+
+def subscription_qos(node: Node, topic: str) -> QoSProfile:
+    """QoS that receives from every current publisher of `topic`: reliable and transient
+    local only where all publishers offer it, a deep keep-last history so nothing is lost."""
+    infos = node.get_publishers_info_by_topic(topic)
+    reliable = bool(infos) and all(
+        i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos
+    )
+    latched = bool(infos) and all(
+        i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos
+    )
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=SUBSCRIPTION_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+def published_topics(node: Node) -> dict[str, str]:
+    """{topic: type} of every topic that has at least one publisher now."""
+    return {
+        name: types[0]
+        for name, types in node.get_topic_names_and_types()
+        if types and node.count_publishers(name) > 0
+    }
+
+
+def wait_for_topics(
+    node: Node, executor: Any, topics: list[str], timeout_s: float = DISCOVERY_TIMEOUT_S
+) -> dict[str, str]:
+    """{topic: type} of `topics` once each has a publisher; GraphError naming those that
+    have none after `timeout_s` (and the topics that do exist)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        found = published_topics(node)
+        missing = [t for t in topics if t not in found]
+        if not missing:
+            return {t: found[t] for t in topics}
+        if time.monotonic() > deadline:
+            have = ", ".join(sorted(found)) or "none"
+            raise GraphError(
+                f"topic{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
+                f"{'do' if len(missing) > 1 else 'does'} not exist (no publisher within "
+                f"{timeout_s:g} s); existing topics: {have}"
+            )
+        executor.spin_once(timeout_sec=0.1)

@@ -1,0 +1,196 @@
+"""The recorder: a node that subscribes to serialized messages and writes them into a rosbag2
+bag (MCAP) as they came, without decoding, like `ros2 bag record`.
+
+It records the named topics or, with `all_topics`, every non-hidden topic, picking up new
+topics as they appear (graph polled every `DISCOVERY_PERIOD_S`). Each topic is recorded with
+the type, type description hash and QoS profiles its publishers advertise. SIGINT or SIGTERM
+closes the bag completely; after SIGKILL at most the last `CHECKPOINT_PERIOD_S` is lost and
+`mstrack bag reindex` makes the bag readable (see `mstrack_world.bag`).
+
+As a process: `python -m mstrack_world.recorder -o DIR [--all] [TOPIC ...]`; it prints
+`recording` on stdout once the bag is open.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from mstrack_node.sensor_node import make_executor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from mstrack_world.bag import BagError, BagWriter, TopicSpec, check_new_bag_dir, qos_from_rclpy
+from mstrack_world.graph import (
+    DISCOVERY_TIMEOUT_S,
+    GraphError,
+    is_hidden,
+    message_class,
+    subscription_qos,
+    wait_for_topics,
+)
+
+DISCOVERY_PERIOD_S = 0.1
+EXIT_BAD_INPUT = 2
+
+
+class RecorderNode(Node):
+    """Subscribes raw to topics and writes every message into `bag`."""
+
+    def __init__(
+        self, bag: BagWriter, topics: list[str] | None, name: str = "mstrack_recorder"
+    ) -> None:
+        """`topics` None records every non-hidden topic, present and future."""
+        super().__init__(name)
+        self.bag = bag
+        self.wanted = None if topics is None else set(topics)
+        self.received = 0
+        self.skipped: dict[str, str] = {}
+        self._recorded: dict[str, object] = {}
+        self.discover()
+        self.create_timer(
+            DISCOVERY_PERIOD_S, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
+
+    def discover(self) -> None:
+        """Subscribe to every wanted topic that has publishers and is not recorded yet."""
+        for name, types in self.get_topic_names_and_types():
+            if name in self._recorded or name in self.skipped or not types:
+                continue
+            if self.wanted is not None and name not in self.wanted:
+                continue
+            if self.wanted is None and is_hidden(name):
+                continue
+            infos = self.get_publishers_info_by_topic(name)
+            if not infos:
+                continue
+            try:
+                cls = message_class(types[0])
+                self.bag.add_topic(
+                    TopicSpec(
+                        name,
+                        types[0],
+                        str(infos[0].topic_type_hash),
+                        tuple(qos_from_rclpy(i.qos_profile) for i in infos),
+                    )
+                )
+            except (BagError, GraphError) as exc:
+                self.skipped[name] = str(exc)
+                self.get_logger().warn(f"not recording {name}: {exc}")
+                continue
+            self._recorded[name] = self.create_subscription(
+                cls,
+                name,
+                lambda data, topic=name: self._on_message(topic, data),
+                subscription_qos(self, name),
+                raw=True,
+            )
+            self.get_logger().info(f"recording {name} ({types[0]})")
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        self.bag.write(topic, time.time_ns(), data)
+        self.received += 1
+
+    def tick(self) -> None:
+        """Flush what was received (called between spins)."""
+        self.bag.checkpoint_if_due()
+
+
+def record(
+    out: Path,
+    topics: list[str],
+    all_topics: bool,
+    discovery_timeout_s: float = DISCOVERY_TIMEOUT_S,
+    announce: bool = True,
+) -> int:
+    """Record until SIGINT/SIGTERM (or the context shuts down); returns an exit code.
+
+    Bad input (a bag folder that exists, an unwritable place, a topic without publishers)
+    is reported on stderr with exit code 2 before anything is written.
+    """
+    if not topics and not all_topics:
+        print("record: error: name one or more topics or give --all", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        check_new_bag_dir(out)
+    except BagError as exc:
+        print(f"record: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if not rclpy.ok():
+        rclpy.init()
+    executor = make_executor()
+    probe = Node("mstrack_recorder_probe")
+    executor.add_node(probe)
+    node = None
+    bag = None
+    try:
+        if topics:
+            try:
+                wait_for_topics(probe, executor, topics, discovery_timeout_s)
+            except GraphError as exc:
+                print(f"record: error: {exc}", file=sys.stderr)
+                return EXIT_BAD_INPUT
+        executor.remove_node(probe)
+        probe.destroy_node()
+        probe = None
+        try:
+            bag = BagWriter(out)
+        except BagError as exc:
+            print(f"record: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        node = RecorderNode(bag, None if all_topics else topics)
+        executor.add_node(node)
+        if announce:
+            print("recording", flush=True)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.2)
+            node.tick()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if bag is not None:
+            bag.close()
+            if announce:
+                print(f"recorded {node.received if node else 0} messages into {out}", flush=True)
+        for n in (node, probe):
+            if n is not None:
+                n.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+def build_parser(prog: str = "mstrack record") -> argparse.ArgumentParser:
+    """Arguments of the recorder process and of `mstrack record`."""
+    p = argparse.ArgumentParser(prog=prog, description="Record topics into a rosbag2 bag.")
+    add_record_arguments(p)
+    return p
+
+
+def add_record_arguments(p: argparse.ArgumentParser) -> None:
+    """The recorder's arguments on an existing parser."""
+    p.add_argument("topics", nargs="*", metavar="TOPIC", help="topics to record")
+    p.add_argument("--all", action="store_true", help="every topic, also those that appear later")
+    p.add_argument(
+        "-o", "--output", type=Path, required=True, help="bag folder to create (must not exist)"
+    )
+    p.add_argument(
+        "--discovery-timeout",
+        type=float,
+        default=DISCOVERY_TIMEOUT_S,
+        help="seconds to wait for the named topics to appear (default %(default)s)",
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the recorder process."""
+    args = build_parser("mstrack_world.recorder").parse_args(argv)
+    return record(args.output, args.topics, args.all, args.discovery_timeout)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

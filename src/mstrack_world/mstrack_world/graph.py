@@ -8,10 +8,12 @@ import importlib
 import time
 from typing import Any
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 DISCOVERY_TIMEOUT_S = 5.0
+DISCOVERY_PERIOD_S = 0.1
 SUBSCRIPTION_DEPTH = 1000
 
 
@@ -83,3 +85,64 @@ def wait_for_topics(
                 f"{timeout_s:g} s); existing topics: {have}"
             )
         executor.spin_once(timeout_sec=0.1)
+
+
+class RawTopicFollower(Node):
+    """A node that subscribes to serialized messages of the named topics or, with `topics`
+    None, of every non-hidden topic, picking up new topics as they appear (the graph is
+    polled every DISCOVERY_PERIOD_S). Subclasses say what to do with a new topic
+    (`accept_topic`) and with each message (`on_message`)."""
+
+    def __init__(self, name: str, topics: list[str] | None) -> None:
+        super().__init__(name)
+        self.wanted = None if topics is None else set(topics)
+        self.received = 0
+        self.skipped: dict[str, str] = {}
+        self._followed: dict[str, object] = {}
+        self.discover()
+        self.create_timer(
+            DISCOVERY_PERIOD_S, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
+
+    @property
+    def followed(self) -> list[str]:
+        """Topics subscribed so far."""
+        return list(self._followed)
+
+    def accept_topic(self, name: str, msgtype: str, publishers: list[Any]) -> None:
+        """Prepare for a new topic; raise GraphError (or another ValueError) to skip it."""
+
+    def on_message(self, topic: str, data: bytes) -> None:
+        """One serialized message of a followed topic."""
+
+    def discover(self) -> None:
+        """Subscribe to every wanted topic that has publishers and is not followed yet."""
+        for name, types in self.get_topic_names_and_types():
+            if name in self._followed or name in self.skipped or not types:
+                continue
+            if self.wanted is not None and name not in self.wanted:
+                continue
+            if self.wanted is None and is_hidden(name):
+                continue
+            publishers = self.get_publishers_info_by_topic(name)
+            if not publishers:
+                continue
+            try:
+                cls = message_class(types[0])
+                self.accept_topic(name, types[0], publishers)
+            except Exception as exc:  # noqa: BLE001 - any reason to skip is reported
+                self.skipped[name] = str(exc)
+                self.get_logger().warn(f"not following {name}: {exc}")
+                continue
+            self._followed[name] = self.create_subscription(
+                cls,
+                name,
+                lambda data, topic=name: self._on_raw(topic, data),
+                subscription_qos(self, name),
+                raw=True,
+            )
+            self.get_logger().info(f"following {name} ({types[0]})")
+
+    def _on_raw(self, topic: str, data: bytes) -> None:
+        self.received += 1
+        self.on_message(topic, data)

@@ -33,11 +33,29 @@ def ros_environment(base: dict[str, str] | None = None) -> dict[str, str]:
     return env
 
 
-def write_parameter_file(scenario: Scenario, path: Path, out_dir: Path) -> None:
+@dataclass(frozen=True)
+class RunOptions:
+    """What `mstrack run` adds to a scenario: recording, viewer topics, a Foxglove server."""
+
+    bag: bool = False
+    visualization: bool = True
+    foxglove_port: int | None = None  # None: no Foxglove server
+
+    @property
+    def observers(self) -> int:
+        """Passive processes the world waits for before step 0."""
+        return int(self.bag) + int(self.foxglove_port is not None)
+
+
+def write_parameter_file(
+    scenario: Scenario, path: Path, out_dir: Path, options: RunOptions | None = None
+) -> None:
     """The scenario, overrides applied, as a ROS 2 parameter file for every process."""
+    options = options or RunOptions()
     doc = scenario.ros_parameters()
     world = doc["world"]["ros__parameters"]
     world.update(output_dir=str(out_dir.resolve()), scenario_name=scenario.path, progress=True)
+    world.update(visualization=options.visualization, observers=options.observers)
     for section in doc.values():  # rcl's YAML parser rejects empty sequences
         params = section["ros__parameters"]
         for key in [k for k, v in params.items() if v == []]:
@@ -75,12 +93,24 @@ def world_command(params_file: Path) -> list[str]:
     ]
 
 
+def recorder_command(bag_dir: Path) -> list[str]:
+    """Command line of the recorder process of `mstrack run --bag`."""
+    return [sys.executable, "-m", "mstrack_world.recorder", "--all", "-o", str(bag_dir)]
+
+
+def foxglove_command(port: int) -> list[str]:
+    """Command line of the Foxglove bridge process of `mstrack run --foxglove`."""
+    return [sys.executable, "-m", "mstrack_world.foxglove_bridge", "--port", str(port)]
+
+
 @dataclass
 class ProcessGroup:
-    """The processes of one run."""
+    """The processes of one run. Observers (recorder, Foxglove bridge) start first and stop
+    last, so that they see every message of the run."""
 
     world: subprocess.Popen | None = None
     sensors: list[subprocess.Popen] = field(default_factory=list)
+    observers: list[subprocess.Popen] = field(default_factory=list)
     logs: list[IO] = field(default_factory=list)
     killed: bool = False
 
@@ -88,20 +118,25 @@ class ProcessGroup:
         return ([self.world] if self.world else []) + self.sensors
 
     def stop(self, grace_s: float = STOP_GRACE_S) -> None:
-        """SIGINT to every live process, SIGKILL to any still alive after `grace_s`."""
-        for p in self.all():
+        """SIGINT to every live process, SIGKILL to any still alive after `grace_s`;
+        the observers after the others."""
+        for group in (self.all(), self.observers):
+            self._stop(group, grace_s)
+        for f in self.logs:
+            f.close()
+
+    def _stop(self, processes: list[subprocess.Popen], grace_s: float) -> None:
+        for p in processes:
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
         deadline = time.monotonic() + grace_s
-        for p in self.all():
+        for p in processes:
             try:
                 p.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
                 self.killed = True
-        for f in self.logs:
-            f.close()
 
 
 def clean_shared_memory() -> None:
@@ -115,15 +150,22 @@ class InterruptedRunError(Exception):
     pass
 
 
-def launch(scenario: Scenario, out_dir: Path, quiet: bool = False) -> int:
-    """Run the scenario as separate processes; returns the exit code for `mstrack run`."""
+OBSERVER_LINGER_S = 0.5  # after the world ends, for its last messages to reach the observers
+
+
+def launch(
+    scenario: Scenario, out_dir: Path, quiet: bool = False, options: RunOptions | None = None
+) -> int:
+    """Run the scenario as separate processes; returns the exit code for `mstrack run`.
+    With `options.bag`, DIR/bag must not exist yet (the caller checks)."""
+    options = options or RunOptions()
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = out_dir / "logs"
     logs.mkdir(exist_ok=True)
     for stale in ("summary.json", "run.npz"):
         (out_dir / stale).unlink(missing_ok=True)
     params_file = out_dir / "params.yaml"
-    write_parameter_file(scenario, params_file, out_dir)
+    write_parameter_file(scenario, params_file, out_dir, options)
     env = ros_environment()
     n = scenario.world["nodes"]
     steps = scenario.world["steps"]
@@ -135,6 +177,7 @@ def launch(scenario: Scenario, out_dir: Path, quiet: bool = False) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
     try:
+        _start_observers(group, options, out_dir, logs, env, quiet)
         world_log = open(logs / "world.log", "w")  # noqa: SIM115
         group.logs.append(world_log)
         group.world = subprocess.Popen(
@@ -173,6 +216,8 @@ def launch(scenario: Scenario, out_dir: Path, quiet: bool = False) -> int:
             )
             code = 1
         _wait_sensors(group, timeout_s=5.0)
+        if group.observers:
+            time.sleep(OBSERVER_LINGER_S)
     except InterruptedRunError:
         print("\nmstrack run: interrupted, stopping all processes", file=sys.stderr)
         code = 130
@@ -189,6 +234,35 @@ def launch(scenario: Scenario, out_dir: Path, quiet: bool = False) -> int:
             file=sys.stderr,
         )
     return code
+
+
+def _start_observers(
+    group: ProcessGroup,
+    options: RunOptions,
+    out_dir: Path,
+    logs: Path,
+    env: dict[str, str],
+    quiet: bool,
+) -> None:
+    commands = []
+    if options.bag:
+        commands.append(("recorder", recorder_command(out_dir / "bag")))
+    if options.foxglove_port is not None:
+        commands.append(("foxglove", foxglove_command(options.foxglove_port)))
+    for name, command in commands:
+        log = open(logs / f"{name}.log", "w")  # noqa: SIM115
+        group.logs.append(log)
+        group.observers.append(
+            subprocess.Popen(
+                command, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+            )
+        )
+    if options.foxglove_port is not None and not quiet:
+        print(
+            f"mstrack run: Foxglove server on ws://127.0.0.1:{options.foxglove_port} "
+            f"(log {logs / 'foxglove.log'})",
+            file=sys.stderr,
+        )
 
 
 def _follow_progress(world: subprocess.Popen, steps: int, quiet: bool) -> None:

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import rclpy
 from mstrack_node.sensor_node import make_executor
-from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
@@ -28,72 +27,35 @@ from mstrack_world.bag import BagError, BagWriter, TopicSpec, check_new_bag_dir,
 from mstrack_world.graph import (
     DISCOVERY_TIMEOUT_S,
     GraphError,
-    is_hidden,
-    message_class,
-    subscription_qos,
+    RawTopicFollower,
     wait_for_topics,
 )
 
-DISCOVERY_PERIOD_S = 0.1
 EXIT_BAD_INPUT = 2
 
 
-class RecorderNode(Node):
-    """Subscribes raw to topics and writes every message into `bag`."""
+class RecorderNode(RawTopicFollower):
+    """Subscribes raw to topics and writes every message into `bag` as it came."""
 
     def __init__(
         self, bag: BagWriter, topics: list[str] | None, name: str = "mstrack_recorder"
     ) -> None:
         """`topics` None records every non-hidden topic, present and future."""
-        super().__init__(name)
         self.bag = bag
-        self.wanted = None if topics is None else set(topics)
-        self.received = 0
-        self.skipped: dict[str, str] = {}
-        self._recorded: dict[str, object] = {}
-        self.discover()
-        self.create_timer(
-            DISCOVERY_PERIOD_S, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        super().__init__(name, topics)
+
+    def accept_topic(self, name: str, msgtype: str, publishers: list) -> None:
+        self.bag.add_topic(
+            TopicSpec(
+                name,
+                msgtype,
+                str(publishers[0].topic_type_hash),
+                tuple(qos_from_rclpy(i.qos_profile) for i in publishers),
+            )
         )
 
-    def discover(self) -> None:
-        """Subscribe to every wanted topic that has publishers and is not recorded yet."""
-        for name, types in self.get_topic_names_and_types():
-            if name in self._recorded or name in self.skipped or not types:
-                continue
-            if self.wanted is not None and name not in self.wanted:
-                continue
-            if self.wanted is None and is_hidden(name):
-                continue
-            infos = self.get_publishers_info_by_topic(name)
-            if not infos:
-                continue
-            try:
-                cls = message_class(types[0])
-                self.bag.add_topic(
-                    TopicSpec(
-                        name,
-                        types[0],
-                        str(infos[0].topic_type_hash),
-                        tuple(qos_from_rclpy(i.qos_profile) for i in infos),
-                    )
-                )
-            except (BagError, GraphError) as exc:
-                self.skipped[name] = str(exc)
-                self.get_logger().warn(f"not recording {name}: {exc}")
-                continue
-            self._recorded[name] = self.create_subscription(
-                cls,
-                name,
-                lambda data, topic=name: self._on_message(topic, data),
-                subscription_qos(self, name),
-                raw=True,
-            )
-            self.get_logger().info(f"recording {name} ({types[0]})")
-
-    def _on_message(self, topic: str, data: bytes) -> None:
+    def on_message(self, topic: str, data: bytes) -> None:
         self.bag.write(topic, time.time_ns(), data)
-        self.received += 1
 
     def tick(self) -> None:
         """Flush what was received (called between spins)."""

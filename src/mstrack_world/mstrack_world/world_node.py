@@ -31,9 +31,11 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
 from mstrack_msgs_py import wire
+from mstrack_world.core.scene import Scene
 from mstrack_world.core.world import World
 from mstrack_world.run_record import RunRecorder, summarize, write_run
 from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency
+from mstrack_world.visualization import WorldVisualization
 
 WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
@@ -41,6 +43,27 @@ WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec("scenario_name", str, "", description="scenario path recorded in summary.json"),
     ParamSpec("progress", bool, False, description="print 'progress k K' lines on stdout"),
+    ParamSpec(
+        "visualization",
+        bool,
+        True,
+        description="publish markers, the estimate and the target each step (WIRE.md)",
+    ),
+    ParamSpec(
+        "visualization_per_node",
+        bool,
+        False,
+        description="also publish every active node's estimate on its own topic",
+    ),
+    ParamSpec(
+        "observers",
+        int,
+        0,
+        0,
+        16,
+        "passive subscribers (recorder, Foxglove bridge) that must subscribe to every topic "
+        "of the run before step 0",
+    ),
 )
 
 
@@ -59,6 +82,7 @@ class WorldNode(Node):
             raise ParameterError(str(exc)) from None
         self.output_dir = own["output_dir"]
         self.progress = own["progress"]
+        self.observers = int(own["observers"])
         self.dt = float(shared["dt"])
         self.steps = int(world["steps"])
         self.deadline_s = float(world["step_deadline_s"])
@@ -99,6 +123,11 @@ class WorldNode(Node):
             )
             for i in range(self.n)
         ]
+        self.viz = (
+            WorldVisualization(self, self.n, own["visualization_per_node"])
+            if own["visualization"]
+            else None
+        )
         self.create_timer(0.01, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # ----------------------------------------------------------------- inputs
@@ -169,9 +198,21 @@ class WorldNode(Node):
     def _all_connected(self) -> bool:
         if not self.ready.all() or self.downlink.get_subscription_count() < self.n:
             return False
-        return all(p.get_subscription_count() > 0 for p in self.obs_pubs) and all(
+        connected = all(p.get_subscription_count() > 0 for p in self.obs_pubs) and all(
             s.get_publisher_count() > 0 for s in self.cmd_subs
         )
+        return connected and self._observers_connected()
+
+    def _observers_connected(self) -> bool:
+        """Every topic of the run has its `observers` extra subscribers."""
+        if not self.observers:
+            return True
+        o = self.observers
+        own = [(wire.UPLINK_TOPIC, 1), (wire.DOWNLINK_TOPIC, self.n), (wire.CLOCK_TOPIC, self.n)]
+        own += [(wire.observation_topic(i), 1) for i in range(self.n)]
+        own += [(wire.cmd_topic(i), 1) for i in range(self.n)]
+        own += [(t, 0) for t in (self.viz.topics if self.viz else [])]
+        return all(self.count_subscribers(t) >= base + o for t, base in own)
 
     # ----------------------------------------------------------------- lockstep
     def _start(self) -> None:
@@ -242,6 +283,24 @@ class WorldNode(Node):
                 state.cov[j] = row[Rep.COV].reshape(4, 4)
         self.recorder.add(t, target, positions, moves, state, alive)
         self.pending = None
+        if self.viz is not None:
+            self.viz.publish(
+                Scene(
+                    step=int(round(t / self.dt)),
+                    t=t,
+                    nodes=positions,
+                    alive=alive,
+                    active=state.has_estimate,
+                    node_mean=state.mean[:, :2],
+                    node_cov=state.cov[:, :2, :2],
+                    target=target,
+                    target_path=np.array(self.recorder.rows["target"]),
+                    best=self.recorder.rows["best_node"][-1].item(),
+                    comm_radius=self.scenario.shared["comm_radius"],
+                    sensing_radius=self.scenario.shared["sensing_radius"],
+                ),
+                wire.step_time(int(round(t / self.dt)), self.dt),
+            )
 
     def _end(self) -> None:
         self.phase = "done"

@@ -1,0 +1,81 @@
+"""Serve a running system live over the Foxglove WebSocket protocol (foxglove-sdk), so that
+Foxglove or Lichtblick shows it without a ROS install.
+
+A node follows every non-hidden topic with serialized subscriptions and forwards each
+message unchanged: channels use message encoding `cdr` and `ros2msg` schemas (the type's
+definition with its dependencies), which Foxglove decodes natively. Bound to 127.0.0.1.
+
+As a process: `python -m mstrack_world.foxglove_bridge [--port 8765]`; it prints
+`foxglove ws://127.0.0.1:PORT` on stdout once the server listens.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import foxglove
+import rclpy
+from mstrack_node.sensor_node import make_executor
+from rclpy.executors import ExternalShutdownException
+
+from mstrack_world.bag import message_definition
+from mstrack_world.graph import RawTopicFollower
+
+HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+
+
+class FoxgloveBridge(RawTopicFollower):
+    """Forwards every followed topic to a Foxglove WebSocket server."""
+
+    def __init__(self, name: str = "mstrack_foxglove_bridge") -> None:
+        self.channels: dict[str, foxglove.Channel] = {}
+        super().__init__(name, None)
+
+    def accept_topic(self, name: str, msgtype: str, publishers: list) -> None:
+        schema = foxglove.Schema(
+            name=msgtype, encoding="ros2msg", data=message_definition(msgtype).encode()
+        )
+        self.channels[name] = foxglove.Channel(name, schema=schema, message_encoding="cdr")
+
+    def on_message(self, topic: str, data: bytes) -> None:
+        self.channels[topic].log(bytes(data), log_time=time.time_ns())
+
+
+def serve(port: int = DEFAULT_PORT) -> int:
+    """Serve until SIGINT/SIGTERM; returns an exit code."""
+    try:
+        server = foxglove.start_server(name="mstrack", host=HOST, port=port)
+    except Exception as exc:  # the SDK raises its own error types for bind failures
+        print(f"foxglove bridge: error: cannot listen on {HOST}:{port}: {exc}", file=sys.stderr)
+        return 2
+    print(f"foxglove ws://{HOST}:{server.port}", flush=True)
+    rclpy.init()
+    executor = make_executor()
+    node = FoxgloveBridge()
+    executor.add_node(node)
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        server.stop()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the bridge process."""
+    p = argparse.ArgumentParser(prog="mstrack_world.foxglove_bridge")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT, help="TCP port (0: any free one)")
+    args = p.parse_args(argv)
+    return serve(args.port)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

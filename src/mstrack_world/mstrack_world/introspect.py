@@ -1,0 +1,181 @@
+"""`ros2 topic/node`-style introspection in pip land, on rclpy's graph API: `topics`,
+`nodes`, `echo`, `hz`. Each runs one short-lived node in the same environment as
+`mstrack run` (localhost discovery and the run's domain id)."""
+
+from __future__ import annotations
+
+import array
+import math
+import sys
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+import rclpy
+import yaml
+from mstrack_node.sensor_node import make_executor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from mstrack_world.graph import (
+    DISCOVERY_TIMEOUT_S,
+    GraphError,
+    message_class,
+    subscription_qos,
+    wait_for_topics,
+)
+
+EXIT_BAD_INPUT = 2
+GRAPH_SETTLE_S = 3.0  # discovery of a running system takes a few seconds on localhost
+
+
+def message_to_plain(msg: Any) -> Any:
+    """A ROS message as plain dicts, lists and numbers (field order kept)."""
+    if hasattr(msg, "get_fields_and_field_types"):
+        return {
+            name: message_to_plain(getattr(msg, name)) for name in msg.get_fields_and_field_types()
+        }
+    if isinstance(msg, (list, tuple, array.array)):
+        return [message_to_plain(v) for v in msg]
+    if isinstance(msg, np.ndarray):
+        return msg.tolist()
+    if isinstance(msg, bytes):
+        return list(msg)
+    if isinstance(msg, np.generic):
+        return msg.item()
+    return msg
+
+
+def message_to_yaml(msg: Any) -> str:
+    """A ROS message as YAML, in the manner of `ros2 topic echo`."""
+    return yaml.safe_dump(message_to_plain(msg), sort_keys=False, default_flow_style=False)
+
+
+class _Session:
+    """rclpy initialised, one node on an executor; closed on exit."""
+
+    def __init__(self, name: str) -> None:
+        rclpy.init()
+        self.executor = make_executor()
+        self.node = Node(name, start_parameter_services=False)
+        self.executor.add_node(self.node)
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while rclpy.ok() and time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.1, max(0.0, end - time.monotonic())))
+
+    def __enter__(self) -> _Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+def topics(wait_s: float = GRAPH_SETTLE_S, show_types: bool = True) -> int:
+    """Print every topic with its type and publisher/subscriber counts."""
+    with _Session("mstrack_topics") as s:
+        s.spin_for(wait_s)
+        names = s.node.get_topic_names_and_types()
+        width = max((len(n) for n, _ in names), default=0)
+        for name, types in names:
+            pubs, subs = s.node.count_publishers(name), s.node.count_subscribers(name)
+            kind = f"  [{', '.join(types)}]" if show_types else ""
+            print(f"{name:<{width}}{kind}  publishers: {pubs}  subscribers: {subs}")
+    return 0
+
+
+def nodes(wait_s: float = GRAPH_SETTLE_S) -> int:
+    """Print every node of the graph (except this one)."""
+    with _Session("mstrack_nodes") as s:
+        s.spin_for(wait_s)
+        own = s.node.get_name()
+        for name, ns in sorted(s.node.get_node_names_and_namespaces()):
+            if name != own:
+                print(f"{ns.rstrip('/')}/{name}")
+    return 0
+
+
+def echo(
+    topic: str, once: bool = False, count: int = 0, timeout_s: float = DISCOVERY_TIMEOUT_S
+) -> int:
+    """Print the messages of `topic` as YAML documents separated by `---`."""
+    with _Session("mstrack_echo") as s:
+        try:
+            msgtype = wait_for_topics(s.node, s.executor, [topic], timeout_s)[topic]
+            cls = message_class(msgtype)
+        except GraphError as exc:
+            print(f"mstrack echo: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        limit = 1 if once else count
+        printed = [0]
+
+        def on_message(msg: Any) -> None:
+            if limit and printed[0] >= limit:
+                return
+            sys.stdout.write(message_to_yaml(msg) + "---\n")
+            sys.stdout.flush()
+            printed[0] += 1
+
+        s.node.create_subscription(cls, topic, on_message, subscription_qos(s.node, topic))
+        try:
+            while rclpy.ok() and not (limit and printed[0] >= limit):
+                s.executor.spin_once(timeout_sec=0.1)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+    return 0
+
+
+def rate_statistics(stamps: list[float]) -> tuple[float, float, float, float]:
+    """(average rate in Hz, min, max and standard deviation of the intervals in s)."""
+    gaps = np.diff(np.asarray(stamps, float))
+    if gaps.size == 0 or gaps.mean() <= 0:
+        return math.nan, math.nan, math.nan, math.nan
+    return 1.0 / gaps.mean(), gaps.min(), gaps.max(), gaps.std()
+
+
+def hz(
+    topic: str,
+    window: int = 100,
+    duration_s: float = 0.0,
+    timeout_s: float = DISCOVERY_TIMEOUT_S,
+) -> int:
+    """Print the receive rate of `topic` every second, like `ros2 topic hz`, until Ctrl-C
+    or for `duration_s` seconds."""
+    with _Session("mstrack_hz") as s:
+        try:
+            msgtype = wait_for_topics(s.node, s.executor, [topic], timeout_s)[topic]
+            cls = message_class(msgtype)
+        except GraphError as exc:
+            print(f"mstrack hz: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        stamps: deque[float] = deque(maxlen=window + 1)
+        s.node.create_subscription(
+            cls,
+            topic,
+            lambda _data: stamps.append(time.monotonic()),
+            subscription_qos(s.node, topic),
+            raw=True,
+        )
+        end = time.monotonic() + duration_s if duration_s > 0 else math.inf
+        next_report = time.monotonic() + 1.0
+        try:
+            while rclpy.ok() and time.monotonic() < end:
+                s.executor.spin_once(timeout_sec=0.1)
+                if time.monotonic() >= next_report:
+                    next_report += 1.0
+                    rate, lo, hi, sd = rate_statistics(list(stamps))
+                    if math.isnan(rate):
+                        print("no new messages", flush=True)
+                    else:
+                        print(
+                            f"average rate: {rate:.3f}\n\tmin: {lo:.3f}s max: {hi:.3f}s "
+                            f"std dev: {sd:.5f}s window: {len(stamps) - 1}",
+                            flush=True,
+                        )
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+    return 0

@@ -1,0 +1,249 @@
+"""`mstrack report DIR`: pictures of a run from its run.npz (matplotlib, Agg backend).
+
+- snapshot.png in the manner of the paper's Fig. 2: the field, every node as a circle of its
+  sensing radius at its final position, the RNG edges at the end, the target's path, the
+  active nodes' trajectories and the network's estimates;
+- metrics.png: estimation error, det P (log scale), number of active nodes and cumulative
+  distance travelled over time;
+- run.gif: an animation of the run, subsampled to at most `max_frames` frames.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
+from matplotlib.collections import LineCollection, PatchCollection  # noqa: E402
+from matplotlib.patches import Circle, Rectangle  # noqa: E402
+
+from mstrack_world.core.scene import ellipse_points, rng_edges  # noqa: E402
+
+IDLE_COLOR = "#3366e6"
+ACTIVE_COLOR = "#ff8c00"
+DEAD_COLOR = "#808080"
+TARGET_COLOR = "#e61a1a"
+ESTIMATE_COLOR = "#b31acc"
+RNG_COLOR = "#1aa640"
+MAX_FRAMES = 40
+
+
+class ReportError(Exception):
+    """A run folder that cannot be reported on; the message says why."""
+
+
+@dataclass(frozen=True)
+class RunData:
+    """What a report needs: the recorded arrays and the field's geometry."""
+
+    arrays: dict[str, np.ndarray]
+    field: tuple[float, float, float, float]  # x_min, y_min, x_max, y_max
+    sensing_radius: float
+    comm_radius: float
+    title: str
+
+
+def load_run(run_dir: Path) -> RunData:
+    """run.npz of `run_dir` and the geometry from its params.yaml (mstrack run) or from
+    the scenario named in summary.json (mstrack sim)."""
+    run_dir = Path(run_dir)
+    npz = run_dir / "run.npz"
+    if not npz.exists():
+        raise ReportError(f"{npz} does not exist; allowed: the output folder of mstrack run/sim")
+    with np.load(npz) as data:
+        arrays = {k: data[k] for k in data.files}
+    if arrays["t"].size == 0:
+        raise ReportError(f"{npz} holds no step")
+    summary = {}
+    if (run_dir / "summary.json").exists():
+        summary = json.loads((run_dir / "summary.json").read_text())
+    shared = _shared_parameters(run_dir, summary)
+    title = f"{summary.get('scenario', run_dir.name)} ({summary.get('mode', '?')})"
+    return RunData(
+        arrays,
+        tuple(float(v) for v in shared["field"]),
+        float(shared["sensing_radius"]),
+        float(shared["comm_radius"]),
+        title,
+    )
+
+
+def _shared_parameters(run_dir: Path, summary: dict) -> dict:
+    params = run_dir / "params.yaml"
+    if params.exists():
+        doc = yaml.safe_load(params.read_text())
+        return doc["/**"]["ros__parameters"]
+    scenario = summary.get("scenario")
+    if scenario and Path(scenario).exists():
+        from mstrack_world.scenario import load_scenario
+
+        return load_scenario(scenario, {}).shared
+    raise ReportError(
+        f"{run_dir} has neither params.yaml nor a summary.json naming a readable scenario; "
+        "the field and the radii are unknown"
+    )
+
+
+def _field_axes(ax: plt.Axes, run: RunData) -> None:
+    x0, y0, x1, y1 = run.field
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, lw=1.2, color="black"))
+    pad = 0.05 * max(x1 - x0, y1 - y0)
+    ax.set_xlim(x0 - pad, x1 + pad)
+    ax.set_ylim(y0 - pad, y1 + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+
+
+def _sensing_discs(centres: np.ndarray, radius: float, colors: list[str]) -> PatchCollection:
+    """Sensing ranges: active nodes' discs shaded, the others outlined only."""
+    discs = [Circle((x, y), radius) for x, y in centres]
+    faces = [(*matplotlib.colors.to_rgb(c), 0.18 if c == ACTIVE_COLOR else 0.0) for c in colors]
+    edges = [(*matplotlib.colors.to_rgb(c), 0.45) for c in colors]
+    return PatchCollection(discs, facecolors=faces, edgecolors=edges, linewidths=0.7)
+
+
+def snapshot(run: RunData, path: Path) -> None:
+    """The run at its last step over the whole path (see the module docstring)."""
+    a = run.arrays
+    nodes, active, alive = a["nodes"], a["active"], a["alive"]
+    final = nodes[-1] + a["moves"][-1]
+    ever_active = active.any(axis=0)
+    moved = np.linalg.norm(a["moves"], axis=2).sum(axis=0) > 1e-9
+    fig, ax = plt.subplots(figsize=(9.5, 7.0), dpi=110)
+    _field_axes(ax, run)
+    colors = [
+        ACTIVE_COLOR if active[-1, i] else (IDLE_COLOR if alive[-1, i] else DEAD_COLOR)
+        for i in range(final.shape[0])
+    ]
+    ax.add_collection(_sensing_discs(final, run.sensing_radius, colors))
+    edges = rng_edges(final, alive[-1], run.comm_radius)
+    ax.add_collection(LineCollection(edges, colors=RNG_COLOR, linewidths=0.8, alpha=0.7))
+    for i in np.flatnonzero(moved & ever_active):
+        track = np.vstack([nodes[:, i], final[i][None, :]])
+        ax.plot(track[:, 0], track[:, 1], color=ACTIVE_COLOR, lw=1.0, alpha=0.8)
+    ax.plot(a["target"][:, 0], a["target"][:, 1], color=TARGET_COLOR, lw=2.0, label="target")
+    est = a["estimate"]
+    ax.plot(est[:, 0], est[:, 1], ".", color=ESTIMATE_COLOR, ms=3, label="estimate")
+    ax.scatter(
+        nodes[0, :, 0], nodes[0, :, 1], s=12, marker="x", color="#999999", label="start", zorder=3
+    )
+    ax.scatter(
+        final[:, 0], final[:, 1], s=30, c=colors, edgecolors="black", linewidths=0.5, zorder=4
+    )
+    ax.plot(*a["target"][-1], "*", color=TARGET_COLOR, ms=14, mec="black", zorder=5)
+    best = int(a["best_node"][-1])
+    if best >= 0:
+        ring = ellipse_points(a["node_estimate"][-1, best][None, :], _last_cov(a, best), sides=48)[
+            0
+        ]
+        ax.plot(ring[:, 0], ring[:, 1], color=ESTIMATE_COLOR, lw=1.2)
+    ax.plot([], [], color=ACTIVE_COLOR, label="active nodes' paths")
+    ax.plot([], [], color=RNG_COLOR, label="RNG edges (end)")
+    ax.scatter([], [], s=30, color=ACTIVE_COLOR, edgecolors="black", label="active node")
+    ax.scatter([], [], s=30, color=IDLE_COLOR, edgecolors="black", label="idle node")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
+    ax.set_title(f"{run.title}: step {len(a['t']) - 1}, sensing radius {run.sensing_radius:g} m")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _last_cov(a: dict[str, np.ndarray], i: int) -> np.ndarray:
+    """A 2x2 covariance for node i's last estimate: run.npz keeps det P only, so the
+    ellipse is the circle of the same area (radius (det P)^(1/4) per axis)."""
+    det = float(a["node_det_p"][-1, i])
+    s = np.sqrt(max(det, 0.0))
+    return np.array([[[s, 0.0], [0.0, s]]])
+
+
+def metrics(run: RunData, path: Path) -> None:
+    """Error, det P, active nodes and cumulative distance over time."""
+    a = run.arrays
+    t = a["t"]
+    err = np.linalg.norm(a["estimate"] - a["target"], axis=1)
+    dist = np.cumsum(np.linalg.norm(a["moves"], axis=2).sum(axis=1))
+    fig, axes = plt.subplots(4, 1, figsize=(7.5, 8.0), dpi=110, sharex=True)
+    axes[0].plot(t, err, color=ESTIMATE_COLOR, lw=1.2)
+    axes[0].set_ylabel("error (m)")
+    finite = np.isfinite(err)
+    if finite.any():
+        axes[0].axhline(
+            np.sqrt(np.mean(err[finite] ** 2)),
+            color="gray",
+            ls="--",
+            lw=0.8,
+            label=f"RMSE {np.sqrt(np.mean(err[finite] ** 2)):.2f} m",
+        )
+        axes[0].legend(fontsize=8, loc="upper right")
+    axes[1].semilogy(t, a["det_p"], color=RNG_COLOR, lw=1.2)
+    axes[1].set_ylabel("det P (m^4)")
+    axes[2].step(t, a["active"].sum(axis=1), where="post", color=ACTIVE_COLOR, lw=1.2)
+    axes[2].set_ylabel("active nodes")
+    axes[3].plot(t, dist, color=IDLE_COLOR, lw=1.2)
+    axes[3].set_ylabel("distance (m)")
+    axes[3].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].set_title(run.title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def animation(run: RunData, path: Path, max_frames: int = MAX_FRAMES, fps: int = 8) -> int:
+    """run.gif: the run at up to `max_frames` evenly spaced steps; returns the frame count."""
+    a = run.arrays
+    k = len(a["t"])
+    frames = np.unique(np.linspace(0, k - 1, min(k, max_frames)).round().astype(int))
+    fig, ax = plt.subplots(figsize=(4.4, 4.4), dpi=64)
+
+    def draw(f: int) -> None:
+        ax.clear()
+        _field_axes(ax, run)
+        nodes, act, alive = a["nodes"][f], a["active"][f], a["alive"][f]
+        colors = [
+            ACTIVE_COLOR if act[i] else (IDLE_COLOR if alive[i] else DEAD_COLOR)
+            for i in range(nodes.shape[0])
+        ]
+        ax.add_collection(_sensing_discs(nodes, run.sensing_radius, colors))
+        edges = rng_edges(nodes, alive, run.comm_radius)
+        ax.add_collection(LineCollection(edges, colors=RNG_COLOR, linewidths=0.7, alpha=0.7))
+        ax.scatter(
+            nodes[:, 0], nodes[:, 1], s=18, c=colors, edgecolors="black", linewidths=0.4, zorder=3
+        )
+        ax.plot(a["target"][: f + 1, 0], a["target"][: f + 1, 1], color=TARGET_COLOR, lw=1.2)
+        ax.plot(*a["target"][f], "*", color=TARGET_COLOR, ms=11, mec="black", zorder=5)
+        est = a["node_estimate"][f][act]
+        ax.scatter(est[:, 0], est[:, 1], s=10, color=ESTIMATE_COLOR, zorder=4)
+        ax.set_title(f"t = {a['t'][f]:.0f} s, active {int(act.sum())}", fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.xaxis.label.set_size(8)
+        ax.yaxis.label.set_size(8)
+
+    anim = FuncAnimation(fig, draw, frames=frames, interval=1000 / fps)
+    anim.save(path, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return len(frames)
+
+
+def write_report(run_dir: Path, out_dir: Path | None = None, gif: bool = True) -> list[Path]:
+    """snapshot.png, metrics.png and run.gif of a run; returns the files written."""
+    run = load_run(run_dir)
+    out = Path(out_dir or run_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [out / "snapshot.png", out / "metrics.png"]
+    snapshot(run, written[0])
+    metrics(run, written[1])
+    if gif:
+        written.append(out / "run.gif")
+        animation(run, written[2])
+    return written

@@ -315,8 +315,9 @@ def format_info(info: BagInfo) -> str:
         f"Topics:            {len(info.topics)}",
     ]
     width = max((len(t.name) for t in info.topics), default=0)
+    type_width = max((len(t.msgtype) for t in info.topics), default=0)
     for t in info.topics:
-        lines.append(f"  {t.name:<{width}}  {t.msgtype:<36} {t.count:>8}")
+        lines.append(f"  {t.name:<{width}}  {t.msgtype:<{type_width}}  {t.count:>8}")
     return "\n".join(lines)
 
 

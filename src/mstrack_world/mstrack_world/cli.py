@@ -1,4 +1,6 @@
-"""The `mstrack` command line: `run` (ROS 2 processes) and `sim` (reference simulator)."""
+"""The `mstrack` command line: `run` (ROS 2 processes) and `sim` (reference simulator), and
+the tools around a run (`record`, `bag`, `topics`, `nodes`, `echo`, `hz`, `report`:
+`mstrack_world.cli_tools`)."""
 
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ from pathlib import Path
 
 import yaml
 
+from mstrack_world import cli_tools
 from mstrack_world.scenario import ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
@@ -43,8 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
         "run", help="run a scenario as ROS 2 processes: the world and one per sensor node"
     )
     _scenario_arguments(run)
+    cli_tools.add_run_options(run)
     sim = sub.add_parser("sim", help="run a scenario in one process with the reference simulator")
     _scenario_arguments(sim)
+    cli_tools.add_subcommands(sub)
     return parser
 
 
@@ -102,6 +107,8 @@ def _print_summary(out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `mstrack` console script."""
     args = build_parser().parse_args(argv)
+    if args.command in cli_tools.TOOL_COMMANDS:
+        return cli_tools.dispatch(args)
     try:
         scenario = load_scenario(args.config, _overrides(args))
         out = _output_dir(args, args.command)
@@ -127,8 +134,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from mstrack_world.launcher import launch
 
-    code = launch(scenario, out, quiet=args.quiet)
+    options = cli_tools.run_options(args, out)
+    problem = options if isinstance(options, str) else cli_tools.apply_domain(args)
+    if problem:
+        print(f"mstrack run: error: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    code = launch(scenario, out, quiet=args.quiet, options=options)
     _print_summary(out)
+    if options.bag and (out / "bag" / "metadata.yaml").exists():
+        print(f"wrote the bag {out / 'bag'}")
     return code
 
 

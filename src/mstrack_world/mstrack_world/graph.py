@@ -117,6 +117,14 @@ class RawTopicFollower(Node):
 
     def discover(self) -> None:
         """Subscribe to every wanted topic that has publishers and is not followed yet."""
+        try:
+            self._discover()
+        except KeyboardInterrupt:
+            return  # shutting down: the spin loop ends with the context
+
+    def _discover(self) -> None:
+        if not self.context.ok():
+            return
         for name, types in self.get_topic_names_and_types():
             if name in self._followed or name in self.skipped or not types:
                 continue

@@ -1,0 +1,165 @@
+"""The `mstrack` subcommands around a run: `record`, `bag info|reindex`, `topics`, `nodes`,
+`echo`, `hz` and `report`, and the options `mstrack run` gets for them."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from mstrack_world.launcher import RunOptions, ros_environment
+
+EXIT_BAD_INPUT = 2
+MAX_DOMAIN_ID = 232
+TOOL_COMMANDS = ("record", "bag", "topics", "nodes", "echo", "hz", "report")
+
+
+def _domain_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--domain-id",
+        type=int,
+        help="ROS_DOMAIN_ID of the system (default: $ROS_DOMAIN_ID; mstrack run prints its own)",
+    )
+
+
+def add_run_options(run: argparse.ArgumentParser) -> None:
+    """The recording, viewer and Foxglove options of `mstrack run`."""
+    run.add_argument("--bag", action="store_true", help="record every topic into OUT/bag")
+    run.add_argument(
+        "--no-viz", action="store_true", help="no viewer topics (markers, estimate), for benchmarks"
+    )
+    run.add_argument(
+        "--foxglove", action="store_true", help="serve the run live over Foxglove WebSocket"
+    )
+    run.add_argument(
+        "--foxglove-port", type=int, default=8765, help="port on 127.0.0.1 (default 8765)"
+    )
+    _domain_argument(run)
+
+
+def add_subcommands(sub: argparse._SubParsersAction) -> None:
+    """`record`, `bag`, `topics`, `nodes`, `echo`, `hz`, `report`."""
+    from mstrack_world.recorder import add_record_arguments
+
+    record = sub.add_parser("record", help="record topics of a running system into a bag")
+    add_record_arguments(record)
+    _domain_argument(record)
+
+    bag = sub.add_parser("bag", help="inspect or repair a bag")
+    verbs = bag.add_subparsers(dest="bag_command", required=True)
+    info = verbs.add_parser("info", help="topics, types, counts and duration of a bag")
+    info.add_argument("bag_dir", type=Path, metavar="DIR")
+    reindex = verbs.add_parser("reindex", help="make a bag readable after its recorder was killed")
+    reindex.add_argument("bag_dir", type=Path, metavar="DIR")
+
+    topics = sub.add_parser("topics", help="topics with type and publisher/subscriber counts")
+    topics.add_argument("--wait", type=float, default=3.0, help="discovery time (s)")
+    _domain_argument(topics)
+    nodes = sub.add_parser("nodes", help="nodes of the running system")
+    nodes.add_argument("--wait", type=float, default=3.0, help="discovery time (s)")
+    _domain_argument(nodes)
+
+    echo = sub.add_parser("echo", help="print a topic's messages as YAML")
+    echo.add_argument("topic")
+    echo.add_argument("--once", action="store_true", help="print one message and exit")
+    echo.add_argument("--count", type=int, default=0, help="exit after this many messages")
+    echo.add_argument("--timeout", type=float, default=5.0, help="wait for the topic (s)")
+    _domain_argument(echo)
+
+    hz = sub.add_parser("hz", help="receive rate of a topic")
+    hz.add_argument("topic")
+    hz.add_argument("--window", type=int, default=100, help="messages averaged over")
+    hz.add_argument("--duration", type=float, default=0.0, help="stop after (s); 0: Ctrl-C")
+    hz.add_argument("--timeout", type=float, default=5.0, help="wait for the topic (s)")
+    _domain_argument(hz)
+
+    report = sub.add_parser(
+        "report", help="snapshot.png, metrics.png and run.gif of a run folder (run.npz)"
+    )
+    report.add_argument("run_dir", type=Path, metavar="DIR")
+    report.add_argument("--no-gif", action="store_true", help="skip the animation")
+
+
+def _error(command: str, message: str) -> int:
+    print(f"mstrack {command}: error: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def apply_domain(args: argparse.Namespace) -> str | None:
+    """Put --domain-id and localhost discovery into this process's environment (as
+    `mstrack run` gives its processes); returns an error message for a bad id."""
+    domain = getattr(args, "domain_id", None)
+    if domain is not None:
+        if not 0 <= domain <= MAX_DOMAIN_ID:
+            return f"--domain-id {domain}: allowed: an integer in [0, {MAX_DOMAIN_ID}]"
+        os.environ["ROS_DOMAIN_ID"] = str(domain)
+    elif args.command != "run" and not os.environ.get("ROS_DOMAIN_ID"):
+        return (
+            "no domain: pass --domain-id N or set ROS_DOMAIN_ID "
+            "(mstrack run prints the domain of its run)"
+        )
+    os.environ.update({k: v for k, v in ros_environment().items() if k.startswith("ROS_")})
+    return None
+
+
+def run_options(args: argparse.Namespace, out: Path) -> RunOptions | str:
+    """RunOptions of `mstrack run`, or an error message naming what is wrong."""
+    if not 0 <= args.foxglove_port <= 65535:
+        return f"--foxglove-port {args.foxglove_port}: allowed: an integer in [0, 65535]"
+    if args.bag:
+        from mstrack_world.bag import BagError, check_new_bag_dir
+
+        try:
+            check_new_bag_dir(out / "bag")
+        except BagError as exc:
+            return f"--bag: {exc}"
+    return RunOptions(
+        bag=args.bag,
+        visualization=not args.no_viz,
+        foxglove_port=args.foxglove_port if args.foxglove else None,
+    )
+
+
+def dispatch(args: argparse.Namespace) -> int:
+    """Run one of TOOL_COMMANDS."""
+    if args.command == "report":
+        from mstrack_world.report import ReportError, write_report
+
+        try:
+            for path in write_report(args.run_dir, gif=not args.no_gif):
+                print(f"wrote {path}")
+        except ReportError as exc:
+            return _error("report", str(exc))
+        return 0
+    if args.command == "bag":
+        from mstrack_world.bag import BagError, bag_info, format_info, reindex
+
+        try:
+            if args.bag_command == "info":
+                print(format_info(bag_info(args.bag_dir)))
+            else:
+                print(format_info(reindex(args.bag_dir)))
+        except BagError as exc:
+            return _error(f"bag {args.bag_command}", str(exc))
+        return 0
+    problem = apply_domain(args)
+    if problem:
+        return _error(args.command, problem)
+    from mstrack_world import introspect
+
+    if args.command == "record":
+        from mstrack_world.recorder import record
+
+        return record(args.output, args.topics, args.all, args.discovery_timeout)
+    if args.command == "topics":
+        return introspect.topics(args.wait)
+    if args.command == "nodes":
+        return introspect.nodes(args.wait)
+    if args.command == "echo":
+        if args.count < 0:
+            return _error("echo", f"--count {args.count}: allowed: an integer >= 0")
+        return introspect.echo(args.topic, args.once, args.count, args.timeout)
+    if args.window < 1:
+        return _error("hz", f"--window {args.window}: allowed: an integer >= 1")
+    return introspect.hz(args.topic, args.window, args.duration, args.timeout)

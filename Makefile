@@ -5,7 +5,8 @@
 #                   and ament index markers land in .venv/share)
 #   make lint       ruff over src and test
 #   make test       lint, then the whole pytest suite
-#   make demo       run the point-target scenario into runs/demo
+#   make demo       run the point-target scenario into runs/demo, recording a bag (runs/demo/bag)
+#                   and drawing snapshot.png, metrics.png and run.gif
 #   make clean      remove build/ install/ log/ runs/ and the venv stamps (keeps .venv)
 #   make distclean  clean, and remove .venv too
 #
@@ -82,7 +83,9 @@ test: lint
 	$(TEST_ENV) $(VPY) -m pytest test $(PYTEST_FLAGS)
 
 demo: $(STAMP)
-	$(VENV)/bin/mstrack run config/point_target.yaml --out runs/demo
+	rm -rf runs/demo/bag  # the demo's own previous bag: mstrack never overwrites a bag
+	$(VENV)/bin/mstrack run config/point_target.yaml --out runs/demo --bag
+	$(VENV)/bin/mstrack report runs/demo
 
 clean:
 	rm -rf build install log runs $(REQ_STAMP) $(STAMP)

@@ -1,0 +1,326 @@
+"""System tests of recording, introspection, viewer topics and Foxglove: real processes.
+
+Each test starts its processes with the test-wide environment (conftest.py: localhost
+discovery, one domain id) and stops them, by their own ids, before it ends.
+"""
+
+import asyncio
+import json
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mstrack_world.bag import BagError, bag_info, read_messages
+
+pytestmark = pytest.mark.system
+
+REPO = Path(__file__).resolve().parents[2]
+TALKER = REPO / "test" / "helpers" / "talker.py"
+MSTRACK = [sys.executable, "-m", "mstrack_world.cli"]
+SCENARIO = str(REPO / "config" / "point_target.yaml")
+
+
+def _start(cmd, **kwargs):
+    return subprocess.Popen(
+        cmd,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        **kwargs,
+    )
+
+
+def _stop(proc, sig=signal.SIGINT, timeout=15):
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def _clean_shm():
+    tool = Path(sys.executable).parent / "fastdds"
+    if tool.exists():
+        subprocess.run([str(tool), "shm", "clean"], capture_output=True, timeout=60, check=False)
+
+
+def _wait_line(proc, text, timeout=30):
+    """Read proc's stdout until a line contains `text`."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        line = proc.stdout.readline()
+        if text in line:
+            return
+        if not line and proc.poll() is not None:
+            break
+    raise AssertionError(f"no line with {text!r}; stderr: {proc.stderr.read()[-2000:]}")
+
+
+@pytest.fixture
+def talker():
+    proc = _start([sys.executable, str(TALKER), "/systest/data", "50"])
+    yield proc
+    _stop(proc)
+
+
+def test_run_with_bag_records_every_topic_and_report_draws_it(tmp_path):
+    out = tmp_path / "run"
+    steps, nodes = 12, 4
+    r = subprocess.run(
+        [
+            *MSTRACK,
+            "run",
+            SCENARIO,
+            "--out",
+            str(out),
+            "--steps",
+            str(steps),
+            "--nodes",
+            str(nodes),
+            "--bag",
+            "--quiet",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    info = bag_info(out / "bag")
+    counts = {t.name: t.count for t in info.topics}
+    assert counts["/clock"] == steps + 1  # every step and the final round
+    assert counts["/mstrack/markers"] == steps
+    assert counts["/mstrack/target"] == steps
+    assert counts["/mstrack/radio/downlink"] == steps
+    for i in range(nodes):
+        assert counts[f"/mstrack/sensor_{i}/cmd_vel"] == steps
+        assert counts[f"/mstrack/sensor_{i}/observation"] == steps + 2  # + final + end of run
+    types = {t.name: t.msgtype for t in info.topics}
+    assert types["/mstrack/markers"] == "visualization_msgs/msg/MarkerArray"
+    assert types["/mstrack/estimate"] == "geometry_msgs/msg/PoseWithCovarianceStamped"
+    frames = {
+        m.header.frame_id
+        for _, _, msg in read_messages(out / "bag", ["/mstrack/markers"])
+        for m in msg.markers
+    }
+    assert frames == {"map"}
+    r = subprocess.run(
+        [*MSTRACK, "bag", "info", str(out / "bag")],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0 and "/mstrack/markers" in r.stdout and "Duration" in r.stdout
+    r = subprocess.run(
+        [*MSTRACK, "report", str(out), "--no-gif"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert (out / "snapshot.png").stat().st_size > 10_000
+    # A second run into the same folder must not overwrite the bag.
+    before = (out / "bag" / "bag.mcap").read_bytes()
+    r = subprocess.run(
+        [*MSTRACK, "run", SCENARIO, "--out", str(out), "--steps", "2", "--bag", "--quiet"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "exists already" in r.stderr
+    assert (out / "bag" / "bag.mcap").read_bytes() == before
+
+
+def test_run_without_viz_publishes_no_viewer_topics(tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run(
+        [
+            *MSTRACK,
+            "run",
+            SCENARIO,
+            "--out",
+            str(out),
+            "--steps",
+            "5",
+            "--nodes",
+            "4",
+            "--bag",
+            "--no-viz",
+            "--quiet",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    names = {t.name for t in bag_info(out / "bag").topics}
+    assert "/clock" in names and "/mstrack/markers" not in names
+
+
+def test_record_sigterm_closes_and_sigkill_loses_at_most_a_second(tmp_path, talker):
+    closed = _start([*MSTRACK, "record", "/systest/data", "-o", str(tmp_path / "closed")])
+    killed = _start([*MSTRACK, "record", "--all", "-o", str(tmp_path / "killed")])
+    try:
+        _wait_line(closed, "recording")
+        _wait_line(killed, "recording")
+        time.sleep(3.0)
+        assert _stop(closed, signal.SIGTERM) == 0
+        killed.kill()
+        killed.wait()
+        kill_ns = time.time_ns()
+    finally:
+        _stop(closed)
+        _stop(killed)
+        _clean_shm()
+    info = bag_info(tmp_path / "closed")
+    assert info.topics[0].name == "/systest/data" and info.message_count > 20
+    with pytest.raises(BagError, match="reindex"):
+        bag_info(tmp_path / "killed")
+    r = subprocess.run(
+        [*MSTRACK, "bag", "reindex", str(tmp_path / "killed")],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0, r.stderr
+    stamps = [t for _, t, _ in read_messages(tmp_path / "killed", ["/systest/data"])]
+    assert len(stamps) > 20
+    assert (kill_ns - stamps[-1]) / 1e9 < 1.5  # at most about the last second is missing
+    values = [m.data[0] for _, _, m in read_messages(tmp_path / "killed", ["/systest/data"])]
+    assert values == sorted(values) and len(set(values)) == len(values)
+
+
+def test_record_bad_input_exits_2_and_overwrites_nothing(tmp_path, talker):
+    existing = tmp_path / "existing"
+    existing.mkdir()
+    (existing / "keep.txt").write_text("recorded before")
+    (tmp_path / "file").write_text("x")
+    cases = [
+        (["/systest/data", "-o", str(existing)], "exists already"),
+        (
+            ["/systest/nope", "-o", str(tmp_path / "new"), "--discovery-timeout", "1"],
+            "does not exist",
+        ),
+        (["/systest/data", "-o", str(tmp_path / "file" / "bag")], "cannot create"),
+        (["-o", str(tmp_path / "none")], "--all"),
+    ]
+    for args, message in cases:
+        r = subprocess.run(
+            [*MSTRACK, "record", *args], cwd=REPO, capture_output=True, text=True, timeout=60
+        )
+        assert r.returncode == 2, (args, r.stderr)
+        assert message in r.stderr, (args, r.stderr)
+    assert (existing / "keep.txt").read_text() == "recorded before"
+    assert not (tmp_path / "new").exists()
+
+
+def test_topics_nodes_echo_hz(talker):
+    def run(*args):
+        return subprocess.run(
+            [*MSTRACK, *args], cwd=REPO, capture_output=True, text=True, timeout=60
+        )
+
+    r = run("echo", "/systest/data", "--once")
+    assert r.returncode == 0, r.stderr
+    assert "data:" in r.stdout and r.stdout.rstrip().endswith("---")
+    r = run("topics")
+    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("/systest/data"))
+    assert "std_msgs/msg/Float64MultiArray" in line and "publishers: 1" in line
+    r = run("nodes")
+    assert "/test_talker" in r.stdout.split()
+    r = run("hz", "/systest/data", "--duration", "3")
+    rates = [float(ln.split()[-1]) for ln in r.stdout.splitlines() if "average rate" in ln]
+    assert rates and 25.0 < rates[-1] < 75.0, r.stdout
+    r = run("echo", "/systest/nope", "--once", "--timeout", "1")
+    assert r.returncode == 2 and "/systest/nope does not exist" in r.stderr
+    r = run("echo", "/systest/data", "--domain-id", "999")
+    assert r.returncode == 2 and "--domain-id" in r.stderr
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def _foxglove_messages(port, wanted, timeout_s):
+    import websockets
+
+    end = time.monotonic() + timeout_s
+    while True:
+        try:
+            ws = await websockets.connect(
+                f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]
+            )
+            break
+        except OSError:
+            if time.monotonic() > end:
+                raise
+            await asyncio.sleep(0.3)
+    channels, subscribed, got = {}, {}, {}
+    async with ws:
+        while time.monotonic() < end and not wanted <= set(got):
+            try:
+                frame = await asyncio.wait_for(ws.recv(), max(0.1, end - time.monotonic()))
+            except TimeoutError:
+                break
+            if isinstance(frame, str):
+                doc = json.loads(frame)
+                if doc.get("op") == "advertise":
+                    subs = []
+                    for ch in doc["channels"]:
+                        channels[ch["id"]] = ch
+                        sid = len(subscribed) + 1
+                        subscribed[sid] = ch
+                        subs.append({"id": sid, "channelId": ch["id"]})
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            elif frame[0] == 0x01:
+                (sid,) = struct.unpack_from("<I", frame, 1)
+                ch = subscribed[sid]
+                got.setdefault(ch["topic"], (ch, 0))
+                got[ch["topic"]] = (ch, got[ch["topic"]][1] + 1)
+    return got
+
+
+def test_foxglove_serves_the_run(tmp_path):
+    port = _free_port()
+    run = _start(
+        [
+            *MSTRACK,
+            "run",
+            SCENARIO,
+            "--out",
+            str(tmp_path / "run"),
+            "--steps",
+            "100000",
+            "--nodes",
+            "4",
+            "--foxglove",
+            "--foxglove-port",
+            str(port),
+            "--quiet",
+        ]
+    )
+    try:
+        got = asyncio.run(_foxglove_messages(port, {"/mstrack/markers", "/clock"}, timeout_s=60.0))
+    finally:
+        _stop(run, timeout=30)
+    assert "/mstrack/markers" in got and "/clock" in got, got.keys()
+    markers, _count = got["/mstrack/markers"]
+    assert markers["encoding"] == "cdr" and markers["schemaEncoding"] == "ros2msg"
+    assert markers["schemaName"] == "visualization_msgs/msg/MarkerArray"

@@ -1,0 +1,23 @@
+"""Messages as YAML, in the manner of ros2 topic echo."""
+
+import yaml
+from geometry_msgs.msg import TwistStamped
+from mstrack_world.introspect import message_to_yaml, rate_statistics
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+
+def test_nested_message_and_arrays():
+    msg = Float64MultiArray(data=[1.0, 2.5])
+    msg.layout.dim = [MultiArrayDimension(label="rows", size=1, stride=2)]
+    doc = yaml.safe_load(message_to_yaml(msg))
+    assert doc == {
+        "layout": {"dim": [{"label": "rows", "size": 1, "stride": 2}], "data_offset": 0},
+        "data": [1.0, 2.5],
+    }
+    text = message_to_yaml(TwistStamped())
+    assert text.index("header") < text.index("twist")  # field order kept
+
+
+def test_rate_statistics():
+    rate, lo, hi, sd = rate_statistics([0.0, 0.1, 0.2, 0.3])
+    assert abs(rate - 10.0) < 1e-9 and abs(lo - 0.1) < 1e-9 and sd < 1e-9

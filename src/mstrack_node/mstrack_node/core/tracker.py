@@ -31,7 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
 from mstrack_node.core.connectivity import feasible_fraction, rng_neighbours
@@ -382,7 +382,7 @@ def _residual_outlier(
     for m in range(pos.shape[1]):  # fixed order: results do not depend on the batch
         total = total + e2[:, m]
     count = det.sum(axis=1)
-    limit = np.where(count > 0, chi2.ppf(RESIDUAL_GATE_PROB, np.maximum(count, 1)), np.inf)
+    limit = np.where(count > 0, chdtri(np.maximum(count, 1), 1.0 - RESIDUAL_GATE_PROB), np.inf)
     return total > limit
 
 

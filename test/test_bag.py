@@ -5,6 +5,16 @@ from pathlib import Path
 
 import pytest
 import yaml
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.typesys import Stores, get_typestore
+
 from mstrack_world.bag import (
     BagError,
     BagWriter,
@@ -15,15 +25,6 @@ from mstrack_world.bag import (
     reindex,
     type_hash,
 )
-from rosbags.interfaces import (
-    Qos,
-    QosDurability,
-    QosHistory,
-    QosLiveliness,
-    QosReliability,
-    QosTime,
-)
-from rosbags.typesys import Stores, get_typestore
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 INF = QosTime(9223372036, 854775807)

@@ -2,8 +2,9 @@
 
 import yaml
 from geometry_msgs.msg import TwistStamped
-from mstrack_world.introspect import message_to_yaml, rate_statistics
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from mstrack_world.introspect import message_to_yaml, rate_statistics
 
 
 def test_nested_message_and_arrays():

@@ -2,9 +2,10 @@
 
 import numpy as np
 import pytest
+from PIL import Image
+
 from mstrack_world.cli import main
 from mstrack_world.report import ReportError, load_run
-from PIL import Image
 
 
 def _check_picture(path, min_colours=6):

@@ -1,6 +1,9 @@
 """Viewer geometry and markers: RNG edges, ellipses, layers, fixed frame."""
 
 import numpy as np
+from visualization_msgs.msg import Marker
+
+from mstrack_msgs_py import viz
 from mstrack_msgs_py.wire import FIXED_FRAME, step_time
 from mstrack_world.core.scene import (
     ROLE_ACTIVE,
@@ -13,9 +16,6 @@ from mstrack_world.core.scene import (
     rng_edges,
 )
 from mstrack_world.visualization import LAYERS, scene_markers
-from visualization_msgs.msg import Marker
-
-from mstrack_msgs_py import viz
 
 
 def _scene() -> Scene:

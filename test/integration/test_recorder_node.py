@@ -3,11 +3,12 @@ and QoS the publisher advertises."""
 
 import pytest
 import rclpy
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray
+
 from mstrack_node.sensor_node import make_executor
 from mstrack_world.bag import BagWriter, bag_info, read_messages
 from mstrack_world.recorder import RecorderNode
-from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray
 
 pytestmark = pytest.mark.integration
 

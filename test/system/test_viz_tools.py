@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from mstrack_world.bag import BagError, bag_info, read_messages
 
 pytestmark = pytest.mark.system

@@ -17,9 +17,9 @@ import time
 
 import foxglove
 import rclpy
-from mstrack_node.sensor_node import make_executor
 from rclpy.executors import ExternalShutdownException
 
+from mstrack_node.sensor_node import make_executor
 from mstrack_world.bag import message_definition
 from mstrack_world.graph import RawTopicFollower
 

@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 import rclpy
 import yaml
-from mstrack_node.sensor_node import make_executor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from mstrack_node.sensor_node import make_executor
 from mstrack_world.graph import (
     DISCOVERY_TIMEOUT_S,
     GraphError,

@@ -19,10 +19,10 @@ import time
 from pathlib import Path
 
 import rclpy
-from mstrack_node.sensor_node import make_executor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from mstrack_node.sensor_node import make_executor
 from mstrack_world.bag import BagError, BagWriter, TopicSpec, check_new_bag_dir, qos_from_rclpy
 from mstrack_world.graph import (
     DISCOVERY_TIMEOUT_S,

@@ -12,17 +12,17 @@ from collections.abc import Callable
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
+from rclpy.node import Node
+from std_msgs.msg import Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from mstrack_msgs_py import viz
 from mstrack_msgs_py.viz import (
     RGBA,
     segments_marker,
     spheres_marker,
     strip_marker,
 )
-from rclpy.node import Node
-from std_msgs.msg import Header
-from visualization_msgs.msg import Marker, MarkerArray
-
-from mstrack_msgs_py import viz
 from mstrack_world.core.scene import (
     ROLE_ACTIVE,
     ROLE_DEAD,

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from mstrack_node.core.connectivity import rng_neighbours
 
 ROLE_IDLE, ROLE_ACTIVE, ROLE_DEAD = 0, 1, 2

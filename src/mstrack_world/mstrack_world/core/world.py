@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from mstrack_msgs_py.records import ObservationColumns
 from mstrack_node.core.sensing import amplitude
 
@@ -47,6 +48,11 @@ class World:
     def target_velocity(self) -> np.ndarray:
         """Current target velocity (m/s)."""
         return self.params.target_speed * np.array([np.cos(self.heading), np.sin(self.heading)])
+
+    @property
+    def target_state(self) -> np.ndarray:
+        """The target's true state [x, y, vx, vy]."""
+        return np.concatenate([self.target, self.target_velocity])
 
     def observe(self) -> np.ndarray:
         """Observation rows (N, ObservationColumns.WIDTH) of step `step` for every node."""

@@ -55,16 +55,17 @@ def _clean_shm():
         subprocess.run([str(tool), "shm", "clean"], capture_output=True, timeout=60, check=False)
 
 
-def _wait_line(proc, text, timeout=30):
-    """Read proc's stdout until a line contains `text`."""
+def _wait_line(proc, text, timeout=30, stream="stdout"):
+    """Read proc's stdout (or stderr) until a line contains `text`."""
     end = time.monotonic() + timeout
+    pipe = getattr(proc, stream)
     while time.monotonic() < end:
-        line = proc.stdout.readline()
+        line = pipe.readline()
         if text in line:
             return
         if not line and proc.poll() is not None:
             break
-    raise AssertionError(f"no line with {text!r}; stderr: {proc.stderr.read()[-2000:]}")
+    raise AssertionError(f"no line with {text!r} on {stream}")
 
 
 @pytest.fixture
@@ -74,8 +75,8 @@ def talker():
     _stop(proc)
 
 
-def test_run_with_bag_records_every_topic_and_report_draws_it(tmp_path):
-    out = tmp_path / "run"
+def test_run_with_bag_records_every_topic_and_report_draws_it(run_dir):
+    out = run_dir
     steps, nodes = 12, 4
     r = subprocess.run(
         [
@@ -145,8 +146,8 @@ def test_run_with_bag_records_every_topic_and_report_draws_it(tmp_path):
     assert (out / "bag" / "bag.mcap").read_bytes() == before
 
 
-def test_run_without_viz_publishes_no_viewer_topics(tmp_path):
-    out = tmp_path / "run"
+def test_run_without_viz_publishes_no_viewer_topics(run_dir):
+    out = run_dir
     r = subprocess.run(
         [
             *MSTRACK,
@@ -178,7 +179,8 @@ def test_record_sigterm_closes_and_sigkill_loses_at_most_a_second(tmp_path, talk
     try:
         _wait_line(closed, "recording")
         _wait_line(killed, "recording")
-        time.sleep(3.0)
+        _wait_line(killed, "following /systest/data", stream="stderr")
+        time.sleep(2.0)
         assert _stop(closed, signal.SIGTERM) == 0
         killed.kill()
         killed.wait()
@@ -298,7 +300,7 @@ async def _foxglove_messages(port, wanted, timeout_s):
     return got
 
 
-def test_foxglove_serves_the_run(tmp_path):
+def test_foxglove_serves_the_run(run_dir):
     port = _free_port()
     run = _start(
         [
@@ -306,7 +308,7 @@ def test_foxglove_serves_the_run(tmp_path):
             "run",
             SCENARIO,
             "--out",
-            str(tmp_path / "run"),
+            str(run_dir),
             "--steps",
             "100000",
             "--nodes",

@@ -42,16 +42,10 @@ VENV_FLAGS :=
 REQ_FILES := requirements-ros.txt requirements.txt
 endif
 
-# ROS_DOMAIN_ID for a test run, unless the caller set one: 1 + (PID of this make process
-# mod 100), i.e. 1..100. Domain 0 (everybody's default) is avoided, and so are 101..232,
-# which are valid but whose Fast DDS ports (7400 + 250 * id + ...) run into Linux's
-# ephemeral port range (32768..60999) and allow far fewer participants. Two concurrent runs
-# on one machine thus get different domains with a 99 % chance. test/conftest.py applies
-# the same rule (with pytest's PID) when pytest is started without make.
-ifndef ROS_DOMAIN_ID
-ROS_DOMAIN_ID := $(shell echo $$(( 1 + $$PPID % 100 )))
-endif
-TEST_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(ROS_DOMAIN_ID)
+# ROS_DOMAIN_ID for a test run: the caller's if set, else test/conftest.py picks one in
+# 1..100 that no DDS participant on this machine is using (mstrack_world.domains), so two
+# concurrent runs never hear each other. Discovery stays on this machine.
+TEST_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 PYTEST_FLAGS := -q -p no:cacheprovider --timeout=600
 
 .PHONY: .venv lint test demo clean distclean

@@ -19,6 +19,7 @@ from typing import IO
 import yaml
 
 from mstrack_msgs_py import wire
+from mstrack_world.domains import free_domain_id
 from mstrack_world.scenario import Scenario
 
 STOP_GRACE_S = 10.0
@@ -28,7 +29,8 @@ def ros_environment(base: dict[str, str] | None = None) -> dict[str, str]:
     """The environment every process of a run gets: localhost discovery and one domain id."""
     env = dict(os.environ if base is None else base)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+    if not env.get("ROS_DOMAIN_ID"):
+        env["ROS_DOMAIN_ID"] = str(free_domain_id(os.getpid()))
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
 

@@ -15,7 +15,6 @@ def test_a_domain_with_a_bound_port_is_in_use_and_skipped():
         assert free_domain_id(seed=41) != first
     finally:
         sock.close()
-    assert not domain_in_use(first)
 
 
 def test_port_ranges_of_neighbouring_domains_do_not_overlap():

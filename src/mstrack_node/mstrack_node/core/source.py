@@ -276,17 +276,14 @@ def source_initial_estimate(
     return mean, cov
 
 
-def quadrature(
-    centre: np.ndarray, radius: float, per_axis: int = 7
-) -> tuple[np.ndarray, np.ndarray]:
-    """Quadrature points (B,Q,2) of the sensing disc of radius `radius` around centre (B,2)
-    (a square grid clipped to the disc; equal weights) and their mask (Q,)."""
+def quadrature(centre: np.ndarray, radius: float, per_axis: int = 7) -> np.ndarray:
+    """Quadrature points (B,Q,2) of the sensing disc of radius `radius` around centre (B,2):
+    a square grid of per_axis^2 points clipped to the disc, equal weights."""
     off = np.linspace(-radius, radius, per_axis)
     gx, gy = np.meshgrid(off, off, indexing="ij")
     pts = np.stack([gx.ravel(), gy.ravel()], axis=-1)
-    keep = (pts * pts).sum(axis=1) <= radius**2 * (1 + 1e-9)
-    pts = pts[keep]
-    return centre[:, None, :] + pts[None], np.ones(pts.shape[0], bool)
+    pts = pts[(pts * pts).sum(axis=1) <= radius**2 * (1 + 1e-9)]
+    return centre[:, None, :] + pts[None]
 
 
 @dataclass(frozen=True)
@@ -316,7 +313,7 @@ def source_quality_problem(
     puffs: int = 10,
 ) -> SourceQualityProblem:
     """Assemble eq. (24)-(26) for nodes at own (B,2) with predicted source mean (B,4)."""
-    quad, _ = quadrature(own, sensing_radius)
+    quad = quadrature(own, sensing_radius)
     rho = density(quad, pred_mean, model, FRESH_PUFFS)  # (B,Q): the gas of the last steps only
     total = np.zeros(own.shape[0])
     for q in range(quad.shape[1]):

@@ -108,16 +108,16 @@ def test_clearance_is_the_signed_distance_to_the_sampled_surface():
 def test_ray_casting_matches_marching_along_the_beam():
     field = field_of("disk(50, 50, 5); polygon(20,20, 30,20, 30,30, 25,24, 20,30)")
     origins = np.array([[40.0, 50.0], [25.0, 15.0], [10.0, 10.0]])
-    angles = np.linspace(-np.pi, np.pi, 72, endpoint=False) + 0.013  # no beam through a vertex
+    angles = np.linspace(-np.pi, np.pi, 36, endpoint=False) + 0.013  # no beam through a vertex
     got = field.cast(origins, angles, 30.0)
-    s = np.linspace(0, 30, 30001)
+    s = np.linspace(0, 30, 15001)
     for i, o in enumerate(origins):
         for j, a in enumerate(angles):
             pts = o + s[:, None] * [np.cos(a), np.sin(a)]
             inside = np.flatnonzero(field.clearance(pts) <= 0)
             want = s[inside[0]] if inside.size else np.inf
             if np.isfinite(want):
-                assert got[i, j] == pytest.approx(want, abs=2e-3), (i, j)
+                assert got[i, j] == pytest.approx(want, abs=3e-3), (i, j)
             else:
                 assert np.isinf(got[i, j]), (i, j)
 

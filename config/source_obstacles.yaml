@@ -57,5 +57,5 @@ world:
     target_clearance: 3.0   # m
     source_burn_in_steps: 10
     density_every: 10
-    step_deadline_s: 2.0
+    step_deadline_s: 30.0   # s: a node's grid update takes ~1 s of CPU; on a loaded machine 2 s is missed
     startup_timeout_s: 120.0

@@ -7,6 +7,7 @@ import array
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -17,6 +18,9 @@ FIXED_FRAME = "map"
 CLOCK_TOPIC = "/clock"
 UPLINK_TOPIC = "/mstrack/radio/uplink"
 DOWNLINK_TOPIC = "/mstrack/radio/downlink"
+DIAGNOSTICS_TOPIC = "/mstrack/diagnostics"
+RADIO_LOST_KEY = "radio_lost"  # diagnostics key: reports lost by the lossy radio (--drop)
+MAX_DIAGNOSTIC_VALUES = 64  # a status with more key/value pairs is dropped
 WORLD_NODE_NAME = "world"
 END_OF_RUN_STEP = -1.0  # an observation with this step tells the node the run is over
 HELLO_STEP = -1.0  # a report with this step announces a node that is ready
@@ -140,3 +144,41 @@ def cmd_from_msg(msg: TwistStamped, dt: float) -> tuple[int, np.ndarray]:
     if not np.all(np.isfinite(u)):
         raise WireError("non-finite velocity")
     return time_to_step(msg.header.stamp, dt), u
+
+
+def diagnostics_msg(
+    node_id: int, dropped: dict[str, int], radio_lost: int, name: str
+) -> DiagnosticArray:
+    """A sensor node's drop counts: one DiagnosticStatus, hardware_id = the node id, one
+    KeyValue per drop reason (value: the count) and `radio_lost` (reports the lossy radio
+    dropped)."""
+    total = sum(dropped.values())
+    status = DiagnosticStatus(
+        level=DiagnosticStatus.WARN if total else DiagnosticStatus.OK,
+        name=name,
+        hardware_id=str(node_id),
+        message=f"dropped {total} invalid messages, lost {radio_lost} reports",
+        values=[KeyValue(key=k, value=str(v)) for k, v in sorted(dropped.items())]
+        + [KeyValue(key=RADIO_LOST_KEY, value=str(radio_lost))],
+    )
+    return DiagnosticArray(status=[status])
+
+
+def diagnostics_from_msg(msg: DiagnosticArray, max_id: int) -> list[tuple[int, dict[str, int]]]:
+    """(node id, {reason: count}) of each status; WireError if any does not follow the
+    contract (id not an integer in [0, max_id), a count not a non-negative integer)."""
+    out = []
+    if len(msg.status) > max_id:
+        raise WireError(f"{len(msg.status)} statuses for {max_id} nodes")
+    for status in msg.status:
+        try:
+            node_id = int(status.hardware_id)
+            counts = {kv.key: int(kv.value) for kv in status.values}
+        except ValueError:
+            raise WireError(f"status {status.name!r} is not a node's drop counts") from None
+        if not 0 <= node_id < max_id:
+            raise WireError(f"unknown node id {node_id}")
+        if len(counts) > MAX_DIAGNOSTIC_VALUES or any(v < 0 for v in counts.values()):
+            raise WireError(f"status of node {node_id} has bad counts")
+        out.append((node_id, counts))
+    return out

@@ -119,6 +119,15 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "mobile", bool, True, description="false: nodes never move (the --static comparison)"
     ),
+    ParamSpec(
+        "drop_probability",
+        float,
+        0.0,
+        0.0,
+        1.0,
+        "lossy radio: each node drops each report it receives with this probability",
+    ),
+    ParamSpec("drop_seed", int, 0, 0, 2**31 - 1, "seed of the lossy radio's drops"),
 )
 
 SHARED_BY_NAME = {s.name: s for s in SHARED_PARAMETERS}

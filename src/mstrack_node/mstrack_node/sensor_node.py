@@ -7,12 +7,15 @@ report (radio uplink) and its control input. Topics and fields: mstrack_msgs_py/
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
+import time
 from collections import Counter
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
@@ -27,13 +30,24 @@ from mstrack_msgs_py.records import ReportColumns as Rep
 from mstrack_msgs_py.records import validate_reports
 from mstrack_node.core.tracker import NodeState, compose_reports, neighbours_from_reports, node_step
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
+from mstrack_node.radio import LossyReceiver, capped_params
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
+
+POSITION_TOLERANCE_M = 1e-6  # rounding allowed beyond the field box and the speed limit
+LINGER_S = 0.3  # a node keeps spinning this long after the end of the run
 
 NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "node_id", int, -1, 0, 100_000, "this node's id; its topics are /mstrack/sensor_<id>/..."
     ),
-    ParamSpec("max_nodes", int, 10_000, 1, 1_000_000, "largest radio bundle accepted (rows)"),
+    ParamSpec(
+        "max_nodes",
+        int,
+        10_000,
+        1,
+        1_000_000,
+        "ids below this are known nodes; a larger radio bundle or id is dropped",
+    ),
     ParamSpec(
         "exit_at_end",
         bool,
@@ -71,8 +85,20 @@ class SensorNode(Node):
         self.done = Future()  # completed when the world announces the end of the run
         self.dropped: Counter[str] = Counter()
         self.steps_done = 0
+        self.last_xy: np.ndarray | None = None
+        self.radio = LossyReceiver(
+            node_id=self.node_id,
+            probability=float(shared["drop_probability"]),
+            seed=int(shared["drop_seed"]),
+            comm_radius=self.params.comm_radius,
+            max_step=self.params.max_speed * self.params.dt,
+        )
+        self._diag_sent: tuple[int, int] = (-1, -1)
 
         self.uplink = self.create_publisher(Float64MultiArray, wire.UPLINK_TOPIC, wire.UPLINK_QOS)
+        self.diagnostics = self.create_publisher(
+            DiagnosticArray, wire.DIAGNOSTICS_TOPIC, wire.LOCKSTEP_QOS
+        )
         self.cmd = self.create_publisher(
             TwistStamped, wire.cmd_topic(self.node_id), wire.LOCKSTEP_QOS
         )
@@ -107,6 +133,25 @@ class SensorNode(Node):
         row[0, Rep.NOISE_VAR] = 1.0
         self.uplink.publish(wire.reports_msg(row))
 
+    def _publish_diagnostics(self, force: bool = False) -> None:
+        """This node's drop counts (WIRE.md, "Diagnostics"), when they changed or `force`."""
+        now = (sum(self.dropped.values()), self.radio.dropped)
+        if now == self._diag_sent and not force:
+            return
+        self._diag_sent = now
+        self.diagnostics.publish(
+            wire.diagnostics_msg(
+                self.node_id, dict(self.dropped), self.radio.dropped, self.get_name()
+            )
+        )
+
+    def _in_field(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        f, tol = self.params.field, POSITION_TOLERANCE_M
+        return (x >= f[0] - tol) & (x <= f[2] + tol) & (y >= f[1] - tol) & (y <= f[3] + tol)
+
+    def _clock_step(self) -> int:
+        return int(round(self.get_clock().now().nanoseconds * 1e-9 / self.params.dt))
+
     def _on_observation(self, msg: Float64MultiArray) -> None:
         try:
             row = wire.observation_from_msg(msg)
@@ -118,24 +163,42 @@ class SensorNode(Node):
             return
         step = row[Obs.STEP]
         if step == wire.END_OF_RUN_STEP:
+            self._publish_diagnostics(force=True)
             if self.exit_at_end and not self.done.done():
                 self.done.set_result(self.steps_done)
             return
         if (
             step != np.floor(step)
-            or step <= self.last_step
+            or step < 0
             or row[Obs.DETECTED] not in (0.0, 1.0)
             or row[Obs.NOISE_VAR] <= 0
         ):
-            self._drop("stale or invalid observation", f"step {step}, last {self.last_step}")
+            self._drop("invalid observation", f"step {step}")
+            return
+        if not self._in_field(row[Obs.X], row[Obs.Y]):
+            self._drop("observation outside the field", f"({row[Obs.X]}, {row[Obs.Y]})")
+            return
+        if step <= self.last_step:
+            self._drop("stale observation", f"step {step}, last {self.last_step}")
+            return
+        xy = row[Obs.X : Obs.Y + 1].copy()
+        if self.last_step >= 0 and step == self.last_step + 1:
+            assert self.last_xy is not None
+            jump = float(np.hypot(*(xy - self.last_xy)))
+            if jump > self.params.max_speed * self.params.dt + POSITION_TOLERANCE_M:
+                self._drop("observation jumps beyond the speed limit", f"{jump:.3g} m")
+                return
+        elif step > self.last_step + 1 and step not in (self._clock_step(), self._clock_step() + 1):
+            # a node in step takes k+1 after k; a later step only if the world's clock says so
+            self._drop("observation of a future step", f"step {step}, last {self.last_step}")
             return
         self.last_step = int(step)
+        self.last_xy = xy
         self.pending = row
+        self._publish_diagnostics()
         self.uplink.publish(wire.reports_msg(compose_reports(self.ids, row[None, :], self.state)))
 
     def _on_downlink(self, msg: Float64MultiArray) -> None:
-        if self.pending is None:
-            return  # a bundle for a step this node did not observe
         try:
             rows = wire.reports_from_msg(msg, self.max_nodes)
         except wire.WireError as exc:
@@ -144,16 +207,41 @@ class SensorNode(Node):
         rows, bad = validate_reports(rows, self.max_nodes)
         if bad:
             self._drop("invalid report rows", f"{bad} rows")
+        unknown = rows[:, Rep.ID] >= self.max_nodes
+        if unknown.any():
+            self._drop("reports from unknown node ids", f"{int(unknown.sum())} rows")
+            rows = rows[~unknown]
+        outside = ~self._in_field(rows[:, Rep.X], rows[:, Rep.Y])
+        if outside.any():
+            self._drop("reports outside the field", f"{int(outside.sum())} rows")
+            rows = rows[~outside]
+        if self.pending is None:
+            if rows.shape[0]:
+                self._drop("bundle of a step this node is not in", f"step {rows[0, Rep.STEP]}")
+            return
         step = self.pending[Obs.STEP]
-        rows = rows[rows[:, Rep.STEP] == step]
-        if not np.any(rows[:, Rep.ID] == self.node_id):
-            return  # not this step's bundle (stale or future): wait for the right one
+        other = rows[:, Rep.STEP] != step
+        if other.any():
+            self._drop("reports of another step", f"{int(other.sum())} rows")
+            rows = rows[~other]
+        ids, first = np.unique(rows[:, Rep.ID], return_index=True)
+        if ids.size < rows.shape[0]:
+            self._drop("duplicate reports", f"{rows.shape[0] - ids.size} rows")
+            rows = rows[np.sort(first)]
+        mine = rows[:, Rep.ID] == self.node_id
+        if not mine.any():
+            return  # a bundle without this node's report: it missed the deadline; wait
+        if not np.array_equal(rows[mine][0, Rep.X : Rep.Y + 1], self.pending[Obs.X : Obs.Y + 1]):
+            self._drop("bundle with a forged report of this node")
+            return
         obs = self.pending[None, :]
         self.pending = None
+        kept, cap = self.radio.receive(int(step), obs[0, Obs.X : Obs.Y + 1], rows)
         nbrs = neighbours_from_reports(
-            self.ids, obs[:, Obs.X : Obs.Y + 1], rows, self.params.comm_radius
+            self.ids, obs[:, Obs.X : Obs.Y + 1], kept, self.params.comm_radius
         )
-        self.state, u = node_step(self.params, self.ids, obs, self.state, nbrs)
+        params = capped_params(self.params, cap)
+        self.state, u = node_step(params, self.ids, obs, self.state, nbrs)
         self.cmd.publish(wire.cmd_msg(int(step), self.params.dt, u[0]))
         self.steps_done += 1
 
@@ -170,26 +258,72 @@ def _node_id_from_argv(argv: list[str]) -> int:
 
 
 def main(args: list[str] | None = None) -> int:
-    """Entry point of `ros2 run mstrack_node sensor_node`."""
-    rclpy.init(args=args)
-    node = None
+    """Entry point of `ros2 run mstrack_node sensor_node`.
+
+    `--group FIRST:COUNT` (before `--ros-args`) runs sensor nodes FIRST .. FIRST+COUNT-1 in
+    this one process, on one executor and one DDS participant (`mstrack run
+    --nodes-per-process`); without it the process is one node named by `-p node_id:=N`.
+    """
+    argv = sys.argv if args is None else args
+    rclpy.init(args=argv)
+    nodes: list[SensorNode] = []
     code = 0
     try:
-        node = SensorNode()
+        group = _group_from_argv(rclpy.utilities.remove_ros_args(argv)[1:])
+        if group is None:
+            nodes.append(SensorNode())
+        else:
+            nodes.extend(SensorNode(node_id=i) for i in group)
         executor = make_executor()
-        executor.add_node(node)
-        spin_until(executor, node.done)
+        for node in nodes:
+            executor.add_node(node)
+        spin_until_all(executor, [n.done for n in nodes])
+        linger(executor, LINGER_S)  # the last diagnostics reach the world before we go
     except ParameterError as exc:
         print(f"sensor_node: {exc}", file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in nodes:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
     return code
+
+
+def _group_from_argv(argv: list[str]) -> range | None:
+    """The ids of `--group FIRST:COUNT`, or None; ParameterError names what is wrong."""
+    parser = argparse.ArgumentParser(prog="sensor_node", add_help=False)
+    parser.add_argument("--group", default=None)
+    known, rest = parser.parse_known_args(argv)
+    if rest:
+        raise ParameterError(f"unknown arguments {rest}; allowed: --group FIRST:COUNT")
+    if known.group is None:
+        return None
+    first, sep, count = known.group.partition(":")
+    try:
+        lo, n = int(first), int(count)
+    except ValueError:
+        lo, n = -1, -1
+    if not sep or lo < 0 or n < 1:
+        raise ParameterError(
+            f"--group {known.group!r}; allowed: FIRST:COUNT with FIRST >= 0 and COUNT >= 1"
+        )
+    return range(lo, lo + n)
+
+
+def linger(executor: Executor, seconds: float) -> None:
+    """Keep serving callbacks (and DDS acknowledgements) for `seconds`."""
+    end = time.monotonic() + seconds
+    while rclpy.ok() and time.monotonic() < end:
+        executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
+
+
+def spin_until_all(executor: Executor, futures: list[Future]) -> None:
+    """Spin until every future completes or the context shuts down."""
+    for future in futures:
+        spin_until(executor, future)
 
 
 def spin_until(executor: Executor, future: Future, context: Context | None = None) -> None:

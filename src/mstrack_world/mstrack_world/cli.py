@@ -31,6 +31,50 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
         help="override any scenario parameter, e.g. --set noise_var=0.5 (value read as YAML)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument(
+        "--drop",
+        type=float,
+        metavar="P",
+        help="lossy radio: each node drops each report it receives with probability P "
+        "(seeded by --drop-seed, default the scenario seed)",
+    )
+    p.add_argument("--drop-seed", type=int, metavar="S", help="seed of the lossy radio")
+
+
+def _run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--kill-fraction",
+        type=float,
+        metavar="F",
+        help="SIGKILL round(F * nodes) random sensor processes at random steps",
+    )
+    p.add_argument("--kill-seed", type=int, default=0, metavar="S", help="seed of --kill-fraction")
+    p.add_argument(
+        "--kill",
+        action="append",
+        default=[],
+        metavar="ID@STEP",
+        help="SIGKILL the process of sensor node ID (or 'world') when step STEP begins",
+    )
+    p.add_argument(
+        "--rejoin",
+        action="append",
+        default=[],
+        metavar="ID@STEP",
+        help="start the process of sensor node ID again at step STEP (after --kill)",
+    )
+    p.add_argument(
+        "--nodes-per-process",
+        type=int,
+        metavar="K",
+        help="sensor nodes per OS process (default 1 while the processes fit in Fast DDS's "
+        "participant limit of one host)",
+    )
+    p.add_argument(
+        "--transport",
+        default="auto",
+        help="Fast DDS transport: auto (shared memory up to 40 processes, else UDPv4), shm, udp",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
         "run", help="run a scenario as ROS 2 processes: the world and one per sensor node"
     )
     _scenario_arguments(run)
+    _run_arguments(run)
     sim = sub.add_parser("sim", help="run a scenario in one process with the reference simulator")
     _scenario_arguments(sim)
     return parser
@@ -64,7 +109,53 @@ def _overrides(args: argparse.Namespace) -> dict:
             out[key] = value
     if args.static:
         out["mobile"] = False
+    if args.drop is not None:
+        out["drop_probability"] = args.drop
+    if args.drop_seed is not None:
+        out["drop_seed"] = args.drop_seed
     return out
+
+
+def _load(args: argparse.Namespace):
+    """The scenario of the arguments; the lossy radio's seed defaults to the scenario seed."""
+    overrides = _overrides(args)
+    scenario = load_scenario(args.config, overrides)
+    if scenario.shared["drop_probability"] > 0 and "drop_seed" not in overrides:
+        scenario = load_scenario(
+            args.config, {**overrides, "drop_seed": scenario.world["seed"]}
+        )
+    return scenario
+
+
+def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
+    """The FaultPlan of --kill-fraction, --kill and --rejoin; ScenarioError if malformed."""
+    from mstrack_world.launcher import FaultPlan
+
+    plan = FaultPlan()
+    if args.kill_fraction is not None:
+        if not 0.0 <= args.kill_fraction <= 1.0:
+            raise ScenarioError(
+                f"--kill-fraction {args.kill_fraction}; allowed: a number in [0, 1]"
+            )
+        plan = FaultPlan.random(nodes, steps, args.kill_fraction, args.kill_seed)
+    for option, items in (("--kill", args.kill), ("--rejoin", args.rejoin)):
+        for item in items:
+            who, sep, at = item.partition("@")
+            try:
+                node = -1 if who == "world" and option == "--kill" else int(who)
+                step = int(at)
+            except ValueError:
+                node, step = -2, -1
+            if not sep or not (-1 <= node < nodes) or not (0 <= step <= steps):
+                raise ScenarioError(
+                    f"{option} {item!r}; allowed: ID@STEP with ID in [0, {nodes - 1}]"
+                    f"{' or world' if option == '--kill' else ''} and STEP in [0, {steps}]"
+                )
+            table = {step: [node]}
+            plan = plan.merged(
+                FaultPlan(kills=table) if option == "--kill" else FaultPlan(rejoins=table)
+            )
+    return plan
 
 
 def _output_dir(args: argparse.Namespace, mode: str) -> Path:
@@ -94,6 +185,7 @@ def _print_summary(out: Path) -> None:
         "active_nodes_mean",
         "distance_m",
         "steps_per_s",
+        "failed_nodes",
     )
     print("  ".join(f"{k}={s.get(k)}" for k in keys))
     print(f"wrote {path} and {out / 'run.npz'}")
@@ -103,7 +195,15 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the `mstrack` console script."""
     args = build_parser().parse_args(argv)
     try:
-        scenario = load_scenario(args.config, _overrides(args))
+        scenario = _load(args)
+        if args.command == "run":
+            from mstrack_world.launcher import LaunchError, plan_processes
+
+            faults = _fault_plan(args, scenario.world["nodes"], scenario.world["steps"])
+            try:
+                plan_processes(scenario.world["nodes"], args.nodes_per_process, args.transport)
+            except LaunchError as exc:
+                raise ScenarioError(str(exc)) from None
         out = _output_dir(args, args.command)
     except ScenarioError as exc:
         print(f"mstrack {args.command}: error: {exc}", file=sys.stderr)
@@ -127,7 +227,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from mstrack_world.launcher import launch
 
-    code = launch(scenario, out, quiet=args.quiet)
+    code = launch(
+        scenario,
+        out,
+        quiet=args.quiet,
+        faults=faults,
+        nodes_per_process=args.nodes_per_process,
+        transport=args.transport,
+    )
     _print_summary(out)
     return code
 

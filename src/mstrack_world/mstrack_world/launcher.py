@@ -1,21 +1,27 @@
-"""`mstrack run`: the world and one OS process per sensor node, started, watched and stopped.
+"""`mstrack run`: the world and one OS process per sensor node (or per K nodes), started,
+watched and stopped.
 
 The launcher writes the resolved scenario as a ROS 2 parameter file, starts the processes
-with the same environment (domain id, localhost discovery), shows the world's progress,
-and stops everything cleanly at the end, on Ctrl-C or on SIGTERM.
+with the same environment (domain id, localhost discovery, the Fast DDS transport), shows
+the world's progress, reports any process that dies, carries out a fault plan (kill or
+restart processes at given steps), and stops everything cleanly at the end, on Ctrl-C or
+on SIGTERM.
 """
 
 from __future__ import annotations
 
 import os
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+import numpy as np
 import yaml
 
 from mstrack_msgs_py import wire
@@ -45,20 +51,19 @@ def write_parameter_file(scenario: Scenario, path: Path, out_dir: Path) -> None:
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
 
 
-def sensor_command(node_id: int, params_file: Path) -> list[str]:
-    """Command line of sensor process `node_id` (as `ros2 run mstrack_node sensor_node`)."""
-    return [
-        sys.executable,
-        "-m",
-        "mstrack_node.sensor_node",
-        "--ros-args",
-        "-r",
-        f"__node:={wire.sensor_node_name(node_id)}",
-        "--params-file",
-        str(params_file),
-        "-p",
-        f"node_id:={node_id}",
-    ]
+def sensor_command(node_id: int, params_file: Path, n_nodes: int, group: int = 1) -> list[str]:
+    """Command line of the sensor process of `node_id` (as `ros2 run mstrack_node
+    sensor_node`); with `group` > 1 the process runs nodes node_id .. node_id+group-1."""
+    cmd = [sys.executable, "-m", "mstrack_node.sensor_node"]
+    if group > 1:
+        cmd += ["--group", f"{node_id}:{group}"]
+    cmd += ["--ros-args"]
+    if group == 1:
+        cmd += ["-r", f"__node:={wire.sensor_node_name(node_id)}"]
+    cmd += ["--params-file", str(params_file), "-p", f"max_nodes:={n_nodes}"]
+    if group == 1:
+        cmd += ["-p", f"node_id:={node_id}"]
+    return cmd
 
 
 def world_command(params_file: Path) -> list[str]:
@@ -75,12 +80,57 @@ def world_command(params_file: Path) -> list[str]:
     ]
 
 
+# Fast DDS gives each participant of a domain on one host its own unicast ports,
+# 7400 + 250 domain + 10 + 2 p (+1), so p (the participant id) ends at 119.
+MAX_PARTICIPANTS_PER_HOST = 120
+# Above this many processes the shared-memory transport's port locks time out (see README,
+# "Many nodes"), so `--transport auto` switches Fast DDS to UDPv4 over loopback.
+SHM_PROCESS_LIMIT = 40
+TRANSPORTS = ("auto", "shm", "udp")
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """Processes `mstrack run` kills (SIGKILL) or starts again at given steps.
+
+    `kills` and `rejoins` map a step to node ids; node id -1 is the world."""
+
+    kills: dict[int, list[int]] = field(default_factory=dict)
+    rejoins: dict[int, list[int]] = field(default_factory=dict)
+
+    @staticmethod
+    def random(nodes: int, steps: int, fraction: float, seed: int) -> FaultPlan:
+        """round(fraction * nodes) distinct nodes killed at random steps in [1, steps)."""
+        rng = np.random.default_rng(seed)
+        count = int(round(fraction * nodes))
+        ids = rng.choice(nodes, size=count, replace=False)
+        at = rng.integers(1, max(steps, 2), size=count)
+        kills: dict[int, list[int]] = {}
+        for i, k in zip(ids.tolist(), at.tolist(), strict=True):
+            kills.setdefault(int(k), []).append(int(i))
+        return FaultPlan(kills=kills)
+
+    def merged(self, other: FaultPlan) -> FaultPlan:
+        """Both plans together."""
+        out = FaultPlan({k: list(v) for k, v in self.kills.items()}, dict(self.rejoins))
+        for k, ids in other.kills.items():
+            out.kills.setdefault(k, []).extend(ids)
+        for k, ids in other.rejoins.items():
+            out.rejoins.setdefault(k, []).extend(ids)
+        return out
+
+    def killed_nodes(self) -> list[int]:
+        """Ids of the sensor nodes the plan kills."""
+        return sorted({i for ids in self.kills.values() for i in ids if i >= 0})
+
+
 @dataclass
 class ProcessGroup:
     """The processes of one run."""
 
     world: subprocess.Popen | None = None
     sensors: list[subprocess.Popen] = field(default_factory=list)
+    owners: list[int] = field(default_factory=list)  # first node id of each sensor process
     logs: list[IO] = field(default_factory=list)
     killed: bool = False
 
@@ -115,8 +165,72 @@ class InterruptedRunError(Exception):
     pass
 
 
-def launch(scenario: Scenario, out_dir: Path, quiet: bool = False) -> int:
-    """Run the scenario as separate processes; returns the exit code for `mstrack run`."""
+class LaunchError(ValueError):
+    """A process layout `mstrack run` cannot start; the message says what is allowed."""
+
+
+def plan_processes(nodes: int, nodes_per_process: int | None, transport: str) -> tuple[int, str]:
+    """(nodes per sensor process, transport) for a run: one process per node while that fits
+    in the participant limit, UDPv4 when there are too many processes for shared memory.
+    LaunchError when an explicit choice cannot work."""
+    if transport not in TRANSPORTS:
+        raise LaunchError(f"--transport {transport!r}; allowed: {', '.join(TRANSPORTS)}")
+    limit = MAX_PARTICIPANTS_PER_HOST - 10  # head room for a discovery tool or a rogue
+    if nodes_per_process is None:
+        per = max(1, -(-nodes // (limit - 1)))
+    elif nodes_per_process < 1:
+        raise LaunchError(f"--nodes-per-process {nodes_per_process}; allowed: an integer >= 1")
+    else:
+        per = nodes_per_process
+    processes = 1 + -(-nodes // per)
+    if processes > limit:
+        raise LaunchError(
+            f"--nodes-per-process {per} makes {processes} processes; allowed: at most {limit} "
+            f"DDS participants on one host (use --nodes-per-process {-(-nodes // (limit - 1))})"
+        )
+    if transport == "auto":
+        transport = "udp" if processes > SHM_PROCESS_LIMIT else "shm"
+    elif transport == "shm" and processes > SHM_PROCESS_LIMIT:
+        raise LaunchError(
+            f"--transport shm with {processes} processes; allowed: at most {SHM_PROCESS_LIMIT} "
+            "(Fast DDS shared-memory port locks time out beyond); use --transport udp or auto"
+        )
+    return per, transport
+
+
+def transport_environment(env: dict[str, str], transport: str) -> dict[str, str]:
+    """`udp`: Fast DDS builtin transports UDPv4 only (no shared memory); `shm`: Fast DDS's
+    default (shared memory and UDPv4). A user's own FASTDDS_BUILTIN_TRANSPORTS or XML
+    profile is left alone."""
+    if transport == "udp" and not any(
+        k in env
+        for k in (
+            "FASTDDS_BUILTIN_TRANSPORTS",
+            "FASTRTPS_DEFAULT_PROFILES_FILE",
+            "FASTDDS_DEFAULT_PROFILES_FILE",
+        )
+    ):
+        env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+    return env
+
+
+def launch(
+    scenario: Scenario,
+    out_dir: Path,
+    quiet: bool = False,
+    faults: FaultPlan | None = None,
+    nodes_per_process: int | None = None,
+    transport: str = "auto",
+) -> int:
+    """Run the scenario as separate processes; returns the exit code for `mstrack run`.
+
+    The launcher watches every process: a sensor process that dies is reported (the world
+    goes on without it); a world that dies ends the run with exit code 1 and a message.
+    `faults` kills processes with SIGKILL, or starts them again, at given steps."""
+    n = scenario.world["nodes"]
+    steps = scenario.world["steps"]
+    per, transport = plan_processes(n, nodes_per_process, transport)
+    faults = faults or FaultPlan()
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = out_dir / "logs"
     logs.mkdir(exist_ok=True)
@@ -124,13 +238,25 @@ def launch(scenario: Scenario, out_dir: Path, quiet: bool = False) -> int:
         (out_dir / stale).unlink(missing_ok=True)
     params_file = out_dir / "params.yaml"
     write_parameter_file(scenario, params_file, out_dir)
-    env = ros_environment()
-    n = scenario.world["nodes"]
-    steps = scenario.world["steps"]
+    env = transport_environment(ros_environment(), transport)
     group = ProcessGroup()
+    say = (lambda text: None) if quiet else (lambda text: print(f"\r{text}", file=sys.stderr))
 
     def on_signal(signum, frame):  # noqa: ARG001
         raise InterruptedRunError
+
+    def start_sensor(first: int, count: int, attempt: int) -> subprocess.Popen:
+        suffix = f".{attempt}" if attempt else ""
+        name = f"sensor_{first}" if count == 1 else f"sensors_{first}-{first + count - 1}"
+        log = open(logs / f"{name}{suffix}.log", "w")  # noqa: SIM115
+        group.logs.append(log)
+        return subprocess.Popen(
+            sensor_command(first, params_file, n, count),
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
@@ -145,34 +271,17 @@ def launch(scenario: Scenario, out_dir: Path, quiet: bool = False) -> int:
             text=True,
             start_new_session=True,
         )
-        for i in range(n):
-            log = open(logs / f"sensor_{i}.log", "w")  # noqa: SIM115
-            group.logs.append(log)
-            group.sensors.append(
-                subprocess.Popen(
-                    sensor_command(i, params_file),
-                    env=env,
-                    stdout=log,
-                    stderr=subprocess.STDOUT,
-                    start_new_session=True,
-                )
-            )
+        for first in range(0, n, per):
+            group.owners.append(first)
+            group.sensors.append(start_sensor(first, min(per, n - first), 0))
         if not quiet:
             print(
-                f"mstrack run: world and {n} sensor processes, "
+                f"mstrack run: world and {len(group.sensors)} sensor processes "
+                f"({per} node{'s' if per > 1 else ''} each), transport {transport}, "
                 f"domain {env['ROS_DOMAIN_ID']}, logs in {logs}",
                 file=sys.stderr,
             )
-        _follow_progress(group.world, steps, quiet)
-        world_code = group.world.wait()
-        if world_code != 0:
-            print(
-                f"mstrack run: the world process exited with code {world_code}; "
-                f"see {logs / 'world.log'}",
-                file=sys.stderr,
-            )
-            code = 1
-        _wait_sensors(group, timeout_s=5.0)
+        code = _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs)
     except InterruptedRunError:
         print("\nmstrack run: interrupted, stopping all processes", file=sys.stderr)
         code = 130
@@ -180,35 +289,120 @@ def launch(scenario: Scenario, out_dir: Path, quiet: bool = False) -> int:
         for s, handler in old.items():
             signal.signal(s, handler)
         group.stop()
-        if group.killed:
+        if group.killed or faults.kills:
             clean_shared_memory()
-    dead = [i for i, p in enumerate(group.sensors) if p.returncode not in (0, -signal.SIGINT, None)]
-    if dead and not quiet:
-        print(
-            f"mstrack run: sensor processes {dead} ended abnormally; see their logs",
-            file=sys.stderr,
-        )
     return code
 
 
-def _follow_progress(world: subprocess.Popen, steps: int, quiet: bool) -> None:
-    assert world.stdout is not None
-    start = None
-    for line in world.stdout:
-        parts = line.split()
-        if len(parts) == 3 and parts[0] == "progress" and not quiet:
-            k = int(parts[1])
-            start = start if start is not None else time.monotonic()
-            rate = (k - 1) / max(time.monotonic() - start, 1e-9)
-            bar = "#" * int(30 * k / max(steps, 1))
+def _describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"killed by signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exited with code {code}"
+
+
+def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
+    """Follow the world's progress, carry out the fault plan, report every death."""
+    assert group.world is not None and group.world.stdout is not None
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def reader() -> None:
+        for line in group.world.stdout:
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=reader, daemon=True).start()
+    step, start, eof = 0, None, False
+    done_kills: set[int] = set()
+    done_rejoins: set[int] = set()
+    expected: set[int] = set()  # indices of sensor processes killed on purpose
+    reported: set[int] = set()
+    attempts: dict[int, int] = {}
+    while True:
+        try:
+            line = lines.get(timeout=0.1)
+        except queue.Empty:
+            line = ""
+        if line is None:
+            eof = True
+        elif line:
+            parts = line.split()
+            if len(parts) == 3 and parts[0] == "progress":
+                step = int(parts[1])
+                if not quiet:
+                    start = start if start is not None else time.monotonic()
+                    rate = (step - 1) / max(time.monotonic() - start, 1e-9)
+                    bar = "#" * int(30 * step / max(steps, 1))
+                    print(
+                        f"\r[{bar:<30}] step {step}/{steps}  {rate:6.1f} steps/s",
+                        end="",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+        for at in sorted(k for k in faults.kills if k <= step and k not in done_kills):
+            done_kills.add(at)
+            for i in faults.kills[at]:
+                if i < 0:
+                    say(f"mstrack run: killing the world (SIGKILL) at step {step}")
+                    group.world.kill()
+                    continue
+                p = i // per
+                if group.sensors[p].poll() is None:
+                    say(f"mstrack run: killing sensor process of node {i} (SIGKILL) at step {step}")
+                    group.sensors[p].kill()
+                    group.sensors[p].wait()
+                    expected.add(p)
+                    reported.add(p)
+        for at in sorted(k for k in faults.rejoins if k <= step and k not in done_rejoins):
+            done_rejoins.add(at)
+            for i in faults.rejoins[at]:
+                p = i // per
+                if group.sensors[p].poll() is not None:
+                    attempts[p] = attempts.get(p, 0) + 1
+                    first = group.owners[p]
+                    say(f"mstrack run: starting the process of node {i} again at step {step}")
+                    group.sensors[p] = start_sensor(first, min(per, n - first), attempts[p])
+                    reported.discard(p)
+        for p, proc in enumerate(group.sensors):
+            rc = proc.poll()
+            if rc is not None and rc != 0 and p not in reported:
+                reported.add(p)
+                first = group.owners[p]
+                ids = f"node {first}" if per == 1 else f"nodes {first}-{min(first + per, n) - 1}"
+                print(
+                    f"\rmstrack run: the sensor process of {ids} (pid {proc.pid}) "
+                    f"{_describe_exit(rc)} at step {step}; the world goes on without it "
+                    f"(log: {logs / (f'sensor_{first}.log' if per == 1 else 'sensors_*')})",
+                    file=sys.stderr,
+                )
+        world_rc = group.world.poll()
+        if world_rc is not None and (eof or world_rc != 0):
+            if not quiet:
+                print(file=sys.stderr)
+            if world_rc != 0:
+                print(
+                    f"mstrack run: the world process (pid {group.world.pid}) "
+                    f"{_describe_exit(world_rc)} at step {step} of {steps}; the sensor nodes "
+                    f"hold still without it and are stopped; see {logs / 'world.log'}",
+                    file=sys.stderr,
+                )
+                return 1
+            _wait_sensors(group, timeout_s=5.0)
+            return 0
+        if eof and world_rc is None:
+            try:
+                group.world.wait(timeout=0.1)
+            except subprocess.TimeoutExpired:
+                pass
+        if all(p.poll() is not None for p in group.sensors) and world_rc is None and step == 0:
             print(
-                f"\r[{bar:<30}] step {k}/{steps}  {rate:6.1f} steps/s",
-                end="",
+                "\nmstrack run: every sensor process ended before the run started; "
+                f"see {logs}",
                 file=sys.stderr,
-                flush=True,
             )
-    if not quiet:
-        print(file=sys.stderr)
+            return 1
 
 
 def _wait_sensors(group: ProcessGroup, timeout_s: float) -> None:

@@ -5,11 +5,19 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import fields
 
 import numpy as np
 
 from mstrack_msgs_py.records import ObservationColumns as Obs
-from mstrack_node.core.tracker import NodeState, compose_reports, neighbours_from_reports, node_step
+from mstrack_node.core.tracker import (
+    NodeState,
+    TrackerParams,
+    compose_reports,
+    neighbours_from_reports,
+    node_step,
+)
+from mstrack_node.radio import LossyReceiver, capped_params
 from mstrack_world.core.world import World
 from mstrack_world.run_record import RunRecorder, summarize
 from mstrack_world.scenario import Scenario
@@ -28,11 +36,27 @@ def simulate(
     recorder = RunRecorder(n)
     steps = scenario.world["steps"]
     start = time.perf_counter()
+    drop = float(scenario.shared["drop_probability"])
+    radios = [
+        LossyReceiver(
+            node_id=i,
+            probability=drop,
+            seed=int(scenario.shared["drop_seed"]),
+            comm_radius=params.comm_radius,
+            max_step=params.max_speed * params.dt,
+        )
+        for i in range(n)
+    ]
     for k in range(steps):
         obs = world.observe()
         reports = compose_reports(ids, obs, state)
-        nbrs = neighbours_from_reports(ids, obs[:, Obs.X : Obs.Y + 1], reports, params.comm_radius)
-        state, u = node_step(params, ids, obs, state, nbrs)
+        if drop > 0:
+            state, u = _lossy_step(params, ids, obs, state, reports, radios, k)
+        else:
+            nbrs = neighbours_from_reports(
+                ids, obs[:, Obs.X : Obs.Y + 1], reports, params.comm_radius
+            )
+            state, u = node_step(params, ids, obs, state, nbrs)
         positions, target = world.positions.copy(), world.target.copy()
         moves = world.advance(u)
         recorder.add(k * params.dt, target, positions, moves, state, alive)
@@ -40,6 +64,7 @@ def simulate(
             progress(k + 1, steps)
     wall = time.perf_counter() - start
     arrays = recorder.arrays()
+    extra = {"radio_lost_reports": sum(r.dropped for r in radios)} if drop > 0 else None
     summary = summarize(
         arrays,
         scenario.path,
@@ -49,5 +74,36 @@ def simulate(
         params.comm_radius,
         params.sensing_radius,
         wall,
+        extra=extra,
     )
     return summary, arrays
+
+
+def _lossy_step(
+    params: TrackerParams,
+    ids: np.ndarray,
+    obs: np.ndarray,
+    state: NodeState,
+    reports: np.ndarray,
+    radios: list[LossyReceiver],
+    step: int,
+) -> tuple[NodeState, np.ndarray]:
+    """One step with the lossy radio: each node hears its own subset of the reports, so the
+    core runs with a batch of one per node, exactly as in the rclpy sensor node."""
+    n = ids.shape[0]
+    u = np.zeros((n, 2))
+    parts = []
+    for i in range(n):
+        own = obs[i : i + 1]
+        kept, cap = radios[i].receive(step, own[0, Obs.X : Obs.Y + 1], reports)
+        nbrs = neighbours_from_reports(
+            ids[i : i + 1], own[:, Obs.X : Obs.Y + 1], kept, params.comm_radius
+        )
+        capped = capped_params(params, cap)
+        part, u_i = node_step(capped, ids[i : i + 1], own, state.take([i]), nbrs)
+        parts.append(part)
+        u[i] = u_i[0]
+    merged = NodeState(
+        **{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(NodeState)}
+    )
+    return merged, u

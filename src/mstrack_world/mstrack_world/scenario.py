@@ -57,6 +57,21 @@ WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
         "wall-clock time the world waits for a step's messages (s)",
     ),
     ParamSpec(
+        "adaptive_deadline",
+        bool,
+        True,
+        description="shorten the step deadline to 20 x the slowest recent phase, at least "
+        "min_step_deadline_s, once every live node has answered 10 phases",
+    ),
+    ParamSpec(
+        "min_step_deadline_s",
+        float,
+        0.5,
+        0.001,
+        600.0,
+        "shortest step deadline of the adaptive deadline (s)",
+    ),
+    ParamSpec(
         "startup_timeout_s",
         float,
         120.0,

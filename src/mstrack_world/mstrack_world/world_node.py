@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
@@ -62,6 +63,10 @@ class WorldNode(Node):
         self.dt = float(shared["dt"])
         self.steps = int(world["steps"])
         self.deadline_s = float(world["step_deadline_s"])
+        self.min_deadline_s = min(float(world["min_step_deadline_s"]), self.deadline_s)
+        self.adaptive = bool(world["adaptive_deadline"])
+        self.phase_times: deque[float] = deque(maxlen=50)
+        self.phase_start = 0.0
         self.startup_timeout_s = float(world["startup_timeout_s"])
         self.world = World(self.scenario.world_params, self.scenario.initial_positions())
         self.n = self.world.positions.shape[0]
@@ -71,6 +76,10 @@ class WorldNode(Node):
         self.ready = np.zeros(self.n, bool)  # said hello (or reported) since it last missed a step
         self.live = np.zeros(self.n, bool)
         self.failed: set[int] = set()
+        self.rejoined: set[int] = set()
+        self.sensor_drops: dict[int, dict[str, int]] = {}
+        self.final_diagnostics: set[int] = set()
+        self.last_reporters: set[int] = set()
         self.step = 0
         self.phase = "startup"
         self.phase_deadline = time.monotonic() + self.startup_timeout_s
@@ -99,6 +108,9 @@ class WorldNode(Node):
             )
             for i in range(self.n)
         ]
+        self.create_subscription(
+            DiagnosticArray, wire.DIAGNOSTICS_TOPIC, self._on_diagnostics, wire.LOCKSTEP_QOS
+        )
         self.create_timer(0.01, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # ----------------------------------------------------------------- inputs
@@ -124,15 +136,48 @@ class WorldNode(Node):
             self._drop(f"report from unknown node id {i}")
             return
         if row[Rep.STEP] == wire.HELLO_STEP:
+            if i in self.failed and not self.ready[i] and self.phase != "startup":
+                self.get_logger().info(
+                    f"node {i} said hello again: it rejoins at step {self.step + 1}"
+                )
+                self.rejoined.add(i)
             self.ready[i] = True
             return
         if self.phase in ("reports", "final") and row[Rep.STEP] == self.step:
+            if not np.array_equal(row[Rep.X : Rep.Y + 1], self.world.positions[i]):
+                self._drop("report position differs from the world's")
+                return
+            if i in self.reports:
+                self._drop("duplicate report")
+                return
+            if i in self.failed and not self.ready[i]:
+                self.get_logger().info(f"node {i} reports again at step {self.step}")
+                self.rejoined.add(i)
             self.reports[i] = row
             self.ready[i] = True
             if all(j in self.reports for j in np.flatnonzero(self.live)):
                 self._close_reports()
         elif row[Rep.STEP] != self.step:
             self._drop("report of another step")
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        try:
+            statuses = wire.diagnostics_from_msg(msg, self.n)
+        except wire.WireError as exc:
+            self._drop(f"malformed diagnostics: {exc}")
+            return
+        for i, counts in statuses:
+            old, new = _invalid(self.sensor_drops.get(i, {})), _invalid(counts)
+            if new > old:
+                self.get_logger().warn(
+                    f"node {i} dropped {new - old} more invalid messages: {counts}",
+                    throttle_duration_sec=5.0,
+                )
+            self.sensor_drops[i] = counts
+            if self.phase == "draining":
+                self.final_diagnostics.add(i)
+                if self.last_reporters <= self.final_diagnostics:
+                    self._finish_end()
 
     def _on_cmd(self, i: int, msg: TwistStamped) -> None:
         try:
@@ -162,9 +207,27 @@ class WorldNode(Node):
                 )
                 self._start()
         elif self.phase in ("reports", "final") and now > self.phase_deadline:
-            self._close_reports()
+            self._close_reports(timed_out=True)
         elif self.phase == "cmds" and now > self.phase_deadline:
-            self._finish_step()
+            self._finish_step(timed_out=True)
+        elif self.phase == "draining" and now > self.phase_deadline:
+            self._finish_end()
+
+    def _deadline(self) -> float:
+        """The wall-clock deadline of the next phase (s): `step_deadline_s`, or with
+        `adaptive_deadline` 20 x the slowest of the last 50 completed phases, at least
+        `min_step_deadline_s`, once 10 phases completed with every live node answering."""
+        if not self.adaptive or len(self.phase_times) < 10:
+            return self.deadline_s
+        return min(self.deadline_s, max(self.min_deadline_s, 20.0 * max(self.phase_times)))
+
+    def _open_phase(self) -> None:
+        self.phase_start = time.monotonic()
+        self.phase_deadline = self.phase_start + self._deadline()
+
+    def _phase_done(self, timed_out: bool) -> None:
+        if not timed_out:
+            self.phase_times.append(time.monotonic() - self.phase_start)
 
     def _all_connected(self) -> bool:
         if not self.ready.all() or self.downlink.get_subscription_count() < self.n:
@@ -189,9 +252,11 @@ class WorldNode(Node):
         for i in range(self.n):
             self.obs_pubs[i].publish(wire.observation_msg(obs[i]))
         self.phase = "final" if self.step >= self.steps else "reports"
-        self.phase_deadline = time.monotonic() + self.deadline_s
+        self._open_phase()
 
-    def _close_reports(self) -> None:
+    def _close_reports(self, timed_out: bool = False) -> None:
+        self._phase_done(timed_out)
+        self.last_reporters = set(self.reports)
         missing = [int(j) for j in np.flatnonzero(self.live) if int(j) not in self.reports]
         self._mark_failed(missing)
         self._record_previous()
@@ -201,11 +266,12 @@ class WorldNode(Node):
         rows = np.array([self.reports[j] for j in sorted(self.reports)]).reshape(-1, Rep.WIDTH)
         self.downlink.publish(wire.reports_msg(rows))
         self.phase = "cmds"
-        self.phase_deadline = time.monotonic() + self.deadline_s
+        self._open_phase()
         if not self.reports:
             self._finish_step()
 
-    def _finish_step(self) -> None:
+    def _finish_step(self, timed_out: bool = False) -> None:
+        self._phase_done(timed_out)
         self._mark_failed([j for j in self.reports if j not in self.controls])
         u = np.zeros((self.n, 2))
         for j, uj in self.controls.items():
@@ -222,10 +288,10 @@ class WorldNode(Node):
 
     def _mark_failed(self, ids: list[int]) -> None:
         for j in ids:
-            if j not in self.failed:
-                self.get_logger().warn(
-                    f"node {j} missed the deadline of step {self.step}; no longer waited for"
-                )
+            self.get_logger().warn(
+                f"node {j} missed the deadline of step {self.step} "
+                f"({self.phase_deadline - self.phase_start:.3g} s); no longer waited for"
+            )
             self.failed.add(j)
             self.ready[j] = False
 
@@ -244,15 +310,40 @@ class WorldNode(Node):
         self.pending = None
 
     def _end(self) -> None:
-        self.phase = "done"
+        """Announce the end of the run, then wait (at most 1 s) for every node's last
+        diagnostics before writing the outputs."""
+        self.phase = "draining"
+        self.phase_deadline = time.monotonic() + 1.0
         end = np.zeros(Obs.WIDTH)
         end[Obs.STEP] = wire.END_OF_RUN_STEP
         end[Obs.NOISE_VAR] = 1.0
         for p in self.obs_pubs:
             p.publish(wire.observation_msg(end))
+
+    def _finish_end(self) -> None:
+        if self.phase == "done":
+            return
+        self.phase = "done"
         self.write_outputs()
+        if self.failed or self.dropped or self.sensor_invalid_total():
+            self.get_logger().info(
+                f"failed nodes {sorted(self.failed)}, rejoined {sorted(self.rejoined)}; "
+                f"the world dropped {dict(self.dropped)}; the sensor nodes dropped "
+                f"{self.sensor_drop_totals()}"
+            )
         if not self.done.done():
             self.done.set_result(self.step)
+
+    def sensor_drop_totals(self) -> dict[str, int]:
+        """Invalid messages the sensor nodes dropped, by reason, summed over nodes."""
+        total: Counter[str] = Counter()
+        for counts in self.sensor_drops.values():
+            total.update({k: v for k, v in counts.items() if k != wire.RADIO_LOST_KEY})
+        return dict(sorted(total.items()))
+
+    def sensor_invalid_total(self) -> int:
+        """Number of invalid messages all sensor nodes dropped."""
+        return sum(self.sensor_drop_totals().values())
 
     def write_outputs(self) -> None:
         """Write summary.json and run.npz of what has been recorded so far."""
@@ -272,11 +363,25 @@ class WorldNode(Node):
             wall,
             extra={
                 "failed_nodes": sorted(self.failed),
+                "rejoined_nodes": sorted(self.rejoined),
                 "dropped_messages": dict(self.dropped),
+                "sensor_dropped_messages": self.sensor_drop_totals(),
+                "sensor_dropped_by_node": {
+                    str(i): _invalid(c) for i, c in sorted(self.sensor_drops.items()) if _invalid(c)
+                },
+                "radio_lost_reports": sum(
+                    c.get(wire.RADIO_LOST_KEY, 0) for c in self.sensor_drops.values()
+                ),
+                "step_deadline_s": round(self._deadline(), 4),
                 "complete": self.phase == "done" and len(arrays["t"]) == self.steps,
             },
         )
         write_run(self.output_dir, summary, arrays)
+
+
+def _invalid(counts: dict[str, int]) -> int:
+    """Invalid messages in a node's drop counts (the lossy radio's losses left out)."""
+    return sum(v for k, v in counts.items() if k != wire.RADIO_LOST_KEY)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -51,3 +51,28 @@ def mstrack(*args: str, timeout: float = 300, **kwargs) -> subprocess.CompletedP
         timeout=timeout,
         **kwargs,
     )
+
+
+def orphan_shm_segments() -> set[str]:
+    """Fast DDS shared-memory segments in /dev/shm (`fastrtps_<id>`, one per participant)
+    that no live process maps: what a killed process leaves behind."""
+    shm = Path("/dev/shm")
+    segments = {
+        p.name
+        for p in shm.glob("fastrtps_*")
+        if not p.name.startswith("fastrtps_port") and not p.name.endswith("_el")
+    }
+    if not segments:
+        return set()
+    mapped: set[str] = set()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            maps = (entry / "maps").read_text()
+        except OSError:
+            continue
+        for line in maps.splitlines():
+            if "/dev/shm/fastrtps_" in line:
+                mapped.add(line.rsplit("/", 1)[-1].split()[0])
+    return segments - mapped

@@ -203,7 +203,12 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML ({exc})") from None
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "syntax error"
+        raise ScenarioError(
+            f"{path}: not valid YAML{where}: {problem}; allowed: a ROS 2 parameter file"
+        ) from None
     if not isinstance(doc, dict):
         raise ScenarioError(
             f"{path}: expected a ROS 2 parameter file with '/**:' and 'world:' sections"

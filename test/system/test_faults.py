@@ -1,0 +1,135 @@
+"""System tests: real processes killed (SIGKILL) and restarted mid-run, a lossy radio, the
+world killed, and bad input to the new options. The run_dir fixture checks that no process
+of the run and no shared-memory segment of a dead process is left behind."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from helpers_processes import mstrack
+
+from mstrack_world.launcher import FaultPlan
+
+pytestmark = pytest.mark.system
+
+CONFIG = "config/point_target.yaml"
+
+
+def _load(out):
+    return json.loads((out / "summary.json").read_text()), dict(np.load(out / "run.npz"))
+
+
+def test_ten_percent_killed_at_random_steps_and_an_active_node_restarted(run_dir):
+    """--kill-fraction 0.1 kills 2 of 25 processes at random steps (SIGKILL); the active
+    node 12 (next to the target's start) is killed at step 5 and started again at step 20.
+    The run finishes, lists the dead in failed_nodes, coverage stays >= 0.9, node 12 rejoins
+    with its pose from the world and a fresh state."""
+    steps, seed = 200, 11
+    res = mstrack(
+        "run", CONFIG, "--steps", str(steps), "--kill-fraction", "0.1", "--kill-seed", str(seed),
+        "--kill", "12@5", "--rejoin", "12@20", "--out", str(run_dir), "--quiet",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    summary, arrays = _load(run_dir)
+    random_kills = FaultPlan.random(25, steps, 0.1, seed).killed_nodes()
+    assert len(random_kills) == 2 and 12 not in random_kills
+    assert set(summary["failed_nodes"]) >= {12, *random_kills}, summary["failed_nodes"]
+    assert summary["rejoined_nodes"] == [12]
+    assert summary["complete"] is True and summary["steps"] == steps
+    assert summary["coverage"] >= 0.9, summary["coverage"]
+    alive = arrays["alive"]
+    assert arrays["active"][:5, 12].any(), "node 12 must be active when it is killed"
+    dead = np.flatnonzero(~alive[:, 12])
+    assert dead[0] <= 6 and alive[-1, 12], "node 12 is dead after step 5 and back by the end"
+    back = dead[-1] + 1
+    np.testing.assert_array_equal(arrays["moves"][dead, 12], 0.0)  # the dead do not move
+    np.testing.assert_array_equal(arrays["nodes"][back, 12], arrays["nodes"][dead[0], 12])
+    for i in random_kills:
+        assert not alive[-1, i]
+    assert "killing sensor process of node 12" not in res.stderr  # --quiet
+
+
+def test_lossy_radio_keeps_connectivity_and_matches_sim(run_dir, tmp_path):
+    """--drop 0.2: connected = 1.0 and coverage >= 0.9, and `mstrack sim --drop 0.2` with the
+    same seed drops the same reports and gives the same run."""
+    args = ("--steps", "150", "--seed", "2", "--drop", "0.2", "--quiet")
+    ros = mstrack("run", CONFIG, *args, "--out", str(run_dir))
+    assert ros.returncode == 0, ros.stderr
+    sim = mstrack("sim", CONFIG, *args, "--out", str(tmp_path / "sim"))
+    assert sim.returncode == 0, sim.stderr
+    s_ros, a_ros = _load(run_dir)
+    s_sim, a_sim = _load(tmp_path / "sim")
+    assert s_ros["failed_nodes"] == []
+    assert s_ros["connected"] == 1.0 and s_ros["coverage"] >= 0.9
+    assert s_ros["radio_lost_reports"] == s_sim["radio_lost_reports"] > 0
+    np.testing.assert_array_equal(a_ros["active"], a_sim["active"])
+    for key in ("nodes", "node_estimate", "estimate"):
+        np.testing.assert_allclose(a_ros[key], a_sim[key], rtol=0, atol=1e-6, err_msg=key)
+
+
+def test_world_killed_mid_run_exits_non_zero_naming_the_world(run_dir):
+    """SIGKILL of the world at step 10: the sensors get no more downlinks (they hold still),
+    `mstrack run` stops them and exits 1 with a message naming the world process."""
+    res = mstrack(
+        "run", CONFIG, "--nodes", "9", "--steps", "100000", "--kill", "world@10",
+        "--out", str(run_dir),
+    )  # fmt: skip
+    assert res.returncode == 1, res.stderr
+    assert "the world process" in res.stderr and "SIGKILL" in res.stderr, res.stderr
+    assert "at step 1" in res.stderr
+    for log in (run_dir / "logs").glob("sensor_*.log"):
+        assert "Traceback" not in log.read_text(), log
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["--drop", "1.5"], "drop_probability"),
+        (["--kill-fraction", "2"], "--kill-fraction"),
+        (["--kill", "99@3"], "--kill"),
+        (["--kill", "3"], "--kill"),
+        (["--rejoin", "world@3"], "--rejoin"),
+        (["--nodes-per-process", "0"], "--nodes-per-process"),
+        (["--transport", "carrier-pigeon"], "--transport"),
+        (["--transport", "shm", "--nodes", "60", "--set", "layout_spacing=15"], "shm"),
+        (["--set", "min_step_deadline_s=0"], "min_step_deadline_s"),
+        (["--set", "adaptive_deadline=3"], "adaptive_deadline"),
+    ],
+)
+def test_bad_new_options_exit_2_before_anything_starts(args, named, tmp_path):
+    """Each new option's bad values: exit 2 and one message naming it and what is allowed."""
+    out = tmp_path / "out"
+    res = mstrack("run", CONFIG, *args, "--out", str(out), "--quiet", timeout=60)
+    assert res.returncode == 2, res.stderr
+    lines = [line for line in res.stderr.strip().splitlines() if line]
+    assert len(lines) == 1 and named in lines[0] and "allowed" in lines[0], res.stderr
+    assert not (out / "logs").exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        ("world: {ros__parameters: {nodes: [1, 2}", "not valid YAML"),
+        ("world:\n  ros__parameters:\n    nodes: nine\n", "world.nodes"),
+        ("world:\n  ros__parameters:\n    speed_of_light: 3\n", "speed_of_light"),
+        ("/**:\n  ros__parameters:\n    comm_radius: -5.0\n", "comm_radius"),
+        ("/**:\n  ros__parameters:\n    field: [0, 0, 120]\n", "field"),
+        ("robots: {}\n", "unknown section"),
+        ("world:\n  ros__parameters:\n    layout: positions\n    nodes: 2\n"
+         "    positions: [10, 10, 100, 100]\n", "connected"),
+    ],
+)  # fmt: skip
+@pytest.mark.parametrize("command", ["run", "sim"])
+def test_bad_scenario_files_exit_2_with_one_message(command, text, named, tmp_path):
+    """Malformed YAML, wrong types, unknown keys, out-of-range values, a disconnected start,
+    written in a scenario file: exit 2, one message naming the key, before any process."""
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    res = mstrack(command, str(path), "--out", str(out), "--quiet", timeout=60)
+    assert res.returncode == 2, res.stderr
+    lines = [line for line in res.stderr.strip().splitlines() if line]
+    assert len(lines) == 1 and named in lines[0], res.stderr
+    assert not (out / "logs").exists()

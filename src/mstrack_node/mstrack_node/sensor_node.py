@@ -21,6 +21,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray
 
@@ -273,7 +274,10 @@ def main(args: list[str] | None = None) -> int:
         if group is None:
             nodes.append(SensorNode())
         else:
-            nodes.extend(SensorNode(node_id=i) for i in group)
+            nodes.extend(
+                SensorNode(node_id=i, parameter_overrides=[Parameter("node_id", value=i)])
+                for i in group
+            )
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)

@@ -198,19 +198,55 @@ def plan_processes(nodes: int, nodes_per_process: int | None, transport: str) ->
     return per, transport
 
 
-def transport_environment(env: dict[str, str], transport: str) -> dict[str, str]:
-    """`udp`: Fast DDS builtin transports UDPv4 only (no shared memory); `shm`: Fast DDS's
-    default (shared memory and UDPv4). A user's own FASTDDS_BUILTIN_TRANSPORTS or XML
-    profile is left alone."""
+def fastdds_udp_profile(interfaces: list[str], peers: list[str]) -> str:
+    """A Fast DDS XML profile (the default participant profile): UDPv4 only, bound to
+    `interfaces`, discovery by unicast to `peers` for every participant id of a host (no
+    multicast, no shared memory)."""
+    whitelist = "".join(f"<address>{a}</address>" for a in interfaces)
+    peer_list = "".join(
+        f"<locator><udpv4><address>{a}</address></udpv4></locator>" for a in peers
+    )
+    own = "".join(
+        f"<locator><udpv4><address>{a}</address></udpv4></locator>" for a in interfaces
+    )
+    return f"""<?xml version="1.0" encoding="UTF-8" ?>
+<!-- written by mstrack run: UDPv4 only, no shared memory, unicast discovery -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>mstrack_udp</transport_id>
+      <type>UDPv4</type>
+      <interfaceWhiteList>{whitelist}</interfaceWhiteList>
+      <maxInitialPeersRange>{MAX_PARTICIPANTS_PER_HOST}</maxInitialPeersRange>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="mstrack_udp" is_default_profile="true">
+    <rtps>
+      <useBuiltinTransports>false</useBuiltinTransports>
+      <userTransports><transport_id>mstrack_udp</transport_id></userTransports>
+      <builtin>
+        <initialPeersList>{peer_list}</initialPeersList>
+        <metatrafficUnicastLocatorList>{own}</metatrafficUnicastLocatorList>
+      </builtin>
+      <defaultUnicastLocatorList>{own}</defaultUnicastLocatorList>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+
+def transport_environment(env: dict[str, str], transport: str, out_dir: Path) -> dict[str, str]:
+    """`udp`: a Fast DDS profile (DIR/fastdds_udp.xml) with UDPv4 over loopback only, and
+    ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT so that rmw_fastrtps uses it (with
+    LOCALHOST it replaces the transports by shared memory + UDPv4). `shm`: rmw_fastrtps's
+    LOCALHOST set-up (shared memory and UDPv4). A user's own profile file is left alone."""
     if transport == "udp" and not any(
-        k in env
-        for k in (
-            "FASTDDS_BUILTIN_TRANSPORTS",
-            "FASTRTPS_DEFAULT_PROFILES_FILE",
-            "FASTDDS_DEFAULT_PROFILES_FILE",
-        )
+        k in env for k in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
     ):
-        env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+        profile = out_dir / "fastdds_udp.xml"
+        profile.write_text(fastdds_udp_profile(["127.0.0.1"], ["127.0.0.1"]))
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile.resolve())
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
     return env
 
 
@@ -238,7 +274,7 @@ def launch(
         (out_dir / stale).unlink(missing_ok=True)
     params_file = out_dir / "params.yaml"
     write_parameter_file(scenario, params_file, out_dir)
-    env = transport_environment(ros_environment(), transport)
+    env = transport_environment(ros_environment(), transport, out_dir)
     group = ProcessGroup()
     say = (lambda text: None) if quiet else (lambda text: print(f"\r{text}", file=sys.stderr))
 

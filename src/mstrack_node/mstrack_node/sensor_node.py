@@ -103,13 +103,13 @@ class SensorNode(Node):
         self.cmd = self.create_publisher(
             TwistStamped, wire.cmd_topic(self.node_id), wire.LOCKSTEP_QOS
         )
-        self.create_subscription(
+        self.obs_sub = self.create_subscription(
             Float64MultiArray,
             wire.observation_topic(self.node_id),
             self._on_observation,
             wire.LOCKSTEP_QOS,
         )
-        self.create_subscription(
+        self.downlink_sub = self.create_subscription(
             Float64MultiArray, wire.DOWNLINK_TOPIC, self._on_downlink, wire.LOCKSTEP_QOS
         )
         self._hello = self.create_timer(
@@ -128,6 +128,14 @@ class SensorNode(Node):
         """Announce readiness until the first observation arrives."""
         if self.last_step >= 0:
             self._hello.cancel()
+            return
+        # Only once this side has matched the world: the world starts when every node said
+        # hello, and a message sent before the reader matched the writer is lost (volatile).
+        if (
+            self.obs_sub.get_publisher_count() == 0
+            or self.downlink_sub.get_publisher_count() == 0
+            or self.cmd.get_subscription_count() == 0
+        ):
             return
         row = compose_reports(self.ids, np.zeros((1, Obs.WIDTH)), self.state)
         row[0, Rep.STEP] = wire.HELLO_STEP

@@ -42,7 +42,8 @@ def test_ten_percent_killed_at_random_steps_and_an_active_node_restarted(run_dir
     alive = arrays["alive"]
     assert arrays["active"][:5, 12].any(), "node 12 must be active when it is killed"
     dead = np.flatnonzero(~alive[:, 12])
-    assert dead[0] <= 6 and alive[-1, 12], "node 12 is dead after step 5 and back by the end"
+    # the launcher kills within 0.1 s of seeing step 5 begin: a step or two later at most
+    assert 5 <= dead[0] <= 10 and alive[-1, 12], "node 12 dies at step 5 and is back by the end"
     back = dead[-1] + 1
     np.testing.assert_array_equal(arrays["moves"][dead, 12], 0.0)  # the dead do not move
     np.testing.assert_array_equal(arrays["nodes"][back, 12], arrays["nodes"][dead[0], 12])

@@ -20,6 +20,7 @@ UPLINK_TOPIC = "/mstrack/radio/uplink"
 DOWNLINK_TOPIC = "/mstrack/radio/downlink"
 DIAGNOSTICS_TOPIC = "/mstrack/diagnostics"
 RADIO_LOST_KEY = "radio_lost"  # diagnostics key: reports lost by the lossy radio (--drop)
+FINAL_KEY = "end_of_run"  # diagnostics key: "1" in a node's last diagnostics of the run
 MAX_DIAGNOSTIC_VALUES = 64  # a status with more key/value pairs is dropped
 WORLD_NODE_NAME = "world"
 END_OF_RUN_STEP = -1.0  # an observation with this step tells the node the run is over
@@ -147,11 +148,11 @@ def cmd_from_msg(msg: TwistStamped, dt: float) -> tuple[int, np.ndarray]:
 
 
 def diagnostics_msg(
-    node_id: int, dropped: dict[str, int], radio_lost: int, name: str
+    node_id: int, dropped: dict[str, int], radio_lost: int, name: str, final: bool = False
 ) -> DiagnosticArray:
     """A sensor node's drop counts: one DiagnosticStatus, hardware_id = the node id, one
-    KeyValue per drop reason (value: the count) and `radio_lost` (reports the lossy radio
-    dropped)."""
+    KeyValue per drop reason (value: the count), `radio_lost` (reports the lossy radio
+    dropped) and, in the node's last diagnostics of the run, `end_of_run` = 1."""
     total = sum(dropped.values())
     status = DiagnosticStatus(
         level=DiagnosticStatus.WARN if total else DiagnosticStatus.OK,
@@ -159,7 +160,8 @@ def diagnostics_msg(
         hardware_id=str(node_id),
         message=f"dropped {total} invalid messages, lost {radio_lost} reports",
         values=[KeyValue(key=k, value=str(v)) for k, v in sorted(dropped.items())]
-        + [KeyValue(key=RADIO_LOST_KEY, value=str(radio_lost))],
+        + [KeyValue(key=RADIO_LOST_KEY, value=str(radio_lost))]
+        + ([KeyValue(key=FINAL_KEY, value="1")] if final else []),
     )
     return DiagnosticArray(status=[status])
 

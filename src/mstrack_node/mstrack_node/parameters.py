@@ -120,6 +120,13 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         "mobile", bool, True, description="false: nodes never move (the --static comparison)"
     ),
     ParamSpec(
+        "idle_return",
+        bool,
+        False,
+        description="beyond the paper: idle nodes move back towards their deployment "
+        "position (false, the default: idle nodes stay still, as in the paper)",
+    ),
+    ParamSpec(
         "drop_probability",
         float,
         0.0,

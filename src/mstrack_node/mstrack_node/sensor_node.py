@@ -142,15 +142,16 @@ class SensorNode(Node):
         row[0, Rep.NOISE_VAR] = 1.0
         self.uplink.publish(wire.reports_msg(row))
 
-    def _publish_diagnostics(self, force: bool = False) -> None:
-        """This node's drop counts (WIRE.md, "Diagnostics"), when they changed or `force`."""
+    def _publish_diagnostics(self, final: bool = False) -> None:
+        """This node's drop counts (WIRE.md, "Diagnostics"), when they changed, and always
+        at the end of the run (`final`)."""
         now = (sum(self.dropped.values()), self.radio.dropped)
-        if now == self._diag_sent and not force:
+        if now == self._diag_sent and not final:
             return
         self._diag_sent = now
         self.diagnostics.publish(
             wire.diagnostics_msg(
-                self.node_id, dict(self.dropped), self.radio.dropped, self.get_name()
+                self.node_id, dict(self.dropped), self.radio.dropped, self.get_name(), final
             )
         )
 
@@ -172,7 +173,7 @@ class SensorNode(Node):
             return
         step = row[Obs.STEP]
         if step == wire.END_OF_RUN_STEP:
-            self._publish_diagnostics(force=True)
+            self._publish_diagnostics(final=True)
             if self.exit_at_end and not self.done.done():
                 self.done.set_result(self.steps_done)
             return

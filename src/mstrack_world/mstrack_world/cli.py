@@ -1,14 +1,18 @@
-"""The `mstrack` command line: `run` (ROS 2 processes) and `sim` (reference simulator)."""
+"""The `mstrack` command line: `run` (ROS 2 processes) and `sim` (reference simulator), and
+the tools around a run (`record`, `bag`, `topics`, `nodes`, `echo`, `hz`, `report`:
+`mstrack_world.cli_tools`)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import yaml
 
+from mstrack_world import cli_tools
 from mstrack_world.scenario import ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
@@ -88,8 +92,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _scenario_arguments(run)
     _run_arguments(run)
+    cli_tools.add_run_options(run)
     sim = sub.add_parser("sim", help="run a scenario in one process with the reference simulator")
     _scenario_arguments(sim)
+    cli_tools.add_subcommands(sub)
     return parser
 
 
@@ -194,6 +200,8 @@ def _print_summary(out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `mstrack` console script."""
     args = build_parser().parse_args(argv)
+    if args.command in cli_tools.TOOL_COMMANDS:
+        return cli_tools.dispatch(args)
     try:
         scenario = _load(args)
         if args.command == "run":
@@ -213,13 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         from mstrack_world.run_record import write_run
 
         def progress(k: int, total: int) -> None:
-            if not args.quiet and (k == total or k % max(1, total // 100) == 0):
-                print(
-                    f"\rstep {k}/{total}",
-                    end="" if k < total else "\n",
-                    file=sys.stderr,
-                    flush=True,
-                )
+            if not args.quiet and (k == total or k % max(1, total // 10) == 0):
+                print(f"step {k}/{total}", file=sys.stderr, flush=True)
 
         summary, arrays = simulate(scenario, progress)
         write_run(out, summary, arrays)
@@ -227,15 +230,21 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from mstrack_world.launcher import launch
 
-    code = launch(
-        scenario,
-        out,
-        quiet=args.quiet,
+    options = cli_tools.run_options(args, out)
+    problem = options if isinstance(options, str) else cli_tools.apply_domain(args)
+    if problem:
+        print(f"mstrack run: error: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    options = replace(
+        options,
         faults=faults,
         nodes_per_process=args.nodes_per_process,
         transport=args.transport,
     )
+    code = launch(scenario, out, quiet=args.quiet, options=options)
     _print_summary(out)
+    if options.bag and (out / "bag" / "metadata.yaml").exists():
+        print(f"wrote the bag {out / 'bag'}")
     return code
 
 

@@ -39,11 +39,33 @@ def ros_environment(base: dict[str, str] | None = None) -> dict[str, str]:
     return env
 
 
-def write_parameter_file(scenario: Scenario, path: Path, out_dir: Path) -> None:
+@dataclass(frozen=True)
+class RunOptions:
+    """What `mstrack run` adds to a scenario: recording, viewer topics, a Foxglove server,
+    a fault plan, the process layout and the DDS transport."""
+
+    bag: bool = False
+    visualization: bool = True
+    foxglove_port: int | None = None  # None: no Foxglove server
+    faults: FaultPlan | None = None  # processes to kill or start again at given steps
+    nodes_per_process: int | None = None  # None: one per node while that fits
+    transport: str = "auto"  # auto, shm or udp (see plan_processes)
+
+    @property
+    def observers(self) -> int:
+        """Passive processes the world waits for before step 0."""
+        return int(self.bag) + int(self.foxglove_port is not None)
+
+
+def write_parameter_file(
+    scenario: Scenario, path: Path, out_dir: Path, options: RunOptions | None = None
+) -> None:
     """The scenario, overrides applied, as a ROS 2 parameter file for every process."""
+    options = options or RunOptions()
     doc = scenario.ros_parameters()
     world = doc["world"]["ros__parameters"]
     world.update(output_dir=str(out_dir.resolve()), scenario_name=scenario.path, progress=True)
+    world.update(visualization=options.visualization, observers=options.observers)
     for section in doc.values():  # rcl's YAML parser rejects empty sequences
         params = section["ros__parameters"]
         for key in [k for k, v in params.items() if v == []]:
@@ -78,6 +100,16 @@ def world_command(params_file: Path) -> list[str]:
         "-p",
         "use_sim_time:=false",
     ]
+
+
+def recorder_command(bag_dir: Path) -> list[str]:
+    """Command line of the recorder process of `mstrack run --bag`."""
+    return [sys.executable, "-m", "mstrack_world.recorder", "--all", "-o", str(bag_dir)]
+
+
+def foxglove_command(port: int) -> list[str]:
+    """Command line of the Foxglove bridge process of `mstrack run --foxglove`."""
+    return [sys.executable, "-m", "mstrack_world.foxglove_bridge", "--port", str(port)]
 
 
 # Fast DDS gives each participant of a domain on one host its own unicast ports,
@@ -126,11 +158,13 @@ class FaultPlan:
 
 @dataclass
 class ProcessGroup:
-    """The processes of one run."""
+    """The processes of one run. Observers (recorder, Foxglove bridge) start first and stop
+    last, so that they see every message of the run."""
 
     world: subprocess.Popen | None = None
     sensors: list[subprocess.Popen] = field(default_factory=list)
     owners: list[int] = field(default_factory=list)  # first node id of each sensor process
+    observers: list[subprocess.Popen] = field(default_factory=list)
     logs: list[IO] = field(default_factory=list)
     killed: bool = False
 
@@ -138,20 +172,25 @@ class ProcessGroup:
         return ([self.world] if self.world else []) + self.sensors
 
     def stop(self, grace_s: float = STOP_GRACE_S) -> None:
-        """SIGINT to every live process, SIGKILL to any still alive after `grace_s`."""
-        for p in self.all():
+        """SIGINT to every live process, SIGKILL to any still alive after `grace_s`;
+        the observers after the others."""
+        for group in (self.all(), self.observers):
+            self._stop(group, grace_s)
+        for f in self.logs:
+            f.close()
+
+    def _stop(self, processes: list[subprocess.Popen], grace_s: float) -> None:
+        for p in processes:
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
         deadline = time.monotonic() + grace_s
-        for p in self.all():
+        for p in processes:
             try:
                 p.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
                 self.killed = True
-        for f in self.logs:
-            f.close()
 
 
 def clean_shared_memory() -> None:
@@ -250,30 +289,30 @@ def transport_environment(env: dict[str, str], transport: str, out_dir: Path) ->
     return env
 
 
+OBSERVER_LINGER_S = 0.5  # after the world ends, for its last messages to reach the observers
+
+
 def launch(
-    scenario: Scenario,
-    out_dir: Path,
-    quiet: bool = False,
-    faults: FaultPlan | None = None,
-    nodes_per_process: int | None = None,
-    transport: str = "auto",
+    scenario: Scenario, out_dir: Path, quiet: bool = False, options: RunOptions | None = None
 ) -> int:
     """Run the scenario as separate processes; returns the exit code for `mstrack run`.
+    With `options.bag`, DIR/bag must not exist yet (the caller checks).
 
     The launcher watches every process: a sensor process that dies is reported (the world
     goes on without it); a world that dies ends the run with exit code 1 and a message.
-    `faults` kills processes with SIGKILL, or starts them again, at given steps."""
+    `options.faults` kills processes with SIGKILL, or starts them again, at given steps."""
+    options = options or RunOptions()
     n = scenario.world["nodes"]
     steps = scenario.world["steps"]
-    per, transport = plan_processes(n, nodes_per_process, transport)
-    faults = faults or FaultPlan()
+    per, transport = plan_processes(n, options.nodes_per_process, options.transport)
+    faults = options.faults or FaultPlan()
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = out_dir / "logs"
     logs.mkdir(exist_ok=True)
     for stale in ("summary.json", "run.npz"):
         (out_dir / stale).unlink(missing_ok=True)
     params_file = out_dir / "params.yaml"
-    write_parameter_file(scenario, params_file, out_dir)
+    write_parameter_file(scenario, params_file, out_dir, options)
     env = transport_environment(ros_environment(), transport, out_dir)
     group = ProcessGroup()
     say = (lambda text: None) if quiet else (lambda text: print(f"\r{text}", file=sys.stderr))
@@ -297,6 +336,7 @@ def launch(
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
     try:
+        _start_observers(group, options, out_dir, logs, env, quiet)
         world_log = open(logs / "world.log", "w")  # noqa: SIM115
         group.logs.append(world_log)
         group.world = subprocess.Popen(
@@ -318,6 +358,8 @@ def launch(
                 file=sys.stderr,
             )
         code = _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs)
+        if group.observers:
+            time.sleep(OBSERVER_LINGER_S)
     except InterruptedRunError:
         print("\nmstrack run: interrupted, stopping all processes", file=sys.stderr)
         code = 130
@@ -328,6 +370,35 @@ def launch(
         if group.killed or faults.kills:
             clean_shared_memory()
     return code
+
+
+def _start_observers(
+    group: ProcessGroup,
+    options: RunOptions,
+    out_dir: Path,
+    logs: Path,
+    env: dict[str, str],
+    quiet: bool,
+) -> None:
+    commands = []
+    if options.bag:
+        commands.append(("recorder", recorder_command(out_dir / "bag")))
+    if options.foxglove_port is not None:
+        commands.append(("foxglove", foxglove_command(options.foxglove_port)))
+    for name, command in commands:
+        log = open(logs / f"{name}.log", "w")  # noqa: SIM115
+        group.logs.append(log)
+        group.observers.append(
+            subprocess.Popen(
+                command, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+            )
+        )
+    if options.foxglove_port is not None and not quiet:
+        print(
+            f"mstrack run: Foxglove server on ws://127.0.0.1:{options.foxglove_port} "
+            f"(log {logs / 'foxglove.log'})",
+            file=sys.stderr,
+        )
 
 
 def _describe_exit(code: int) -> str:
@@ -369,14 +440,7 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                 step = int(parts[1])
                 if not quiet:
                     start = start if start is not None else time.monotonic()
-                    rate = (step - 1) / max(time.monotonic() - start, 1e-9)
-                    bar = "#" * int(30 * step / max(steps, 1))
-                    print(
-                        f"\r[{bar:<30}] step {step}/{steps}  {rate:6.1f} steps/s",
-                        end="",
-                        file=sys.stderr,
-                        flush=True,
-                    )
+                    _show_progress(step, steps, start)
         for at in sorted(k for k in faults.kills if k <= step and k not in done_kills):
             done_kills.add(at)
             for i in faults.kills[at]:
@@ -439,6 +503,16 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                 file=sys.stderr,
             )
             return 1
+
+
+def _show_progress(k: int, steps: int, start: float) -> None:
+    """A live bar on a terminal, a line every 10 % otherwise."""
+    rate = (k - 1) / max(time.monotonic() - start, 1e-9)
+    if sys.stderr.isatty():
+        bar = "#" * int(30 * k / max(steps, 1))
+        print(f"\r[{bar:<30}] step {k}/{steps}  {rate:6.1f} steps/s", end="", file=sys.stderr)
+    elif k == steps or k % max(1, steps // 10) == 0:
+        print(f"step {k}/{steps}  {rate:6.1f} steps/s", file=sys.stderr)
 
 
 def _wait_sensors(group: ProcessGroup, timeout_s: float) -> None:

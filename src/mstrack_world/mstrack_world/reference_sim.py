@@ -57,7 +57,7 @@ def simulate(
                 ids, obs[:, Obs.X : Obs.Y + 1], reports, params.comm_radius
             )
             state, u = node_step(params, ids, obs, state, nbrs)
-        positions, target = world.positions.copy(), world.target.copy()
+        positions, target = world.positions.copy(), world.target_state
         moves = world.advance(u)
         recorder.add(k * params.dt, target, positions, moves, state, alive)
         if progress is not None:
@@ -65,17 +65,7 @@ def simulate(
     wall = time.perf_counter() - start
     arrays = recorder.arrays()
     extra = {"radio_lost_reports": sum(r.dropped for r in radios)} if drop > 0 else None
-    summary = summarize(
-        arrays,
-        scenario.path,
-        "sim",
-        scenario.world["seed"],
-        params.dt,
-        params.comm_radius,
-        params.sensing_radius,
-        wall,
-        extra=extra,
-    )
+    summary = summarize(arrays, scenario, "sim", wall, extra=extra)
     return summary, arrays
 
 

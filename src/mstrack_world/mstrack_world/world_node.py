@@ -32,9 +32,11 @@ from mstrack_node.core.tracker import NodeState
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
 from mstrack_node.sensor_node import make_executor, spin_until
+from mstrack_world.core.scene import Scene
 from mstrack_world.core.world import World
 from mstrack_world.run_record import RunRecorder, summarize, write_run
 from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency
+from mstrack_world.visualization import WorldVisualization
 
 WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
@@ -42,6 +44,27 @@ WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec("scenario_name", str, "", description="scenario path recorded in summary.json"),
     ParamSpec("progress", bool, False, description="print 'progress k K' lines on stdout"),
+    ParamSpec(
+        "visualization",
+        bool,
+        True,
+        description="publish markers, the estimate and the target each step (WIRE.md)",
+    ),
+    ParamSpec(
+        "visualization_per_node",
+        bool,
+        False,
+        description="also publish every active node's estimate on its own topic",
+    ),
+    ParamSpec(
+        "observers",
+        int,
+        0,
+        0,
+        16,
+        "passive subscribers (recorder, Foxglove bridge) that must subscribe to every topic "
+        "of the run before step 0",
+    ),
 )
 
 
@@ -60,6 +83,7 @@ class WorldNode(Node):
             raise ParameterError(str(exc)) from None
         self.output_dir = own["output_dir"]
         self.progress = own["progress"]
+        self.observers = int(own["observers"])
         self.dt = float(shared["dt"])
         self.steps = int(world["steps"])
         self.deadline_s = float(world["step_deadline_s"])
@@ -110,6 +134,11 @@ class WorldNode(Node):
         ]
         self.create_subscription(
             DiagnosticArray, wire.DIAGNOSTICS_TOPIC, self._on_diagnostics, wire.LOCKSTEP_QOS
+        )
+        self.viz = (
+            WorldVisualization(self, self.n, own["visualization_per_node"])
+            if own["visualization"]
+            else None
         )
         self.create_timer(0.01, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -173,8 +202,9 @@ class WorldNode(Node):
                     f"node {i} dropped {new - old} more invalid messages: {counts}",
                     throttle_duration_sec=5.0,
                 )
+            final = counts.pop(wire.FINAL_KEY, 0) == 1
             self.sensor_drops[i] = counts
-            if self.phase == "draining":
+            if self.phase == "draining" and final:
                 self.final_diagnostics.add(i)
                 if self.last_reporters <= self.final_diagnostics:
                     self._finish_end()
@@ -232,9 +262,21 @@ class WorldNode(Node):
     def _all_connected(self) -> bool:
         if not self.ready.all() or self.downlink.get_subscription_count() < self.n:
             return False
-        return all(p.get_subscription_count() > 0 for p in self.obs_pubs) and all(
+        connected = all(p.get_subscription_count() > 0 for p in self.obs_pubs) and all(
             s.get_publisher_count() > 0 for s in self.cmd_subs
         )
+        return connected and self._observers_connected()
+
+    def _observers_connected(self) -> bool:
+        """Every topic of the run has its `observers` extra subscribers."""
+        if not self.observers:
+            return True
+        o = self.observers
+        own = [(wire.UPLINK_TOPIC, 1), (wire.DOWNLINK_TOPIC, self.n), (wire.CLOCK_TOPIC, self.n)]
+        own += [(wire.observation_topic(i), 1) for i in range(self.n)]
+        own += [(wire.cmd_topic(i), 1) for i in range(self.n)]
+        own += [(t, 0) for t in (self.viz.topics if self.viz else [])]
+        return all(self.count_subscribers(t) >= base + o for t, base in own)
 
     # ----------------------------------------------------------------- lockstep
     def _start(self) -> None:
@@ -278,7 +320,7 @@ class WorldNode(Node):
             u[j] = uj
         alive = np.zeros(self.n, bool)
         alive[list(self.reports)] = True
-        positions, target = self.world.positions.copy(), self.world.target.copy()
+        positions, target = self.world.positions.copy(), self.world.target_state
         moves = self.world.advance(u)
         self.pending = (self.step * self.dt, target, positions, moves, alive)
         self.step += 1
@@ -308,12 +350,30 @@ class WorldNode(Node):
                 state.cov[j] = row[Rep.COV].reshape(4, 4)
         self.recorder.add(t, target, positions, moves, state, alive)
         self.pending = None
+        if self.viz is not None:
+            self.viz.publish(
+                Scene(
+                    step=int(round(t / self.dt)),
+                    t=t,
+                    nodes=positions,
+                    alive=alive,
+                    active=state.has_estimate,
+                    node_mean=state.mean[:, :2],
+                    node_cov=state.cov[:, :2, :2],
+                    target=target,
+                    target_path=np.array(self.recorder.rows["target"]),
+                    best=self.recorder.rows["best_node"][-1].item(),
+                    comm_radius=self.scenario.shared["comm_radius"],
+                    sensing_radius=self.scenario.shared["sensing_radius"],
+                ),
+                wire.step_time(int(round(t / self.dt)), self.dt),
+            )
 
     def _end(self) -> None:
-        """Announce the end of the run, then wait (at most 1 s) for every node's last
-        diagnostics before writing the outputs."""
+        """Announce the end of the run, then wait (at most 2 s) for the last diagnostics of
+        every node of the last round before writing the outputs."""
         self.phase = "draining"
-        self.phase_deadline = time.monotonic() + 1.0
+        self.phase_deadline = time.monotonic() + 2.0
         end = np.zeros(Obs.WIDTH)
         end[Obs.STEP] = wire.END_OF_RUN_STEP
         end[Obs.NOISE_VAR] = 1.0
@@ -351,15 +411,10 @@ class WorldNode(Node):
             return
         arrays = self.recorder.arrays()
         wall = time.perf_counter() - self.wall_start if self.wall_start else 0.0
-        s = self.scenario.shared
         summary = summarize(
             arrays,
-            self.scenario.path,
+            self.scenario,
             "ros",
-            self.scenario.world["seed"],
-            self.dt,
-            s["comm_radius"],
-            s["sensing_radius"],
             wall,
             extra={
                 "failed_nodes": sorted(self.failed),

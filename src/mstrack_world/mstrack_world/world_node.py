@@ -196,13 +196,13 @@ class WorldNode(Node):
             self._drop(f"malformed diagnostics: {exc}")
             return
         for i, counts in statuses:
+            final = counts.pop(wire.FINAL_KEY, 0) == 1
             old, new = _invalid(self.sensor_drops.get(i, {})), _invalid(counts)
             if new > old:
                 self.get_logger().warn(
                     f"node {i} dropped {new - old} more invalid messages: {counts}",
                     throttle_duration_sec=5.0,
                 )
-            final = counts.pop(wire.FINAL_KEY, 0) == 1
             self.sensor_drops[i] = counts
             if self.phase == "draining" and final:
                 self.final_diagnostics.add(i)

@@ -346,7 +346,14 @@ def spin_until(executor: Executor, future: Future, context: Context | None = Non
     timeout blocks without running any callback.
     """
     while not future.done() and rclpy.ok(context=context):
-        executor.spin_until_future_complete(future, timeout_sec=0.5)
+        try:
+            executor.spin_until_future_complete(future, timeout_sec=0.5)
+        except RuntimeError:
+            # rclpy 7.1.6's EventsExecutor can fail to convert a pending event when SIGINT
+            # shuts the context down in the middle of a slice; that is a shutdown, not an error
+            if rclpy.ok(context=context):
+                raise
+            return
 
 
 def make_executor() -> Executor:

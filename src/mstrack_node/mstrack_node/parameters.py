@@ -186,6 +186,15 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         1e12,
         "a node detects the gas when its density measurement reaches this",
     ),
+    ParamSpec(
+        "drop_probability",
+        float,
+        0.0,
+        0.0,
+        1.0,
+        "lossy radio: each node drops each report it receives with this probability",
+    ),
+    ParamSpec("drop_seed", int, 0, 0, 2**31 - 1, "seed of the lossy radio's drops"),
 )
 
 SHARED_BY_NAME = {s.name: s for s in SHARED_PARAMETERS}

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import fields, replace
 
 import numpy as np
 
@@ -12,10 +13,12 @@ from mstrack_msgs_py.records import ObservationColumns as Obs
 from mstrack_node.core.tracker import (
     NodeState,
     Scans,
+    TrackerParams,
     compose_reports,
     neighbours_from_reports,
     node_step,
 )
+from mstrack_node.radio import LossyReceiver, capped_params
 from mstrack_world.core.world import World
 from mstrack_world.run_record import RunRecorder, summarize, virtual_record
 from mstrack_world.scenario import Scenario
@@ -35,12 +38,28 @@ def simulate(
     steps = scenario.world["steps"]
     start = time.perf_counter()
     every = scenario.world["density_every"]
+    drop = float(scenario.shared["drop_probability"])
+    radios = [
+        LossyReceiver(
+            node_id=i,
+            probability=drop,
+            seed=int(scenario.shared["drop_seed"]),
+            comm_radius=params.comm_radius,
+            max_step=params.max_speed * params.dt,
+        )
+        for i in range(n)
+    ]
     for k in range(steps):
         obs = world.observe()
         scans = world_scans(world)
         reports = compose_reports(ids, obs, state)
-        nbrs = neighbours_from_reports(ids, obs[:, Obs.X : Obs.Y + 1], reports, params.comm_radius)
-        state, u = node_step(params, ids, obs, state, nbrs, scans)
+        if drop > 0:
+            state, u = _lossy_step(params, ids, obs, state, reports, radios, k, scans)
+        else:
+            nbrs = neighbours_from_reports(
+                ids, obs[:, Obs.X : Obs.Y + 1], reports, params.comm_radius
+            )
+            state, u = node_step(params, ids, obs, state, nbrs, scans)
         positions, target = world.positions.copy(), world.target_state
         if world.plume is not None and k % every == 0:
             recorder.add_density(k, world.plume.rho)
@@ -57,7 +76,8 @@ def simulate(
             progress(k + 1, steps)
     wall = time.perf_counter() - start
     arrays = recorder.arrays()
-    summary = summarize(arrays, scenario, "sim", wall)
+    extra = {"radio_lost_reports": sum(r.dropped for r in radios)} if drop > 0 else None
+    summary = summarize(arrays, scenario, "sim", wall, extra=extra)
     return summary, arrays
 
 
@@ -72,3 +92,40 @@ def world_scans(world: World) -> Scans | None:
         float(world.angle_increment),
         float(np.float32(world.params.scan_range)),
     )
+
+
+def _lossy_step(
+    params: TrackerParams,
+    ids: np.ndarray,
+    obs: np.ndarray,
+    state: NodeState,
+    reports: np.ndarray,
+    radios: list[LossyReceiver],
+    step: int,
+    scans: Scans | None,
+) -> tuple[NodeState, np.ndarray]:
+    """One step with the lossy radio: each node hears its own subset of the reports, so the
+    core runs with a batch of one per node, exactly as in the rclpy sensor node."""
+    n = ids.shape[0]
+    u = np.zeros((n, 2))
+    parts = []
+    for i in range(n):
+        own = obs[i : i + 1]
+        kept, cap = radios[i].receive(step, own[0, Obs.X : Obs.Y + 1], reports)
+        nbrs = neighbours_from_reports(
+            ids[i : i + 1], own[:, Obs.X : Obs.Y + 1], kept, params.comm_radius
+        )
+        capped = capped_params(params, cap)
+        own_scan = None if scans is None else replace(scans, ranges=scans.ranges[i : i + 1])
+        part, u_i = node_step(capped, ids[i : i + 1], own, state.take([i]), nbrs, own_scan)
+        parts.append(part)
+        u[i] = u_i[0]
+    merged = NodeState(
+        **{
+            f.name: None
+            if getattr(parts[0], f.name) is None
+            else np.concatenate([getattr(p, f.name) for p in parts])
+            for f in fields(NodeState)
+        }
+    )
+    return merged, u

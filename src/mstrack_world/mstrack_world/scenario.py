@@ -104,6 +104,21 @@ WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
         "wall-clock time the world waits for a step's messages (s)",
     ),
     ParamSpec(
+        "adaptive_deadline",
+        bool,
+        True,
+        description="shorten the step deadline to 20 x the slowest recent phase, at least "
+        "min_step_deadline_s, once every live node has answered 10 phases",
+    ),
+    ParamSpec(
+        "min_step_deadline_s",
+        float,
+        0.5,
+        0.001,
+        600.0,
+        "shortest step deadline of the adaptive deadline (s)",
+    ),
+    ParamSpec(
         "startup_timeout_s",
         float,
         120.0,
@@ -251,7 +266,12 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML ({exc})") from None
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "syntax error"
+        raise ScenarioError(
+            f"{path}: not valid YAML{where}: {problem}; allowed: a ROS 2 parameter file"
+        ) from None
     if not isinstance(doc, dict):
         raise ScenarioError(
             f"{path}: expected a ROS 2 parameter file with '/**:' and 'world:' sections"

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from mstrack_node.core.tracker import TrackerParams
+from mstrack_node.core.tracker import POLICIES, TrackerParams
 
 
 @dataclass(frozen=True)
@@ -120,6 +120,15 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         "mobile", bool, True, description="false: nodes never move (the --static comparison)"
     ),
     ParamSpec(
+        "policy",
+        str,
+        "paper",
+        description="motion policy: paper (max J, idle and active nodes), static (nobody "
+        "moves), greedy (detecting nodes head for the estimate), all-active (no idle "
+        "nodes), fisher (the world's centralized Fisher-information planner)",
+        choices=POLICIES,
+    ),
+    ParamSpec(
         "idle_return",
         bool,
         False,
@@ -129,6 +138,11 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
 )
 
 SHARED_BY_NAME = {s.name: s for s in SHARED_PARAMETERS}
+
+
+def effective_policy(values: dict[str, Any]) -> str:
+    """The motion policy of validated shared values: `static` when `mobile` is false."""
+    return "static" if not values.get("mobile", True) else str(values.get("policy", "paper"))
 
 
 def tracker_params(values: dict[str, Any]) -> TrackerParams:

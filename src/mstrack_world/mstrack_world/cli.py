@@ -9,6 +9,7 @@ from pathlib import Path
 
 import yaml
 
+from mstrack_node.core.tracker import POLICIES
 from mstrack_world.scenario import ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
@@ -22,7 +23,11 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, help="number of steps (world.steps)")
     p.add_argument("--seed", type=int, help="random seed (world.seed)")
     p.add_argument("--out", type=Path, help="output folder (default runs/<scenario>-<mode>)")
-    p.add_argument("--static", action="store_true", help="nodes never move (mobile: false)")
+    p.add_argument(
+        "--policy",
+        help="motion policy: " + ", ".join(POLICIES) + " (default: the scenario's, paper)",
+    )
+    p.add_argument("--static", action="store_true", help="alias of --policy static")
     p.add_argument(
         "--set",
         action="append",
@@ -62,8 +67,15 @@ def _overrides(args: argparse.Namespace) -> dict:
         value = getattr(args, key)
         if value is not None:
             out[key] = value
+    policy = getattr(args, "policy", None)
+    if policy is not None and policy not in POLICIES:
+        raise ScenarioError(f"--policy {policy!r}: unknown policy; allowed: {', '.join(POLICIES)}")
     if args.static:
-        out["mobile"] = False
+        if policy not in (None, "static"):
+            raise ScenarioError(f"--static contradicts --policy {policy}; give one of them")
+        policy = "static"
+    if policy is not None:
+        out["policy"] = policy
     return out
 
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from mstrack_msgs_py.records import ObservationColumns as Obs
 from mstrack_node.core.tracker import NodeState, compose_reports, neighbours_from_reports, node_step
+from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.world import World
 from mstrack_world.run_record import RunRecorder, summarize
 from mstrack_world.scenario import Scenario
@@ -33,6 +34,8 @@ def simulate(
         reports = compose_reports(ids, obs, state)
         nbrs = neighbours_from_reports(ids, obs[:, Obs.X : Obs.Y + 1], reports, params.comm_radius)
         state, u = node_step(params, ids, obs, state, nbrs)
+        if params.motion_policy == "fisher":
+            u = apply_plan(ids, u, *fisher_plan(params, reports))
         positions, target = world.positions.copy(), world.target_state
         moves = world.advance(u)
         recorder.add(k * params.dt, target, positions, moves, state, alive)

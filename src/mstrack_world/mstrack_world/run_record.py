@@ -12,7 +12,15 @@ import numpy as np
 
 from mstrack_node.core.linalg import det2
 from mstrack_node.core.tracker import NodeState, network_estimate
-from mstrack_world.core.evaluation import nees, nees_band, pcrlb
+from mstrack_node.parameters import effective_policy
+from mstrack_world.core.evaluation import (
+    effective_sample_size,
+    nees,
+    nees_band,
+    pcrlb,
+    pcrlb_cv,
+    step_interval,
+)
 from mstrack_world.core.metrics import run_metrics
 from mstrack_world.scenario import Scenario
 
@@ -70,8 +78,8 @@ def summarize(
     wall_s: float,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The summary of a run (README, "Metrics"); adds the per-step `pcrlb` (K,4,4) and
-    `nees` (K,) to `arrays`."""
+    """The summary of a run (README, "Metrics"); adds the per-step `pcrlb` (K,2,2),
+    `pcrlb_cv` (K,4,4) and `nees` (K,) to `arrays`."""
     sh = scenario.shared
     steps = int(arrays["t"].shape[0])
     metrics = run_metrics(
@@ -87,6 +95,19 @@ def summarize(
     )
     bounds = pcrlb(
         arrays["target"],
+        arrays["target_velocity"],
+        arrays["nodes"],
+        arrays["alive"],
+        sh["dt"],
+        scenario.world["target_speed"],
+        scenario.world["target_turn_sd"],
+        sh["amplitude"],
+        sh["noise_var"],
+        sh["sensing_radius"],
+        prior_position_sd=sh["sensing_radius"] / 2.0,
+    )
+    bounds_cv = pcrlb_cv(
+        arrays["target"],
         arrays["nodes"],
         arrays["alive"],
         sh["dt"],
@@ -100,15 +121,19 @@ def summarize(
     truth = np.concatenate([arrays["target"], arrays["target_velocity"]], axis=1)
     step_nees = nees(arrays["estimate_state"] - truth, arrays["estimate_cov"])
     arrays["pcrlb"] = bounds
+    arrays["pcrlb_cv"] = bounds_cv
     arrays["nees"] = step_nees
     has = np.isfinite(arrays["estimate"]).all(axis=1)
-    bound_rmse = (
-        float(np.sqrt(np.mean(bounds[has, 0, 0] + bounds[has, 1, 1])))
-        if has.any()
-        else float("nan")
-    )
-    band = nees_band(int(has.sum()))
+
+    def bound_rmse(b: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(b[has, 0, 0] + b[has, 1, 1]))) if has.any() else float("nan")
+
+    rmse_bound, rmse_bound_cv = bound_rmse(bounds), bound_rmse(bounds_cv)
+    ess = effective_sample_size(step_nees[has]) if has.any() else 0.0
+    band = nees_band(ess)
+    lo_step, hi_step = step_interval()
     nees_mean = float(np.mean(step_nees[has])) if has.any() else float("nan")
+    inside_steps = (step_nees[has] >= lo_step) & (step_nees[has] <= hi_step)
     summary: dict[str, Any] = {
         "scenario": scenario.path,
         "mode": mode,
@@ -116,12 +141,17 @@ def summarize(
         "nodes": int(arrays["nodes"].shape[1]),
         "steps": steps,
         "dt_s": sh["dt"],
+        "policy": effective_policy(sh),
         **metrics,
-        "pcrlb_rmse_m": bound_rmse,
-        "rmse_over_pcrlb": metrics["rmse_m"] / bound_rmse if bound_rmse > 0 else float("nan"),
+        "pcrlb_rmse_m": rmse_bound,
+        "rmse_over_pcrlb": metrics["rmse_m"] / rmse_bound if rmse_bound > 0 else float("nan"),
+        "pcrlb_cv_rmse_m": rmse_bound_cv,
         "nees_mean": nees_mean,
+        "nees_ess": ess,
         "nees_band": list(band),
         "nees_inside": bool(band[0] <= nees_mean <= band[1]),
+        "nees_band_iid": list(nees_band(int(has.sum()))),
+        "nees_step_inside": float(inside_steps.mean()) if has.any() else float("nan"),
         "wall_s": round(wall_s, 4),
         "steps_per_s": round(steps / wall_s, 3) if wall_s > 0 else None,
     }

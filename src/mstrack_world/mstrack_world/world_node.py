@@ -3,7 +3,9 @@ radio channel, and runs the lockstep (mstrack_msgs_py/WIRE.md).
 
 Each step k: publish /clock and every node's observation; wait for the reports of all live
 nodes (or the deadline) and publish them as one downlink bundle; wait for their control
-inputs (or the deadline); integrate and step again. A node that misses a deadline is no
+inputs (or the deadline); with policy `fisher`, replace the active nodes' controls by the
+centralized plan computed from the step's reports (core/planner.py); integrate and step
+again. A node that misses a deadline is no
 longer waited for until it reports again, so a dead node never stalls the world.
 """
 
@@ -31,6 +33,7 @@ from mstrack_node.core.tracker import NodeState
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
 from mstrack_node.sensor_node import make_executor, spin_until
+from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.world import World
 from mstrack_world.run_record import RunRecorder, summarize, write_run
 from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency
@@ -57,6 +60,7 @@ class WorldNode(Node):
             check_consistency(self.scenario)
         except ScenarioError as exc:
             raise ParameterError(str(exc)) from None
+        self.tracker = self.scenario.tracker
         self.output_dir = own["output_dir"]
         self.progress = own["progress"]
         self.dt = float(shared["dt"])
@@ -210,6 +214,10 @@ class WorldNode(Node):
         u = np.zeros((self.n, 2))
         for j, uj in self.controls.items():
             u[j] = uj
+        if self.tracker.motion_policy == "fisher" and self.reports:
+            # the centralized reference: the world overrides the active nodes' controls
+            rows = np.array([self.reports[j] for j in sorted(self.reports)])
+            u = apply_plan(np.arange(self.n), u, *fisher_plan(self.tracker, rows))
         alive = np.zeros(self.n, bool)
         alive[list(self.reports)] = True
         positions, target = self.world.positions.copy(), self.world.target_state

@@ -24,6 +24,20 @@ Per step k, for each node i (Section II-B, III-A):
    towards their deployment position under the same speed, connectivity and field
    limits, so that hand-offs leave no coverage holes behind.
 6. Active nodes name the idle neighbours within `wake_radius` of the predicted target.
+
+`TrackerParams.policy` selects the motion of step 5 (the baselines of issue 5):
+- `paper`: as above.
+- `static`: nobody moves (also `mobile: false`).
+- `greedy`: every node that detects the target steps straight towards the predicted
+  estimate (its own when active, else the best neighbour's) at full speed, stopping on it;
+  the connectivity constraint of the paper is kept (the step is cut back to the feasible
+  set), so only the motion rule differs.
+- `all-active`: no idle nodes. Every node without a track adopts the best neighbour's
+  whenever there is one (detecting or not, woken or not) and keeps it however far the
+  estimate is (only a track whose variance exceeds `lost_variance` is dropped, and is
+  re-adopted from a neighbour); every active node runs the filter and the max-J step.
+- `fisher`: the nodes run the paper's roles and filter but do not move themselves; the
+  world's centralized planner (mstrack_world/core/planner.py) moves the active nodes.
 """
 
 from __future__ import annotations
@@ -65,6 +79,15 @@ class TrackerParams:
     field: tuple[float, float, float, float] = (0.0, 0.0, 120.0, 120.0)
     mobile: bool = True
     idle_return: bool = False
+    policy: str = "paper"
+
+    @property
+    def motion_policy(self) -> str:
+        """The policy in force: `static` when `mobile` is false, else `policy`."""
+        return "static" if not self.mobile else self.policy
+
+
+POLICIES = ("paper", "static", "greedy", "all-active", "fisher")
 
 
 @dataclass(frozen=True)
@@ -194,7 +217,11 @@ def node_step(
     nbr_det = np.where(nbrs.active, det2(nbr_cov[..., :2, :2]), np.inf)
     donor = np.argmin(nbr_det, axis=1) if nbrs.mask.shape[1] else np.zeros(b, int)
     has_donor = np.any(nbrs.active, axis=1)
-    adopt = ~has & (detected | woken) & has_donor
+    policy = p.motion_policy
+    if policy == "all-active":
+        adopt = ~has & has_donor
+    else:
+        adopt = ~has & (detected | woken) & has_donor
     if np.any(adopt):
         mean = np.where(
             adopt[:, None], nbr_mean[np.arange(b), donor] if has_donor.any() else mean, mean
@@ -267,7 +294,8 @@ def node_step(
     # 4. release
     dist = np.sqrt(((mean[:, :2] - own) ** 2).sum(axis=-1))
     var_pos = cov[:, 0, 0] + cov[:, 1, 1]
-    release = active & ((~detected & (dist > p.release_radius)) | (var_pos > p.lost_variance))
+    left = (~detected & (dist > p.release_radius)) if policy != "all-active" else False
+    release = active & (left | (var_pos > p.lost_variance))
     active = active & ~release
 
     # 5. motion of active nodes
@@ -275,7 +303,9 @@ def node_step(
     next_mean, next_cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
     target = next_mean[:, :2]
     edges = rng_neighbours(own, nbrs.pos, nbrs.mask, p.comm_radius)
-    movers = active if p.mobile else np.zeros(b, bool)
+    movers = active if policy in ("paper", "all-active") else np.zeros(b, bool)
+    if policy == "greedy":
+        u = _greedy_step(p, own, detected, active, target, nbr_mean, donor, has_donor, nbrs, edges)
     if np.any(movers):
         mv = np.flatnonzero(movers)
         sensing = nbrs.mask[mv] & (
@@ -340,6 +370,39 @@ def node_step(
     mean = np.where(active[:, None], mean, 0.0)
     cov = np.where(active[:, None, None], cov, np.eye(4))
     return replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake, home=home), u
+
+
+def _greedy_step(
+    p: TrackerParams,
+    own: np.ndarray,
+    detected: np.ndarray,
+    active: np.ndarray,
+    target: np.ndarray,
+    nbr_mean: np.ndarray,
+    donor: np.ndarray,
+    has_donor: np.ndarray,
+    nbrs: Neighbours,
+    edges: np.ndarray,
+) -> np.ndarray:
+    """The greedy baseline's displacements (B,2): a node that detects the target heads for
+    the estimate predicted to step k+1 (its own if active, else its best neighbour's,
+    predicted once more) at full speed, stopping on it, cut back to the feasible set of the
+    connectivity constraint. Other nodes stay."""
+    b = own.shape[0]
+    goal = target
+    if nbrs.mask.shape[1]:
+        nbr_next, _ = predict(
+            nbr_mean[np.arange(b), donor], np.tile(np.eye(4), (b, 1, 1)), p.dt, p.accel_psd, p.field
+        )
+        goal = np.where(active[:, None], target, nbr_next[:, :2])
+    go = detected & (active | has_donor)
+    limit = p.max_speed * p.dt
+    step = goal - own
+    norm = np.sqrt((step * step).sum(axis=-1))
+    step = step * np.where(norm > limit, limit / np.where(norm > 0, norm, 1.0), 1.0)[:, None]
+    step = np.where(go[:, None], step, 0.0)
+    t = feasible_fraction(own, step[:, None], nbrs.pos, edges, p.comm_radius, limit, p.field)
+    return step * t[:, 0, None]
 
 
 def _contradicted(

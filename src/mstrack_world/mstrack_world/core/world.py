@@ -90,19 +90,43 @@ class World:
 
     def _move_target(self) -> None:
         p = self.params
-        self.heading += self.rng.normal(0.0, p.target_turn_sd)
-        pos = self.target + p.dt * self.target_velocity
-        vel = self.target_velocity
-        lo, hi = np.array(p.field[:2]), np.array(p.field[2:])
-        for axis in range(2):  # reflect off the field borders
-            if pos[axis] < lo[axis]:
-                pos[axis] = 2 * lo[axis] - pos[axis]
-                vel[axis] = -vel[axis]
-            elif pos[axis] > hi[axis]:
-                pos[axis] = 2 * hi[axis] - pos[axis]
-                vel[axis] = -vel[axis]
-        self.target = pos
-        self.heading = float(np.arctan2(vel[1], vel[0]))
+        turn = self.rng.normal(0.0, p.target_turn_sd)
+        self.target, self.heading, _ = move_target(
+            self.target, self.heading, turn, p.target_speed, p.dt, p.field
+        )
+
+
+def move_target(
+    position: np.ndarray,
+    heading: float,
+    turn: float,
+    speed: float,
+    dt: float,
+    field: tuple[float, float, float, float],
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """One step of the target's true motion: turn, move at constant speed, reflect.
+
+    The heading turns by `turn`, the target moves dt * speed along the new heading, and a
+    position beyond a border is mirrored back with that velocity component reversed.
+    Returns (new position (2,), new heading, flip (2,) with -1 on each reflected axis, else
+    +1). The one implementation of the motion, used by the world and by the bound of
+    core/evaluation.py.
+    """
+    heading = heading + turn
+    vel = speed * np.array([np.cos(heading), np.sin(heading)])
+    pos = np.asarray(position, dtype=float) + dt * vel
+    flip = np.ones(2)
+    for axis in range(2):  # reflect off the field borders
+        lo, hi = field[axis], field[axis + 2]
+        if pos[axis] < lo:
+            pos[axis] = 2 * lo - pos[axis]
+            vel[axis] = -vel[axis]
+            flip[axis] = -1.0
+        elif pos[axis] > hi:
+            pos[axis] = 2 * hi - pos[axis]
+            vel[axis] = -vel[axis]
+            flip[axis] = -1.0
+    return pos, float(np.arctan2(vel[1], vel[0])), flip
 
 
 def grid_layout(

@@ -1,0 +1,113 @@
+"""The centralized `fisher` reference policy: the world places the active nodes, jointly and
+within their speed limits, to maximize det of the Fisher information of the target position
+at the network's predicted estimate.
+
+It is an implementable centralized planner: it uses only what the world hears on the radio
+at step k, the nodes' reports (positions, noise, roles, and the posteriors of step k-1),
+never the true target. Both the reference simulator and the ROS world node call
+`fisher_plan` with the report rows of step k and override the controls of the nodes it
+returns; the sensor nodes still run the paper's roles and filter (policy `fisher` makes
+them stand still on their own).
+
+Objective (the information form of eq. 12-13, as in core/quality.py): at the estimate
+predicted to step k+1, t, with predicted position covariance P,
+
+    I(eta) = P^-1 + sum_i [||t - eta_i|| <= r_s] h_i h_i^T / r_i,
+    r_i = noise_var_i + linearization variance at t under P (what the filter will use),
+
+and det I is maximized over the active nodes' positions by coordinate ascent: each round,
+each active node in id order takes the best of a fixed set of candidate steps (the zero
+step, its current plan, 16 directions at four lengths) given the others' current plans.
+det I never decreases, and the plan is a deterministic function of the reports. The
+connectivity constraint is not enforced (the summary's `connected` reports what happens).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mstrack_msgs_py.records import ReportColumns
+from mstrack_node.core.estimation import predict
+from mstrack_node.core.linalg import det2, inv2, outer
+from mstrack_node.core.sensing import amplitude_jacobian, linearization_variance
+from mstrack_node.core.tracker import TrackerParams
+
+ROUNDS = 3
+_DIRECTIONS = 16
+_LENGTHS = (0.25, 0.5, 0.75, 1.0)
+
+
+def _candidate_steps(max_step: float) -> np.ndarray:
+    ang = 2.0 * np.pi * np.arange(_DIRECTIONS) / _DIRECTIONS
+    dirs = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    steps = (dirs[:, None, :] * (np.array(_LENGTHS) * max_step)[None, :, None]).reshape(-1, 2)
+    return np.concatenate([np.zeros((1, 2)), steps])
+
+
+def sensor_information(
+    target: np.ndarray,
+    sensors: np.ndarray,
+    noise_var: np.ndarray,
+    cov_pos: np.ndarray,
+    p: TrackerParams,
+) -> np.ndarray:
+    """h h^T / r_eff (...,2,2) of sensors (...,2) at the predicted target (2,), zero beyond
+    the sensing radius."""
+    h = amplitude_jacobian(target, sensors, p.amplitude)
+    r = noise_var + linearization_variance(target, sensors, cov_pos, p.amplitude)
+    seen = np.sqrt(((sensors - target) ** 2).sum(axis=-1)) <= p.sensing_radius
+    return np.where(seen[..., None, None], outer(h, h) / r[..., None, None], 0.0)
+
+
+def fisher_plan(p: TrackerParams, reports: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The planner's displacements for the report rows (N, ReportColumns.WIDTH) of a step.
+
+    Returns (ids (A,), u (A,2)): the ids of the nodes it moves (the active ones, ascending)
+    and their displacements; empty when no node holds a track.
+    """
+    c = ReportColumns
+    rows = reports[np.argsort(reports[:, c.ID], kind="stable")]
+    active = rows[:, c.ACTIVE] > 0
+    if not np.any(active):
+        return np.zeros(0), np.zeros((0, 2))
+    cov_all = rows[:, c.COV].reshape(-1, 4, 4)
+    dets = np.where(active, det2(cov_all[:, :2, :2]), np.inf)
+    best = int(np.argmin(dets))  # the network estimate (lowest id on ties), of step k-1
+    mean, cov = rows[best : best + 1, c.MEAN], cov_all[best : best + 1]
+    for _ in range(2):  # k-1 -> k -> k+1, where the nodes will measure after this move
+        mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
+    target, cov_pos = mean[0, :2], cov[0, :2, :2]
+    pos = rows[:, c.X : c.Y + 1]
+    var = rows[:, c.NOISE_VAR]
+    fixed = inv2(cov_pos) + sensor_information(
+        target, pos[~active], var[~active], cov_pos, p
+    ).sum(axis=0)
+    movers = np.flatnonzero(active)
+    start = pos[movers]
+    plan = start.copy()
+    info = sensor_information(target, plan, var[movers], cov_pos, p)  # (A,2,2)
+    cand = _candidate_steps(p.max_speed * p.dt)
+    lo, hi = np.array(p.field[:2]), np.array(p.field[2:])
+    for _ in range(ROUNDS):
+        for a in range(movers.size):
+            others = fixed + info.sum(axis=0) - info[a]
+            trial = np.clip(start[a] + cand, lo, hi)
+            trial = np.concatenate([plan[a : a + 1], trial])
+            value = det2(others + sensor_information(target, trial, var[movers[a]], cov_pos, p))
+            pick = int(np.argmax(value))  # ties keep the current plan (index 0)
+            plan[a] = trial[pick]
+            info[a] = sensor_information(target, plan[a], var[movers[a]], cov_pos, p)
+    return rows[movers, c.ID], plan - start
+
+
+def apply_plan(
+    ids: np.ndarray, controls: np.ndarray, plan_ids: np.ndarray, plan_u: np.ndarray
+) -> np.ndarray:
+    """The controls (N,2) of nodes `ids` (N,) with the planned nodes' rows replaced."""
+    out = np.array(controls, dtype=float, copy=True)
+    index = {int(i): n for n, i in enumerate(ids)}
+    for i, u in zip(plan_ids, plan_u, strict=True):
+        n = index.get(int(i))
+        if n is not None:
+            out[n] = u
+    return out

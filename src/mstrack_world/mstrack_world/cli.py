@@ -50,6 +50,25 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_arguments(run)
     sim = sub.add_parser("sim", help="run a scenario in one process with the reference simulator")
     _scenario_arguments(sim)
+    sw = sub.add_parser(
+        "sweep", help="the paper's experiments (Fig. 3-5) in the reference simulator"
+    )
+    sw.add_argument("kind", help="what to sweep: noise (Fig. 3), speed (Fig. 4), density (Fig. 5)")
+    sw.add_argument("config", help="scenario file, e.g. config/point_target.yaml")
+    sw.add_argument("--seeds", type=int, default=20, help="seeds 1..N per value (default 20)")
+    sw.add_argument(
+        "--policy",
+        nargs="+",
+        default=None,
+        help="policies to compare (default: paper); any of " + ", ".join(POLICIES),
+    )
+    sw.add_argument("--out", type=Path, help="output folder (default runs/sweep-<kind>)")
+    sw.add_argument("--jobs", type=int, help="worker processes (default: os.cpu_count())")
+    sw.add_argument("--steps", type=int, help="steps per run (world.steps)")
+    sw.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a parameter"
+    )
+    sw.add_argument("--quiet", action="store_true", help="no progress output")
     return parser
 
 
@@ -64,13 +83,15 @@ def _overrides(args: argparse.Namespace) -> dict:
         except yaml.YAMLError:
             raise ScenarioError(f"--set {item!r}: the value is not valid YAML") from None
     for key in ("nodes", "steps", "seed"):
-        value = getattr(args, key)
+        value = getattr(args, key, None)
         if value is not None:
             out[key] = value
     policy = getattr(args, "policy", None)
+    if isinstance(policy, list):  # sweep: the policies are swept, not overridden
+        policy = None
     if policy is not None and policy not in POLICIES:
         raise ScenarioError(f"--policy {policy!r}: unknown policy; allowed: {', '.join(POLICIES)}")
-    if args.static:
+    if getattr(args, "static", False):
         if policy not in (None, "static"):
             raise ScenarioError(f"--static contradicts --policy {policy}; give one of them")
         policy = "static"
@@ -114,6 +135,8 @@ def _print_summary(out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `mstrack` console script."""
     args = build_parser().parse_args(argv)
+    if args.command == "sweep":
+        return _sweep(args)
     try:
         scenario = load_scenario(args.config, _overrides(args))
         out = _output_dir(args, args.command)
@@ -137,6 +160,33 @@ def main(argv: list[str] | None = None) -> int:
     code = launch(scenario, out, quiet=args.quiet)
     _print_summary(out)
     return code
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from mstrack_world.sweep import SWEEPS, plan_tasks, sweep
+
+    try:
+        if args.kind not in SWEEPS:
+            raise ScenarioError(
+                f"sweep kind {args.kind!r}: unknown; allowed: {', '.join(SWEEPS)}"
+            )
+        policies = args.policy or ["paper"]
+        for policy in policies:
+            if policy not in POLICIES:
+                raise ScenarioError(
+                    f"--policy {policy!r}: unknown policy; allowed: {', '.join(POLICIES)}"
+                )
+        if args.jobs is not None and args.jobs < 1:
+            raise ScenarioError(f"--jobs {args.jobs}: allowed: an integer >= 1")
+        overrides = _overrides(args)
+        plan_tasks(args.kind, args.config, args.seeds, policies, overrides)
+        args.out = args.out if args.out is not None else Path("runs") / f"sweep-{args.kind}"
+        out = _output_dir(args, "sweep")
+    except ScenarioError as exc:
+        print(f"mstrack sweep: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    sweep(args.kind, args.config, args.seeds, policies, out, args.jobs, overrides, not args.quiet)
+    return 0
 
 
 if __name__ == "__main__":

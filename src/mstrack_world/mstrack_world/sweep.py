@@ -1,0 +1,308 @@
+"""`mstrack sweep`: the paper's experiments (Section V, Fig. 3-5) in the reference simulator.
+
+A sweep runs a scenario for every value of one swept quantity, every policy and seeds
+1..N, and reports, per value and policy, the mean over seeds and its 95% confidence
+interval (Student t with N-1 degrees of freedom) of each measure: the paper's four (number
+of active nodes, distance moved, det P, estimation error) and `rmse_over_pcrlb`.
+
+The swept quantities are scenario overrides (`SWEEPS`), so any scenario file can be swept,
+a point-target one as well as a later gas-source one (a kind that only makes sense for
+sources is one more entry of `SWEEPS`); a run is `reference_sim.simulate` of the scenario
+with the overrides, the seed and the policy, so every number comes from the same code as
+`mstrack sim`. Runs are independent tasks spread over J worker processes; each task's
+numbers depend only on its scenario and seed, and the rows are sorted before they are
+written, so the same seeds give the same files whatever J is.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import t as student_t
+
+from mstrack_world.scenario import Scenario, ScenarioError, load_scenario
+
+MEASURES: tuple[tuple[str, str], ...] = (
+    ("active_nodes_mean", "active nodes (mean per step)"),
+    ("distance_m", "distance moved, all nodes (m)"),
+    ("mean_det_p", "det P of the network estimate (m^4)"),
+    ("rmse_m", "estimation error, RMSE (m)"),
+    ("rmse_over_pcrlb", "RMSE / PCRLB"),
+)
+EXTRA = ("coverage", "connected", "nees_mean", "tracked")
+
+
+@dataclass(frozen=True)
+class SweepValue:
+    """One point of a sweep: the x value plotted and the scenario overrides that make it."""
+
+    x: float
+    overrides: dict[str, Any]
+
+
+def noise_values(base: Scenario) -> list[SweepValue]:
+    """Fig. 3: sensing-noise variance |v| on a log grid 0.01 .. 1 (amplitude units^2).
+
+    With a = 100 the amplitude at the edge of the 25 m sensing range is 4, so the noise sd
+    goes from 0.1 (2.5 % of the weakest signal) to 1 (25 %); the paper gives no numbers.
+    """
+    del base
+    return [SweepValue(v, {"noise_var": v}) for v in (0.01, 0.0316, 0.1, 0.316, 1.0)]
+
+
+def speed_values(base: Scenario) -> list[SweepValue]:
+    """Fig. 4: target-to-node speed ratio 0.1 .. 10 on a log grid, the node speed limit
+    kept at the scenario's (3 m/s) and the target speed varied (0.3 .. 30 m/s)."""
+    node_speed = base.shared["max_speed"]
+    ratios = (0.1, 0.316, 1.0, 3.16, 10.0)
+    return [SweepValue(r, {"target_speed": r * node_speed}) for r in ratios]
+
+
+def density_values(base: Scenario) -> list[SweepValue]:
+    """Fig. 5: node density (nodes per m^2), c x c nodes on a cell-centred grid over the same
+    field (spacing = field side / c); c starts where the grid is connected (spacing <= r_c)."""
+    f = base.shared["field"]
+    side = min(f[2] - f[0], f[3] - f[1])
+    area = (f[2] - f[0]) * (f[3] - f[1])
+    first = math.ceil(side / base.shared["comm_radius"] - 1e-9)
+    out = []
+    for c in sorted({max(first, 2), first + 1, first + 2, first + 4, first + 6}):
+        s = side / c
+        out.append(
+            SweepValue(
+                c * c / area,
+                {
+                    "nodes": c * c,
+                    "layout": "grid",
+                    "layout_spacing": s,
+                    "layout_columns": c,
+                    "layout_origin": [f[0] + s / 2.0, f[1] + s / 2.0],
+                },
+            )
+        )
+    return out
+
+
+SWEEPS: dict[str, tuple[str, Callable[[Scenario], list[SweepValue]]]] = {
+    "noise": ("sensing-noise variance |v|", noise_values),
+    "speed": ("target-to-node speed ratio", speed_values),
+    "density": ("node density (nodes per m^2)", density_values),
+}
+
+
+def mean_ci(values: Iterable[float], confidence: float = 0.95) -> tuple[float, float, float, int]:
+    """(mean, lower, upper, n) of the finite values: mean +- t_{(1+c)/2, n-1} s / sqrt(n),
+    s the sample standard deviation; the interval is the mean itself for n = 1."""
+    x = np.array([v for v in values if v is not None and np.isfinite(v)], float)
+    n = x.size
+    if n == 0:
+        return float("nan"), float("nan"), float("nan"), 0
+    m = float(x.mean())
+    if n == 1:
+        return m, m, m, 1
+    half = float(student_t.ppf(0.5 + confidence / 2.0, n - 1) * x.std(ddof=1) / math.sqrt(n))
+    return m, m - half, m + half, n
+
+
+@dataclass(frozen=True)
+class Task:
+    """One run of a sweep."""
+
+    index: int
+    config: str
+    overrides: dict[str, Any]
+    value: int  # index into the sweep's values
+    policy: str
+    seed: int
+
+
+def run_task(task: Task) -> tuple[int, dict[str, Any]]:
+    """Simulate one task; returns (index, the summary's measures)."""
+    from mstrack_world.reference_sim import simulate
+
+    scenario = load_scenario(
+        task.config, {**task.overrides, "seed": task.seed, "policy": task.policy}
+    )
+    summary, _ = simulate(scenario)
+    keys = [k for k, _ in MEASURES] + list(EXTRA)
+    return task.index, {k: summary[k] for k in keys}
+
+
+def plan_tasks(
+    kind: str,
+    config: str,
+    seeds: int,
+    policies: list[str],
+    overrides: dict[str, Any] | None = None,
+) -> tuple[list[SweepValue], list[Task]]:
+    """The values and tasks of a sweep; ScenarioError on a bad kind or a scenario any value
+    makes invalid (checked before anything runs)."""
+    if kind not in SWEEPS:
+        raise ScenarioError(f"sweep kind {kind!r}: unknown; allowed: {', '.join(SWEEPS)}")
+    if seeds < 1:
+        raise ScenarioError(f"--seeds {seeds}: allowed: an integer >= 1")
+    base = load_scenario(config, overrides)
+    values = SWEEPS[kind][1](base)
+    tasks = []
+    for vi, value in enumerate(values):
+        merged = {**(overrides or {}), **value.overrides}
+        for policy in policies:
+            load_scenario(config, {**merged, "policy": policy})  # validates before running
+            for seed in range(1, seeds + 1):
+                tasks.append(Task(len(tasks), config, merged, vi, policy, seed))
+    return values, tasks
+
+
+def _progress(done: int, total: int, start: float) -> None:
+    elapsed = time.monotonic() - start
+    eta = elapsed / done * (total - done) if done else float("nan")
+    if sys.stderr.isatty():
+        bar = "#" * int(30 * done / max(total, 1))
+        print(
+            f"\r[{bar:<30}] {done}/{total} runs  {elapsed:6.1f} s  eta {eta:6.1f} s",
+            end="" if done < total else "\n",
+            file=sys.stderr,
+            flush=True,
+        )
+    elif done == total or done % max(1, total // 10) == 0:
+        print(f"{done}/{total} runs  {elapsed:.1f} s", file=sys.stderr, flush=True)
+
+
+def execute(
+    tasks: list[Task], jobs: int, progress: bool = True
+) -> list[dict[str, Any]]:
+    """Run the tasks on `jobs` worker processes (1: in this process); results in task order."""
+    results: list[dict[str, Any] | None] = [None] * len(tasks)
+    start = time.monotonic()
+    done = 0
+    if jobs <= 1:
+        stream: Iterable[tuple[int, dict[str, Any]]] = map(run_task, tasks)
+        pool = None
+    else:
+        pool = get_context("spawn" if sys.platform == "darwin" else "fork").Pool(jobs)
+        stream = pool.imap_unordered(run_task, tasks)
+    try:
+        for index, row in stream:
+            results[index] = row
+            done += 1
+            if progress:
+                _progress(done, len(tasks), start)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    return [r for r in results if r is not None]
+
+
+def aggregate(
+    values: list[SweepValue], tasks: list[Task], results: list[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    """One row per (value, policy): mean and 95% CI of every measure over the seeds."""
+    rows = []
+    policies = list(dict.fromkeys(t.policy for t in tasks))
+    for vi, value in enumerate(values):
+        for policy in policies:
+            picked = [r for t, r in zip(tasks, results, strict=True) if t.value == vi
+                      and t.policy == policy]
+            row: dict[str, Any] = {"x": value.x, "policy": policy, "seeds": len(picked)}
+            for key in [k for k, _ in MEASURES] + list(EXTRA):
+                m, lo, hi, n = mean_ci(r[key] for r in picked)
+                row.update({f"{key}_mean": m, f"{key}_lo": lo, f"{key}_hi": hi, f"{key}_n": n})
+            rows.append(row)
+    return rows
+
+
+def write_csv(path: Path, kind: str, rows: list[dict[str, Any]]) -> None:
+    """DIR/sweep.csv: the aggregate rows, the sweep kind in the first column."""
+    fields = ["kind", *rows[0].keys()]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for row in rows:
+            w.writerow({"kind": kind, **{k: _fmt(v) for k, v in row.items()}})
+
+
+def write_runs_csv(path: Path, tasks: list[Task], results: list[dict[str, Any]]) -> None:
+    """DIR/runs.csv: every run's measures (one row per value, policy and seed)."""
+    keys = list(results[0].keys())
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["value_index", "policy", "seed", *keys])
+        for t, r in zip(tasks, results, strict=True):
+            w.writerow([t.value, t.policy, t.seed, *(_fmt(r[k]) for k in keys)])
+
+
+def _fmt(v: Any) -> Any:
+    return repr(float(v)) if isinstance(v, (float, np.floating)) else v
+
+
+def plot(path: Path, kind: str, rows: list[dict[str, Any]]) -> None:
+    """DIR/sweep.png: one panel per measure, one line (mean, 95% CI band) per policy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(MEASURES), figsize=(4.2 * len(MEASURES), 3.6))
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    for ax, (key, label) in zip(axes, MEASURES, strict=True):
+        for policy in policies:
+            sel = [r for r in rows if r["policy"] == policy]
+            x = np.array([r["x"] for r in sel])
+            m = np.array([r[f"{key}_mean"] for r in sel], float)
+            lo = np.array([r[f"{key}_lo"] for r in sel], float)
+            hi = np.array([r[f"{key}_hi"] for r in sel], float)
+            (line,) = ax.plot(x, m, marker="o", label=policy)
+            ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)
+        ax.set_xscale("log")
+        if key in ("mean_det_p", "rmse_m", "distance_m"):
+            ax.set_yscale("log")
+        if key == "rmse_over_pcrlb":
+            ax.axhline(1.0, color="k", lw=0.8, ls=":")
+        ax.set_xlabel(SWEEPS[kind][0])
+        ax.set_title(label, fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"sweep {kind}: mean over seeds with 95% CI")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def sweep(
+    kind: str,
+    config: str,
+    seeds: int,
+    policies: list[str],
+    out: Path,
+    jobs: int | None = None,
+    overrides: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run a sweep and write DIR/sweep.csv, DIR/runs.csv and DIR/sweep.png."""
+    values, tasks = plan_tasks(kind, config, seeds, policies, overrides)
+    jobs = jobs if jobs is not None else (os.cpu_count() or 1)
+    start = time.monotonic()
+    results = execute(tasks, jobs, progress)
+    rows = aggregate(values, tasks, results)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(out / "sweep.csv", kind, rows)
+    write_runs_csv(out / "runs.csv", tasks, results)
+    plot(out / "sweep.png", kind, rows)
+    if progress:
+        print(
+            f"sweep {kind}: {len(tasks)} runs on {jobs} workers in "
+            f"{time.monotonic() - start:.1f} s; wrote {out / 'sweep.csv'}, {out / 'sweep.png'}",
+            file=sys.stderr,
+        )
+    return rows

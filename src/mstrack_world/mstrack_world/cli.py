@@ -167,9 +167,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
     try:
         if args.kind not in SWEEPS:
-            raise ScenarioError(
-                f"sweep kind {args.kind!r}: unknown; allowed: {', '.join(SWEEPS)}"
-            )
+            raise ScenarioError(f"sweep kind {args.kind!r}: unknown; allowed: {', '.join(SWEEPS)}")
         policies = args.policy or ["paper"]
         for policy in policies:
             if policy not in POLICIES:

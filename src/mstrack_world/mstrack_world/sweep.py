@@ -178,9 +178,7 @@ def _progress(done: int, total: int, start: float) -> None:
         print(f"{done}/{total} runs  {elapsed:.1f} s", file=sys.stderr, flush=True)
 
 
-def execute(
-    tasks: list[Task], jobs: int, progress: bool = True
-) -> list[dict[str, Any]]:
+def execute(tasks: list[Task], jobs: int, progress: bool = True) -> list[dict[str, Any]]:
     """Run the tasks on `jobs` worker processes (1: in this process); results in task order."""
     results: list[dict[str, Any] | None] = [None] * len(tasks)
     start = time.monotonic()
@@ -212,8 +210,11 @@ def aggregate(
     policies = list(dict.fromkeys(t.policy for t in tasks))
     for vi, value in enumerate(values):
         for policy in policies:
-            picked = [r for t, r in zip(tasks, results, strict=True) if t.value == vi
-                      and t.policy == policy]
+            picked = [
+                r
+                for t, r in zip(tasks, results, strict=True)
+                if t.value == vi and t.policy == policy
+            ]
             row: dict[str, Any] = {"x": value.x, "policy": policy, "seeds": len(picked)}
             for key in [k for k, _ in MEASURES] + list(EXTRA):
                 m, lo, hi, n = mean_ci(r[key] for r in picked)

@@ -79,9 +79,9 @@ def fisher_plan(p: TrackerParams, reports: np.ndarray) -> tuple[np.ndarray, np.n
     target, cov_pos = mean[0, :2], cov[0, :2, :2]
     pos = rows[:, c.X : c.Y + 1]
     var = rows[:, c.NOISE_VAR]
-    fixed = inv2(cov_pos) + sensor_information(
-        target, pos[~active], var[~active], cov_pos, p
-    ).sum(axis=0)
+    fixed = inv2(cov_pos) + sensor_information(target, pos[~active], var[~active], cov_pos, p).sum(
+        axis=0
+    )
     movers = np.flatnonzero(active)
     start = pos[movers]
     plan = start.copy()

@@ -1,0 +1,184 @@
+"""The motion policies of issue 5: greedy, all-active and static in the node core, and the
+world's centralized fisher planner (core/planner.py)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mstrack_msgs_py.records import ReportColumns
+from mstrack_node.core.connectivity import rng_neighbours
+from mstrack_node.core.estimation import predict
+from mstrack_node.core.linalg import det2, inv2
+from mstrack_node.core.tracker import TrackerParams, neighbours_from_reports, node_step
+from mstrack_world.core.planner import apply_plan, fisher_plan, sensor_information
+from mstrack_world.reference_sim import simulate
+from mstrack_world.scenario import ScenarioError, load_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_tracker import CONFIG, POS, run_default  # noqa: E402
+
+
+def _edges_kept(params, ids, obs, reports, u):
+    pos = obs[:, POS]
+    nbrs = neighbours_from_reports(ids, pos, reports, params.comm_radius)
+    edges = rng_neighbours(pos, nbrs.pos, nbrs.mask, params.comm_radius)
+    new = pos + u
+    for i in range(len(ids)):
+        for m in np.flatnonzero(edges[i]):
+            assert np.linalg.norm(new[i] - new[int(nbrs.ids[i, m])]) <= params.comm_radius
+
+
+def test_greedy_moves_only_detecting_nodes_straight_at_the_predicted_estimate():
+    """A moving node detects the target and steps along (predicted own estimate - own), at
+    most max_speed*dt, full length unless the connectivity set cuts it; RNG edges hold."""
+    seen = {"moved": 0, "full": 0}
+
+    def check(k, params, ids, obs, reports, state, new_state, u):
+        moved = np.linalg.norm(u, axis=1) > 0
+        assert np.all(obs[moved, 3] > 0)  # ObservationColumns.DETECTED
+        nxt, _ = predict(new_state.mean, new_state.cov, params.dt, params.accel_psd, params.field)
+        for i in np.flatnonzero(moved & new_state.has_estimate):
+            goal = nxt[i, :2] - obs[i, POS]
+            cross = goal[0] * u[i, 1] - goal[1] * u[i, 0]
+            assert abs(cross) <= 1e-9 * np.linalg.norm(goal) * np.linalg.norm(u[i]) + 1e-12
+            assert u[i] @ goal > 0
+            length = np.linalg.norm(u[i])
+            assert length <= params.max_speed * params.dt + 1e-9
+            seen["full"] += int(length > params.max_speed * params.dt - 1e-9)
+        seen["moved"] += int(moved.sum())
+        _edges_kept(params, ids, obs, reports, u)
+
+    run_default(25, {"policy": "greedy"}, per_step=check)
+    assert seen["moved"] > 20 and seen["full"] > 10, seen
+
+
+@pytest.mark.parametrize("policy", ["paper", "all-active"])
+def test_all_active_adopts_everywhere_and_never_releases_for_distance(policy):
+    """With all-active, most nodes with an active neighbour hold a track after the
+    step (an adopted track that the ranges contradict and that cannot restart is still
+    dropped, and re-adopted the step after), and
+    nodes keep tracks whose estimate is beyond release_radius without detecting; the paper
+    policy releases those."""
+    counts = {"donor": 0, "held": 0, "far": 0, "active": []}
+
+    def check(k, params, ids, obs, reports, state, new_state, u):
+        nbrs = neighbours_from_reports(ids, obs[:, POS], reports, params.comm_radius)
+        had_donor = np.any(nbrs.active, axis=1)
+        counts["donor"] += int(had_donor.sum())
+        counts["held"] += int((had_donor & new_state.has_estimate).sum())
+        dist = np.linalg.norm(new_state.mean[:, :2] - obs[:, POS], axis=1)
+        far = new_state.has_estimate & (obs[:, 3] == 0) & (dist > params.release_radius)
+        counts["far"] += int(far.sum())
+        counts["active"].append(int(new_state.has_estimate.sum()))
+        _edges_kept(params, ids, obs, reports, u)
+
+    run_default(12, {"policy": policy}, per_step=check)
+    if policy == "all-active":
+        assert counts["held"] >= 0.7 * counts["donor"] and counts["far"] > 20, counts
+        assert max(counts["active"]) >= 20
+    else:
+        assert counts["far"] == 0 and max(counts["active"]) < 15, counts
+
+
+def test_static_policy_equals_mobile_false():
+    """policy static and mobile false are the same run, with no motion."""
+    a, arr_a = simulate(load_scenario(CONFIG, {"steps": 25, "policy": "static"}))
+    b, arr_b = simulate(load_scenario(CONFIG, {"steps": 25, "mobile": False}))
+    assert a["distance_m"] == 0.0 and a["policy"] == b["policy"] == "static"
+    np.testing.assert_array_equal(arr_a["estimate"], arr_b["estimate"])
+
+
+@pytest.mark.parametrize("policy", ["greedy", "all-active"])
+def test_batch_of_one_equals_batch_of_all_for_the_new_policies(policy):
+    """Each node stepped alone gives the bit-identical state and u as the whole batch."""
+
+    def check(k, params, ids, obs, reports, state, new_state, u):
+        for i in range(ids.shape[0]):
+            one = neighbours_from_reports(
+                ids[i : i + 1], obs[i : i + 1, POS], reports[::-1], params.comm_radius
+            )
+            s_i, u_i = node_step(
+                params, ids[i : i + 1], obs[i : i + 1], state.take(np.array([i])), one
+            )
+            assert s_i.has_estimate[0] == new_state.has_estimate[i]
+            np.testing.assert_array_equal(s_i.mean[0], new_state.mean[i])
+            np.testing.assert_array_equal(u_i[0], u[i])
+
+    run_default(12, {"policy": policy}, per_step=check)
+
+
+def _reports(positions, active, mean, cov_pos):
+    c = ReportColumns
+    rows = np.zeros((len(positions), c.WIDTH))
+    rows[:, c.ID] = np.arange(len(positions))
+    rows[:, c.X : c.Y + 1] = positions
+    rows[:, c.NOISE_VAR] = 0.1
+    rows[:, c.ACTIVE] = active
+    cov = np.diag([cov_pos, cov_pos, 1.0, 1.0])
+    rows[:, c.MEAN] = np.where(np.array(active)[:, None], mean, 0.0)
+    rows[:, c.COV] = np.where(np.array(active)[:, None], cov.reshape(16), 0.0)
+    return rows
+
+
+def _info(p, rows, u):
+    c = ReportColumns
+    act = rows[:, c.ACTIVE] > 0
+    best = int(np.argmin(np.where(act, rows[:, c.COV][:, 0] * rows[:, c.COV][:, 5], np.inf)))
+    mean, cov = rows[best : best + 1, c.MEAN], rows[best : best + 1, c.COV].reshape(1, 4, 4)
+    for _ in range(2):
+        mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
+    t, cp = mean[0, :2], cov[0, :2, :2]
+    pos = rows[:, c.X : c.Y + 1] + u
+    return det2(inv2(cp) + sensor_information(t, pos, rows[:, c.NOISE_VAR], cp, p).sum(axis=0))
+
+
+def test_fisher_plan_improves_det_information_within_the_speed_limit_and_is_order_free():
+    """The plan never lowers det I below standing still, moves only active nodes by at most
+    max_speed*dt, keeps them in the field and does not depend on the order of the rows."""
+    p = TrackerParams()
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        pos = rng.uniform(10.0, 110.0, size=(8, 2))
+        active = [True, True, True, False, False, True, False, False]
+        mean = np.array([60.0, 60.0, 2.0, -1.0]) + rng.normal(0, 3, 4)
+        rows = _reports(pos, active, mean, 2.0)
+        ids, u = fisher_plan(p, rows)
+        np.testing.assert_array_equal(ids, [0, 1, 2, 5])
+        assert np.all(np.linalg.norm(u, axis=1) <= p.max_speed * p.dt + 1e-12)
+        full = apply_plan(np.arange(8), np.zeros((8, 2)), ids, u)
+        assert np.all((pos + full >= 0) & (pos + full <= 120))
+        assert _info(p, rows, full) >= _info(p, rows, np.zeros((8, 2)))
+        order = rng.permutation(8)
+        ids2, u2 = fisher_plan(p, rows[order])
+        np.testing.assert_array_equal(ids2, ids)
+        np.testing.assert_array_equal(u2, u)
+
+
+def test_fisher_plan_of_one_node_is_the_best_candidate_by_brute_force():
+    """With a single mover, coordinate ascent is a search over its candidate steps: its
+    choice is the argmax of det I over those candidates, evaluated here directly."""
+    from mstrack_world.core.planner import _candidate_steps
+
+    p = TrackerParams()
+    rows = _reports(np.array([[50.0, 60.0], [75.0, 60.0]]), [True, False], [62, 60, 1, 0], 3.0)
+    ids, u = fisher_plan(p, rows)
+    cand = _candidate_steps(p.max_speed * p.dt)
+    values = [_info(p, rows, np.array([c, [0.0, 0.0]])) for c in cand]
+    assert _info(p, rows, np.array([u[0], [0.0, 0.0]])) == pytest.approx(max(values), rel=1e-12)
+    assert np.linalg.norm(u[0]) > 0
+
+
+def test_no_active_node_no_plan():
+    """Without any track the planner moves nobody."""
+    ids, u = fisher_plan(TrackerParams(), _reports(np.zeros((3, 2)), [False] * 3, np.zeros(4), 1))
+    assert ids.size == 0 and u.shape == (0, 2)
+
+
+def test_bad_policy_is_a_scenario_error():
+    """An unknown policy name is rejected naming the allowed ones."""
+    with pytest.raises(ScenarioError, match="all-active"):
+        load_scenario(CONFIG, {"policy": "random"})

@@ -1,0 +1,125 @@
+"""`mstrack sweep`: the statistics, the sweep values, reproducibility over worker counts,
+and bad input."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mstrack_world.cli import main
+from mstrack_world.core.world import disc_graph_connected
+from mstrack_world.scenario import ScenarioError, load_scenario
+from mstrack_world.sweep import (
+    SWEEPS,
+    aggregate,
+    execute,
+    mean_ci,
+    plan_tasks,
+)
+
+CONFIG = str(Path(__file__).resolve().parents[2] / "config" / "point_target.yaml")
+
+
+def test_mean_ci_is_the_student_t_interval():
+    """For 1, 2, 3, 4, 5: mean 3, s = sqrt(2.5), t_{0.975,4} = 2.7764451."""
+    m, lo, hi, n = mean_ci([1.0, 2.0, 3.0, 4.0, 5.0])
+    half = 2.7764451051977987 * np.sqrt(2.5) / np.sqrt(5)
+    assert (m, n) == (3.0, 5)
+    assert lo == pytest.approx(3 - half, rel=1e-12) and hi == pytest.approx(3 + half, rel=1e-12)
+    assert mean_ci([2.0, float("nan"), None]) == (2.0, 2.0, 2.0, 1)
+    assert np.isnan(mean_ci([])[0])
+
+
+def test_mean_ci_covers_the_true_mean_about_95_percent_of_the_time():
+    """Coverage of the interval for normal samples of size 8."""
+    rng = np.random.default_rng(0)
+    hits = 0
+    for _ in range(2000):
+        _, lo, hi, _ = mean_ci(rng.normal(1.0, 2.0, 8))
+        hits += lo <= 1.0 <= hi
+    assert hits / 2000 == pytest.approx(0.95, abs=0.015)
+
+
+def test_sweep_values_cover_the_papers_ranges_and_stay_valid():
+    """noise 0.01..1, speed ratio 0.1..10 at node speed 3, density grids connected on the
+    same field with growing node counts."""
+    base = load_scenario(CONFIG)
+    noise = SWEEPS["noise"][1](base)
+    assert noise[0].x == 0.01 and noise[-1].x == 1.0
+    speed = SWEEPS["speed"][1](base)
+    assert speed[0].x == 0.1 and speed[-1].x == 10.0
+    assert speed[-1].overrides["target_speed"] == pytest.approx(30.0)
+    density = SWEEPS["density"][1](base)
+    xs = [v.x for v in density]
+    assert xs == sorted(xs) and len(set(xs)) == len(xs)
+    for v in density:
+        s = load_scenario(CONFIG, v.overrides)
+        pos = s.initial_positions()
+        assert disc_graph_connected(pos, s.shared["comm_radius"])
+        assert v.x == pytest.approx(len(pos) / 120.0**2)
+
+
+def test_same_seeds_give_the_same_numbers_on_any_number_of_workers():
+    """A short sweep run on 1 and on 2 workers gives identical aggregate rows."""
+    values, tasks = plan_tasks("noise", CONFIG, 2, ["paper", "greedy"], {"steps": 6})
+    one = aggregate(values, tasks, execute(tasks, 1, progress=False))
+    two = aggregate(values, tasks, execute(tasks, 2, progress=False))
+    assert len(one) == 10
+    for a, b in zip(one, two, strict=True):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert a[k] == b[k] or (np.isnan(a[k]) and np.isnan(b[k])), k
+
+
+def test_plan_rejects_a_bad_kind_and_a_bad_policy():
+    with pytest.raises(ScenarioError, match="noise, speed, density"):
+        plan_tasks("wind", CONFIG, 2, ["paper"])
+    with pytest.raises(ScenarioError, match="policy"):
+        plan_tasks("noise", CONFIG, 2, ["teleport"])
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["sweep", "wind", CONFIG],
+        ["sweep", "noise", CONFIG, "--policy", "teleport"],
+        ["sweep", "noise", CONFIG, "--jobs", "0"],
+        ["sim", CONFIG, "--policy", "teleport"],
+        ["sim", CONFIG, "--static", "--policy", "greedy"],
+    ],
+)
+def test_cli_bad_input_exits_2(args, capsys):
+    assert main(args) == 2
+    assert "error" in capsys.readouterr().err
+
+
+def test_cli_sweep_writes_csv_and_png(tmp_path):
+    """The command line writes sweep.csv (a row per value and policy) and sweep.png."""
+    out = tmp_path / "sw"
+    code = main(
+        [
+            "sweep",
+            "speed",
+            CONFIG,
+            "--seeds",
+            "2",
+            "--steps",
+            "5",
+            "--policy",
+            "paper",
+            "static",
+            "--out",
+            str(out),
+            "--jobs",
+            "1",
+            "--quiet",
+        ]
+    )
+    assert code == 0
+    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    assert len(rows) == 10 and {r["policy"] for r in rows} == {"paper", "static"}
+    assert all(float(r["distance_m_mean"]) == 0.0 for r in rows if r["policy"] == "static")
+    assert (out / "sweep.png").stat().st_size > 10_000

@@ -129,7 +129,7 @@ def _info(p, rows, u):
     act = rows[:, c.ACTIVE] > 0
     best = int(np.argmin(np.where(act, rows[:, c.COV][:, 0] * rows[:, c.COV][:, 5], np.inf)))
     mean, cov = rows[best : best + 1, c.MEAN], rows[best : best + 1, c.COV].reshape(1, 4, 4)
-    for _ in range(2):
+    for _ in range(2):  # the test reports carry no detection: predictions only
         mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
     t, cp = mean[0, :2], cov[0, :2, :2]
     pos = rows[:, c.X : c.Y + 1] + u

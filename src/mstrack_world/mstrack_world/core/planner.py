@@ -3,8 +3,11 @@ within their speed limits, to maximize det of the Fisher information of the targ
 at the network's predicted estimate.
 
 It is an implementable centralized planner: it uses only what the world hears on the radio
-at step k, the nodes' reports (positions, noise, roles, and the posteriors of step k-1),
-never the true target. Both the reference simulator and the ROS world node call
+at step k, the nodes' reports (positions, measurements, noise, roles, and the posteriors of
+step k-1), never the true target. It takes the network estimate of step k-1 (smallest det
+P_pos), predicts it to k, fuses every detection of step k into it with the nodes' own
+iterated filter (`information_update`: a centralized update, no one-hop limit), and
+predicts to k+1. Both the reference simulator and the ROS world node call
 `fisher_plan` with the report rows of step k and override the controls of the nodes it
 returns; the sensor nodes still run the paper's roles and filter (policy `fisher` makes
 them stand still on their own).
@@ -27,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from mstrack_msgs_py.records import ReportColumns
-from mstrack_node.core.estimation import predict
+from mstrack_node.core.estimation import information_update, predict
 from mstrack_node.core.linalg import det2, inv2, outer
 from mstrack_node.core.sensing import amplitude_jacobian, linearization_variance
 from mstrack_node.core.tracker import TrackerParams
@@ -74,11 +77,25 @@ def fisher_plan(p: TrackerParams, reports: np.ndarray) -> tuple[np.ndarray, np.n
     dets = np.where(active, det2(cov_all[:, :2, :2]), np.inf)
     best = int(np.argmin(dets))  # the network estimate (lowest id on ties), of step k-1
     mean, cov = rows[best : best + 1, c.MEAN], cov_all[best : best + 1]
-    for _ in range(2):  # k-1 -> k -> k+1, where the nodes will measure after this move
-        mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
-    target, cov_pos = mean[0, :2], cov[0, :2, :2]
     pos = rows[:, c.X : c.Y + 1]
     var = rows[:, c.NOISE_VAR]
+    # k-1 -> k, fused with every detection of step k (centralized), then -> k+1, where the
+    # nodes will measure after this move
+    mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
+    det = rows[:, c.DETECTED] > 0
+    if np.any(det):
+        mean, cov = information_update(
+            mean,
+            cov,
+            pos[None],
+            rows[None, :, c.Z],
+            var[None],
+            det[None],
+            p.amplitude,
+            p.iekf_iterations,
+        )
+    mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
+    target, cov_pos = mean[0, :2], cov[0, :2, :2]
     fixed = inv2(cov_pos) + sensor_information(target, pos[~active], var[~active], cov_pos, p).sum(
         axis=0
     )

@@ -6,6 +6,8 @@
 #   make lint       ruff over src and test
 #   make test       lint, then the whole pytest suite
 #   make demo       run the point-target scenario into runs/demo
+#   make results    regenerate docs/RESULTS.md's figures and tables (sweeps, consistency)
+#   make bench      throughput and memory figures into bench/results.json, and a table
 #   make clean      remove build/ install/ log/ runs/ and the venv stamps (keeps .venv)
 #   make distclean  clean, and remove .venv too
 #
@@ -53,7 +55,7 @@ endif
 TEST_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(ROS_DOMAIN_ID)
 PYTEST_FLAGS := -q -p no:cacheprovider --timeout=600
 
-.PHONY: .venv lint test demo clean distclean
+.PHONY: .venv lint test demo results bench clean distclean
 
 .venv: $(STAMP)
 
@@ -83,6 +85,19 @@ test: lint
 
 demo: $(STAMP)
 	$(VENV)/bin/mstrack run config/point_target.yaml --out runs/demo
+
+# ROS experiments of the bench use domains 141..160 unless the caller chose one.
+BENCH_DOMAIN := $(shell echo $$(( 141 + $$PPID % 20 )))
+
+results: $(STAMP)
+	@start=$$(date +%s); \
+	$(VPY) -m mstrack_world.results --config config/point_target.yaml --seeds $${SEEDS:-20} \
+		--docs docs; \
+	echo "make results: took $$(( $$(date +%s) - start )) s"
+
+bench: $(STAMP)
+	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$(BENCH_DOMAIN)} \
+		$(VPY) -m mstrack_world.bench --out bench/results.json
 
 clean:
 	rm -rf build install log runs $(REQ_STAMP) $(STAMP)

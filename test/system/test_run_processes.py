@@ -198,3 +198,22 @@ def test_bad_input_exits_2_before_anything_starts(command, args, named, tmp_path
     assert len(lines) == 1 and named in lines[0], res.stderr
     assert not (out / "logs").exists()
     assert not processes_mentioning(str(out))
+
+
+@pytest.mark.parametrize("policy", ["greedy", "fisher"])
+def test_run_with_a_baseline_policy_matches_sim(policy, run_dir, tmp_path):
+    """--policy greedy (the sensor nodes' core) and fisher (the world's planner) with real
+    processes give the reference simulator's trajectories."""
+    args = ("--nodes", "9", "--steps", "25", "--seed", "2", "--policy", policy, "--quiet")
+    ros = mstrack("run", CONFIG, *args, "--out", str(run_dir))
+    assert ros.returncode == 0, ros.stderr
+    sim = mstrack("sim", CONFIG, *args, "--out", str(tmp_path / "sim"))
+    assert sim.returncode == 0, sim.stderr
+    s_ros, a_ros = _load(run_dir)
+    s_sim, a_sim = _load(tmp_path / "sim")
+    assert s_ros["policy"] == s_sim["policy"] == policy
+    assert s_ros["failed_nodes"] == [] and s_ros["complete"] is True
+    assert a_ros["moves"].any()
+    np.testing.assert_array_equal(a_ros["active"], a_sim["active"])
+    assert np.nanmax(np.abs(a_ros["nodes"] - a_sim["nodes"])) <= 1e-6
+    assert s_ros["distance_m"] == pytest.approx(s_sim["distance_m"], abs=1e-9)

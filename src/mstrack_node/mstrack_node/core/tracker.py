@@ -320,13 +320,18 @@ def node_step(
         base = inv2(pred_pos) + measurement_information(
             target[mv], nbrs.pos[mv], nbr_r, sensing, p.amplitude
         )
+        # J's potential and the feasible set involve the RNG edges only: keep just those
+        # slots, in id order (dropped slots added exact zeros / minima of 1, so the
+        # numbers are the same, and cheaper with many neighbours)
+        width = int(edges[mv].sum(axis=1).max()) if edges.shape[1] else 0
+        slot = np.argsort(~edges[mv], axis=1, kind="stable")[:, :width]
         problem = MotionProblem(
             own=own[mv],
             own_var=own_var[mv],
             target=target[mv],
             base_info=base,
-            nbr=nbrs.pos[mv],
-            edges=edges[mv],
+            nbr=np.take_along_axis(nbrs.pos[mv], slot[..., None], axis=1),
+            edges=np.take_along_axis(edges[mv], slot, axis=1),
             amplitude=p.amplitude,
             comm_radius=p.comm_radius,
             stretch_start=p.stretch_start,

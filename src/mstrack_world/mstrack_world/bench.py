@@ -1,0 +1,344 @@
+"""`make bench`: throughput and footprint figures, written to bench/results.json and printed.
+
+Sections (each a function in `SECTIONS` returning a dict of figures with the machine
+state at the time; add a section by appending one):
+- sim: reference-simulator node-steps per second, 100 nodes, 1000 steps, best of repeats,
+  with a cProfile of a shorter run saying where the time goes;
+- run: `mstrack run` lockstep steps per second with 10 and with 30 sensor processes, the
+  time from start to all nodes ready with 30, the resident memory (VmRSS) of every sensor
+  process sampled during the run, and the CPU seconds the processes used per step;
+- sweep: wall time of one sweep (`noise`, policy paper) at 20 seeds on all cores.
+Every figure carries the core count and the load average when it was measured: the machine
+may be shared, and a loaded machine gives lower figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import os
+import pstats
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+CONFIG = "config/point_target.yaml"
+TARGETS = {
+    "sim_node_steps_per_s": 1_000_000,
+    "run_steps_per_s_10": 50,
+    "run_steps_per_s_30": 10,
+    "rss_mb_per_sensor": 120,
+}
+# 100 nodes: a 10 x 10 grid 25 m apart in a 250 m field (the scenario's spacing and radii)
+SIM_100 = {
+    "nodes": 100,
+    "layout_columns": 10,
+    "field": [0.0, 0.0, 250.0, 250.0],
+    "target_start": [125.0, 125.0],
+}
+
+
+def machine() -> dict[str, Any]:
+    """Cores and the 1-minute load average now."""
+    return {"cores": os.cpu_count(), "load_average_1min": round(os.getloadavg()[0], 2)}
+
+
+def bench_sim(repeats: int = 3, steps: int = 1000) -> dict[str, Any]:
+    """Best-of-`repeats` node-steps/s of the reference simulator on 100 nodes (one core)."""
+    from mstrack_world.reference_sim import simulate
+    from mstrack_world.scenario import load_scenario
+
+    scenario = load_scenario(CONFIG, {**SIM_100, "steps": steps})
+    rates, loads = [], []
+    for _ in range(repeats):
+        loads.append(round(os.getloadavg()[0], 2))
+        summary, _ = simulate(scenario)
+        rates.append(summary["steps_per_s"] * summary["nodes"])
+    profile = cProfile.Profile()
+    short = load_scenario(CONFIG, {**SIM_100, "steps": 100})
+    profile.enable()
+    simulate(short)
+    profile.disable()
+    stream = io.StringIO()
+    stats = pstats.Stats(profile, stream=stream)
+    total = sum(v[2] for v in stats.stats.values())  # type: ignore[attr-defined]
+    top = sorted(stats.stats.items(), key=lambda kv: kv[1][2], reverse=True)[:8]  # type: ignore[attr-defined]
+    where = [
+        f"{Path(f).name}:{line} {name} {100.0 * v[2] / total:.0f}% self"
+        for (f, line, name), v in top
+    ]
+    best = max(rates)
+    return {
+        "node_steps_per_s": round(best, 1),
+        "all_repeats": [round(r, 1) for r in rates],
+        "load_average_at_repeats": loads,
+        "target": TARGETS["sim_node_steps_per_s"],
+        "met": best >= TARGETS["sim_node_steps_per_s"],
+        "profile_top_self_time": where,
+        **machine(),
+    }
+
+
+def _sensor_pids(marker: str) -> list[int]:
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if marker in cmd and ("sensor_node" in cmd or "world_node" in cmd):
+            pids.append(int(entry.name))
+    return pids
+
+
+def _read_status(pid: int) -> tuple[str, float] | None:
+    try:
+        text = Path(f"/proc/{pid}/status").read_text()
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if line.startswith("VmRSS:"):
+            return ("sensor" if "sensor_node" in cmd else "world"), float(line.split()[1]) / 1024
+    return None
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def run_once(nodes: int, steps: int, extra: list[str]) -> dict[str, Any]:
+    """One `mstrack run`: its steps/s, the time to all nodes ready, RSS and CPU samples."""
+    with tempfile.TemporaryDirectory(prefix="mstrack-bench-") as tmp:
+        out = Path(tmp) / "run"
+        env = dict(os.environ)
+        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        env.setdefault("ROS_DOMAIN_ID", str(141 + os.getpid() % 20))
+        cmd = [
+            sys.executable,
+            "-m",
+            "mstrack_world.cli",
+            "run",
+            CONFIG,
+            "--nodes",
+            str(nodes),
+            "--steps",
+            str(steps),
+            "--out",
+            str(out),
+            "--quiet",
+            *extra,
+        ]
+        load = round(os.getloadavg()[0], 2)
+        start = time.monotonic()
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        rss: dict[int, float] = {}
+        cpu: dict[int, float] = {}
+        ready_s: list[float] = []
+        stop = threading.Event()
+
+        def sample() -> None:
+            log = out / "logs" / "world.log"
+            while not stop.is_set():
+                for pid in _sensor_pids(str(out)):
+                    st = _read_status(pid)
+                    if st is not None and st[0] == "sensor":
+                        rss[pid] = max(rss.get(pid, 0.0), st[1])
+                    c = _cpu_seconds(pid)
+                    if c is not None:
+                        cpu[pid] = c
+                if not ready_s and log.exists() and "nodes ready" in log.read_text():
+                    ready_s.append(time.monotonic() - start)
+                stop.wait(0.25)
+
+        thread = threading.Thread(target=sample, daemon=True)
+        thread.start()
+        _, err = proc.communicate(timeout=3600)
+        stop.set()
+        thread.join()
+        summary_path = out / "summary.json"
+        if proc.returncode != 0 or not summary_path.exists():
+            raise RuntimeError(f"mstrack run failed ({proc.returncode}): {err.decode()[-500:]}")
+        summary = json.loads(summary_path.read_text())
+    values = sorted(rss.values())
+    return {
+        "steps_per_s": summary["steps_per_s"],
+        "complete": summary.get("complete"),
+        "failed_nodes": summary.get("failed_nodes"),
+        "ready_s": round(ready_s[0], 2) if ready_s else None,
+        "rss_mb_mean": round(sum(values) / len(values), 1) if values else None,
+        "rss_mb_max": round(values[-1], 1) if values else None,
+        "rss_samples": len(values),
+        "cpu_s_per_step_all_processes": round(sum(cpu.values()) / steps, 4) if cpu else None,
+        "load_average_at_start": load,
+    }
+
+
+def bench_run(repeats: int = 2) -> dict[str, Any]:
+    """`mstrack run` with 10 and 30 sensor processes, best of `repeats` each."""
+    out: dict[str, Any] = {}
+    for nodes, steps, extra in ((10, 200, []), (30, 100, ["--set", "layout_spacing=20"])):
+        tries = [run_once(nodes, steps, extra) for _ in range(repeats)]
+        best = max(tries, key=lambda r: r["steps_per_s"] or 0.0)
+        key = f"steps_per_s_{nodes}"
+        out[f"processes_{nodes}"] = {
+            **best,
+            "all_steps_per_s": [t["steps_per_s"] for t in tries],
+            "target_steps_per_s": TARGETS[f"run_{key}"],
+            "met": (best["steps_per_s"] or 0.0) >= TARGETS[f"run_{key}"],
+        }
+    thirty = out["processes_30"]
+    out["ready_s_30"] = thirty["ready_s"]
+    rss = max(out[k]["rss_mb_max"] or 0.0 for k in ("processes_10", "processes_30"))
+    out["rss_mb_per_sensor_max"] = rss
+    out["rss_met"] = rss <= TARGETS["rss_mb_per_sensor"]
+    cores = os.cpu_count() or 1
+    notes = []
+    for k in ("processes_10", "processes_30"):
+        r = out[k]
+        cpu = r["cpu_s_per_step_all_processes"]
+        if cpu and r["steps_per_s"]:
+            notes.append(
+                f"{k}: the processes used {cpu * 1000:.0f} ms of CPU per step; {cores} cores "
+                f"allow at most {cores / cpu:.0f} steps/s when CPU-bound, measured "
+                f"{r['steps_per_s']:.1f}"
+            )
+    out["notes"] = notes
+    out.update(machine())
+    return out
+
+
+def bench_sweep(seeds: int = 20) -> dict[str, Any]:
+    """Wall time of `mstrack sweep noise CONFIG --seeds 20` (policy paper) on all cores."""
+    from mstrack_world.sweep import sweep
+
+    load = round(os.getloadavg()[0], 2)
+    with tempfile.TemporaryDirectory(prefix="mstrack-bench-sweep-") as tmp:
+        start = time.monotonic()
+        sweep("noise", CONFIG, seeds, ["paper"], Path(tmp), None, progress=False)
+        wall = time.monotonic() - start
+    return {
+        "sweep": "noise",
+        "seeds": seeds,
+        "runs": 5 * seeds,
+        "workers": os.cpu_count(),
+        "wall_s": round(wall, 1),
+        "load_average_at_start": load,
+        **machine(),
+    }
+
+
+SECTIONS: list[tuple[str, Callable[[], dict[str, Any]]]] = [
+    ("sim", bench_sim),
+    ("run", bench_run),
+    ("sweep", bench_sweep),
+]
+
+
+def print_table(results: dict[str, Any]) -> None:
+    """The human-readable table of bench/results.json."""
+    rows = []
+    s = results.get("sim")
+    if s:
+        rows.append(
+            (
+                "sim node-steps/s (100 nodes, 1000 steps)",
+                f"{s['node_steps_per_s']:,.0f}",
+                f">= {s['target']:,}",
+                s["met"],
+                s["cores"],
+                s["load_average_at_repeats"],
+            )
+        )
+    r = results.get("run")
+    if r:
+        for n in (10, 30):
+            p = r[f"processes_{n}"]
+            rows.append(
+                (
+                    f"run steps/s, {n} sensor processes",
+                    p["steps_per_s"],
+                    f">= {p['target_steps_per_s']}",
+                    p["met"],
+                    r["cores"],
+                    p["load_average_at_start"],
+                )
+            )
+        rows.append(
+            (
+                "run: start to all ready, 30 processes (s)",
+                r["ready_s_30"],
+                "",
+                "",
+                r["cores"],
+                r["processes_30"]["load_average_at_start"],
+            )
+        )
+        rows.append(
+            (
+                "RSS per sensor process, max (MB)",
+                r["rss_mb_per_sensor_max"],
+                "<= 120",
+                r["rss_met"],
+                r["cores"],
+                r["load_average_1min"],
+            )
+        )
+    w = results.get("sweep")
+    if w:
+        rows.append(
+            (
+                f"sweep noise, {w['seeds']} seeds, {w['runs']} runs (s)",
+                w["wall_s"],
+                "",
+                "",
+                w["cores"],
+                w["load_average_at_start"],
+            )
+        )
+    width = max(len(x[0]) for x in rows)
+    print(f"{'figure':<{width}}  {'value':>12}  {'target':>12}  {'met':>5}  cores  load")
+    for name, value, target, met, cores, load in rows:
+        print(f"{name:<{width}}  {value!s:>12}  {target:>12}  {met!s:>5}  {cores:>5}  {load}")
+    for key in ("sim", "run"):
+        part = results.get(key, {})
+        for note in part.get("notes", []) + part.get("profile_top_self_time", []):
+            print(f"  {key}: {note}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `python -m mstrack_world.bench` (`make bench`)."""
+    ap = argparse.ArgumentParser(prog="mstrack-bench", description=__doc__)
+    ap.add_argument("--out", type=Path, default=Path("bench/results.json"))
+    ap.add_argument("--only", nargs="+", choices=[n for n, _ in SECTIONS])
+    args = ap.parse_args(argv)
+    results: dict[str, Any] = {"machine_at_start": machine()}
+    if args.out.exists():  # keep sections not re-run
+        results.update(json.loads(args.out.read_text()))
+    for name, fn in SECTIONS:
+        if args.only and name not in args.only:
+            continue
+        print(f"bench: {name} ...", file=sys.stderr, flush=True)
+        results[name] = fn()
+    results["machine_at_end"] = machine()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    print_table(results)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,249 @@
+"""`make results`: regenerate every figure and table of docs/RESULTS.md.
+
+Runs the three sweeps (Fig. 3-5) for all policies, and the consistency study on the
+scenario itself (seeds 1..N per policy, and the paper policy at other process-noise
+densities): the mean `rmse_over_pcrlb` with its 95% t interval, the pooled NEES against its
+bands, and the diagnostics that locate the gap to the bound. Writes docs/results/<kind>/
+(sweep.csv, runs.csv, sweep.png), docs/results/consistency.json, and replaces the part of
+docs/RESULTS.md between the GENERATED markers with the tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mstrack_node.core.tracker import POLICIES
+from mstrack_world.core.evaluation import effective_sample_size, nees_band, step_interval
+from mstrack_world.scenario import load_scenario
+from mstrack_world.sweep import SWEEPS, mean_ci, sweep
+
+START = "<!-- GENERATED:START (make results) -->"
+END = "<!-- GENERATED:END -->"
+ACCEL_VARIANTS = (1.5, 2.25)  # accel_psd of the paper policy besides the scenario's
+
+
+def _study_run(job: tuple[str, dict[str, Any], int]) -> dict[str, Any]:
+    """One run of the consistency study and its per-step diagnostics."""
+    from mstrack_world.reference_sim import simulate
+
+    config, overrides, seed = job
+    sc = load_scenario(config, {**overrides, "seed": seed})
+    s, a = simulate(sc)
+    t, est = a["target"], a["estimate"]
+    has = np.isfinite(est).all(axis=1)
+    e2 = ((est - t) ** 2).sum(axis=1)
+    bound = np.trace(a["pcrlb"], axis1=1, axis2=2)
+    d = np.linalg.norm(a["nodes"] - t[:, None], axis=2)
+    in_range = d <= sc.shared["sensing_radius"]
+    full = np.zeros(t.shape[0], bool)
+    for k in np.flatnonzero(has):
+        b = a["best_node"][k]
+        near = np.linalg.norm(a["nodes"][k] - a["nodes"][k, b], axis=1) <= sc.shared["comm_radius"]
+        full[k] = bool(np.all(near[in_range[k]]))
+    node_e2 = np.where(a["active"], ((a["node_estimate"] - t[:, None]) ** 2).sum(axis=2), np.inf)
+    return {
+        "summary": {
+            k: s[k]
+            for k in (
+                "rmse_over_pcrlb",
+                "rmse_m",
+                "pcrlb_rmse_m",
+                "nees_mean",
+                "nees_inside",
+                "coverage",
+                "connected",
+                "mean_det_p",
+            )
+        },
+        "e2": e2[has].tolist(),
+        "bound": bound[has].tolist(),
+        "full": full[has].tolist(),
+        "oracle": node_e2.min(axis=1)[has].tolist(),
+        "nees": a["nees"][has].tolist(),
+    }
+
+
+def consistency_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]]:
+    """Per policy (and the paper policy at other accel_psd): the 20-seed statistics."""
+    variants: list[tuple[str, dict[str, Any]]] = [(p, {"policy": p}) for p in POLICIES]
+    variants += [(f"paper, accel_psd {a:g}", {"accel_psd": a}) for a in ACCEL_VARIANTS]
+    jobs_list = [(config, o, seed) for _, o in variants for seed in range(1, seeds + 1)]
+    with get_context("fork").Pool(jobs) as pool:
+        runs = pool.map(_study_run, jobs_list)
+    lo_step, hi_step = step_interval()
+    out = []
+    for v, (name, _) in enumerate(variants):
+        rs = runs[v * seeds : (v + 1) * seeds]
+        cat = {
+            k: np.concatenate([np.array(r[k], float) for r in rs])
+            for k in ("e2", "bound", "full", "oracle", "nees")
+        }
+        ratio = mean_ci(r["summary"]["rmse_over_pcrlb"] for r in rs)
+        x = cat["nees"]
+        ess = sum(effective_sample_size(np.array(r["nees"])) for r in rs)
+        top = cat["e2"] > np.quantile(cat["e2"], 0.99)
+        full = cat["full"] > 0
+        lag1 = [
+            np.corrcoef(np.array(r["nees"])[:-1], np.array(r["nees"])[1:])[0, 1]
+            for r in rs
+            if len(r["nees"]) > 3
+        ]
+        out.append(
+            {
+                "variant": name,
+                "rmse_over_pcrlb_mean": ratio[0],
+                "rmse_over_pcrlb_ci": [ratio[1], ratio[2]],
+                "rmse_m_mean": mean_ci(r["summary"]["rmse_m"] for r in rs)[0],
+                "pcrlb_rmse_m_mean": mean_ci(r["summary"]["pcrlb_rmse_m"] for r in rs)[0],
+                "coverage_mean": mean_ci(r["summary"]["coverage"] for r in rs)[0],
+                "connected_mean": mean_ci(r["summary"]["connected"] for r in rs)[0],
+                "runs_nees_inside": int(sum(r["summary"]["nees_inside"] for r in rs)),
+                "nees_pooled_mean": float(x.mean()),
+                "nees_median": float(np.median(x)),
+                "nees_q99": float(np.quantile(x, 0.99)),
+                "nees_lag1_autocorrelation": float(np.mean(lag1)),
+                "nees_ess": float(ess),
+                "nees_band_ess": list(nees_band(ess)),
+                "nees_band_iid": list(nees_band(x.size)),
+                "nees_step_inside": float(np.mean((x >= lo_step) & (x <= hi_step))),
+                "nees_top1_share": float(np.sort(x)[-max(1, x.size // 100) :].sum() / x.sum()),
+                "err_top1_share": float(cat["e2"][top].sum() / cat["e2"].sum()),
+                "ratio_without_top1": float(
+                    np.sqrt(cat["e2"][~top].mean() / cat["bound"][~top].mean())
+                ),
+                "full_neighbourhood_fraction": float(full.mean()),
+                "ratio_full": float(np.sqrt(cat["e2"][full].mean() / cat["bound"][full].mean())),
+                "ratio_partial": float(
+                    np.sqrt(cat["e2"][~full].mean() / cat["bound"][~full].mean())
+                )
+                if (~full).any()
+                else float("nan"),
+                "ratio_oracle_node": float(np.sqrt(cat["oracle"].mean() / cat["bound"].mean())),
+            }
+        )
+    return out
+
+
+def _table(rows: list[dict[str, Any]]) -> str:
+    head = (
+        "| variant | rmse/PCRLB (95% CI) | rmse m | PCRLB m | NEES pooled mean | NEES band "
+        "(ESS) | NEES median / q99 | steps in per-step 95% | runs inside | coverage | "
+        "connected |\n|" + " --- |" * 11 + "\n"
+    )
+    lines = []
+    for r in rows:
+        lo, hi = r["rmse_over_pcrlb_ci"]
+        b = r["nees_band_ess"]
+        lines.append(
+            f"| {r['variant']} | {r['rmse_over_pcrlb_mean']:.3f} ({lo:.3f}-{hi:.3f}) | "
+            f"{r['rmse_m_mean']:.3f} | {r['pcrlb_rmse_m_mean']:.3f} | "
+            f"{r['nees_pooled_mean']:.2f} | {b[0]:.2f}-{b[1]:.2f} | "
+            f"{r['nees_median']:.2f} / {r['nees_q99']:.1f} | {r['nees_step_inside']:.3f} | "
+            f"{r['runs_nees_inside']} | {r['coverage_mean']:.3f} | {r['connected_mean']:.3f} |"
+        )
+    diag = (
+        "\n\n| variant | NEES lag-1 autocorr. | share of NEES sum in top 1 % | share of "
+        "squared error in top 1 % | rmse/PCRLB without them | steps with every in-range "
+        "sensor one hop from the best node | rmse/PCRLB there / elsewhere | rmse/PCRLB "
+        "with the best node chosen by an oracle |\n|" + " --- |" * 8 + "\n"
+    )
+    dl = []
+    for r in rows:
+        dl.append(
+            f"| {r['variant']} | {r['nees_lag1_autocorrelation']:.3f} | "
+            f"{r['nees_top1_share']:.3f} | {r['err_top1_share']:.3f} | "
+            f"{r['ratio_without_top1']:.3f} | {r['full_neighbourhood_fraction']:.3f} | "
+            f"{r['ratio_full']:.3f} / {r['ratio_partial']:.3f} | {r['ratio_oracle_node']:.3f} |"
+        )
+    return head + "\n".join(lines) + diag + "\n".join(dl) + "\n"
+
+
+def _sweep_table(kind: str, out: Path) -> str:
+    import csv
+
+    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    keys = (
+        "active_nodes_mean",
+        "distance_m",
+        "mean_det_p",
+        "rmse_m",
+        "rmse_over_pcrlb",
+        "coverage",
+        "connected",
+    )
+    head = (
+        f"| {SWEEPS[kind][0]} | policy | "
+        + " | ".join(keys)
+        + " |\n|"
+        + " --- |" * (len(keys) + 2)
+        + "\n"
+    )
+    lines = []
+    for r in rows:
+        cells = []
+        for k in keys:
+            m, lo, hi = float(r[f"{k}_mean"]), float(r[f"{k}_lo"]), float(r[f"{k}_hi"])
+            cells.append(f"{m:.3g} ({lo:.3g}-{hi:.3g})")
+        lines.append(f"| {float(r['x']):.4g} | {r['policy']} | " + " | ".join(cells) + " |")
+    return head + "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `python -m mstrack_world.results` (`make results`)."""
+    ap = argparse.ArgumentParser(prog="mstrack-results", description=__doc__)
+    ap.add_argument("--config", default="config/point_target.yaml")
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--docs", type=Path, default=Path("docs"))
+    args = ap.parse_args(argv)
+    start = time.monotonic()
+    res = args.docs / "results"
+    res.mkdir(parents=True, exist_ok=True)
+    timings = {}
+    for kind in SWEEPS:
+        t0 = time.monotonic()
+        sweep(kind, args.config, args.seeds, list(POLICIES), res / kind, args.jobs)
+        timings[kind] = time.monotonic() - t0
+    t0 = time.monotonic()
+    study = consistency_study(args.config, args.seeds, args.jobs)
+    timings["consistency"] = time.monotonic() - t0
+    (res / "consistency.json").write_text(json.dumps(study, indent=2) + "\n")
+    total = time.monotonic() - start
+    load = os.getloadavg()
+    text = [
+        f"Generated by `make results` ({args.seeds} seeds, {args.jobs} workers, "
+        f"{os.cpu_count()} cores, load average {load[0]:.1f} at the end) in {total:.0f} s "
+        f"(" + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + ").\n",
+        f"### Consistency and the bound on `{args.config}`, seeds 1-{args.seeds}\n",
+        _table(study),
+    ]
+    for kind in SWEEPS:
+        text += [
+            f"\n### Sweep `{kind}` ({SWEEPS[kind][0]})\n",
+            f"![{kind}](results/{kind}/sweep.png)\n",
+            _sweep_table(kind, res / kind),
+        ]
+    doc = args.docs / "RESULTS.md"
+    body = doc.read_text() if doc.exists() else f"# Results\n\n{START}\n{END}\n"
+    if START not in body or END not in body:
+        body = body.rstrip() + f"\n\n{START}\n{END}\n"
+    pre, rest = body.split(START, 1)
+    _, post = rest.split(END, 1)
+    doc.write_text(pre + START + "\n" + "\n".join(text) + "\n" + END + post)
+    print(
+        f"make results: {total:.0f} s ({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())})"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

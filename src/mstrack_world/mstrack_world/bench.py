@@ -2,8 +2,9 @@
 
 Sections (each a function in `SECTIONS` returning a dict of figures with the machine
 state at the time; add a section by appending one):
-- sim: reference-simulator node-steps per second, 100 nodes, 1000 steps, best of repeats,
-  with a cProfile of a shorter run saying where the time goes;
+- sim: reference-simulator node-steps per second, 100 nodes, 1000 steps, best of repeats
+  (wall time of the stepping, and per CPU second of the process, which a shared machine's
+  load disturbs much less), with a cProfile of a shorter run saying where the time goes;
 - run: `mstrack run` lockstep steps per second with 10 and with 30 sensor processes, the
   time from start to all nodes ready with 30, the resident memory (VmRSS) of every sensor
   process sampled during the run, and the CPU seconds the processes used per step;
@@ -56,11 +57,14 @@ def bench_sim(repeats: int = 3, steps: int = 1000) -> dict[str, Any]:
     from mstrack_world.scenario import load_scenario
 
     scenario = load_scenario(CONFIG, {**SIM_100, "steps": steps})
-    rates, loads = [], []
+    rates, cpu_rates, loads = [], [], []
     for _ in range(repeats):
         loads.append(round(os.getloadavg()[0], 2))
+        cpu0 = time.process_time()
         summary, _ = simulate(scenario)
+        cpu = time.process_time() - cpu0  # includes the summary (bound, NEES): a lower bound
         rates.append(summary["steps_per_s"] * summary["nodes"])
+        cpu_rates.append(summary["steps"] * summary["nodes"] / cpu)
     profile = cProfile.Profile()
     short = load_scenario(CONFIG, {**SIM_100, "steps": 100})
     profile.enable()
@@ -77,7 +81,9 @@ def bench_sim(repeats: int = 3, steps: int = 1000) -> dict[str, Any]:
     best = max(rates)
     return {
         "node_steps_per_s": round(best, 1),
+        "node_steps_per_cpu_s": round(max(cpu_rates), 1),
         "all_repeats": [round(r, 1) for r in rates],
+        "all_repeats_per_cpu_s": [round(r, 1) for r in cpu_rates],
         "load_average_at_repeats": loads,
         "target": TARGETS["sim_node_steps_per_s"],
         "met": best >= TARGETS["sim_node_steps_per_s"],
@@ -148,6 +154,7 @@ def run_once(nodes: int, steps: int, extra: list[str]) -> dict[str, Any]:
         rss: dict[int, float] = {}
         cpu: dict[int, float] = {}
         ready_s: list[float] = []
+        cpu_at_ready: dict[int, float] = {}
         stop = threading.Event()
 
         def sample() -> None:
@@ -162,6 +169,7 @@ def run_once(nodes: int, steps: int, extra: list[str]) -> dict[str, Any]:
                         cpu[pid] = c
                 if not ready_s and log.exists() and "nodes ready" in log.read_text():
                     ready_s.append(time.monotonic() - start)
+                    cpu_at_ready.update(cpu)
                 stop.wait(0.25)
 
         thread = threading.Thread(target=sample, daemon=True)
@@ -182,7 +190,15 @@ def run_once(nodes: int, steps: int, extra: list[str]) -> dict[str, Any]:
         "rss_mb_mean": round(sum(values) / len(values), 1) if values else None,
         "rss_mb_max": round(values[-1], 1) if values else None,
         "rss_samples": len(values),
-        "cpu_s_per_step_all_processes": round(sum(cpu.values()) / steps, 4) if cpu else None,
+        # CPU of the stepping only: what every process used after all were ready
+        "cpu_s_per_step_all_processes": round(
+            sum(cpu[p] - cpu_at_ready.get(p, 0.0) for p in cpu) / steps, 4
+        )
+        if cpu_at_ready
+        else None,
+        "cpu_s_startup_all_processes": round(sum(cpu_at_ready.values()), 2)
+        if cpu_at_ready
+        else None,
         "load_average_at_start": load,
     }
 
@@ -261,6 +277,16 @@ def print_table(results: dict[str, Any]) -> None:
                 s["met"],
                 s["cores"],
                 s["load_average_at_repeats"],
+            )
+        )
+        rows.append(
+            (
+                "sim node-steps per CPU second (same runs)",
+                f"{s['node_steps_per_cpu_s']:,.0f}",
+                f">= {s['target']:,}",
+                s["node_steps_per_cpu_s"] >= s["target"],
+                s["cores"],
+                "",
             )
         )
     r = results.get("run")

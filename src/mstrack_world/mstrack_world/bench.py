@@ -5,6 +5,8 @@ state at the time; add a section by appending one):
 - sim: reference-simulator node-steps per second, 100 nodes, 1000 steps, best of repeats
   (wall time of the stepping, and per CPU second of the process, which a shared machine's
   load disturbs much less), with a cProfile of a shorter run saying where the time goes;
+- sim_batch: the headroom of batching seeds: one `node_step` on the 100-node scene
+  replicated 1, 5 and 20 times;
 - run: `mstrack run` lockstep steps per second with 10 and with 30 sensor processes, the
   time from start to all nodes ready with 30, the resident memory (VmRSS) of every sensor
   process sampled during the run, and the CPU seconds the processes used per step;
@@ -90,6 +92,64 @@ def bench_sim(repeats: int = 3, steps: int = 1000) -> dict[str, Any]:
         "profile_top_self_time": where,
         **machine(),
     }
+
+
+def bench_batch(replicas: tuple[int, ...] = (1, 5, 20), repeats: int = 5) -> dict[str, Any]:
+    """Headroom of batching seeds: CPU time of one `node_step` on the 100-node scene of step
+    60, the batch replicated 1, 5 and 20 times (as a simulator stepping that many seeds
+    through the same call would, neighbours kept within each copy)."""
+    from dataclasses import fields
+
+    import numpy as np
+
+    from mstrack_msgs_py.records import ObservationColumns as Obs
+    from mstrack_node.core.tracker import (
+        Neighbours,
+        NodeState,
+        compose_reports,
+        neighbours_from_reports,
+        node_step,
+    )
+    from mstrack_world.core.world import World
+    from mstrack_world.scenario import load_scenario
+
+    sc = load_scenario(CONFIG, {**SIM_100, "steps": 60})
+    p = sc.tracker
+    world = World(sc.world_params, sc.initial_positions())
+    n = world.positions.shape[0]
+    ids = np.arange(n, dtype=float)
+    state = NodeState.initial(n)
+    for k in range(60):
+        obs = world.observe()
+        nbrs = neighbours_from_reports(
+            ids, obs[:, Obs.X : Obs.Y + 1], compose_reports(ids, obs, state), p.comm_radius
+        )
+        if k < 59:
+            state, u = node_step(p, ids, obs, state, nbrs)
+            world.advance(u)
+    out = []
+    for r in replicas:
+        big_n = Neighbours(
+            **{f.name: np.concatenate([getattr(nbrs, f.name)] * r) for f in fields(Neighbours)}
+        )
+        big_s = NodeState(
+            *(np.concatenate([getattr(state, f.name)] * r) for f in fields(NodeState))
+        )
+        big_ids, big_obs = np.concatenate([ids] * r), np.concatenate([obs] * r)
+        best = float("inf")
+        for _ in range(repeats):
+            t0 = time.process_time()
+            node_step(p, big_ids, big_obs, big_s, big_n)
+            best = min(best, time.process_time() - t0)
+        out.append(
+            {
+                "nodes_in_batch": n * r,
+                "active": int(big_s.has_estimate.sum()),
+                "cpu_ms": round(best * 1e3, 2),
+                "node_steps_per_cpu_s": round(n * r / best, 1),
+            }
+        )
+    return {"node_step_batches": out, **machine()}
 
 
 def _sensor_pids(marker: str) -> list[int]:
@@ -259,6 +319,7 @@ def bench_sweep(seeds: int = 20) -> dict[str, Any]:
 
 SECTIONS: list[tuple[str, Callable[[], dict[str, Any]]]] = [
     ("sim", bench_sim),
+    ("sim_batch", bench_batch),
     ("run", bench_run),
     ("sweep", bench_sweep),
 ]
@@ -339,6 +400,11 @@ def print_table(results: dict[str, Any]) -> None:
     print(f"{'figure':<{width}}  {'value':>12}  {'target':>12}  {'met':>5}  cores  load")
     for name, value, target, met, cores, load in rows:
         print(f"{name:<{width}}  {value!s:>12}  {target:>12}  {met!s:>5}  {cores:>5}  {load}")
+    for b in results.get("sim_batch", {}).get("node_step_batches", []):
+        print(
+            f"  sim_batch: node_step on {b['nodes_in_batch']} nodes ({b['active']} active): "
+            f"{b['cpu_ms']} ms CPU, {b['node_steps_per_cpu_s']:,.0f} node-steps per CPU s"
+        )
     for key in ("sim", "run"):
         part = results.get(key, {})
         for note in part.get("notes", []) + part.get("profile_top_self_time", []):

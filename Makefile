@@ -7,6 +7,8 @@
 #   make test       lint, then the whole pytest suite
 #   make demo       run the point-target scenario into runs/demo, recording a bag (runs/demo/bag)
 #                   and drawing snapshot.png, metrics.png and run.gif
+#   make results    regenerate docs/RESULTS.md's figures and tables (sweeps, consistency)
+#   make bench      throughput and memory figures into bench/results.json, and a table
 #   make clean      remove build/ install/ log/ runs/ and the venv stamps (keeps .venv)
 #   make distclean  clean, and remove .venv too
 #
@@ -48,7 +50,7 @@ endif
 TEST_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 PYTEST_FLAGS := -q -p no:cacheprovider --timeout=600
 
-.PHONY: .venv lint test demo clean distclean
+.PHONY: .venv lint test demo results bench clean distclean
 
 .venv: $(STAMP)
 
@@ -80,6 +82,19 @@ demo: $(STAMP)
 	rm -rf runs/demo/bag  # the demo's own previous bag: mstrack never overwrites a bag
 	$(VENV)/bin/mstrack run config/point_target.yaml --out runs/demo --bag
 	$(VENV)/bin/mstrack report runs/demo
+
+# ROS experiments of the bench use domains 141..160 unless the caller chose one.
+BENCH_DOMAIN := $(shell echo $$(( 141 + $$PPID % 20 )))
+
+results: $(STAMP)
+	@start=$$(date +%s); \
+	$(VPY) -m mstrack_world.results --config config/point_target.yaml --seeds $${SEEDS:-20} \
+		--docs docs; \
+	echo "make results: took $$(( $$(date +%s) - start )) s"
+
+bench: $(STAMP)
+	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$(BENCH_DOMAIN)} \
+		$(VPY) -m mstrack_world.bench --out bench/results.json
 
 clean:
 	rm -rf build install log runs $(REQ_STAMP) $(STAMP)

@@ -19,6 +19,7 @@ from mstrack_node.core.tracker import (
     node_step,
 )
 from mstrack_node.radio import LossyReceiver, capped_params
+from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.world import World
 from mstrack_world.run_record import RunRecorder, summarize, virtual_record
 from mstrack_world.scenario import Scenario
@@ -60,6 +61,8 @@ def simulate(
                 ids, obs[:, Obs.X : Obs.Y + 1], reports, params.comm_radius
             )
             state, u = node_step(params, ids, obs, state, nbrs, scans)
+        if params.motion_policy == "fisher":
+            u = apply_plan(ids, u, *fisher_plan(params, reports))
         positions, target = world.positions.copy(), world.target_state
         if world.plume is not None and k % every == 0:
             recorder.add_density(k, world.plume.rho)

@@ -34,6 +34,20 @@ With `target_kind: source` (Section IV) the measurement is the gas density at th
 the estimate is the source state [s, v] of `core/source.py`, a node detects when its
 density reaches `gas_threshold`, and Q is eq. (24)-(26); roles, hand-off and motion are
 those of the point target.
+
+`TrackerParams.policy` selects the motion of step 5 (the baselines of issue 5):
+- `paper`: as above.
+- `static`: nobody moves (also `mobile: false`).
+- `greedy`: every node that detects the target steps straight towards the predicted
+  estimate (its own when active, else the best neighbour's) at full speed, stopping on it;
+  the connectivity constraint of the paper is kept (the step is cut back to the feasible
+  set), so only the motion rule differs.
+- `all-active`: no idle nodes. Every node without a track adopts the best neighbour's
+  whenever there is one (detecting or not, woken or not) and keeps it however far the
+  estimate is (only a track whose variance exceeds `lost_variance` is dropped, and is
+  re-adopted from a neighbour); every active node runs the filter and the max-J step.
+- `fisher`: the nodes run the paper's roles and filter but do not move themselves; the
+  world's centralized planner (mstrack_world/core/planner.py) moves the active nodes.
 """
 
 from __future__ import annotations
@@ -96,6 +110,12 @@ class TrackerParams:
     model_puffs: int = 30
     model_rel_error: float = 0.2
     gas_threshold: float = 0.5
+    policy: str = "paper"
+
+    @property
+    def motion_policy(self) -> str:
+        """The policy in force: `static` when `mobile` is false, else `policy`."""
+        return "static" if not self.mobile else self.policy
 
     @property
     def plume_model(self) -> PlumeModel:
@@ -155,6 +175,9 @@ def obstacle_view(p: TrackerParams, own: np.ndarray, scans: Scans) -> ObstacleVi
     end_radius = p.obstacle_margin + p.obstacle_max_speed * p.dt
     keep, kmask = nearby(pts, hit, scans.ranges, end_radius + p.max_speed * p.dt + 1e-9)
     return ObstacleView(virt, vmask, keep, kmask, p.obstacle_margin, end_radius, p.safe_distance)
+
+
+POLICIES = ("paper", "static", "greedy", "all-active", "fisher")
 
 
 @dataclass(frozen=True)
@@ -297,7 +320,11 @@ def node_step(
     nbr_det = np.where(nbrs.active, det2(nbr_cov[..., :2, :2]), np.inf)
     donor = np.argmin(nbr_det, axis=1) if nbrs.mask.shape[1] else np.zeros(b, int)
     has_donor = np.any(nbrs.active, axis=1)
-    adopt = ~has & (detected | woken) & has_donor
+    policy = p.motion_policy
+    if policy == "all-active":
+        adopt = ~has & has_donor
+    else:
+        adopt = ~has & (detected | woken) & has_donor
     if np.any(adopt):
         mean = np.where(
             adopt[:, None], nbr_mean[np.arange(b), donor] if has_donor.any() else mean, mean
@@ -370,7 +397,8 @@ def node_step(
     # 4. release
     dist = np.sqrt(((mean[:, :2] - own) ** 2).sum(axis=-1))
     var_pos = cov[:, 0, 0] + cov[:, 1, 1]
-    release = active & ((~detected & (dist > p.release_radius)) | (var_pos > p.lost_variance))
+    left = (~detected & (dist > p.release_radius)) if policy != "all-active" else False
+    release = active & (left | (var_pos > p.lost_variance))
     active = active & ~release
 
     # 5. motion of active nodes
@@ -379,7 +407,9 @@ def node_step(
     target = next_mean[:, :2]
     edges = rng_neighbours(own, nbrs.pos, nbrs.mask, p.comm_radius)
     view = obstacle_view(p, own, scans) if scans is not None else None
-    movers = active if p.mobile else np.zeros(b, bool)
+    movers = active if policy in ("paper", "all-active") else np.zeros(b, bool)
+    if policy == "greedy":
+        u = _greedy_step(p, own, detected, active, target, nbr_mean, donor, has_donor, nbrs, edges)
     if np.any(movers):
         mv = np.flatnonzero(movers)
         sensing = nbrs.mask[mv] & (
@@ -394,13 +424,18 @@ def node_step(
         base = inv2(pred_pos) + measurement_information(
             target[mv], nbrs.pos[mv], nbr_r, sensing, p.amplitude
         )
+        # J's potential and the feasible set involve the RNG edges only: keep just those
+        # slots, in id order (dropped slots added exact zeros / minima of 1, so the
+        # numbers are the same, and cheaper with many neighbours)
+        width = int(edges[mv].sum(axis=1).max()) if edges.shape[1] else 0
+        slot = np.argsort(~edges[mv], axis=1, kind="stable")[:, :width]
         problem = MotionProblem(
             own=own[mv],
             own_var=own_var[mv],
             target=target[mv],
             base_info=base,
-            nbr=nbrs.pos[mv],
-            edges=edges[mv],
+            nbr=np.take_along_axis(nbrs.pos[mv], slot[..., None], axis=1),
+            edges=np.take_along_axis(edges[mv], slot, axis=1),
             amplitude=p.amplitude,
             comm_radius=p.comm_radius,
             stretch_start=p.stretch_start,
@@ -646,6 +681,39 @@ def _source_step(
     cov = np.where(active[:, None, None], cov, np.eye(4))
     new = replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake, home=home)
     return replace(new, last_z=z.copy()), u
+
+
+def _greedy_step(
+    p: TrackerParams,
+    own: np.ndarray,
+    detected: np.ndarray,
+    active: np.ndarray,
+    target: np.ndarray,
+    nbr_mean: np.ndarray,
+    donor: np.ndarray,
+    has_donor: np.ndarray,
+    nbrs: Neighbours,
+    edges: np.ndarray,
+) -> np.ndarray:
+    """The greedy baseline's displacements (B,2): a node that detects the target heads for
+    the estimate predicted to step k+1 (its own if active, else its best neighbour's,
+    predicted once more) at full speed, stopping on it, cut back to the feasible set of the
+    connectivity constraint. Other nodes stay."""
+    b = own.shape[0]
+    goal = target
+    if nbrs.mask.shape[1]:
+        nbr_next, _ = predict(
+            nbr_mean[np.arange(b), donor], np.tile(np.eye(4), (b, 1, 1)), p.dt, p.accel_psd, p.field
+        )
+        goal = np.where(active[:, None], target, nbr_next[:, :2])
+    go = detected & (active | has_donor)
+    limit = p.max_speed * p.dt
+    step = goal - own
+    norm = np.sqrt((step * step).sum(axis=-1))
+    step = step * np.where(norm > limit, limit / np.where(norm > 0, norm, 1.0), 1.0)[:, None]
+    step = np.where(go[:, None], step, 0.0)
+    t = feasible_fraction(own, step[:, None], nbrs.pos, edges, p.comm_radius, limit, p.field)
+    return step * t[:, 0, None]
 
 
 def _contradicted(

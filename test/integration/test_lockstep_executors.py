@@ -74,7 +74,12 @@ def _run_in_process(executor_kind: str, rogue: bool = False):
         finished = [s.done.done() for s in sensors]
         dropped = sum(sum(s.dropped.values()) for s in sensors)
         arrays = world.recorder.arrays()
+        nodes = list(executor.get_nodes())
         executor.shutdown()
+        # destroy the nodes: a node left in this process would keep serving its latched
+        # (transient-local) viewer topics to later tests in the same domain
+        for node in nodes:
+            node.destroy_node()
         return arrays, finished, dropped
     finally:
         rclpy.shutdown(context=context)

@@ -130,7 +130,7 @@ def _run_with_rogue(kind: str):
             "cmd": (wire.cmd_topic(3), TwistStamped),
             "diag": (wire.DIAGNOSTICS_TOPIC, DiagnosticArray),
         }[topic_kind]
-        qos = wire.UPLINK_QOS if topic_kind == "up" else wire.LOCKSTEP_QOS
+        qos = wire.UPLINK_QOS if topic_kind in ("up", "diag") else wire.LOCKSTEP_QOS
         pub = rogue.create_publisher(msg_type, topic, qos)
 
         def strike() -> None:
@@ -157,7 +157,12 @@ def _run_with_rogue(kind: str):
         arrays = world.recorder.arrays()
         collected = world.sensor_drop_totals()
         world_drops = dict(world.dropped)
+        nodes = list(executor.get_nodes())
         executor.shutdown()
+        # destroy the nodes: a node left in this process would keep serving its latched
+        # (transient-local) viewer topics to later tests in the same domain
+        for node in nodes:
+            node.destroy_node()
         return arrays, finished, sensor_drops, collected, world_drops
     finally:
         rclpy.shutdown(context=context)

@@ -205,8 +205,9 @@ def test_two_hosts_give_one_hosts_figures_and_survive_a_cut_link(two_hosts, tmp_
     summary, arrays, timeline = _run_split(ns, tmp_path / "cut", long, watch=watch)
     assert "back" in window, "the cut-off nodes never came back"
     during = [k for t, k in timeline if window["down"] + 1.0 < t < window["up"]]
-    assert len(during) >= 3, f"the world must go on while the link is down: {during}"
-    steps_during = np.array(during) - 1  # progress k: step k-1 has just been integrated
+    # the first of them may be the step whose reports left host b before the cut
+    assert len(during) >= 4, f"the world must go on while the link is down: {during}"
+    steps_during = np.array(during[1:]) - 1  # progress k: step k-1 has just been integrated
     assert set(summary["failed_nodes"]) == set(cut_off), summary
     assert set(summary["rejoined_nodes"]) == set(cut_off), summary
     assert not arrays["alive"][np.ix_(steps_during, cut_off)].any()

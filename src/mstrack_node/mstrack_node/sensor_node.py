@@ -98,7 +98,7 @@ class SensorNode(Node):
 
         self.uplink = self.create_publisher(Float64MultiArray, wire.UPLINK_TOPIC, wire.UPLINK_QOS)
         self.diagnostics = self.create_publisher(
-            DiagnosticArray, wire.DIAGNOSTICS_TOPIC, wire.LOCKSTEP_QOS
+            DiagnosticArray, wire.DIAGNOSTICS_TOPIC, wire.UPLINK_QOS
         )
         self.cmd = self.create_publisher(
             TwistStamped, wire.cmd_topic(self.node_id), wire.LOCKSTEP_QOS

@@ -59,7 +59,7 @@ WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "adaptive_deadline",
         bool,
-        True,
+        False,
         description="shorten the step deadline to 20 x the slowest recent phase, at least "
         "min_step_deadline_s, once every live node has answered 10 phases",
     ),

@@ -68,6 +68,9 @@ WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
 )
 
 
+DRAIN_S = 5.0  # longest wait for the sensor nodes' final diagnostics at the end of a run
+
+
 class WorldNode(Node):
     """The world; see the module docstring."""
 
@@ -133,7 +136,7 @@ class WorldNode(Node):
             for i in range(self.n)
         ]
         self.create_subscription(
-            DiagnosticArray, wire.DIAGNOSTICS_TOPIC, self._on_diagnostics, wire.LOCKSTEP_QOS
+            DiagnosticArray, wire.DIAGNOSTICS_TOPIC, self._on_diagnostics, wire.UPLINK_QOS
         )
         self.viz = (
             WorldVisualization(self, self.n, own["visualization_per_node"])
@@ -241,6 +244,11 @@ class WorldNode(Node):
         elif self.phase == "cmds" and now > self.phase_deadline:
             self._finish_step(timed_out=True)
         elif self.phase == "draining" and now > self.phase_deadline:
+            late = sorted(self.last_reporters - self.final_diagnostics)
+            self.get_logger().warn(
+                f"no final diagnostics from nodes {late} within {DRAIN_S:g} s: "
+                "their last drop counts may be missing from summary.json"
+            )
             self._finish_end()
 
     def _deadline(self) -> float:
@@ -370,10 +378,10 @@ class WorldNode(Node):
             )
 
     def _end(self) -> None:
-        """Announce the end of the run, then wait (at most 2 s) for the last diagnostics of
+        """Announce the end of the run, then wait (at most DRAIN_S) for the last diagnostics of
         every node of the last round before writing the outputs."""
         self.phase = "draining"
-        self.phase_deadline = time.monotonic() + 2.0
+        self.phase_deadline = time.monotonic() + DRAIN_S
         end = np.zeros(Obs.WIDTH)
         end[Obs.STEP] = wire.END_OF_RUN_STEP
         end[Obs.NOISE_VAR] = 1.0

@@ -48,7 +48,7 @@ endif
 # 1..100 that no DDS participant on this machine is using (mstrack_world.domains), so two
 # concurrent runs never hear each other. Discovery stays on this machine.
 TEST_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-PYTEST_FLAGS := -q -p no:cacheprovider --timeout=600
+PYTEST_FLAGS := -q -p no:cacheprovider --timeout=600 --timeout-method=thread
 
 .PHONY: .venv lint test demo results bench clean distclean
 

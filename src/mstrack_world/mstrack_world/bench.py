@@ -288,8 +288,9 @@ def bench_run(repeats: int = 2) -> dict[str, Any]:
         cpu = r["cpu_s_per_step_all_processes"]
         if cpu and r["steps_per_s"]:
             notes.append(
-                f"{k}: the processes used {cpu * 1000:.0f} ms of CPU per step; {cores} cores "
-                f"allow at most {cores / cpu:.0f} steps/s when CPU-bound, measured "
+                f"{k}: the processes used about {cpu * 1000:.0f} ms of CPU per step (from all "
+                f"ready to exit, so shutdown and the world's summary included); {cores} cores "
+                f"then allow roughly {cores / cpu:.0f} steps/s when CPU-bound, measured "
                 f"{r['steps_per_s']:.1f}"
             )
     out["notes"] = notes

@@ -7,8 +7,10 @@ import array
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from mstrack_msgs_py.records import ObservationColumns, ReportColumns
@@ -17,6 +19,10 @@ FIXED_FRAME = "map"
 CLOCK_TOPIC = "/clock"
 UPLINK_TOPIC = "/mstrack/radio/uplink"
 DOWNLINK_TOPIC = "/mstrack/radio/downlink"
+DIAGNOSTICS_TOPIC = "/mstrack/diagnostics"
+RADIO_LOST_KEY = "radio_lost"  # diagnostics key: reports lost by the lossy radio (--drop)
+FINAL_KEY = "end_of_run"  # diagnostics key: "1" in a node's last diagnostics of the run
+MAX_DIAGNOSTIC_VALUES = 64  # a status with more key/value pairs is dropped
 WORLD_NODE_NAME = "world"
 END_OF_RUN_STEP = -1.0  # an observation with this step tells the node the run is over
 HELLO_STEP = -1.0  # a report with this step announces a node that is ready
@@ -49,6 +55,66 @@ def observation_topic(node_id: int) -> str:
 def cmd_topic(node_id: int) -> str:
     """Sensor -> world: the node's control input of the step."""
     return f"/mstrack/{sensor_node_name(node_id)}/cmd_vel"
+
+
+def scan_topic(node_id: int) -> str:
+    """World -> sensor: the node's range scan of the step (sensor_msgs/LaserScan)."""
+    return f"/mstrack/{sensor_node_name(node_id)}/scan"
+
+
+def scan_frame(node_id: int) -> str:
+    """Frame of a node's scan: origin at the node, axes parallel to `map` (no rotation)."""
+    return f"{sensor_node_name(node_id)}_scan"
+
+
+def scan_msg(
+    node_id: int,
+    step: int,
+    dt: float,
+    ranges: np.ndarray,
+    angle_min: float,
+    angle_increment: float,
+    range_max: float,
+) -> LaserScan:
+    """A node's map-aligned range scan as a LaserScan; beams without a return are +inf."""
+    msg = LaserScan()
+    msg.header.stamp = step_time(step, dt)
+    msg.header.frame_id = scan_frame(node_id)
+    msg.angle_min = float(angle_min)
+    msg.angle_increment = float(angle_increment)
+    msg.angle_max = float(np.float32(angle_min) + np.float32(angle_increment) * (len(ranges) - 1))
+    msg.range_min = 0.0
+    msg.range_max = float(range_max)
+    data = array.array("f")
+    data.frombytes(np.ascontiguousarray(ranges, dtype=np.float32).tobytes())
+    msg.ranges = data
+    return msg
+
+
+def scan_from_msg(
+    msg: LaserScan, node_id: int, dt: float
+) -> tuple[int, np.ndarray, float, float, float]:
+    """(step, ranges as float64, angle_min, angle_increment, range_max) of a scan;
+    WireError if it breaks the contract."""
+    if msg.header.frame_id != scan_frame(node_id):
+        raise WireError(f"frame '{msg.header.frame_id}' is not '{scan_frame(node_id)}'")
+    raw = msg.ranges
+    ranges = (
+        np.frombuffer(raw, dtype=np.float32)
+        if isinstance(raw, array.array)
+        else np.asarray(raw, np.float32)
+    ).astype(np.float64)
+    if ranges.size == 0 or not np.isfinite(msg.angle_increment) or msg.range_max <= 0:
+        raise WireError("an empty scan or a bad angle_increment / range_max")
+    if np.any(np.isnan(ranges)) or np.any(ranges < 0):
+        raise WireError("NaN or negative ranges")
+    return (
+        time_to_step(msg.header.stamp, dt),
+        ranges,
+        float(msg.angle_min),
+        float(msg.angle_increment),
+        float(msg.range_max),
+    )
 
 
 def step_time(step: int, dt: float) -> Time:
@@ -140,3 +206,42 @@ def cmd_from_msg(msg: TwistStamped, dt: float) -> tuple[int, np.ndarray]:
     if not np.all(np.isfinite(u)):
         raise WireError("non-finite velocity")
     return time_to_step(msg.header.stamp, dt), u
+
+
+def diagnostics_msg(
+    node_id: int, dropped: dict[str, int], radio_lost: int, name: str, final: bool = False
+) -> DiagnosticArray:
+    """A sensor node's drop counts: one DiagnosticStatus, hardware_id = the node id, one
+    KeyValue per drop reason (value: the count), `radio_lost` (reports the lossy radio
+    dropped) and, in the node's last diagnostics of the run, `end_of_run` = 1."""
+    total = sum(dropped.values())
+    status = DiagnosticStatus(
+        level=DiagnosticStatus.WARN if total else DiagnosticStatus.OK,
+        name=name,
+        hardware_id=str(node_id),
+        message=f"dropped {total} invalid messages, lost {radio_lost} reports",
+        values=[KeyValue(key=k, value=str(v)) for k, v in sorted(dropped.items())]
+        + [KeyValue(key=RADIO_LOST_KEY, value=str(radio_lost))]
+        + ([KeyValue(key=FINAL_KEY, value="1")] if final else []),
+    )
+    return DiagnosticArray(status=[status])
+
+
+def diagnostics_from_msg(msg: DiagnosticArray, max_id: int) -> list[tuple[int, dict[str, int]]]:
+    """(node id, {reason: count}) of each status; WireError if any does not follow the
+    contract (id not an integer in [0, max_id), a count not a non-negative integer)."""
+    out = []
+    if len(msg.status) > max_id:
+        raise WireError(f"{len(msg.status)} statuses for {max_id} nodes")
+    for status in msg.status:
+        try:
+            node_id = int(status.hardware_id)
+            counts = {kv.key: int(kv.value) for kv in status.values}
+        except ValueError:
+            raise WireError(f"status {status.name!r} is not a node's drop counts") from None
+        if not 0 <= node_id < max_id:
+            raise WireError(f"unknown node id {node_id}")
+        if len(counts) > MAX_DIAGNOSTIC_VALUES or any(v < 0 for v in counts.values()):
+            raise WireError(f"status of node {node_id} has bad counts")
+        out.append((node_id, counts))
+    return out

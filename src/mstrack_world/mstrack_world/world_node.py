@@ -13,16 +13,18 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64MultiArray
 
 from mstrack_msgs_py import wire
@@ -36,7 +38,8 @@ from mstrack_node.sensor_node import make_executor, spin_until
 from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.scene import Scene
 from mstrack_world.core.world import World
-from mstrack_world.run_record import RunRecorder, summarize, write_run
+from mstrack_world.reference_sim import world_scans
+from mstrack_world.run_record import RunRecorder, summarize, virtual_record, write_run
 from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency
 from mstrack_world.visualization import WorldVisualization
 
@@ -90,6 +93,10 @@ class WorldNode(Node):
         self.dt = float(shared["dt"])
         self.steps = int(world["steps"])
         self.deadline_s = float(world["step_deadline_s"])
+        self.min_deadline_s = min(float(world["min_step_deadline_s"]), self.deadline_s)
+        self.adaptive = bool(world["adaptive_deadline"])
+        self.phase_times: deque[float] = deque(maxlen=50)
+        self.phase_start = 0.0
         self.startup_timeout_s = float(world["startup_timeout_s"])
         self.world = World(self.scenario.world_params, self.scenario.initial_positions())
         self.n = self.world.positions.shape[0]
@@ -99,6 +106,10 @@ class WorldNode(Node):
         self.ready = np.zeros(self.n, bool)  # said hello (or reported) since it last missed a step
         self.live = np.zeros(self.n, bool)
         self.failed: set[int] = set()
+        self.rejoined: set[int] = set()
+        self.sensor_drops: dict[int, dict[str, int]] = {}
+        self.final_diagnostics: set[int] = set()
+        self.last_reporters: set[int] = set()
         self.step = 0
         self.phase = "startup"
         self.phase_deadline = time.monotonic() + self.startup_timeout_s
@@ -115,6 +126,16 @@ class WorldNode(Node):
             self.create_publisher(Float64MultiArray, wire.observation_topic(i), wire.LOCKSTEP_QOS)
             for i in range(self.n)
         ]
+        self.tracker = self.scenario.tracker
+        self.scan_pubs = (
+            [
+                self.create_publisher(LaserScan, wire.scan_topic(i), wire.LOCKSTEP_QOS)
+                for i in range(self.n)
+            ]
+            if self.world.has_obstacles
+            else []
+        )
+        self.virtual = np.zeros((self.n, 0, 2))
         self.create_subscription(
             Float64MultiArray, wire.UPLINK_TOPIC, self._on_uplink, wire.UPLINK_QOS
         )
@@ -127,6 +148,9 @@ class WorldNode(Node):
             )
             for i in range(self.n)
         ]
+        self.create_subscription(
+            DiagnosticArray, wire.DIAGNOSTICS_TOPIC, self._on_diagnostics, wire.LOCKSTEP_QOS
+        )
         self.viz = (
             WorldVisualization(self, self.n, own["visualization_per_node"])
             if own["visualization"]
@@ -157,15 +181,49 @@ class WorldNode(Node):
             self._drop(f"report from unknown node id {i}")
             return
         if row[Rep.STEP] == wire.HELLO_STEP:
+            if i in self.failed and not self.ready[i] and self.phase != "startup":
+                self.get_logger().info(
+                    f"node {i} said hello again: it rejoins at step {self.step + 1}"
+                )
+                self.rejoined.add(i)
             self.ready[i] = True
             return
         if self.phase in ("reports", "final") and row[Rep.STEP] == self.step:
+            if not np.array_equal(row[Rep.X : Rep.Y + 1], self.world.positions[i]):
+                self._drop("report position differs from the world's")
+                return
+            if i in self.reports:
+                self._drop("duplicate report")
+                return
+            if i in self.failed and not self.ready[i]:
+                self.get_logger().info(f"node {i} reports again at step {self.step}")
+                self.rejoined.add(i)
             self.reports[i] = row
             self.ready[i] = True
             if all(j in self.reports for j in np.flatnonzero(self.live)):
                 self._close_reports()
         elif row[Rep.STEP] != self.step:
             self._drop("report of another step")
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        try:
+            statuses = wire.diagnostics_from_msg(msg, self.n)
+        except wire.WireError as exc:
+            self._drop(f"malformed diagnostics: {exc}")
+            return
+        for i, counts in statuses:
+            final = counts.pop(wire.FINAL_KEY, 0) == 1
+            old, new = _invalid(self.sensor_drops.get(i, {})), _invalid(counts)
+            if new > old:
+                self.get_logger().warn(
+                    f"node {i} dropped {new - old} more invalid messages: {counts}",
+                    throttle_duration_sec=5.0,
+                )
+            self.sensor_drops[i] = counts
+            if self.phase == "draining" and final:
+                self.final_diagnostics.add(i)
+                if self.last_reporters <= self.final_diagnostics:
+                    self._finish_end()
 
     def _on_cmd(self, i: int, msg: TwistStamped) -> None:
         try:
@@ -195,15 +253,35 @@ class WorldNode(Node):
                 )
                 self._start()
         elif self.phase in ("reports", "final") and now > self.phase_deadline:
-            self._close_reports()
+            self._close_reports(timed_out=True)
         elif self.phase == "cmds" and now > self.phase_deadline:
-            self._finish_step()
+            self._finish_step(timed_out=True)
+        elif self.phase == "draining" and now > self.phase_deadline:
+            self._finish_end()
+
+    def _deadline(self) -> float:
+        """The wall-clock deadline of the next phase (s): `step_deadline_s`, or with
+        `adaptive_deadline` 20 x the slowest of the last 50 completed phases, at least
+        `min_step_deadline_s`, once 10 phases completed with every live node answering."""
+        if not self.adaptive or len(self.phase_times) < 10:
+            return self.deadline_s
+        return min(self.deadline_s, max(self.min_deadline_s, 20.0 * max(self.phase_times)))
+
+    def _open_phase(self) -> None:
+        self.phase_start = time.monotonic()
+        self.phase_deadline = self.phase_start + self._deadline()
+
+    def _phase_done(self, timed_out: bool) -> None:
+        if not timed_out:
+            self.phase_times.append(time.monotonic() - self.phase_start)
 
     def _all_connected(self) -> bool:
         if not self.ready.all() or self.downlink.get_subscription_count() < self.n:
             return False
-        connected = all(p.get_subscription_count() > 0 for p in self.obs_pubs) and all(
-            s.get_publisher_count() > 0 for s in self.cmd_subs
+        connected = (
+            all(p.get_subscription_count() > 0 for p in self.obs_pubs)
+            and all(p.get_subscription_count() > 0 for p in self.scan_pubs)
+            and all(s.get_publisher_count() > 0 for s in self.cmd_subs)
         )
         return connected and self._observers_connected()
 
@@ -215,6 +293,7 @@ class WorldNode(Node):
         own = [(wire.UPLINK_TOPIC, 1), (wire.DOWNLINK_TOPIC, self.n), (wire.CLOCK_TOPIC, self.n)]
         own += [(wire.observation_topic(i), 1) for i in range(self.n)]
         own += [(wire.cmd_topic(i), 1) for i in range(self.n)]
+        own += [(wire.scan_topic(i), 1) for i in range(len(self.scan_pubs))]
         own += [(t, 0) for t in (self.viz.topics if self.viz else [])]
         return all(self.count_subscribers(t) >= base + o for t, base in own)
 
@@ -231,12 +310,33 @@ class WorldNode(Node):
         self.reports, self.controls = {}, {}
         self.clock_pub.publish(ClockMsg(clock=wire.step_time(self.step, self.dt)))
         obs = self.world.observe()
+        scans = world_scans(self.world)
+        if scans is not None:
+            ranges = scans.ranges.astype(np.float32)
+            for i in range(self.n):
+                self.scan_pubs[i].publish(
+                    wire.scan_msg(
+                        i,
+                        self.step,
+                        self.dt,
+                        ranges[i],
+                        scans.angle_min,
+                        scans.angle_increment,
+                        scans.range_max,
+                    )
+                )
+        self.virtual = virtual_record(self.tracker, self.world.positions, scans)
+        if self.world.plume is not None and self.step % self.scenario.world["density_every"] == 0:
+            if self.step < self.steps:
+                self.recorder.add_density(self.step, self.world.plume.rho)
         for i in range(self.n):
             self.obs_pubs[i].publish(wire.observation_msg(obs[i]))
         self.phase = "final" if self.step >= self.steps else "reports"
-        self.phase_deadline = time.monotonic() + self.deadline_s
+        self._open_phase()
 
-    def _close_reports(self) -> None:
+    def _close_reports(self, timed_out: bool = False) -> None:
+        self._phase_done(timed_out)
+        self.last_reporters = set(self.reports)
         missing = [int(j) for j in np.flatnonzero(self.live) if int(j) not in self.reports]
         self._mark_failed(missing)
         self._record_previous()
@@ -246,11 +346,12 @@ class WorldNode(Node):
         rows = np.array([self.reports[j] for j in sorted(self.reports)]).reshape(-1, Rep.WIDTH)
         self.downlink.publish(wire.reports_msg(rows))
         self.phase = "cmds"
-        self.phase_deadline = time.monotonic() + self.deadline_s
+        self._open_phase()
         if not self.reports:
             self._finish_step()
 
-    def _finish_step(self) -> None:
+    def _finish_step(self, timed_out: bool = False) -> None:
+        self._phase_done(timed_out)
         self._mark_failed([j for j in self.reports if j not in self.controls])
         u = np.zeros((self.n, 2))
         for j, uj in self.controls.items():
@@ -262,8 +363,14 @@ class WorldNode(Node):
         alive = np.zeros(self.n, bool)
         alive[list(self.reports)] = True
         positions, target = self.world.positions.copy(), self.world.target_state
+        before = self.world.collisions
         moves = self.world.advance(u)
-        self.pending = (self.step * self.dt, target, positions, moves, alive)
+        extras = {
+            "virtual": self.virtual,
+            "clearance": self.world.last_clearance.copy(),
+            "collisions": np.int64(self.world.collisions - before),
+        }
+        self.pending = (self.step * self.dt, target, positions, moves, alive, extras)
         self.step += 1
         if self.progress:
             print(f"progress {self.step} {self.steps}", flush=True)
@@ -271,10 +378,10 @@ class WorldNode(Node):
 
     def _mark_failed(self, ids: list[int]) -> None:
         for j in ids:
-            if j not in self.failed:
-                self.get_logger().warn(
-                    f"node {j} missed the deadline of step {self.step}; no longer waited for"
-                )
+            self.get_logger().warn(
+                f"node {j} missed the deadline of step {self.step} "
+                f"({self.phase_deadline - self.phase_start:.3g} s); no longer waited for"
+            )
             self.failed.add(j)
             self.ready[j] = False
 
@@ -282,14 +389,14 @@ class WorldNode(Node):
         """Record step k-1: its reports of step k carry the posteriors of step k-1."""
         if self.pending is None:
             return
-        t, target, positions, moves, alive = self.pending
+        t, target, positions, moves, alive, extras = self.pending
         state = NodeState.initial(self.n)
         for j, row in self.reports.items():
             if alive[j] and row[Rep.ACTIVE] > 0:
                 state.has_estimate[j] = True
                 state.mean[j] = row[Rep.MEAN]
                 state.cov[j] = row[Rep.COV].reshape(4, 4)
-        self.recorder.add(t, target, positions, moves, state, alive)
+        self.recorder.add(t, target, positions, moves, state, alive, extras)
         self.pending = None
         if self.viz is not None:
             self.viz.publish(
@@ -311,15 +418,40 @@ class WorldNode(Node):
             )
 
     def _end(self) -> None:
-        self.phase = "done"
+        """Announce the end of the run, then wait (at most 2 s) for the last diagnostics of
+        every node of the last round before writing the outputs."""
+        self.phase = "draining"
+        self.phase_deadline = time.monotonic() + 2.0
         end = np.zeros(Obs.WIDTH)
         end[Obs.STEP] = wire.END_OF_RUN_STEP
         end[Obs.NOISE_VAR] = 1.0
         for p in self.obs_pubs:
             p.publish(wire.observation_msg(end))
+
+    def _finish_end(self) -> None:
+        if self.phase == "done":
+            return
+        self.phase = "done"
         self.write_outputs()
+        if self.failed or self.dropped or self.sensor_invalid_total():
+            self.get_logger().info(
+                f"failed nodes {sorted(self.failed)}, rejoined {sorted(self.rejoined)}; "
+                f"the world dropped {dict(self.dropped)}; the sensor nodes dropped "
+                f"{self.sensor_drop_totals()}"
+            )
         if not self.done.done():
             self.done.set_result(self.step)
+
+    def sensor_drop_totals(self) -> dict[str, int]:
+        """Invalid messages the sensor nodes dropped, by reason, summed over nodes."""
+        total: Counter[str] = Counter()
+        for counts in self.sensor_drops.values():
+            total.update({k: v for k, v in counts.items() if k != wire.RADIO_LOST_KEY})
+        return dict(sorted(total.items()))
+
+    def sensor_invalid_total(self) -> int:
+        """Number of invalid messages all sensor nodes dropped."""
+        return sum(self.sensor_drop_totals().values())
 
     def write_outputs(self) -> None:
         """Write summary.json and run.npz of what has been recorded so far."""
@@ -334,11 +466,25 @@ class WorldNode(Node):
             wall,
             extra={
                 "failed_nodes": sorted(self.failed),
+                "rejoined_nodes": sorted(self.rejoined),
                 "dropped_messages": dict(self.dropped),
+                "sensor_dropped_messages": self.sensor_drop_totals(),
+                "sensor_dropped_by_node": {
+                    str(i): _invalid(c) for i, c in sorted(self.sensor_drops.items()) if _invalid(c)
+                },
+                "radio_lost_reports": sum(
+                    c.get(wire.RADIO_LOST_KEY, 0) for c in self.sensor_drops.values()
+                ),
+                "step_deadline_s": round(self._deadline(), 4),
                 "complete": self.phase == "done" and len(arrays["t"]) == self.steps,
             },
         )
         write_run(self.output_dir, summary, arrays)
+
+
+def _invalid(counts: dict[str, int]) -> int:
+    """Invalid messages in a node's drop counts (the lossy radio's losses left out)."""
+    return sum(v for k, v in counts.items() if k != wire.RADIO_LOST_KEY)
 
 
 def main(args: list[str] | None = None) -> int:

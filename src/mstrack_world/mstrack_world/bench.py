@@ -10,7 +10,8 @@ state at the time; add a section by appending one):
 - run: `mstrack run` lockstep steps per second with 10 and with 30 sensor processes, the
   time from start to all nodes ready with 30, the resident memory (VmRSS) of every sensor
   process sampled during the run, and the CPU seconds the processes used per step;
-- sweep: wall time of one sweep (`noise`, policy paper) at 20 seeds on all cores.
+- sweep: wall time of one sweep (`noise`, policy paper) at 20 seeds on all cores;
+- scale: 100 sensor nodes through `mstrack run` (`bench_scale.measure_many_nodes`).
 Every figure carries the core count and the load average when it was measured: the machine
 may be shared, and a loaded machine gives lower figures.
 """
@@ -288,8 +289,9 @@ def bench_run(repeats: int = 2) -> dict[str, Any]:
         cpu = r["cpu_s_per_step_all_processes"]
         if cpu and r["steps_per_s"]:
             notes.append(
-                f"{k}: the processes used {cpu * 1000:.0f} ms of CPU per step; {cores} cores "
-                f"allow at most {cores / cpu:.0f} steps/s when CPU-bound, measured "
+                f"{k}: the processes used about {cpu * 1000:.0f} ms of CPU per step (from all "
+                f"ready to exit, so shutdown and the world's summary included); {cores} cores "
+                f"then allow roughly {cores / cpu:.0f} steps/s when CPU-bound, measured "
                 f"{r['steps_per_s']:.1f}"
             )
     out["notes"] = notes
@@ -317,11 +319,20 @@ def bench_sweep(seeds: int = 20) -> dict[str, Any]:
     }
 
 
+def bench_scale() -> dict[str, Any]:
+    """100 sensor nodes through `mstrack run` (the reliability branch's
+    `bench_scale.measure_many_nodes`, nodes per process chosen by the launcher)."""
+    from mstrack_world.bench_scale import measure_many_nodes
+
+    return {**measure_many_nodes(100, 100), **machine()}
+
+
 SECTIONS: list[tuple[str, Callable[[], dict[str, Any]]]] = [
     ("sim", bench_sim),
     ("sim_batch", bench_batch),
     ("run", bench_run),
     ("sweep", bench_sweep),
+    ("scale", bench_scale),
 ]
 
 
@@ -400,6 +411,9 @@ def print_table(results: dict[str, Any]) -> None:
     print(f"{'figure':<{width}}  {'value':>12}  {'target':>12}  {'met':>5}  cores  load")
     for name, value, target, met, cores, load in rows:
         print(f"{name:<{width}}  {value!s:>12}  {target:>12}  {met!s:>5}  {cores:>5}  {load}")
+    sc = results.get("scale")
+    if sc:
+        print(f"  scale: {json.dumps(sc)}")
     for b in results.get("sim_batch", {}).get("node_step_batches", []):
         print(
             f"  sim_batch: node_step on {b['nodes_in_batch']} nodes ({b['active']} active): "

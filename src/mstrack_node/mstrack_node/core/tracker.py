@@ -436,15 +436,8 @@ def node_step(
             base_info=base,
             nbr=np.take_along_axis(nbrs.pos[mv], slot[..., None], axis=1),
             edges=np.take_along_axis(edges[mv], slot, axis=1),
-            amplitude=p.amplitude,
-            comm_radius=p.comm_radius,
-            stretch_start=p.stretch_start,
-            alpha=p.alpha,
-            beta=p.beta,
-            mass=p.mass,
-            dt=p.dt,
+            **_motion_constants(p),
             max_step=p.max_speed * p.dt,
-            field=p.field,
             cov_pos=pred_pos,
             **(view.take(mv) if view is not None else {}),
         )
@@ -455,6 +448,20 @@ def node_step(
     mean = np.where(active[:, None], mean, 0.0)
     cov = np.where(active[:, None, None], cov, np.eye(4))
     return replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake, home=home), u
+
+
+def _motion_constants(p: TrackerParams) -> dict:
+    """The MotionProblem fields every motion step takes straight from the parameters."""
+    return dict(
+        amplitude=p.amplitude,
+        comm_radius=p.comm_radius,
+        stretch_start=p.stretch_start,
+        alpha=p.alpha,
+        beta=p.beta,
+        mass=p.mass,
+        dt=p.dt,
+        field=p.field,
+    )
 
 
 def _idle_motion(
@@ -515,15 +522,8 @@ def _idle_motion(
                 base_info=np.tile(np.eye(2), (danger.size, 1, 1)),
                 nbr=nbrs.pos[danger],
                 edges=edges[danger],
-                amplitude=p.amplitude,
-                comm_radius=p.comm_radius,
-                stretch_start=p.stretch_start,
-                alpha=p.alpha,
-                beta=p.beta,
-                mass=p.mass,
-                dt=p.dt,
+                **_motion_constants(p),
                 max_step=limit,
-                field=p.field,
                 quality="none",
                 **view.take(danger),
             )
@@ -661,15 +661,8 @@ def _source_step(
             base_info=np.tile(np.eye(2), (mv.size, 1, 1)),
             nbr=nbrs.pos[mv],
             edges=edges[mv],
-            amplitude=p.amplitude,
-            comm_radius=p.comm_radius,
-            stretch_start=p.stretch_start,
-            alpha=p.alpha,
-            beta=p.beta,
-            mass=p.mass,
-            dt=p.dt,
+            **_motion_constants(p),
             max_step=p.max_speed * p.dt,
-            field=p.field,
             quality="source",
             source=quality,
             **(view.take(mv) if view is not None else {}),

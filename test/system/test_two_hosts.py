@@ -176,23 +176,33 @@ def test_two_hosts_give_one_hosts_figures_and_survive_a_cut_link(two_hosts, tmp_
         assert summary[key] == pytest.approx(reference[key], abs=1e-9), key
     np.testing.assert_allclose(arrays["nodes"], ref_arrays["nodes"], rtol=0, atol=1e-6)
 
-    # Cut the link for 4 s once step 20 has begun (from a thread, so that the world's output
-    # keeps being read); stop the run 3 s after every cut-off node is back in the lockstep.
-    cut_at, cut_s = 20, 4.0
+    # Cut the link once step 20 has begun (from a thread, so that the world's output keeps
+    # being read) and keep it down until the world has finished `steps_down` more steps
+    # without host b: counted in steps, not seconds, since each missed step costs the world
+    # its deadlines and the machine's load decides how many of them fit into a given time.
+    # Stop the run 3 s after every cut-off node is back in the lockstep.
+    cut_at, steps_down, longest_cut_s = 20, 6, 120.0
     window: dict[str, float] = {}
+    steps_seen: list[int] = []
+    enough = threading.Event()
     cut_off = list(range(GROUPS["b"][0], sum(GROUPS["b"])))
     world_log = tmp_path / "cut" / "world.log"
 
     def outage() -> None:
-        window["down"] = time.monotonic()
         _ip("-n", ns["a"], "link", "set", veth["a"], "down")
-        time.sleep(cut_s)
+        window["down"] = time.monotonic()
+        window["down_step"] = steps_seen[-1]
+        enough.wait(timeout=longest_cut_s)
+        window["up_step"] = steps_seen[-1]
         _ip("-n", ns["a"], "link", "set", veth["a"], "up")
         window["up"] = time.monotonic()
 
     def watch(step: int) -> bool:
+        steps_seen.append(step)
         if step == cut_at and not window:
             threading.Thread(target=outage, daemon=True).start()
+        if "down_step" in window and step >= window["down_step"] + steps_down:
+            enough.set()
         if "up" not in window:
             return False
         if "back" not in window:
@@ -204,9 +214,11 @@ def test_two_hosts_give_one_hosts_figures_and_survive_a_cut_link(two_hosts, tmp_
     long = {**overrides, "steps": 1_000_000, "seed": 5}
     summary, arrays, timeline = _run_split(ns, tmp_path / "cut", long, watch=watch)
     assert "back" in window, "the cut-off nodes never came back"
-    during = [k for t, k in timeline if window["down"] + 1.0 < t < window["up"]]
-    # the first of them may be the step whose reports left host b before the cut
-    assert len(during) >= 4, f"the world must go on while the link is down: {during}"
+    assert enough.is_set(), f"the world did not go on while the link was down: {window}"
+    # progress steps seen while the link was down; the first of them may be the step whose
+    # reports left host b before the cut
+    during = [k for _, k in timeline if window["down_step"] < k <= window["up_step"]]
+    assert len(during) >= steps_down, f"the world must go on while the link is down: {during}"
     steps_during = np.array(during[1:]) - 1  # progress k: step k-1 has just been integrated
     assert set(summary["failed_nodes"]) == set(cut_off), summary
     assert set(summary["rejoined_nodes"]) == set(cut_off), summary

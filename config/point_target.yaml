@@ -14,9 +14,12 @@
     alpha: 1.0
     mass: 1.0               # kg
     stretch_start: 0.8      # phi starts to fall at 0.8 r_c
-    accel_psd: 3.0          # m^2/s^3: a 5 m/s target turning N(0, 0.3^2) rad per step gains a
-                            # velocity increment of sd 1.5 m/s that acts over the whole step;
-                            # W then has velocity variance 3 and position variance 1 per step
+    turn_sd: 0.3            # rad per step: the filter's W follows a target that turns by
+                            # N(0, 0.3^2) per step at constant speed (the world's motion): a
+                            # velocity increment of sd 0.3 |v| across the track, little along it
+    accel_psd: 0.05         # m^2/s^3: white-noise acceleration on top, for what the turn model
+                            # leaves out (chosen by NEES over seeds 1-20 among 0.05/0.1/0.2,
+                            # checked on seeds 21-40; the paper's isotropic W alone needed 3)
     speed_prior_sd: 5.0     # m/s
     wake_radius: 25.0       # m: = sensing_radius
     release_radius: 35.0    # m: sensing_radius + 10 m

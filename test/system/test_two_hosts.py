@@ -134,9 +134,18 @@ def _run_split(ns: dict, out: Path, overrides: dict, watch=None) -> tuple[dict, 
             _start(
                 ns[h],
                 h,
-                [sys.executable, "-m", "mstrack_node.sensor_node", "--group",
-                 f"{first}:{count}", "--ros-args", "--params-file", str(params),
-                 "-p", f"max_nodes:={n}"],
+                [
+                    sys.executable,
+                    "-m",
+                    "mstrack_node.sensor_node",
+                    "--group",
+                    f"{first}:{count}",
+                    "--ros-args",
+                    "--params-file",
+                    str(params),
+                    "-p",
+                    f"max_nodes:={n}",
+                ],
                 out / f"sensors_{h}.log",
             )  # fmt: skip
         )

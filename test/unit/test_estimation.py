@@ -1,13 +1,16 @@
 """Constant-velocity prediction (eq. 11) and the iterated extended information filter (eq. 12)."""
 
 import numpy as np
+import pytest
 
 from mstrack_node.core.estimation import (
     grid_initial_estimate,
     information_update,
     predict,
     process_noise,
+    reflect_at_field,
     transition_matrix,
+    turn_noise,
 )
 from mstrack_node.core.sensing import amplitude, amplitude_jacobian, linearization_variance
 
@@ -301,16 +304,66 @@ def test_grid_initial_estimate_with_contradicting_ranges_is_uniform():
     assert np.all(np.diag(cov[0])[:2] > 0.9 * 40.0**2 / 12)
 
 
-def test_predict_mirrors_a_mean_that_leaves_the_field():
-    """With a field the predicted mean is reflected at the border, normal velocity reversed,
-    and the covariance transformed by the same sign map; inside, predict is unchanged."""
+def _reflect_samples(x: np.ndarray, field: tuple[float, float, float, float]) -> np.ndarray:
+    """The world's wall map applied to state samples (N,4): mirror, reverse normal velocity."""
+    x = x.copy()
+    for axis in range(2):
+        for bound, upper in ((field[axis], False), (field[axis + 2], True)):
+            beyond = x[:, axis] > bound if upper else x[:, axis] < bound
+            x[beyond, axis] = 2 * bound - x[beyond, axis]
+            x[beyond, axis + 2] = -x[beyond, axis + 2]
+    return x
+
+
+@pytest.mark.parametrize(
+    "mean",
+    [[99.0, 50.0, 4.0, 1.0], [101.0, 50.0, 4.0, 1.0], [1.5, 40.0, -3.0, 2.0], [104.0, 50, 5, 0]],
+)
+def test_reflection_moments_match_monte_carlo(mean):
+    """The moment-matched reflection of a Gaussian straddling (or beyond) one wall equals the
+    sample moments of the exact wall map applied to 400,000 draws."""
     field = (0.0, 0.0, 100.0, 100.0)
-    mean = np.array([[98.0, 50.0, 5.0, 1.0], [50.0, 50.0, 1.0, -2.0]])
-    cov = np.tile(np.eye(4) + 0.1, (2, 1, 1))
-    m0, c0 = predict(mean, cov, 1.0, 2.0)
-    m, c = predict(mean, cov, 1.0, 2.0, field)
-    np.testing.assert_allclose(m[0], [97.0, 51.0, -5.0, 1.0])
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(4, 4))
+    cov = a @ a.T * 0.5 + np.diag([1.5, 1.0, 0.5, 0.5])
+    x = rng.multivariate_normal(mean, cov, size=400_000)
+    y = _reflect_samples(x, field)
+    m, c = reflect_at_field(np.array([mean]), cov[None], field)
+    scale = np.sqrt(np.diag(np.cov(y.T)))
+    np.testing.assert_allclose(m[0], y.mean(axis=0), atol=0.01 * scale.max())
+    np.testing.assert_allclose(c[0], np.cov(y.T), atol=0.03 * scale.max() ** 2)
+
+
+def test_predict_reflects_at_the_field_and_leaves_the_inside_alone():
+    """Far beyond a border the prediction is the mirror image (normal velocity reversed,
+    covariance through the same sign map); deep inside, predict is unchanged."""
+    field = (0.0, 0.0, 100.0, 100.0)
+    mean = np.array([[96.0, 50.0, 8.0, 1.0], [50.0, 50.0, 1.0, -2.0]])
+    cov = np.tile(np.eye(4) * 0.01, (2, 1, 1))
+    m0, c0 = predict(mean, cov, 1.0, 0.01)
+    m, c = predict(mean, cov, 1.0, 0.01, field)
+    np.testing.assert_allclose(m[0], [96.0, 51.0, -8.0, 1.0], atol=1e-9)
     s = np.array([-1.0, 1.0, -1.0, 1.0])
-    np.testing.assert_allclose(c[0], c0[0] * s[:, None] * s[None, :])
+    np.testing.assert_allclose(c[0], c0[0] * s[:, None] * s[None, :], atol=1e-9)
     np.testing.assert_array_equal(m[1], m0[1])
     np.testing.assert_array_equal(c[1], c0[1])
+
+
+@pytest.mark.parametrize("turn_sd", [0.1, 0.3])
+def test_turn_noise_matches_monte_carlo_turns(turn_sd):
+    """W of `turn_noise` against the sample covariance of [dt dv, dv] for velocities drawn
+    from N(v, P_vv) turned by N(0, turn_sd^2) (the world's motion) at constant speed."""
+    rng = np.random.default_rng(2)
+    v = np.array([4.0, -3.0])
+    pvv = np.array([[0.3, 0.1], [0.1, 0.2]])
+    dt = 1.0
+    vel = rng.multivariate_normal(v, pvv, size=400_000)
+    delta = rng.normal(0.0, turn_sd, size=vel.shape[0])
+    cos, sin = np.cos(delta), np.sin(delta)
+    turned = np.stack([cos * vel[:, 0] - sin * vel[:, 1], sin * vel[:, 0] + cos * vel[:, 1]], 1)
+    dv = turned - vel
+    # the increment's second moment (its mean, a second-order shrink, is not noise)
+    dv = dv - dv.mean(axis=0)
+    sample = np.cov(np.concatenate([dt * dv, dv], axis=1).T)
+    w = turn_noise(v[None], pvv[None], dt, turn_sd)[0]
+    np.testing.assert_allclose(w, sample, atol=0.03 * np.abs(sample).max())

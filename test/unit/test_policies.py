@@ -40,7 +40,9 @@ def test_greedy_moves_only_detecting_nodes_straight_at_the_predicted_estimate():
     def check(k, params, ids, obs, reports, state, new_state, u):
         moved = np.linalg.norm(u, axis=1) > 0
         assert np.all(obs[moved, 3] > 0)  # ObservationColumns.DETECTED
-        nxt, _ = predict(new_state.mean, new_state.cov, params.dt, params.accel_psd, params.field)
+        nxt, _ = predict(
+            new_state.mean, new_state.cov, params.dt, params.accel_psd, params.field, params.turn_sd
+        )
         for i in np.flatnonzero(moved & new_state.has_estimate):
             goal = nxt[i, :2] - obs[i, POS]
             cross = goal[0] * u[i, 1] - goal[1] * u[i, 0]
@@ -130,7 +132,7 @@ def _info(p, rows, u):
     best = int(np.argmin(np.where(act, rows[:, c.COV][:, 0] * rows[:, c.COV][:, 5], np.inf)))
     mean, cov = rows[best : best + 1, c.MEAN], rows[best : best + 1, c.COV].reshape(1, 4, 4)
     for _ in range(2):  # the test reports carry no detection: predictions only
-        mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
+        mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field, p.turn_sd)
     t, cp = mean[0, :2], cov[0, :2, :2]
     pos = rows[:, c.X : c.Y + 1] + u
     return det2(inv2(cp) + sensor_information(t, pos, rows[:, c.NOISE_VAR], cp, p).sum(axis=0))

@@ -69,6 +69,15 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         "process-noise density of the constant-velocity model (m^2/s^3)",
     ),
     ParamSpec(
+        "turn_sd",
+        float,
+        0.0,
+        0.0,
+        3.14,
+        "heading change per step (rad, sd) that the filter's process noise adds for a turning"
+        " constant-speed target; 0: white-noise acceleration only",
+    ),
+    ParamSpec(
         "speed_prior_sd",
         float,
         5.0,

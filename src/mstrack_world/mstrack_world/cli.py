@@ -160,9 +160,7 @@ def _load(args: argparse.Namespace):
     overrides = _overrides(args)
     scenario = load_scenario(args.config, overrides)
     if scenario.shared["drop_probability"] > 0 and "drop_seed" not in overrides:
-        scenario = load_scenario(
-            args.config, {**overrides, "drop_seed": scenario.world["seed"]}
-        )
+        scenario = load_scenario(args.config, {**overrides, "drop_seed": scenario.world["seed"]})
     return scenario
 
 

@@ -244,12 +244,8 @@ def fastdds_udp_profile(interfaces: list[str], peers: list[str]) -> str:
     `interfaces`, discovery by unicast to `peers` for every participant id of a host (no
     multicast, no shared memory)."""
     whitelist = "".join(f"<address>{a}</address>" for a in interfaces)
-    peer_list = "".join(
-        f"<locator><udpv4><address>{a}</address></udpv4></locator>" for a in peers
-    )
-    own = "".join(
-        f"<locator><udpv4><address>{a}</address></udpv4></locator>" for a in interfaces
-    )
+    peer_list = "".join(f"<locator><udpv4><address>{a}</address></udpv4></locator>" for a in peers)
+    own = "".join(f"<locator><udpv4><address>{a}</address></udpv4></locator>" for a in interfaces)
     return f"""<?xml version="1.0" encoding="UTF-8" ?>
 <!-- written by mstrack run: UDPv4 only, no shared memory, unicast discovery -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
@@ -500,8 +496,7 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                 pass
         if all(p.poll() is not None for p in group.sensors) and world_rc is None and step == 0:
             print(
-                "\nmstrack run: every sensor process ended before the run started; "
-                f"see {logs}",
+                f"\nmstrack run: every sensor process ended before the run started; see {logs}",
                 file=sys.stderr,
             )
             return 1

@@ -28,7 +28,12 @@ from mstrack_world.sweep import SWEEPS, mean_ci, sweep
 
 START = "<!-- GENERATED:START (make results) -->"
 END = "<!-- GENERATED:END -->"
-ACCEL_VARIANTS = (1.5, 2.25)  # accel_psd of the paper policy besides the scenario's
+# the paper policy with other process noise besides the scenario's: the paper's isotropic
+# W alone (no turn noise) at the accel_psd it needed, and a looser white-noise part
+NOISE_VARIANTS = (
+    ("paper, isotropic W (accel_psd 3, turn_sd 0)", {"accel_psd": 3.0, "turn_sd": 0.0}),
+    ("paper, accel_psd 0.2", {"accel_psd": 0.2}),
+)
 
 
 def _study_run(job: tuple[str, dict[str, Any], int]) -> dict[str, Any]:
@@ -73,9 +78,9 @@ def _study_run(job: tuple[str, dict[str, Any], int]) -> dict[str, Any]:
 
 
 def consistency_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]]:
-    """Per policy (and the paper policy at other accel_psd): the 20-seed statistics."""
+    """Per policy (and the paper policy with other process noise): the 20-seed statistics."""
     variants: list[tuple[str, dict[str, Any]]] = [(p, {"policy": p}) for p in POLICIES]
-    variants += [(f"paper, accel_psd {a:g}", {"accel_psd": a}) for a in ACCEL_VARIANTS]
+    variants += list(NOISE_VARIANTS)
     jobs_list = [(config, o, seed) for _, o in variants for seed in range(1, seeds + 1)]
     with get_context("fork").Pool(jobs) as pool:
         runs = pool.map(_study_run, jobs_list)
@@ -204,12 +209,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--docs", type=Path, default=Path("docs"))
+    ap.add_argument(
+        "--reuse-sweeps",
+        action="store_true",
+        help="do not rerun the sweeps: tabulate the sweep.csv files already in DOCS/results",
+    )
     args = ap.parse_args(argv)
     start = time.monotonic()
     res = args.docs / "results"
     res.mkdir(parents=True, exist_ok=True)
     timings = {}
     for kind in SWEEPS:
+        if args.reuse_sweeps:
+            if not (res / kind / "sweep.csv").exists():
+                print(f"mstrack-results: --reuse-sweeps but {res / kind}/sweep.csv is missing; "
+                      "run without --reuse-sweeps", file=sys.stderr)  # fmt: skip
+                return 2
+            continue
         t0 = time.monotonic()
         sweep(kind, args.config, args.seeds, list(POLICIES), res / kind, args.jobs)
         timings[kind] = time.monotonic() - t0
@@ -226,9 +242,10 @@ def main(argv: list[str] | None = None) -> int:
         f"### Consistency and the bound on `{args.config}`, seeds 1-{args.seeds}\n",
         _table(study),
     ]
+    reused = " (reused from an earlier `make results`: --reuse-sweeps)" if args.reuse_sweeps else ""
     for kind in SWEEPS:
         text += [
-            f"\n### Sweep `{kind}` ({SWEEPS[kind][0]})\n",
+            f"\n### Sweep `{kind}` ({SWEEPS[kind][0]}){reused}\n",
             f"![{kind}](results/{kind}/sweep.png)\n",
             _sweep_table(kind, res / kind),
         ]

@@ -140,6 +140,8 @@ def summarize(
         sh["sensing_radius"],
         prior_position_sd=sh["sensing_radius"] / 2.0,
         prior_speed_sd=sh["speed_prior_sd"],
+        turn_sd=sh["turn_sd"],
+        velocity=arrays["target_velocity"],
     )
     truth = np.concatenate([arrays["target"], arrays["target_velocity"]], axis=1)
     step_nees = nees(arrays["estimate_state"] - truth, arrays["estimate_cov"])

@@ -8,6 +8,7 @@ noise, the Jacobian has d^3).
 from __future__ import annotations
 
 import numpy as np
+from scipy.special import ndtr
 
 from mstrack_node.core.linalg import matmul, matvec, outer, symmetrize
 from mstrack_node.core.sensing import amplitude, amplitude_jacobian, linearization_variance
@@ -30,22 +31,51 @@ def process_noise(dt: float, accel_psd: float) -> np.ndarray:
     return accel_psd * q
 
 
+ROTATE_90 = np.array([[0.0, -1.0], [1.0, 0.0]])
+
+
+def turn_noise(velocity: np.ndarray, velocity_cov: np.ndarray, dt: float, turn_sd: float):
+    """Process noise (B,4,4) of a target that turns its velocity by N(0, turn_sd^2) rad per
+    step at constant speed, then moves with the new velocity (the world's motion).
+
+    A turn by delta maps v to v cos(delta) + R90 v sin(delta). With M = E[v v^T] = v v^T +
+    P_vv over the uncertain velocity, the increment's covariance is E[sin^2] R90 M R90^T +
+    Var(cos) M + (E[cos] - 1)^2 P_vv (E[cos] = exp(-s^2/2), E[sin^2] = (1 - exp(-2 s^2))/2,
+    E[cos^2] = 1 - E[sin^2]); the position takes dt times the same increment. Beyond the
+    paper, whose W (eq. 11) is isotropic.
+    """
+    mean_cos = np.exp(-0.5 * turn_sd**2)
+    mean_sin2 = 0.5 * (1.0 - np.exp(-2.0 * turn_sd**2))
+    var_cos = 1.0 - mean_sin2 - mean_cos**2
+    second = outer(velocity, velocity) + velocity_cov
+    qv = mean_sin2 * matmul(matmul(ROTATE_90, second), ROTATE_90.T)
+    qv = qv + var_cos * second + (mean_cos - 1.0) ** 2 * velocity_cov
+    q = np.zeros(velocity.shape[:-1] + (4, 4))
+    q[..., :2, :2] = dt**2 * qv
+    q[..., :2, 2:] = q[..., 2:, :2] = dt * qv
+    q[..., 2:, 2:] = qv
+    return q
+
+
 def predict(
     mean: np.ndarray,
     cov: np.ndarray,
     dt: float,
     accel_psd: float,
     field: tuple[float, float, float, float] | None = None,
+    turn_sd: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Time update mu(k|k-1) = F mu, P(k|k-1) = F P F^T + W (eq. 11 with velocity).
 
-    With `field`, the target cannot leave the field box: a predicted mean beyond a border
-    is mirrored back inside with its normal velocity reversed (the reflecting-wall
-    constant-velocity model), the covariance transformed by the same linear map.
+    W is the white-noise acceleration of `accel_psd`, plus with `turn_sd` > 0 the noise of a
+    turning constant-speed target (`turn_noise`). With `field`, the target cannot leave the
+    field box: the prediction is reflected at its walls (`reflect_at_field`).
     """
     f = transition_matrix(dt)
     mean_p = matvec(f, mean)
     cov_p = matmul(matmul(f, cov), f.T) + process_noise(dt, accel_psd)
+    if turn_sd > 0.0:
+        cov_p = cov_p + turn_noise(mean[..., 2:], cov[..., 2:, 2:], dt, turn_sd)
     if field is not None:
         mean_p, cov_p = reflect_at_field(mean_p, cov_p, field)
     return mean_p, symmetrize(cov_p)
@@ -54,21 +84,58 @@ def predict(
 def reflect_at_field(
     mean: np.ndarray, cov: np.ndarray, field: tuple[float, float, float, float]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Mirror states (B,4) whose position left the field back in, reversing the velocity
-    normal to that border; cov (B,4,4) becomes S P S with S = diag(+-1) of that map."""
-    mean = mean.copy()
-    sign = np.ones(mean.shape)
+    """Moments of the predicted state after the reflecting walls of the field box.
+
+    The target's true motion mirrors a position beyond a border back inside and reverses
+    the velocity normal to it. For the predicted Gaussian N(mean, cov) (B,4) that map is
+    applied exactly to the part beyond each border in turn and the result moment-matched:
+    a prediction straddling a border becomes the mixture of "not yet there" and "bounced",
+    whose normal velocity spreads over both signs. Beyond the paper (eq. 11 has no walls).
+    """
+    mean, cov = mean.copy(), symmetrize(cov)  # each row's result is then its own alone
     for axis in range(2):
-        lo, hi = field[axis], field[axis + 2]
-        below = mean[:, axis] < lo
-        above = mean[:, axis] > hi
-        mirrored = np.where(below, 2 * lo - mean[:, axis], 2 * hi - mean[:, axis])
-        flip = below | above
-        mean[:, axis] = np.where(flip, mirrored, mean[:, axis])
-        mean[:, axis + 2] = np.where(flip, -mean[:, axis + 2], mean[:, axis + 2])
-        sign[:, axis] = np.where(flip, -1.0, 1.0)
-        sign[:, axis + 2] = sign[:, axis]
-    return mean, cov * sign[:, :, None] * sign[:, None, :]
+        for bound, upper in ((field[axis], False), (field[axis + 2], True)):
+            mean, cov = _reflect_beyond(mean, cov, axis, bound, upper)
+    return mean, cov
+
+
+def _reflect_beyond(
+    mean: np.ndarray, cov: np.ndarray, axis: int, bound: float, upper: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact first two moments of y = x inside, y = S x + c beyond one border (x ~ N)."""
+    sd = np.sqrt(np.maximum(cov[:, axis, axis], 1e-300))
+    alpha = (bound - mean[:, axis]) / sd
+    pdf = np.exp(-0.5 * alpha**2) / np.sqrt(2.0 * np.pi)
+    if upper:  # beyond: u > bound
+        p = ndtr(-alpha)
+        m1 = sd * pdf  # E[(u - m_u) 1_beyond]
+        m2 = sd**2 * (p + alpha * pdf)  # E[(u - m_u)^2 1_beyond]
+    else:  # beyond: u < bound
+        p = ndtr(alpha)
+        m1 = -sd * pdf
+        m2 = sd**2 * (p - alpha * pdf)
+    gain = cov[:, :, axis] / sd[:, None] ** 2  # regression of the state on u (B,4)
+    rest = cov - sd[:, None, None] ** 2 * outer(gain, gain)
+    # centred moments of x over the part beyond: E[e 1], E[e e^T 1] with e = x - mean
+    first = gain * m1[:, None]
+    second = p[:, None, None] * rest + m2[:, None, None] * outer(gain, gain)
+    flip = np.ones(4)
+    flip[axis] = flip[axis + 2] = -1.0
+    shift = np.zeros_like(mean)  # beyond: y - mean = S e + shift (S mean + c - mean)
+    shift[:, axis] = 2.0 * (bound - mean[:, axis])
+    shift[:, axis + 2] = -2.0 * mean[:, axis + 2]
+    sf = flip * first
+    # y - mean: e inside, S e + shift beyond
+    mu = sf + p[:, None] * shift - first  # E[y - mean] (the inside part's E[e 1] = -first)
+    full = cov - second  # E[e e^T 1_inside]
+    reflected = (
+        second * flip[:, None] * flip[None, :]
+        + outer(sf, shift)
+        + outer(shift, sf)
+        + p[:, None, None] * outer(shift, shift)
+    )
+    new_cov = full + reflected - outer(mu, mu)
+    return mean + mu, symmetrize(new_cov)
 
 
 def information_update(

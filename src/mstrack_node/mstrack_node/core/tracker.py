@@ -90,6 +90,7 @@ class TrackerParams:
     mass: float = 1.0
     stretch_start: float = 0.8
     accel_psd: float = 1.0
+    turn_sd: float = 0.0  # rad per step: the turning-target part of W (0: the paper's W)
     speed_prior_sd: float = 5.0
     wake_radius: float = 25.0
     release_radius: float = 35.0
@@ -283,7 +284,9 @@ def _predict_batch(
     mean: np.ndarray, cov: np.ndarray, p: TrackerParams
 ) -> tuple[np.ndarray, np.ndarray]:
     shape = mean.shape[:-1]
-    m, c = predict(mean.reshape(-1, 4), cov.reshape(-1, 4, 4), p.dt, p.accel_psd, p.field)
+    m, c = predict(
+        mean.reshape(-1, 4), cov.reshape(-1, 4, 4), p.dt, p.accel_psd, p.field, p.turn_sd
+    )
     return m.reshape(*shape, 4), c.reshape(*shape, 4, 4)
 
 
@@ -403,7 +406,7 @@ def node_step(
 
     # 5. motion of active nodes
     u = np.zeros((b, 2))
-    next_mean, next_cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
+    next_mean, next_cov = predict(mean, cov, p.dt, p.accel_psd, p.field, p.turn_sd)
     target = next_mean[:, :2]
     edges = rng_neighbours(own, nbrs.pos, nbrs.mask, p.comm_radius)
     view = obstacle_view(p, own, scans) if scans is not None else None
@@ -636,7 +639,7 @@ def _source_step(
 
     # 5. motion of active nodes: max J with Q of eq. (24)-(26)
     u = np.zeros((b, 2))
-    next_mean, next_cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
+    next_mean, next_cov = predict(mean, cov, p.dt, p.accel_psd, p.field, p.turn_sd)
     target = next_mean[:, :2]
     edges = rng_neighbours(own, nbrs.pos, nbrs.mask, p.comm_radius)
     view = obstacle_view(p, own, scans) if scans is not None else None
@@ -696,7 +699,12 @@ def _greedy_step(
     goal = target
     if nbrs.mask.shape[1]:
         nbr_next, _ = predict(
-            nbr_mean[np.arange(b), donor], np.tile(np.eye(4), (b, 1, 1)), p.dt, p.accel_psd, p.field
+            nbr_mean[np.arange(b), donor],
+            np.tile(np.eye(4), (b, 1, 1)),
+            p.dt,
+            p.accel_psd,
+            p.field,
+            p.turn_sd,
         )
         goal = np.where(active[:, None], target, nbr_next[:, :2])
     go = detected & (active | has_donor)

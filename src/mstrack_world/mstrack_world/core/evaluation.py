@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import chi2
 
-from mstrack_node.core.estimation import process_noise, transition_matrix
+from mstrack_node.core.estimation import process_noise, transition_matrix, turn_noise
 from mstrack_node.core.sensing import amplitude_jacobian
 
 STATE_DIM = 4
@@ -134,9 +134,12 @@ def pcrlb_cv(
     sensing_radius: float,
     prior_position_sd: float,
     prior_speed_sd: float,
+    turn_sd: float = 0.0,
+    velocity: np.ndarray | None = None,
 ) -> np.ndarray:
     """The PCRLB of the state (K,4,4) under the filter's constant-velocity model: a
-    secondary diagnostic, not a bound for the world's target (see `pcrlb`).
+    secondary diagnostic, not a bound for the world's target (see `pcrlb`). With
+    `turn_sd` > 0, W(k) adds the filter's turn noise at the true velocity (K,2) of step k-1.
 
     Linear dynamics x(k+1) = F x(k) + w (the filter's constant-velocity model, W = process
     noise), so J(k+1) = (W + F J(k)^-1 F^T)^-1 + sum_i H_i^T H_i / r over the live nodes
@@ -152,7 +155,10 @@ def pcrlb_cv(
     info = np.linalg.inv(prior)
     for k in range(k_steps):
         if k > 0:
-            info = np.linalg.inv(w + f @ np.linalg.inv(info) @ f.T)
+            wk = w
+            if turn_sd > 0.0 and velocity is not None:
+                wk = w + turn_noise(velocity[k - 1][None], np.zeros((1, 2, 2)), dt, turn_sd)[0]
+            info = np.linalg.inv(wk + f @ np.linalg.inv(info) @ f.T)
         d = np.linalg.norm(nodes[k] - target[k], axis=1)
         seeing = alive[k] & (d <= sensing_radius)
         h = amplitude_jacobian(target[k][None, :], nodes[k][seeing], amplitude)

@@ -81,7 +81,7 @@ def fisher_plan(p: TrackerParams, reports: np.ndarray) -> tuple[np.ndarray, np.n
     var = rows[:, c.NOISE_VAR]
     # k-1 -> k, fused with every detection of step k (centralized), then -> k+1, where the
     # nodes will measure after this move
-    mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
+    mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field, p.turn_sd)
     det = rows[:, c.DETECTED] > 0
     if np.any(det):
         mean, cov = information_update(
@@ -94,7 +94,7 @@ def fisher_plan(p: TrackerParams, reports: np.ndarray) -> tuple[np.ndarray, np.n
             p.amplitude,
             p.iekf_iterations,
         )
-    mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field)
+    mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field, p.turn_sd)
     target, cov_pos = mean[0, :2], cov[0, :2, :2]
     fixed = inv2(cov_pos) + sensor_information(target, pos[~active], var[~active], cov_pos, p).sum(
         axis=0

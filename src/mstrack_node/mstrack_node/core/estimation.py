@@ -92,26 +92,38 @@ def reflect_at_field(
     a prediction straddling a border becomes the mixture of "not yet there" and "bounced",
     whose normal velocity spreads over both signs. Beyond the paper (eq. 11 has no walls).
     """
-    mean, cov = mean.copy(), symmetrize(cov)  # each row's result is then its own alone
+    mean, cov = mean.copy(), symmetrize(cov)
     for axis in range(2):
         for bound, upper in ((field[axis], False), (field[axis + 2], True)):
-            mean, cov = _reflect_beyond(mean, cov, axis, bound, upper)
+            sd, alpha, pdf, p = _beyond(mean, cov, axis, bound, upper)
+            # rows with no mass beyond are left as they are (the formula is exactly the
+            # identity there); the choice is per row, so a row's result is its own alone
+            rows = np.flatnonzero((p > 0.0) | (pdf > 0.0))
+            if rows.size:
+                mean[rows], cov[rows] = _reflect_beyond(mean[rows], cov[rows], axis, bound, upper)
     return mean, cov
+
+
+def _beyond(
+    mean: np.ndarray, cov: np.ndarray, axis: int, bound: float, upper: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """sd of the coordinate, alpha = (bound - mean) / sd, the normal pdf at alpha and the
+    probability beyond the border."""
+    sd = np.sqrt(np.maximum(cov[:, axis, axis], 1e-300))
+    alpha = (bound - mean[:, axis]) / sd
+    pdf = np.exp(-0.5 * alpha**2) / np.sqrt(2.0 * np.pi)
+    return sd, alpha, pdf, ndtr(-alpha) if upper else ndtr(alpha)
 
 
 def _reflect_beyond(
     mean: np.ndarray, cov: np.ndarray, axis: int, bound: float, upper: bool
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact first two moments of y = x inside, y = S x + c beyond one border (x ~ N)."""
-    sd = np.sqrt(np.maximum(cov[:, axis, axis], 1e-300))
-    alpha = (bound - mean[:, axis]) / sd
-    pdf = np.exp(-0.5 * alpha**2) / np.sqrt(2.0 * np.pi)
+    sd, alpha, pdf, p = _beyond(mean, cov, axis, bound, upper)
     if upper:  # beyond: u > bound
-        p = ndtr(-alpha)
         m1 = sd * pdf  # E[(u - m_u) 1_beyond]
         m2 = sd**2 * (p + alpha * pdf)  # E[(u - m_u)^2 1_beyond]
     else:  # beyond: u < bound
-        p = ndtr(alpha)
         m1 = -sd * pdf
         m2 = sd**2 * (p - alpha * pdf)
     gain = cov[:, :, axis] / sd[:, None] ** 2  # regression of the state on u (B,4)

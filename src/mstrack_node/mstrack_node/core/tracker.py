@@ -281,12 +281,15 @@ def neighbours_from_reports(
 
 
 def _predict_batch(
-    mean: np.ndarray, cov: np.ndarray, p: TrackerParams
+    mean: np.ndarray, cov: np.ndarray, p: TrackerParams, which: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
+    """Predict tracks (..., 4) to the next step; with `which` (...) only those rows (the
+    others, which nobody reads, are returned as they are)."""
     shape = mean.shape[:-1]
-    m, c = predict(
-        mean.reshape(-1, 4), cov.reshape(-1, 4, 4), p.dt, p.accel_psd, p.field, p.turn_sd
-    )
+    m, c = mean.reshape(-1, 4).copy(), cov.reshape(-1, 4, 4).copy()
+    rows = np.arange(m.shape[0]) if which is None else np.flatnonzero(which.reshape(-1))
+    if rows.size:
+        m[rows], c[rows] = predict(m[rows], c[rows], p.dt, p.accel_psd, p.field, p.turn_sd)
     return m.reshape(*shape, 4), c.reshape(*shape, 4, 4)
 
 
@@ -314,7 +317,7 @@ def node_step(
     # 1. predictions of own and neighbour tracks to step k
     mean, cov = _predict_batch(state.mean, state.cov, p)
     nbr_mean, nbr_cov = _predict_batch(
-        nbrs.mean, np.where(nbrs.active[..., None, None], nbrs.cov, np.eye(4)), p
+        nbrs.mean, np.where(nbrs.active[..., None, None], nbrs.cov, np.eye(4)), p, nbrs.active
     )
 
     # 2. hand-off and track start
@@ -573,7 +576,7 @@ def _source_step(
     # 1. predictions of own and neighbour source tracks to step k
     mean, cov = _predict_batch(state.mean, state.cov, p)
     nbr_mean, nbr_cov = _predict_batch(
-        nbrs.mean, np.where(nbrs.active[..., None, None], nbrs.cov, np.eye(4)), p
+        nbrs.mean, np.where(nbrs.active[..., None, None], nbrs.cov, np.eye(4)), p, nbrs.active
     )
 
     # 2. hand-off (woken, or detecting gas near a neighbour's source estimate) and start

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-CONFIG = Path(__file__).resolve().parents[3] / "config" / "point_target.yaml"
+CONFIG = "config/point_target.yaml"  # relative to the repository root, where make runs
 
 
 def grid_overrides(nodes: int) -> list[str]:

@@ -93,14 +93,21 @@ def reflect_at_field(
     whose normal velocity spreads over both signs. Beyond the paper (eq. 11 has no walls).
     """
     mean, cov = mean.copy(), symmetrize(cov)
+    # rows more than 10 sd from every wall are left as they are: the mass beyond (< 1e-23)
+    # is below double precision; every choice is per row, so a row's result is its own alone
+    sd = np.sqrt(np.maximum(np.stack([cov[:, 0, 0], cov[:, 1, 1]], axis=1), 1e-300))
+    gap = np.minimum(mean[:, :2] - np.asarray(field[:2]), np.asarray(field[2:]) - mean[:, :2])
+    near = np.flatnonzero(np.any(gap / sd < 10.0, axis=1))
+    if near.size == 0:
+        return mean, cov
+    m, c = mean[near], cov[near]
     for axis in range(2):
         for bound, upper in ((field[axis], False), (field[axis + 2], True)):
-            sd, alpha, pdf, p = _beyond(mean, cov, axis, bound, upper)
-            # rows with no mass beyond are left as they are (the formula is exactly the
-            # identity there); the choice is per row, so a row's result is its own alone
+            _, _, pdf, p = _beyond(m, c, axis, bound, upper)
             rows = np.flatnonzero((p > 0.0) | (pdf > 0.0))
             if rows.size:
-                mean[rows], cov[rows] = _reflect_beyond(mean[rows], cov[rows], axis, bound, upper)
+                m[rows], c[rows] = _reflect_beyond(m[rows], c[rows], axis, bound, upper)
+    mean[near], cov[near] = m, c
     return mean, cov
 
 

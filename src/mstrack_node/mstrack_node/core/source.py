@@ -40,7 +40,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri  # not scipy.stats: it costs a sensor process ~25 MB
 
 from mstrack_node.core.linalg import det2, inv2, matvec, outer, symmetrize
 
@@ -236,7 +236,7 @@ def source_residual_outlier(
     for m in range(sensors.shape[1]):  # fixed order
         total = total + e2[:, m]
     count = use.sum(axis=1)
-    return total > np.where(count > 0, chi2.ppf(prob, np.maximum(count, 1)), np.inf)
+    return total > np.where(count > 0, chdtri(np.maximum(count, 1), 1.0 - prob), np.inf)
 
 
 def source_initial_estimate(

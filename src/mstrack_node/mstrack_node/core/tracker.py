@@ -315,7 +315,7 @@ def node_step(
     own_var = observations[:, o.NOISE_VAR]
 
     # 1. predictions of own and neighbour tracks to step k
-    mean, cov = _predict_batch(state.mean, state.cov, p)
+    mean, cov = _predict_batch(state.mean, state.cov, p, state.has_estimate)
     nbr_mean, nbr_cov = _predict_batch(
         nbrs.mean, np.where(nbrs.active[..., None, None], nbrs.cov, np.eye(4)), p, nbrs.active
     )
@@ -574,7 +574,7 @@ def _source_step(
     nbr_detected = nbrs.mask & (nbrs.z >= p.gas_threshold)
 
     # 1. predictions of own and neighbour source tracks to step k
-    mean, cov = _predict_batch(state.mean, state.cov, p)
+    mean, cov = _predict_batch(state.mean, state.cov, p, state.has_estimate)
     nbr_mean, nbr_cov = _predict_batch(
         nbrs.mean, np.where(nbrs.active[..., None, None], nbrs.cov, np.eye(4)), p, nbrs.active
     )

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from mstrack_world.launcher import orphan_port_files
+
 VENV_BIN = Path(sys.executable).parent
 
 
@@ -39,6 +41,8 @@ def kill_leftovers(text: str) -> list[int]:
         subprocess.run(
             [str(VENV_BIN / "fastdds"), "shm", "clean"], capture_output=True, check=False
         )
+    for path in orphan_port_files(min_age_s=2.0):  # the port files that tool keeps
+        path.unlink(missing_ok=True)
     return pids
 
 

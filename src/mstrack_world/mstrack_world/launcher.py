@@ -196,10 +196,44 @@ class ProcessGroup:
 
 
 def clean_shared_memory() -> None:
-    """Remove Fast DDS shared-memory segments left by killed processes."""
+    """Remove Fast DDS shared-memory segments left by killed processes: `fastdds shm clean`
+    for the data segments, then the port files it keeps (`orphan_port_files`)."""
     tool = Path(sys.executable).parent / "fastdds"
     if tool.exists():
         subprocess.run([str(tool), "shm", "clean"], capture_output=True, timeout=60, check=False)
+    for path in orphan_port_files():
+        path.unlink(missing_ok=True)
+
+
+def orphan_port_files(shm: Path = Path("/dev/shm"), min_age_s: float = 10.0) -> list[Path]:
+    """Fast DDS port files (`fastrtps_port<N>` and its `sem.fastrtps_port<N>_mutex`) that
+    no live process maps and that are older than `min_age_s`. A SIGKILLed participant leaves
+    them behind and `fastdds shm clean` (2.14) does not count them as zombies; hundreds of
+    them slowed a 10-process run from about 60 to about 40 steps/s (measured)."""
+    files = [*shm.glob("fastrtps_port*"), *shm.glob("sem.fastrtps_port*")]
+    if not files:
+        return []
+    mapped: set[str] = set()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            maps = (entry / "maps").read_text()
+        except OSError:
+            continue
+        for line in maps.splitlines():
+            if "/dev/shm/" in line:
+                mapped.add(line.rsplit("/", 1)[-1].split()[0])
+    now = time.time()
+    orphans = []
+    for path in files:
+        try:
+            old = now - path.stat().st_mtime > min_age_s
+        except OSError:
+            continue
+        if old and path.name not in mapped:
+            orphans.append(path)
+    return orphans
 
 
 class InterruptedRunError(Exception):

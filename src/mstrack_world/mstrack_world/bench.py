@@ -267,7 +267,9 @@ def run_once(nodes: int, steps: int, extra: list[str]) -> dict[str, Any]:
 def bench_run(repeats: int = 2) -> dict[str, Any]:
     """`mstrack run` with 10 and 30 sensor processes, best of `repeats` each."""
     out: dict[str, Any] = {}
-    for nodes, steps, extra in ((10, 200, []), (30, 100, ["--set", "layout_spacing=20"])):
+    # viewer topics off, the switch issue 4 provides for benchmarks (they cost about 25 %)
+    runs = ((10, 200, ["--no-viz"]), (30, 100, ["--no-viz", "--set", "layout_spacing=20"]))
+    for nodes, steps, extra in runs:
         tries = [run_once(nodes, steps, extra) for _ in range(repeats)]
         best = max(tries, key=lambda r: r["steps_per_s"] or 0.0)
         key = f"steps_per_s_{nodes}"

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from mstrack_world.launcher import orphan_port_files
+from mstrack_world.launcher import mapped_shm_names, orphan_port_files
 
 VENV_BIN = Path(sys.executable).parent
 
@@ -68,15 +68,4 @@ def orphan_shm_segments() -> set[str]:
     }
     if not segments:
         return set()
-    mapped: set[str] = set()
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            maps = (entry / "maps").read_text()
-        except OSError:
-            continue
-        for line in maps.splitlines():
-            if "/dev/shm/fastrtps_" in line:
-                mapped.add(line.rsplit("/", 1)[-1].split()[0])
-    return segments - mapped
+    return segments - mapped_shm_names()

@@ -205,14 +205,8 @@ def clean_shared_memory() -> None:
         path.unlink(missing_ok=True)
 
 
-def orphan_port_files(shm: Path = Path("/dev/shm"), min_age_s: float = 10.0) -> list[Path]:
-    """Fast DDS port files (`fastrtps_port<N>` and its `sem.fastrtps_port<N>_mutex`) that
-    no live process maps and that are older than `min_age_s`. A SIGKILLed participant leaves
-    them behind and `fastdds shm clean` (2.14) does not count them as zombies; hundreds of
-    them slowed a 10-process run from about 60 to about 40 steps/s (measured)."""
-    files = [*shm.glob("fastrtps_port*"), *shm.glob("sem.fastrtps_port*")]
-    if not files:
-        return []
+def mapped_shm_names() -> set[str]:
+    """Names of the /dev/shm files some live process maps (from /proc/<pid>/maps)."""
     mapped: set[str] = set()
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -224,6 +218,18 @@ def orphan_port_files(shm: Path = Path("/dev/shm"), min_age_s: float = 10.0) -> 
         for line in maps.splitlines():
             if "/dev/shm/" in line:
                 mapped.add(line.rsplit("/", 1)[-1].split()[0])
+    return mapped
+
+
+def orphan_port_files(shm: Path = Path("/dev/shm"), min_age_s: float = 10.0) -> list[Path]:
+    """Fast DDS port files (`fastrtps_port<N>` and its `sem.fastrtps_port<N>_mutex`) that
+    no live process maps and that are older than `min_age_s`. A SIGKILLed participant leaves
+    them behind and `fastdds shm clean` (2.14) does not count them as zombies; hundreds of
+    them slowed a 10-process run from about 60 to about 40 steps/s (measured)."""
+    files = [*shm.glob("fastrtps_port*"), *shm.glob("sem.fastrtps_port*")]
+    if not files:
+        return []
+    mapped = mapped_shm_names()
     now = time.time()
     orphans = []
     for path in files:

@@ -103,10 +103,11 @@ def reflect_at_field(
     m, c = mean[near], cov[near]
     for axis in range(2):
         for bound, upper in ((field[axis], False), (field[axis + 2], True)):
-            _, _, pdf, p = _beyond(m, c, axis, bound, upper)
+            sd, alpha, pdf, p = _beyond(m, c, axis, bound, upper)
             rows = np.flatnonzero((p > 0.0) | (pdf > 0.0))
             if rows.size:
-                m[rows], c[rows] = _reflect_beyond(m[rows], c[rows], axis, bound, upper)
+                tails = (sd[rows], alpha[rows], pdf[rows], p[rows])
+                m[rows], c[rows] = _reflect_beyond(m[rows], c[rows], axis, bound, upper, tails)
     mean[near], cov[near] = m, c
     return mean, cov
 
@@ -123,10 +124,16 @@ def _beyond(
 
 
 def _reflect_beyond(
-    mean: np.ndarray, cov: np.ndarray, axis: int, bound: float, upper: bool
+    mean: np.ndarray,
+    cov: np.ndarray,
+    axis: int,
+    bound: float,
+    upper: bool,
+    tails: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Exact first two moments of y = x inside, y = S x + c beyond one border (x ~ N)."""
-    sd, alpha, pdf, p = _beyond(mean, cov, axis, bound, upper)
+    """Exact first two moments of y = x inside, y = S x + c beyond one border (x ~ N);
+    `tails` is what `_beyond` gives for these rows."""
+    sd, alpha, pdf, p = tails
     if upper:  # beyond: u > bound
         m1 = sd * pdf  # E[(u - m_u) 1_beyond]
         m2 = sd**2 * (p + alpha * pdf)  # E[(u - m_u)^2 1_beyond]

@@ -293,6 +293,23 @@ def _predict_batch(
     return m.reshape(*shape, 4), c.reshape(*shape, 4, 4)
 
 
+def _predictions_and_donor(
+    p: TrackerParams, ids: np.ndarray, state: NodeState, nbrs: Neighbours
+) -> tuple[np.ndarray, ...]:
+    """Own and neighbours' tracks predicted to this step, whether an active neighbour names
+    the node in its wake list, the best neighbour (smallest predicted det P_pos) and
+    whether there is any: (mean, cov, nbr_mean, nbr_cov, woken, donor, has_donor)."""
+    mean, cov = _predict_batch(state.mean, state.cov, p, state.has_estimate)
+    nbr_mean, nbr_cov = _predict_batch(
+        nbrs.mean, np.where(nbrs.active[..., None, None], nbrs.cov, np.eye(4)), p, nbrs.active
+    )
+    woken = np.any(nbrs.active[..., None] & (nbrs.wake == ids[:, None, None]), axis=(1, 2))
+    nbr_det = np.where(nbrs.active, det2(nbr_cov[..., :2, :2]), np.inf)
+    b = ids.shape[0]
+    donor = np.argmin(nbr_det, axis=1) if nbrs.mask.shape[1] else np.zeros(b, int)
+    return mean, cov, nbr_mean, nbr_cov, woken, donor, np.any(nbrs.active, axis=1)
+
+
 def node_step(
     p: TrackerParams,
     ids: np.ndarray,
@@ -315,17 +332,12 @@ def node_step(
     own_var = observations[:, o.NOISE_VAR]
 
     # 1. predictions of own and neighbour tracks to step k
-    mean, cov = _predict_batch(state.mean, state.cov, p, state.has_estimate)
-    nbr_mean, nbr_cov = _predict_batch(
-        nbrs.mean, np.where(nbrs.active[..., None, None], nbrs.cov, np.eye(4)), p, nbrs.active
+    mean, cov, nbr_mean, nbr_cov, woken, donor, has_donor = _predictions_and_donor(
+        p, ids, state, nbrs
     )
 
     # 2. hand-off and track start
     has = state.has_estimate.copy()
-    woken = np.any(nbrs.active[..., None] & (nbrs.wake == ids[:, None, None]), axis=(1, 2))
-    nbr_det = np.where(nbrs.active, det2(nbr_cov[..., :2, :2]), np.inf)
-    donor = np.argmin(nbr_det, axis=1) if nbrs.mask.shape[1] else np.zeros(b, int)
-    has_donor = np.any(nbrs.active, axis=1)
     policy = p.motion_policy
     if policy == "all-active":
         adopt = ~has & has_donor
@@ -574,17 +586,12 @@ def _source_step(
     nbr_detected = nbrs.mask & (nbrs.z >= p.gas_threshold)
 
     # 1. predictions of own and neighbour source tracks to step k
-    mean, cov = _predict_batch(state.mean, state.cov, p, state.has_estimate)
-    nbr_mean, nbr_cov = _predict_batch(
-        nbrs.mean, np.where(nbrs.active[..., None, None], nbrs.cov, np.eye(4)), p, nbrs.active
+    mean, cov, nbr_mean, nbr_cov, woken, donor, has_donor = _predictions_and_donor(
+        p, ids, state, nbrs
     )
 
     # 2. hand-off (woken, or detecting gas near a neighbour's source estimate) and start
     has = state.has_estimate.copy()
-    woken = np.any(nbrs.active[..., None] & (nbrs.wake == ids[:, None, None]), axis=(1, 2))
-    nbr_det = np.where(nbrs.active, det2(nbr_cov[..., :2, :2]), np.inf)
-    has_donor = np.any(nbrs.active, axis=1)
-    donor = np.argmin(nbr_det, axis=1) if nbrs.mask.shape[1] else np.zeros(b, int)
     rows = np.arange(b)
     donor_mean = nbr_mean[rows, donor] if nbrs.mask.shape[1] else mean
     donor_cov = nbr_cov[rows, donor] if nbrs.mask.shape[1] else cov

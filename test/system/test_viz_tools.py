@@ -181,7 +181,8 @@ def test_record_sigterm_closes_and_sigkill_loses_at_most_a_second(tmp_path, talk
         _wait_line(killed, "recording")
         _wait_line(killed, "following /systest/data", stream="stderr")
         time.sleep(2.0)
-        assert _stop(closed, signal.SIGTERM) == 0
+        code = _stop(closed, signal.SIGTERM)
+        assert code == 0, closed.stderr.read()[-3000:]
         killed.kill()
         killed.wait()
         kill_ns = time.time_ns()
@@ -206,6 +207,21 @@ def test_record_sigterm_closes_and_sigkill_loses_at_most_a_second(tmp_path, talk
     assert (kill_ns - stamps[-1]) / 1e9 < 1.5  # at most about the last second is missing
     values = [m.data[0] for _, _, m in read_messages(tmp_path / "killed", ["/systest/data"])]
     assert values == sorted(values) and len(set(values)) == len(values)
+
+
+def test_record_sigterm_while_waiting_for_a_topic_exits_0_and_writes_nothing(tmp_path):
+    out = tmp_path / "never"
+    proc = _start(
+        [*MSTRACK, "record", "/systest/absent", "-o", str(out), "--discovery-timeout", "60"]
+    )
+    try:
+        time.sleep(3.0)  # inside the 60 s wait for the topic
+        code = _stop(proc, signal.SIGTERM)  # killed (-9) if the wait ignored it for 15 s
+    finally:
+        _stop(proc)
+        _clean_shm()
+    assert code == 0, proc.stderr.read()[-3000:]
+    assert not out.exists()
 
 
 def test_record_bad_input_exits_2_and_overwrites_nothing(tmp_path, talker):

@@ -40,6 +40,11 @@ from mstrack_node.core.tracker import (
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
 from mstrack_node.radio import LossyReceiver, capped_params
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
+from mstrack_node.stop_signal import (
+    StopRequest,
+    init_rclpy_without_signal_handlers,
+    shutdown_rclpy,
+)
 
 POSITION_TOLERANCE_M = 1e-6  # rounding allowed beyond the field box and the speed limit
 LINGER_S = 0.3  # a node keeps spinning this long after the end of the run
@@ -317,33 +322,34 @@ def main(args: list[str] | None = None) -> int:
     --nodes-per-process`); without it the process is one node named by `-p node_id:=N`.
     """
     argv = sys.argv if args is None else args
-    rclpy.init(args=argv)
-    nodes: list[SensorNode] = []
-    code = 0
-    try:
-        group = _group_from_argv(rclpy.utilities.remove_ros_args(argv)[1:])
-        if group is None:
-            nodes.append(SensorNode())
-        else:
-            nodes.extend(
-                SensorNode(node_id=i, parameter_overrides=[Parameter("node_id", value=i)])
-                for i in group
-            )
-        executor = make_executor()
-        for node in nodes:
-            executor.add_node(node)
-        spin_until_all(executor, [n.done for n in nodes])
-        linger(executor, LINGER_S)  # the last diagnostics reach the world before we go
-    except ParameterError as exc:
-        print(f"sensor_node: {exc}", file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for node in nodes:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    with StopRequest(interrupt=True) as stop:
+        init_rclpy_without_signal_handlers(argv)
+        nodes: list[SensorNode] = []
+        code = 0
+        try:
+            group = _group_from_argv(rclpy.utilities.remove_ros_args(argv)[1:])
+            if group is None:
+                nodes.append(SensorNode())
+            else:
+                nodes.extend(
+                    SensorNode(node_id=i, parameter_overrides=[Parameter("node_id", value=i)])
+                    for i in group
+                )
+            executor = make_executor()
+            for node in nodes:
+                executor.add_node(node)
+            spin_until_all(executor, [n.done for n in nodes])
+            linger(executor, LINGER_S)  # the last diagnostics reach the world before we go
+        except ParameterError as exc:
+            print(f"sensor_node: {exc}", file=sys.stderr)
+            code = 2
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            stop.interrupt = False
+            for node in nodes:
+                node.destroy_node()
+            shutdown_rclpy()
     return code
 
 

@@ -16,10 +16,14 @@ import sys
 import time
 
 import foxglove
-import rclpy
 from rclpy.executors import ExternalShutdownException
 
 from mstrack_node.sensor_node import make_executor
+from mstrack_node.stop_signal import (
+    StopRequest,
+    init_rclpy_without_signal_handlers,
+    shutdown_rclpy,
+)
 from mstrack_world.bag import message_definition
 from mstrack_world.graph import RawTopicFollower
 
@@ -52,20 +56,20 @@ def serve(port: int = DEFAULT_PORT) -> int:
         print(f"foxglove bridge: error: cannot listen on {HOST}:{port}: {exc}", file=sys.stderr)
         return 2
     print(f"foxglove ws://{HOST}:{server.port}", flush=True)
-    rclpy.init()
-    executor = make_executor()
-    node = FoxgloveBridge()
-    executor.add_node(node)
-    try:
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        server.stop()
-        if rclpy.ok():
-            rclpy.shutdown()
+    with StopRequest(interrupt=False) as stop:
+        init_rclpy_without_signal_handlers()
+        executor = make_executor()
+        node = FoxgloveBridge()
+        executor.add_node(node)
+        try:
+            while stop.running():
+                executor.spin_once(timeout_sec=0.2)
+        except ExternalShutdownException:
+            pass
+        finally:
+            node.destroy_node()
+            server.stop()
+            shutdown_rclpy()
     return 0
 
 

@@ -12,12 +12,16 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-import rclpy
 import yaml
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from mstrack_node.sensor_node import make_executor
+from mstrack_node.stop_signal import (
+    StopRequest,
+    init_rclpy_without_signal_handlers,
+    shutdown_rclpy,
+)
 from mstrack_world.graph import (
     DISCOVERY_TIMEOUT_S,
     GraphError,
@@ -53,26 +57,30 @@ def message_to_yaml(msg: Any) -> str:
 
 
 class _Session:
-    """rclpy initialised, one node on an executor; closed on exit."""
+    """rclpy initialised, one node on an executor, Ctrl-C/SIGTERM as a stop request; closed
+    on exit."""
 
     def __init__(self, name: str) -> None:
-        rclpy.init()
-        self.executor = make_executor()
-        self.node = Node(name, start_parameter_services=False)
-        self.executor.add_node(self.node)
+        self.name = name
+        self.stop = StopRequest(interrupt=True)
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
-        while rclpy.ok() and time.monotonic() < end:
+        while self.stop.running() and time.monotonic() < end:
             self.executor.spin_once(timeout_sec=min(0.1, max(0.0, end - time.monotonic())))
 
     def __enter__(self) -> _Session:
+        self.stop.__enter__()
+        init_rclpy_without_signal_handlers()
+        self.executor = make_executor()
+        self.node = Node(self.name, start_parameter_services=False)
+        self.executor.add_node(self.node)
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        shutdown_rclpy()
+        self.stop.__exit__()
 
 
 def topics(wait_s: float = GRAPH_SETTLE_S, show_types: bool = True) -> int:
@@ -122,7 +130,7 @@ def echo(
 
         s.node.create_subscription(cls, topic, on_message, subscription_qos(s.node, topic))
         try:
-            while rclpy.ok() and not (limit and printed[0] >= limit):
+            while s.stop.running() and not (limit and printed[0] >= limit):
                 s.executor.spin_once(timeout_sec=0.1)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
@@ -163,7 +171,7 @@ def hz(
         end = time.monotonic() + duration_s if duration_s > 0 else math.inf
         next_report = time.monotonic() + 1.0
         try:
-            while rclpy.ok() and time.monotonic() < end:
+            while s.stop.running() and time.monotonic() < end:
                 s.executor.spin_once(timeout_sec=0.1)
                 if time.monotonic() >= next_report:
                     next_report += 1.0

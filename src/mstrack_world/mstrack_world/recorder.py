@@ -18,11 +18,15 @@ import sys
 import time
 from pathlib import Path
 
-import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from mstrack_node.sensor_node import make_executor
+from mstrack_node.stop_signal import (
+    StopRequest,
+    init_rclpy_without_signal_handlers,
+    shutdown_rclpy,
+)
 from mstrack_world.bag import BagError, BagWriter, TopicSpec, check_new_bag_dir, qos_from_rclpy
 from mstrack_world.graph import (
     DISCOVERY_TIMEOUT_S,
@@ -82,47 +86,51 @@ def record(
     except BagError as exc:
         print(f"record: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    if not rclpy.ok():
-        rclpy.init()
-    executor = make_executor()
-    probe = Node("mstrack_recorder_probe")
-    executor.add_node(probe)
-    node = None
-    bag = None
-    try:
-        if topics:
+    with StopRequest(interrupt=True) as stop:
+        init_rclpy_without_signal_handlers()
+        executor = make_executor()
+        probe = Node("mstrack_recorder_probe")
+        executor.add_node(probe)
+        node = None
+        bag = None
+        try:
+            if topics:
+                try:
+                    wait_for_topics(probe, executor, topics, discovery_timeout_s)
+                except GraphError as exc:
+                    print(f"record: error: {exc}", file=sys.stderr)
+                    return EXIT_BAD_INPUT
+            executor.remove_node(probe)
+            probe.destroy_node()
+            probe = None
             try:
-                wait_for_topics(probe, executor, topics, discovery_timeout_s)
-            except GraphError as exc:
+                bag = BagWriter(out)
+            except BagError as exc:
                 print(f"record: error: {exc}", file=sys.stderr)
                 return EXIT_BAD_INPUT
-        executor.remove_node(probe)
-        probe.destroy_node()
-        probe = None
-        try:
-            bag = BagWriter(out)
-        except BagError as exc:
-            print(f"record: error: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
-        node = RecorderNode(bag, None if all_topics else topics)
-        executor.add_node(node)
-        if announce:
-            print("recording", flush=True)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.2)
-            node.tick()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if bag is not None:
-            bag.close()
+            stop.interrupt = False  # from here a signal ends the loop, never a write
+            if stop.requested:
+                return 0
+            node = RecorderNode(bag, None if all_topics else topics)
+            executor.add_node(node)
             if announce:
-                print(f"recorded {node.received if node else 0} messages into {out}", flush=True)
-        for n in (node, probe):
-            if n is not None:
-                n.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+                print("recording", flush=True)
+            while stop.running():
+                executor.spin_once(timeout_sec=0.2)
+                node.tick()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            stop.interrupt = False
+            if bag is not None:
+                bag.close()
+                if announce:
+                    received = node.received if node else 0
+                    print(f"recorded {received} messages into {out}", flush=True)
+            for n in (node, probe):
+                if n is not None:
+                    n.destroy_node()
+            shutdown_rclpy()
     return 0
 
 

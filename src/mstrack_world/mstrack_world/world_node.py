@@ -16,7 +16,6 @@ import time
 from collections import Counter, deque
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from rclpy.clock import Clock, ClockType
@@ -35,6 +34,11 @@ from mstrack_node.core.tracker import NodeState
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
 from mstrack_node.sensor_node import make_executor, spin_until
+from mstrack_node.stop_signal import (
+    StopRequest,
+    init_rclpy_without_signal_handlers,
+    shutdown_rclpy,
+)
 from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.scene import Scene
 from mstrack_world.core.world import World
@@ -497,27 +501,29 @@ def _invalid(counts: dict[str, int]) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of `ros2 run mstrack_world world_node`."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = WorldNode()
-        executor = make_executor()
-        executor.add_node(node)
-        spin_until(executor, node.done)
-    except ParameterError as exc:
-        print(f"world_node: {exc}", file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        if node is not None:
-            node.get_logger().info("interrupted: writing what has been recorded")
-            node.write_outputs()
-        code = 130
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    with StopRequest(interrupt=True) as stop:
+        init_rclpy_without_signal_handlers(args)
+        node = None
+        code = 0
+        try:
+            node = WorldNode()
+            executor = make_executor()
+            executor.add_node(node)
+            spin_until(executor, node.done)
+        except ParameterError as exc:
+            print(f"world_node: {exc}", file=sys.stderr)
+            code = 2
+        except (KeyboardInterrupt, ExternalShutdownException):
+            stop.interrupt = False  # a second Ctrl-C does not cut the writing
+            if node is not None:
+                node.get_logger().info("interrupted: writing what has been recorded")
+                node.write_outputs()
+            code = 130
+        finally:
+            stop.interrupt = False
+            if node is not None:
+                node.destroy_node()
+            shutdown_rclpy()
     return code
 
 

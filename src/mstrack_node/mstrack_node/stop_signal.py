@@ -1,0 +1,60 @@
+"""SIGINT and SIGTERM as a stop request that the tools' spin loops check.
+
+rclpy's own signal handlers shut the context down from a separate thread. That shutdown can
+land between a context check and a graph query or a `shutdown()` in the main thread, and the
+process then ends with an RCLError (exit code 1) instead of closing its bag cleanly. The
+processes (sensor and world nodes, recorder, Foxglove bridge, introspection) therefore
+initialise rclpy without those handlers and install these instead; rclpy is then shut down
+only by the main thread.
+"""
+
+from __future__ import annotations
+
+import signal
+from types import FrameType
+
+import rclpy
+from rclpy.signals import SignalHandlerOptions
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopRequest:
+    """While entered, SIGINT/SIGTERM set `requested`; with `interrupt` set they also raise
+    KeyboardInterrupt, to leave a blocking wait (turn it off around work that must not be
+    cut, like writing a bag)."""
+
+    def __init__(self, interrupt: bool = True) -> None:
+        self.requested = False
+        self.interrupt = interrupt
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> StopRequest:
+        self._previous = {s: signal.signal(s, self._on_signal) for s in STOP_SIGNALS}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.requested = True
+        if self.interrupt:
+            raise KeyboardInterrupt
+
+    def running(self) -> bool:
+        """Neither a stop signal nor an rclpy shutdown so far."""
+        return not self.requested and rclpy.ok()
+
+
+def init_rclpy_without_signal_handlers(args: list[str] | None = None) -> None:
+    """rclpy.init (with the command line `args`) for a process whose signals a StopRequest
+    handles."""
+    if not rclpy.ok():
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+
+
+def shutdown_rclpy() -> None:
+    """rclpy.shutdown if the context is still up (only the main thread shuts it down)."""
+    if rclpy.ok():
+        rclpy.shutdown()

@@ -22,6 +22,9 @@
     wind: [0.0, 0.0]        # no wind, as in the paper
     model_puffs: 60         # the node's plume model covers the last 60 s of emission
     model_rel_error: 0.3
+    source_particles: 2000  # the node's source filter (a particle filter, core/source.py)
+    quality_amplitude: 10.0 # a of the point sensing model in Q(eta, q) of eq. (24); chosen
+                            # on seeds 6-10 (1, 3, 10, 30 tried), not on the seeds 1-5 reported
     gas_threshold: 0.5      # a node detects the gas at density 0.5 (10 noise sd)
     accel_psd: 0.1          # m^2/s^3: the car turns slowly (0.15 rad sd per step at 1.5 m/s)
     speed_prior_sd: 2.0     # m/s

@@ -12,6 +12,12 @@ from mstrack_node.core.source import (
     PlumeModel,
     density,
     density_jacobian,
+    mode_moments,
+    particle_generators,
+    particle_log_likelihood,
+    predict_particles,
+    reflect_particles,
+    sample_particles,
     source_quality,
     source_quality_gradient,
     source_quality_problem,
@@ -84,6 +90,7 @@ def test_source_quality_gradient_matches_finite_differences():
         np.array([0.05, 0.05]),
         10.0,
         model,
+        3.0,
     )
     cand = own[:, None, :] + np.array([[0.0, 0.0], [1.3, -0.4], [-2.0, 1.0]])[None]
     g = source_quality_gradient(prob, cand)
@@ -110,6 +117,7 @@ def test_quality_draws_a_node_towards_the_source():
         np.array([0.05]),
         10.0,
         model,
+        3.0,
     )
     ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
     cand = own[:, None] + 3.0 * np.stack([np.cos(ang), np.sin(ang)], axis=1)[None]
@@ -119,30 +127,43 @@ def test_quality_draws_a_node_towards_the_source():
 
 def test_correction_tracks_a_moving_source_from_a_wrong_start():
     """Five sensors around a source moving at 1.5 m/s (the world's grid plume, noise sd
-    0.22): from a 3.6 m wrong start with zero velocity the error falls below 2 m within 10
-    steps and stays below 3 m for 30 steps."""
+    0.22): from particles around a 3.6 m wrong start with zero velocity the error falls
+    below 2 m within 10 steps; over steps 10-29 its RMS stays below 2.5 m and every error
+    below 4 m (the posterior's position sd there is 2-3 m)."""
     plume = Plume(PlumeParams(FIELD, 2.0, 1.0, 100.0), 1.0)
     s, v = np.array([40.0, 50.0]), np.array([1.5, 0.0])
     plume.emit(s)
     rng = np.random.default_rng(0)
-    mean = np.array([[43.0, 52.0, 0.0, 0.0]])
+    start = np.array([[43.0, 52.0, 0.0, 0.0]])
     cov = np.diag([9.0, 9.0, 4.0, 4.0])[None]
+    particles = sample_particles(start, cov, 2000, particle_generators(np.array([0]), 10_000))
+    log_w = np.zeros((1, 2000))
     offs = np.array([[3.0, 0], [-4, 3], [0, -5], [-8, 0], [5, 5]])
     errors = []
     for k in range(30):
         model = replace(MODEL, emitted=k + 1)
         sensors = s + offs
         z = plume.sample(sensors) + rng.normal(0, np.sqrt(0.05), 5)
-        mean, cov = predict(mean, cov, 1.0, 0.1, FIELD)
-        mean, cov = source_update(
-            mean, cov, sensors[None], z[None], np.full((1, 5), 0.05), np.ones((1, 5), bool), model
+        rngs = particle_generators(np.array([0]), k)
+        if k > 0:
+            particles = predict_particles(particles, 1.0, 0.1, 0.0, FIELD, rngs)
+        particles, log_w, mean, _, _, _ = source_update(
+            particles,
+            log_w,
+            sensors[None],
+            z[None],
+            np.full((1, 5), 0.05),
+            np.ones((1, 5), bool),
+            model,
+            rngs,
         )
         errors.append(float(np.linalg.norm(mean[0, :2] - s)))
         plume.diffuse()
         s = s + v
         plume.emit(s)
+    late = np.array(errors[10:])
     assert min(errors[:10]) < 2.0
-    assert max(errors[10:]) < 3.0, errors
+    assert np.sqrt((late**2).mean()) < 2.5 and late.max() < 4.0, errors
 
 
 def test_residual_test_flags_a_track_far_from_the_gas():
@@ -164,3 +185,106 @@ def test_no_gas_before_the_leak(emitted):
     m = replace(MODEL, emitted=emitted)
     far_behind = np.array([[40.0 - 1.5 * (emitted + 10), 50.0]])
     assert density(far_behind, np.array([40.0, 50.0, 1.5, 0.0]), m)[0] < 1e-6
+
+
+def _weighted_moments(x):
+    return x.mean(axis=0), np.cov(x.T)
+
+
+def test_predicted_particles_have_the_moments_of_the_gaussian_prediction():
+    """Away from the walls, predict_particles samples the model that `predict` summarises
+    (turning velocity and white-noise acceleration), 400,000 particles: their mean is the
+    exact one (a turn by N(0, s^2) shrinks the mean velocity by exp(-s^2/2)) and their
+    second moments about `predict`'s mean, which keeps F mu and puts that shrink into W,
+    are `predict`'s covariance."""
+    mean = np.array([[100.0, 50.0, 1.5, -0.5]])
+    cov = np.diag([0.5, 0.8, 0.1, 0.2])[None]
+    cov[0, 0, 2] = cov[0, 2, 0] = 0.1
+    particles = sample_particles(mean, cov, 400_000, particle_generators(np.array([3]), 7))
+    moved = predict_particles(particles, 1.0, 0.1, 0.3, FIELD, particle_generators([3], 8))[0]
+    m, c = predict(mean, cov, 1.0, 0.1, FIELD, turn_sd=0.3)
+    shrink = np.exp(-0.5 * 0.3**2)
+    exact = np.r_[mean[0, :2] + shrink * mean[0, 2:], shrink * mean[0, 2:]]
+    sd = np.sqrt(np.diag(c[0]))
+    assert np.all(np.abs(moved.mean(axis=0) - exact) < 5.0 * sd / np.sqrt(400_000))
+    d = moved - m[0]
+    assert np.allclose(d.T @ d / d.shape[0], c[0], atol=0.02 * sd.max() ** 2)
+
+
+def test_reflected_particles_match_the_reflected_gaussian_at_a_wall():
+    """A cloud straddling the east wall: mirrored particles have the moments that
+    reflect_at_field gives the Gaussian."""
+    from mstrack_node.core.estimation import reflect_at_field
+
+    mean = np.array([[199.0, 50.0, 1.0, 0.0]])
+    cov = np.diag([1.0, 1.0, 0.3, 0.3])[None]
+    particles = sample_particles(mean, cov, 400_000, particle_generators(np.array([1]), 2))
+    m_mc, c_mc = _weighted_moments(reflect_particles(particles, FIELD)[0])
+    m, c = reflect_at_field(mean, cov, FIELD)
+    assert reflect_particles(particles, FIELD)[0, :, 0].max() <= 200.0
+    assert np.allclose(m_mc, m[0], atol=0.01)
+    assert np.allclose(c_mc, c[0], atol=0.01)
+
+
+def test_log_likelihood_matches_a_particle_by_particle_sum():
+    rng = np.random.default_rng(4)
+    particles = np.concatenate(
+        [rng.uniform(30, 60, (2, 50, 2)), rng.normal(0, 1.5, (2, 50, 2))], axis=-1
+    )
+    sensors = rng.uniform(30, 60, (2, 4, 2))
+    z = rng.uniform(0, 5, (2, 4))
+    var = np.full((2, 4), 0.05)
+    use = np.array([[True, True, False, True], [True, False, False, False]])
+    got = particle_log_likelihood(particles, sensors, z, var, use, MODEL)
+    for b in range(2):
+        for n in range(50):
+            want = 0.0
+            for m in np.flatnonzero(use[b]):
+                rho = density(sensors[b, m][None], particles[b, n], MODEL)[0]
+                r = 0.05 + (MODEL.rel_error * max(z[b, m], rho)) ** 2
+                want -= 0.5 * ((z[b, m] - rho) ** 2 / r + np.log(r))
+            assert got[b, n] == pytest.approx(want, rel=1e-12, abs=1e-12)
+
+
+def test_mode_moments_take_the_heavier_mode_and_a_broad_cloud_whole():
+    rng = np.random.default_rng(5)
+    heavy = rng.normal([50.0, 50.0, 1.0, 0.0], 0.8, (1400, 4))
+    light = rng.normal([70.0, 50.0, -1.0, 0.0], 0.8, (600, 4))
+    cloud = np.concatenate([heavy, light])[None]
+    w = np.full((1, 2000), 1.0 / 2000)
+    mean, cov = mode_moments(cloud, w, np.array([9.0]))
+    assert np.allclose(mean[0], heavy.mean(axis=0), atol=0.05)
+    assert np.allclose(np.diag(cov[0]), 0.64, rtol=0.2)
+    broad = rng.normal([50.0, 50.0, 0.0, 0.0], [8.0, 8.0, 1.0, 1.0], (2000, 4))[None]
+    mean, _ = mode_moments(broad, w, np.array([np.sqrt(128.0)]))
+    assert np.linalg.norm(mean[0, :2] - broad[0, :, :2].mean(axis=0)) < 2.0
+
+
+def test_source_update_of_a_batch_is_the_update_of_each_row():
+    """Batch of all = batch of one, bit for bit (the simulator and the rclpy node)."""
+    rng = np.random.default_rng(6)
+    ids = np.array([0, 4, 9])
+    particles = np.concatenate(
+        [rng.normal(50, 3, (3, 300, 2)), rng.normal(0, 1, (3, 300, 2))], axis=-1
+    )
+    log_w = rng.normal(0, 1, (3, 300))
+    sensors = rng.uniform(40, 60, (3, 3, 2))
+    z = rng.uniform(0, 10, (3, 3))
+    var = np.full((3, 3), 0.05)
+    use = np.array([[True, True, True], [True, False, True], [True, False, False]])
+    together = source_update(
+        particles, log_w, sensors, z, var, use, MODEL, particle_generators(ids, 5)
+    )
+    for i in range(3):
+        alone = source_update(
+            particles[i : i + 1],
+            log_w[i : i + 1],
+            sensors[i : i + 1],
+            z[i : i + 1],
+            var[i : i + 1],
+            use[i : i + 1],
+            MODEL,
+            particle_generators(ids[i : i + 1], 5),
+        )
+        for a, t in zip(alone, together, strict=True):
+            assert np.array_equal(a[0], t[i])

@@ -187,6 +187,16 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         length=2,
     ),
     ParamSpec("model_puffs", int, 30, 1, 1000, "steps of emission in the node's plume model"),
+    ParamSpec("source_particles", int, 2000, 10, 100000, "particles of a node's source filter"),
+    ParamSpec(
+        "quality_amplitude",
+        float,
+        10.0,
+        1e-6,
+        1e6,
+        "amplitude a of the Section III sensing model with which the source's tracking "
+        "quality (eq. 24) treats each point q as a point target",
+    ),
     ParamSpec(
         "model_rel_error",
         float,

@@ -134,7 +134,12 @@ def bench_batch(replicas: tuple[int, ...] = (1, 5, 20), repeats: int = 5) -> dic
             **{f.name: np.concatenate([getattr(nbrs, f.name)] * r) for f in fields(Neighbours)}
         )
         big_s = NodeState(
-            *(np.concatenate([getattr(state, f.name)] * r) for f in fields(NodeState))
+            *(
+                None
+                if getattr(state, f.name) is None
+                else np.concatenate([getattr(state, f.name)] * r)
+                for f in fields(NodeState)
+            )
         )
         big_ids, big_obs = np.concatenate([ids] * r), np.concatenate([obs] * r)
         best = float("inf")

@@ -23,13 +23,20 @@ The newest puff is the narrowest and highest, so rho_hat is largest at s itself:
 estimate, where the estimated density is highest, is the mean's position.
 
 Tracking quality (eq. 24-26): Q(eta) = int_{s_i} rho_hat(q, k|k-1) Q(eta, q) dq /
-int_{s_i} rho_hat dq, with Q(eta, q) = -det P_pos / det P-_pos of a source at q (eq. 13)
-given the predicted position information A = (P-_pos)^-1, the neighbours' and the node's
-own measurement information h h^T / r, h = d rho(eta; q, v) / d q. The divisions by the
-total density and by det P-_pos are constants of the step: they leave the maximiser of
-eq. (24) alone and give Q a unit scale (-1 without measurements) next to alpha U and
-beta C. The integral is a sum over a
-quadrature grid of the node's sensing disc at its current position (eq. 26: s_i(k)).
+int_{s_i} rho_hat dq, with Q(eta, q) "the tracking quality measure at point q defined in
+Section IIIA" (the paper: each point q a special point target): -det P_pos / det P-_pos of
+a point target at q (eq. 13) given the predicted position information A = (P-_pos)^-1 and
+the information h h^T / r of the own and the neighbours' measurements, h the Section III
+sensing model's Jacobian (eq. 10 corrected) with amplitude `quality_amplitude`, r the
+density-noise variance. This is what draws the nodes "toward the region with higher
+density": a point's quality grows as a node comes near it, and the points are weighted by
+the density. (Before, h was the derivative of the density reading with respect to the
+source position; its Q is highest on the plume's flanks, and measured on
+config/source_obstacles.yaml active nodes stayed a median 13 m from their estimate.)
+The divisions by the total density and by det P-_pos are constants of the step: they
+leave the maximiser of eq. (24) alone and give Q a unit scale (-1 without measurements)
+next to alpha U and beta C. The integral is a sum over a quadrature grid of the node's
+sensing disc at its current position (eq. 26: s_i(k)).
 Departure: rho_hat in eq. (24) is the gas of the last FRESH_PUFFS steps only: in a closed
 field nothing decays, and the long trail the source leaves behind would otherwise hold most
 of the weight and draw the nodes away from the source, which is not where the old gas is.
@@ -42,7 +49,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import chdtri  # not scipy.stats: it costs a sensor process ~25 MB
 
+from mstrack_node.core.estimation import process_noise
 from mstrack_node.core.linalg import det2, inv2, matvec, outer, symmetrize
+from mstrack_node.core.sensing import amplitude_jacobian, amplitude_jacobian_sensor_derivative
 
 
 @dataclass(frozen=True)
@@ -102,118 +111,178 @@ def density_jacobian(
     return model.rate * model.dt * out
 
 
-def source_gradient_and_sensor_derivative(
-    sensors: np.ndarray, source: np.ndarray, velocity: np.ndarray, model: PlumeModel, puffs: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """h = d rho(eta; q, v) / d q and dh / d eta for sensors eta (...,2) and sources q (...,2).
-
-    Returns h (...,2) and the symmetric dh/deta (...,2,2)."""
-    m = np.arange(puffs, dtype=float)
-    drift = velocity[..., None, :] - np.asarray(model.wind)
-    centres = source[..., None, :] - (m * model.dt)[:, None] * drift
-    var = 2.0 * model.diffusion * m * model.dt + model.cell**2 / 6.0
-    e = sensors[..., None, :] - centres  # (...,M,2)
-    g = _emitted(model, puffs) * np.exp(-(e * e).sum(axis=-1) / (2.0 * var)) / (2.0 * np.pi * var)
-    h = np.zeros(sensors.shape)
-    dh = np.zeros(sensors.shape + (2,))
-    eye = np.eye(2)
-    for k in range(puffs):
-        gk = (g[..., k] / var[k])[..., None]
-        ek = e[..., k, :]
-        h = h + gk * ek
-        dh = dh + gk[..., None] * (eye - outer(ek, ek) / var[k])
-    scale = model.rate * model.dt
-    return scale * h, scale * dh
-
-
 FRESH_PUFFS = 3  # the gas that weights eq. (24): the emission of the last 3 steps
-GRID_CELLS = 15  # per axis, of the position grid of source_update
-GRID_HALF_WIDTH = (3.0, 12.0)  # m: the position grid spans +-3 sd of the prediction, within these
-VELOCITY_CELLS = 5  # per axis, of the velocity grid
-VELOCITY_HALF_WIDTH = (0.5, 2.0)  # m/s: the velocity grid spans +-2 sd, within these
+PARTICLE_STREAM = 0x50F7  # first word of every particle generator's seed
+PARTICLE_JITTER = np.array([0.1, 0.1, 0.05, 0.05])  # sd (m, m/s) added to resampled copies
+RESAMPLE_BELOW_ESS = 0.5  # resample when the effective sample size falls below this * N
 
 
-def _grid_moments(
-    mean: np.ndarray,
-    info: np.ndarray,
-    centre: np.ndarray,
-    half: np.ndarray,
-    half_v: np.ndarray,
+def particle_generators(ids: np.ndarray, step: int) -> list[np.random.Generator]:
+    """One random generator per node, fixed by (node id, step): a node draws the same
+    numbers in a batch of one (the rclpy node) and in the batch of all (the simulator)."""
+    return [np.random.default_rng([PARTICLE_STREAM, int(i), int(step)]) for i in ids]
+
+
+def _normals(rngs: list[np.random.Generator], shape: tuple[int, ...]) -> np.ndarray:
+    return np.stack([g.standard_normal(shape) for g in rngs]) if rngs else np.zeros((0, *shape))
+
+
+def sample_particles(
+    mean: np.ndarray, cov: np.ndarray, count: int, rngs: list[np.random.Generator]
+) -> np.ndarray:
+    """`count` equally weighted particles (B,N,4) drawn from N(mean (B,4), cov (B,4,4))."""
+    chol = np.linalg.cholesky(symmetrize(cov) + 1e-9 * np.eye(4))
+    return mean[:, None, :] + np.einsum("bij,bnj->bni", chol, _normals(rngs, (count, 4)))
+
+
+def reflect_particles(particles: np.ndarray, field: tuple[float, float, float, float]):
+    """Particles beyond a field border mirrored back inside with the normal velocity
+    reversed, as the world moves the target (what `reflect_at_field` does to moments)."""
+    out = particles.copy()
+    for axis in range(2):
+        lo, hi = field[axis], field[axis + 2]
+        x, v = out[..., axis], out[..., axis + 2]
+        below, above = x < lo, x > hi
+        x = np.where(below, 2.0 * lo - x, np.where(above, 2.0 * hi - x, x))
+        out[..., axis] = np.clip(x, lo, hi)
+        out[..., axis + 2] = np.where(below | above, -v, v)
+    return out
+
+
+def predict_particles(
+    particles: np.ndarray,
+    dt: float,
+    accel_psd: float,
+    turn_sd: float,
+    field: tuple[float, float, float, float],
+    rngs: list[np.random.Generator],
+) -> np.ndarray:
+    """Sampled time update of particles (B,N,4), the model `predict` takes the moments of
+    (eq. 11): the velocity turns by N(0, turn_sd^2) rad, the source moves dt with it, and the
+    white-noise acceleration of `accel_psd` adds N(0, W); then the field walls reflect."""
+    b, n = particles.shape[:2]
+    turn = turn_sd * _normals(rngs, (n,))
+    c, s_ = np.cos(turn), np.sin(turn)
+    v = particles[..., 2:]
+    turned = np.stack([c * v[..., 0] - s_ * v[..., 1], s_ * v[..., 0] + c * v[..., 1]], -1)
+    chol = np.linalg.cholesky(process_noise(dt, accel_psd) + 1e-12 * np.eye(4))
+    noise = _normals(rngs, (n, 4)) @ chol.T
+    moved = np.concatenate([particles[..., :2] + dt * turned, turned], axis=-1) + noise
+    return reflect_particles(moved, field)
+
+
+def particle_log_likelihood(
+    particles: np.ndarray,
     sensors: np.ndarray,
     z: np.ndarray,
     noise_var: np.ndarray,
     use: np.ndarray,
     model: PlumeModel,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Posterior over the grid centre (B,4) +- (half, half, half_v, half_v): its mean, its
-    covariance (with the grid's quantisation variance) and its most probable state."""
-    b = mean.shape[0]
-    u = np.linspace(-1.0, 1.0, GRID_CELLS)
-    gx, gy = np.meshgrid(u, u, indexing="ij")
-    unit_p = np.stack([gx.ravel(), gy.ravel()], axis=-1)  # (P,2)
-    uv = np.linspace(-1.0, 1.0, VELOCITY_CELLS)
-    vx, vy = np.meshgrid(uv, uv, indexing="ij")
-    unit_v = np.stack([vx.ravel(), vy.ravel()], axis=-1)  # (V,2)
-    pos = centre[:, None, None, :2] + half[:, None, None, None] * unit_p[None, :, None, :]
-    vel = centre[:, None, None, 2:] + half_v[:, None, None, None] * unit_v[None, None, :, :]
-    states = np.concatenate(np.broadcast_arrays(pos, vel), axis=-1).reshape(b, -1, 4)
-    pred = density(sensors[:, None, :, :], states, model)  # (B,G,M)
-    # model error relative to the larger of measured and predicted density, so that a
-    # reading near zero does not make the likelihood arbitrarily sharp
-    r = (
-        noise_var[:, None, :]
-        + (model.rel_error * np.maximum(np.maximum(z[:, None, :], pred), 0.0)) ** 2
-    )
-    e2 = np.where(use[:, None, :], (z[:, None, :] - pred) ** 2 / r + np.log(r), 0.0)
-    logpost = np.zeros(states.shape[:2])
-    for m in range(sensors.shape[1]):  # fixed order
-        logpost = logpost - 0.5 * e2[..., m]
-    d = states - mean[:, None, :]
-    logpost = logpost - 0.5 * (d * matvec(info[:, None], d)).sum(axis=-1)
-    w = np.exp(logpost - logpost.max(axis=1, keepdims=True))
+) -> np.ndarray:
+    """log p(z | particle) (B,N) of the density measurements z (B,M) at sensors (B,M,2)
+    under rho_hat: Gaussian errors of variance noise_var + (rel_error * max(z, rho_hat))^2,
+    the model error relative to the larger of measured and predicted density (so that a
+    reading near zero does not make the likelihood arbitrarily sharp)."""
+    b, n = particles.shape[:2]
+    total = np.zeros((b, n))
+    for m in range(sensors.shape[1]):  # fixed order; one sensor at a time bounds memory
+        rows = np.flatnonzero(use[:, m])
+        if rows.size == 0:
+            continue
+        pts = np.broadcast_to(sensors[rows, None, m : m + 1, :], (rows.size, n, 1, 2))
+        pred = density(pts, particles[rows], model)[..., 0]  # (R,N)
+        zm = z[rows, m, None]
+        r = (
+            noise_var[rows, m, None]
+            + (model.rel_error * np.maximum(np.maximum(zm, pred), 0.0)) ** 2
+        )
+        total[rows] = total[rows] - 0.5 * ((zm - pred) ** 2 / r + np.log(r))
+    return total
+
+
+def particle_moments(particles: np.ndarray, log_weights: np.ndarray):
+    """Normalised weights (B,N), weighted mean (B,4) and covariance (B,4,4) of particles."""
+    w = np.exp(log_weights - log_weights.max(axis=1, keepdims=True))
     w = w / w.sum(axis=1, keepdims=True)
-    mu = (w[..., None] * states).sum(axis=1)
-    d = states - mu[:, None, :]
-    c = (w[..., None, None] * outer(d, d)).sum(axis=1)
-    quant = np.stack(
-        [(2.0 * half / (GRID_CELLS - 1)) ** 2 / 12.0] * 2
-        + [(2.0 * half_v / (VELOCITY_CELLS - 1)) ** 2 / 12.0] * 2,
-        axis=-1,
-    )
-    best = states[np.arange(b), np.argmax(logpost, axis=1)]
-    return mu, c + quant[:, :, None] * np.eye(4), best
+    mean = np.einsum("bn,bni->bi", w, particles)
+    d = particles - mean[:, None, :]
+    cov = np.einsum("bn,bni,bnj->bij", w, d, d)
+    return w, mean, symmetrize(cov) + 1e-9 * np.eye(4)
+
+
+MODE_CELL = 2.0  # m: the smallest cell in which mode_moments looks for the main mode
+MODE_RADIUS = 5.0  # m: the smallest radius around the main mode that makes the estimate
+
+
+def mode_moments(
+    particles: np.ndarray, weights: np.ndarray, spread_sd: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (B,4) and covariance (B,4,4) of the posterior's main mode: the weighted
+    particles within max(MODE_RADIUS, spread_sd) of the cell of side max(MODE_CELL,
+    spread_sd / 2) (smoothed over its 3x3 block) that holds the most weight; spread_sd (B,)
+    is the position sd of all particles, so that a broad unimodal cloud is taken whole.
+    For a multimodal posterior (a ring of sources around a lone sensor, a source ahead and
+    one behind on a trail) the result is one hypothesis, where the mean of all would lie
+    between them, where no source is."""
+    b = particles.shape[0]
+    mean, cov = np.zeros((b, 4)), np.zeros((b, 4, 4))
+    for i in range(b):
+        xy, w = particles[i, :, :2], weights[i]
+        side = max(MODE_CELL, 0.5 * float(spread_sd[i]))
+        radius = max(MODE_RADIUS, float(spread_sd[i]))
+        low = xy.min(axis=0)
+        cell = np.floor((xy - low) / side).astype(int)
+        shape = cell.max(axis=0) + 3
+        mass = np.zeros(shape)
+        np.add.at(mass, (cell[:, 0] + 1, cell[:, 1] + 1), w)
+        block = sum(
+            np.roll(np.roll(mass, dx, axis=0), dy, axis=1) for dx in (-1, 0, 1) for dy in (-1, 0, 1)
+        )
+        peak = np.array(np.unravel_index(np.argmax(block), shape)) - 1
+        centre = low + (peak + 0.5) * side
+        near = ((xy - centre) ** 2).sum(axis=1) <= radius**2
+        wn = np.where(near, w, 0.0)
+        wn = wn / wn.sum() if wn.sum() > 0 else w
+        mean[i] = wn @ particles[i]
+        d = particles[i] - mean[i]
+        cov[i] = (wn[:, None] * d).T @ d
+    return mean, symmetrize(cov) + 1e-9 * np.eye(4)
 
 
 def source_update(
-    mean: np.ndarray,
-    cov: np.ndarray,
+    particles: np.ndarray,
+    log_weights: np.ndarray,
     sensors: np.ndarray,
     z: np.ndarray,
     noise_var: np.ndarray,
     use: np.ndarray,
     model: PlumeModel,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Correct predicted source states (B,4) with density measurements: the Bayesian
-    correction (what eq. 12 linearises) of the prior N(mean, cov) by the likelihood of every
-    measurement under rho_hat, on a point-mass grid, because the density is far from linear
-    in the source state and its likelihood is sharp. A coarse grid around the prediction
-    (positions GRID_CELLS^2 over +-3 sd, velocities VELOCITY_CELLS^2 over +-2 sd: the
-    plume's trail depends on the velocity, so the two are scored jointly) finds the most
-    probable state; a fine grid of two coarse cells around it gives the posterior mean and
-    covariance (with each spacing's quantisation variance, spacing^2 / 12).
+    rngs: list[np.random.Generator],
+) -> tuple[np.ndarray, ...]:
+    """Correct predicted source particles (B,N,4) with density measurements: the Bayesian
+    correction that eq. (12) linearises, by importance weights, because the density is far
+    from linear in the source state and its posterior is often multimodal (a source ahead
+    and one behind on the same trail fit one step's readings alike; only their motion tells
+    them apart over later steps, so both must survive). Rows whose effective sample size
+    falls below RESAMPLE_BELOW_ESS * N are resampled (systematic) and jittered.
 
-    sensors (B,M,2), z, noise_var, use (B,M). Each measurement's variance is its noise
-    variance plus (rel_error * max(z, rho_hat))^2, the model error (module docstring)."""
-    info = np.linalg.inv(cov)
-    sd = np.sqrt(np.maximum(cov[:, 0, 0], cov[:, 1, 1]))
-    half = np.clip(3.0 * sd, *GRID_HALF_WIDTH)
-    half_v = np.clip(2.0 * np.sqrt(np.maximum(cov[:, 2, 2], cov[:, 3, 3])), *VELOCITY_HALF_WIDTH)
-    args = (sensors, z, noise_var, use, model)
-    _, _, best = _grid_moments(mean, info, mean, half, half_v, *args)
-    fine = 2.0 / (GRID_CELLS - 1)
-    fine_v = 2.0 / (VELOCITY_CELLS - 1)
-    mu, c, _ = _grid_moments(mean, info, best, half * fine * 2.0, half_v * fine_v * 2.0, *args)
-    return mu, symmetrize(c)
+    sensors (B,M,2), z, noise_var, use (B,M). Returns (particles, log_weights, mean, cov,
+    spread, best): the posterior particles; the moments of its main mode (`mode_moments`),
+    the estimate and its covariance; the covariance of all particles (how lost the track
+    is); and the most probable particle (B,4)."""
+    log_w = log_weights + particle_log_likelihood(particles, sensors, z, noise_var, use, model)
+    w, _, spread = particle_moments(particles, log_w)
+    mean, cov = mode_moments(particles, w, np.sqrt(spread[:, 0, 0] + spread[:, 1, 1]))
+    best = particles[np.arange(particles.shape[0]), np.argmax(log_w, axis=1)]
+    n = particles.shape[1]
+    ess = 1.0 / (w * w).sum(axis=1)
+    out, out_w = particles.copy(), log_w - log_w.max(axis=1, keepdims=True)
+    for i in np.flatnonzero(ess < RESAMPLE_BELOW_ESS * n):
+        u = (rngs[i].random() + np.arange(n)) / n
+        pick = np.minimum(np.searchsorted(np.cumsum(w[i]), u), n - 1)
+        out[i] = particles[i, pick] + PARTICLE_JITTER * rngs[i].standard_normal((n, 4))
+        out_w[i] = 0.0
+    return out, out_w, mean, cov, spread, best
 
 
 def source_residual_outlier(
@@ -293,11 +362,9 @@ class SourceQualityProblem:
     quad: np.ndarray  # (B,Q,2) quadrature points of s_i(k)
     weight: np.ndarray  # (B,Q) rho_hat(q, k|k-1) / sum, the normalised density weights
     base_info: np.ndarray  # (B,Q,2,2) predicted position information + neighbours' h h^T/r
-    velocity: np.ndarray  # (B,2) predicted source velocity
     own_var: np.ndarray  # (B,) own measurement variance
-    model: PlumeModel
     prior_det: np.ndarray  # (B,) det of the predicted position covariance: Q's unit
-    puffs: int = 10
+    amplitude: float  # a of the Section III sensing model that Q(eta, q) gives each point q
 
 
 def source_quality_problem(
@@ -310,7 +377,7 @@ def source_quality_problem(
     own_var: np.ndarray,
     sensing_radius: float,
     model: PlumeModel,
-    puffs: int = 10,
+    amplitude: float,
 ) -> SourceQualityProblem:
     """Assemble eq. (24)-(26) for nodes at own (B,2) with predicted source mean (B,4)."""
     quad = quadrature(own, sensing_radius)
@@ -319,25 +386,20 @@ def source_quality_problem(
     for q in range(quad.shape[1]):
         total = total + rho[:, q]
     weight = rho / np.maximum(total, 1e-300)[:, None]
-    vel = np.broadcast_to(pred_mean[:, None, 2:4], quad.shape)
     info = np.broadcast_to(inv2(pred_cov_pos)[:, None], quad.shape + (2,)).copy()
     for j in range(nbr.shape[1]):
-        h, _ = source_gradient_and_sensor_derivative(
-            np.broadcast_to(nbr[:, None, j, :], quad.shape), quad, vel, model, puffs
-        )
+        h = amplitude_jacobian(quad, np.broadcast_to(nbr[:, None, j, :], quad.shape), amplitude)
         w = np.where(nbr_mask[:, j], 1.0 / nbr_var[:, j], 0.0)
         info = info + w[:, None, None, None] * outer(h, h)
-    return SourceQualityProblem(
-        quad, weight, info, pred_mean[:, 2:4], own_var, model, det2(pred_cov_pos), puffs
-    )
+    return SourceQualityProblem(quad, weight, info, own_var, det2(pred_cov_pos), amplitude)
 
 
 def _own_terms(p: SourceQualityProblem, cand: np.ndarray):
     shape = cand.shape[:2] + p.quad.shape[1:2]
     sensors = np.broadcast_to(cand[:, :, None, :], shape + (2,))
-    sources = np.broadcast_to(p.quad[:, None], shape + (2,))
-    vel = np.broadcast_to(p.velocity[:, None, None, :], shape + (2,))
-    h, dh = source_gradient_and_sensor_derivative(sensors, sources, vel, p.model, p.puffs)
+    points = np.broadcast_to(p.quad[:, None], shape + (2,))
+    h = amplitude_jacobian(points, sensors, p.amplitude)  # eq. (10) corrected, q a target
+    dh = amplitude_jacobian_sensor_derivative(points, sensors, p.amplitude)
     r = p.own_var[:, None, None]
     m = p.base_info[:, None] + outer(h, h) / r[..., None, None]
     return h, dh, m, r
@@ -354,7 +416,8 @@ def source_quality(p: SourceQualityProblem, cand: np.ndarray) -> np.ndarray:
 
 
 def source_quality_gradient(p: SourceQualityProblem, cand: np.ndarray) -> np.ndarray:
-    """dQ/deta_i of eq. (25)-(26): sum_q w_q 2 (M^-1 h)^T dh/deta / (r det M); (B,C,2)."""
+    """dQ/deta_i of eq. (25)-(26) with eq. (15): sum_q w_q 2 (M^-1 h)^T dh/deta / (r det M);
+    (B,C,2)."""
     h, dh, m, r = _own_terms(p, cand)
     m_inv_h = matvec(inv2(m), h)
     coef = 2.0 / (r * det2(m) * p.prior_det[:, None, None])

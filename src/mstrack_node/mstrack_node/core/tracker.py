@@ -67,6 +67,10 @@ from mstrack_node.core.quality import measurement_information
 from mstrack_node.core.sensing import amplitude, linearization_variance
 from mstrack_node.core.source import (
     PlumeModel,
+    particle_generators,
+    predict_particles,
+    reflect_particles,
+    sample_particles,
     source_initial_estimate,
     source_quality_problem,
     source_residual_outlier,
@@ -111,6 +115,8 @@ class TrackerParams:
     model_puffs: int = 30
     model_rel_error: float = 0.2
     gas_threshold: float = 0.5
+    source_particles: int = 2000  # particles of a node's source filter (core/source.py)
+    quality_amplitude: float = 10.0  # a of the point sensing model in the source's Q (eq. 24)
     policy: str = "paper"
 
     @property
@@ -191,6 +197,8 @@ class NodeState:
     wake: np.ndarray  # (B,MAX_WAKE) ids named for waking, NO_WAKE where unused
     home: np.ndarray | None = None  # (B,2) deployment position; NaN (or None) before the first step
     last_z: np.ndarray | None = None  # (B,) own measurement of the last step (NaN before)
+    particles: np.ndarray | None = None  # (B,N,4) source filter particles (source targets)
+    log_weights: np.ndarray | None = None  # (B,N) their log weights (up to a constant)
 
     @staticmethod
     def initial(count: int) -> NodeState:
@@ -214,6 +222,8 @@ class NodeState:
             self.wake[index],
             None if self.home is None else self.home[index],
             None if self.last_z is None else self.last_z[index],
+            None if self.particles is None else self.particles[index],
+            None if self.log_weights is None else self.log_weights[index],
         )
 
 
@@ -566,6 +576,9 @@ def _wake_list(
     return wake
 
 
+RISE_SD = 3.0  # a track starts on a rise of the own density by this many sd (false: 1e-3)
+
+
 def _source_step(
     p: TrackerParams,
     ids: np.ndarray,
@@ -585,13 +598,24 @@ def _source_step(
     detected = z >= p.gas_threshold
     nbr_detected = nbrs.mask & (nbrs.z >= p.gas_threshold)
 
-    # 1. predictions of own and neighbour source tracks to step k
+    # 1. predictions of own and neighbour source tracks to step k (own: the particles too)
     mean, cov, nbr_mean, nbr_cov, woken, donor, has_donor = _predictions_and_donor(
         p, ids, state, nbrs
     )
+    count = p.source_particles
+    if state.particles is None or state.particles.shape[1] != count:
+        particles, log_w = np.zeros((b, count, 4)), np.zeros((b, count))
+    else:
+        particles, log_w = state.particles.copy(), state.log_weights.copy()
+    rngs = particle_generators(ids, step)
+    has = state.has_estimate.copy()
+    if np.any(has):
+        h = np.flatnonzero(has)
+        particles[h] = predict_particles(
+            particles[h], p.dt, p.accel_psd, p.turn_sd, p.field, [rngs[i] for i in h]
+        )
 
     # 2. hand-off (woken, or detecting gas near a neighbour's source estimate) and start
-    has = state.has_estimate.copy()
     rows = np.arange(b)
     donor_mean = nbr_mean[rows, donor] if nbrs.mask.shape[1] else mean
     donor_cov = nbr_cov[rows, donor] if nbrs.mask.shape[1] else cov
@@ -604,13 +628,16 @@ def _source_step(
     all_var = np.concatenate([own_var[:, None], nbrs.noise_var], axis=1)
     all_present = np.concatenate([np.ones((b, 1), bool), nbrs.mask], axis=1)
     all_det = np.concatenate([detected[:, None], nbr_detected], axis=1)
-    # a track starts only where the gas is fresh: the own density rose by 3 noise sd since
-    # the last step (the source approaches), not in the old trail it left behind
+    # a track starts only where the gas is fresh: the own density rose since the last step
+    # by RISE_SD sd of the difference of two readings (the source approaches), not in the
+    # old trail it left behind, where noise alone makes 3 sd rises every few dozen steps
     last = np.full(b, np.nan) if state.last_z is None else state.last_z
     rising = np.isfinite(last) & (
-        z - np.where(np.isfinite(last), last, 0.0) > 3.0 * np.sqrt(own_var)
+        z - np.where(np.isfinite(last), last, 0.0) > RISE_SD * np.sqrt(2.0 * own_var)
     )
-    start = ~has & ~has_donor & detected & rising & (all_det.sum(axis=1) >= p.min_detections)
+    # (a neighbour's track elsewhere does not stop it: that track may be a wrong one)
+    start = ~has & ~adopt & ~(has_donor & donor_near) & detected & rising
+    start &= all_det.sum(axis=1) >= p.min_detections
     if np.any(start):
         s = np.flatnonzero(start)
         strongest = np.argmax(np.where(all_present[s], all_z[s], -np.inf), axis=1)
@@ -625,26 +652,33 @@ def _source_step(
             p.sensing_radius / 2.0,
             p.speed_prior_sd,
         )
+    fresh = np.flatnonzero(adopt | start)  # a new track: particles drawn from its Gaussian
+    if fresh.size:
+        drawn = sample_particles(mean[fresh], cov[fresh], count, [rngs[i] for i in fresh])
+        particles[fresh] = reflect_particles(drawn, p.field)
+        log_w[fresh] = 0.0
 
     # 3. correction with the own and neighbours' densities (low readings inform too)
     active = has | adopt | start
+    best, spread = mean.copy(), cov.copy()
     if np.any(active):
         f = np.flatnonzero(active)
-        mean[f], cov[f] = source_update(
-            mean[f],
-            cov[f],
+        particles[f], log_w[f], mean[f], cov[f], spread[f], best[f] = source_update(
+            particles[f],
+            log_w[f],
             all_pos[f],
             all_z[f],
             all_var[f],
             all_present[f],
             model,
+            [rngs[i] for i in f],
         )
-    mean[:, :2] = np.clip(mean[:, :2], p.field[:2], p.field[2:])
 
     # 4. release: the source estimate has left, is lost, or the measurements contradict it
     dist = np.sqrt(((mean[:, :2] - own) ** 2).sum(axis=-1))
-    var_pos = cov[:, 0, 0] + cov[:, 1, 1]
-    wrong = source_residual_outlier(mean, all_pos, all_z, all_var, all_present, model)
+    var_pos = spread[:, 0, 0] + spread[:, 1, 1]  # of all the particles, not just the mode
+    # contradicted: even the most probable particle does not explain the readings
+    wrong = source_residual_outlier(best, all_pos, all_z, all_var, all_present, model)
     active = active & ~((dist > p.release_radius) | (var_pos > p.lost_variance) | wrong)
 
     # 5. motion of active nodes: max J with Q of eq. (24)-(26)
@@ -666,6 +700,7 @@ def _source_step(
             own_var[mv],
             p.sensing_radius,
             model,
+            p.quality_amplitude,
         )
         problem = MotionProblem(
             own=own[mv],
@@ -685,8 +720,10 @@ def _source_step(
     wake = _wake_list(active, nbrs, target, p.wake_radius)
     mean = np.where(active[:, None], mean, 0.0)
     cov = np.where(active[:, None, None], cov, np.eye(4))
+    particles = np.where(active[:, None, None], particles, 0.0)
+    log_w = np.where(active[:, None], log_w, 0.0)
     new = replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake, home=home)
-    return replace(new, last_z=z.copy()), u
+    return replace(new, last_z=z.copy(), particles=particles, log_weights=log_w), u
 
 
 def _greedy_step(

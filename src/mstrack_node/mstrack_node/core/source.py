@@ -10,17 +10,19 @@ that spreads by the diffusion model of eq. (22) (and drifts with the wind):
 
 G being the exact solution of eq. (22) for an instantaneous release (the limit of the
 scheme of eq. 23) and dq^2/6 the spread of the world's bilinear deposit on its grid. The
-prediction rho_hat(q, k|k-1) is this field at the predicted state mu(k|k-1) of the
-constant-velocity model; the correction is an iterated extended Kalman update of the state
-[s, v] with the own and neighbours' density measurements: a Kalman-like correction of a
-low-dimensional source model, in place of the paper's correction of the field itself, which
-lets a node hand its estimate off as mean and covariance (the report row), not as a grid.
+prediction rho_hat(q, k|k-1) is this field at the predicted state of the constant-velocity
+model; the correction weighs particles of the state [s, v] by the likelihood of the own and
+neighbours' density measurements (`source_update`): a Bayesian correction of a
+low-dimensional source model, in place of the paper's correction of the field itself,
+which lets a node hand its estimate off as mean and covariance (the report row), not as a
+grid, while the particles, which can hold several hypotheses, stay in the node.
 Departures: the plume of the last M steps only (older mass is spread out and weak near
 the source), a straight back-trajectory, free space (borders and obstacles reflect the real
 plume; measurements carry a model-error variance (rel_error * rho_hat)^2 for that).
 
 The newest puff is the narrowest and highest, so rho_hat is largest at s itself: the source
-estimate, where the estimated density is highest, is the mean's position.
+estimate, where the estimated density is highest, is the estimate's position (the mean of
+the posterior's main mode, `mode_moments`).
 
 Tracking quality (eq. 24-26): Q(eta) = int_{s_i} rho_hat(q, k|k-1) Q(eta, q) dq /
 int_{s_i} rho_hat dq, with Q(eta, q) "the tracking quality measure at point q defined in

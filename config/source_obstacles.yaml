@@ -22,7 +22,8 @@
     wind: [0.0, 0.0]        # no wind, as in the paper
     model_puffs: 60         # the node's plume model covers the last 60 s of emission
     model_rel_error: 0.3
-    source_particles: 2000  # the node's source filter (a particle filter, core/source.py)
+    source_particles: 5000  # the node's source filter (a particle filter, core/source.py); 5000
+                            # met both Fig. 2 targets on 9 of seeds 11-30, 2000 on 4
     quality_amplitude: 10.0 # a of the point sensing model in Q(eta, q) of eq. (24); chosen
                             # on seeds 6-10 (1, 3, 10, 30 tried), not on the seeds 1-5 reported
     gas_threshold: 0.5      # a node detects the gas at density 0.5 (10 noise sd)
@@ -60,5 +61,5 @@ world:
     target_clearance: 3.0   # m
     source_burn_in_steps: 10
     density_every: 10
-    step_deadline_s: 30.0   # s: generous; an active node step takes 36 ms of CPU (median, seed 2)
+    step_deadline_s: 30.0   # s: generous; an active node step takes 70 ms of CPU (median, seed 2)
     startup_timeout_s: 120.0

@@ -187,7 +187,7 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         length=2,
     ),
     ParamSpec("model_puffs", int, 30, 1, 1000, "steps of emission in the node's plume model"),
-    ParamSpec("source_particles", int, 2000, 10, 100000, "particles of a node's source filter"),
+    ParamSpec("source_particles", int, 5000, 10, 100000, "particles of a node's source filter"),
     ParamSpec(
         "quality_amplitude",
         float,

@@ -115,7 +115,7 @@ class TrackerParams:
     model_puffs: int = 30
     model_rel_error: float = 0.2
     gas_threshold: float = 0.5
-    source_particles: int = 2000  # particles of a node's source filter (core/source.py)
+    source_particles: int = 5000  # particles of a node's source filter (core/source.py)
     quality_amplitude: float = 10.0  # a of the point sensing model in the source's Q (eq. 24)
     policy: str = "paper"
 

@@ -298,8 +298,8 @@ def source_residual_outlier(
 ) -> np.ndarray:
     """Whether the measurements (B,M) contradict the estimates (B,4): their normalised
     residuals under rho_hat, sum_j (z_j - rho_j)^2 / r_j, exceed the `prob` quantile of the
-    chi-square distribution with one degree of freedom per measurement (the source has left
-    the grid of source_update, e.g. a track that fell into the old trail)."""
+    chi-square distribution with one degree of freedom per measurement (the source is far
+    from every particle of source_update, e.g. a track that fell into the old trail)."""
     pred = density(sensors, mean, model)
     r = noise_var + (model.rel_error * np.maximum(np.maximum(z, pred), 0.0)) ** 2
     e2 = np.where(use, (z - pred) ** 2 / r, 0.0)

@@ -40,11 +40,7 @@ from mstrack_node.core.tracker import (
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
 from mstrack_node.radio import LossyReceiver, capped_params
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
-from mstrack_node.stop_signal import (
-    StopRequest,
-    init_rclpy_without_signal_handlers,
-    shutdown_rclpy,
-)
+from mstrack_node.stop_signal import rclpy_stopped_by_signals
 
 POSITION_TOLERANCE_M = 1e-6  # rounding allowed beyond the field box and the speed limit
 LINGER_S = 0.3  # a node keeps spinning this long after the end of the run
@@ -322,8 +318,7 @@ def main(args: list[str] | None = None) -> int:
     --nodes-per-process`); without it the process is one node named by `-p node_id:=N`.
     """
     argv = sys.argv if args is None else args
-    with StopRequest(interrupt=True) as stop:
-        init_rclpy_without_signal_handlers(argv)
+    with rclpy_stopped_by_signals(argv) as stop:
         nodes: list[SensorNode] = []
         code = 0
         try:
@@ -349,7 +344,6 @@ def main(args: list[str] | None = None) -> int:
             stop.interrupt = False
             for node in nodes:
                 node.destroy_node()
-            shutdown_rclpy()
     return code
 
 

@@ -1,16 +1,18 @@
-"""SIGINT and SIGTERM as a stop request that the tools' spin loops check.
+"""SIGINT and SIGTERM as a stop request that the processes' spin loops check.
 
 rclpy's own signal handlers shut the context down from a separate thread. That shutdown can
-land between a context check and a graph query or a `shutdown()` in the main thread, and the
-process then ends with an RCLError (exit code 1) instead of closing its bag cleanly. The
-processes (sensor and world nodes, recorder, Foxglove bridge, introspection) therefore
-initialise rclpy without those handlers and install these instead; rclpy is then shut down
-only by the main thread.
+land between a context check and the next spin, graph query or `shutdown()` in the main
+thread, and the process then ends with an exception (exit code 1) instead of closing its
+bag cleanly. The processes (sensor and world nodes, recorder, Foxglove bridge,
+introspection) therefore run inside `rclpy_stopped_by_signals`: rclpy without those
+handlers, these instead, and rclpy shut down only by the main thread.
 """
 
 from __future__ import annotations
 
 import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
 from types import FrameType
 
 import rclpy
@@ -47,14 +49,18 @@ class StopRequest:
         return not self.requested and rclpy.ok()
 
 
-def init_rclpy_without_signal_handlers(args: list[str] | None = None) -> None:
-    """rclpy.init (with the command line `args`) for a process whose signals a StopRequest
-    handles."""
-    if not rclpy.ok():
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-
-
-def shutdown_rclpy() -> None:
-    """rclpy.shutdown if the context is still up (only the main thread shuts it down)."""
-    if rclpy.ok():
-        rclpy.shutdown()
+@contextmanager
+def rclpy_stopped_by_signals(
+    args: list[str] | None = None, interrupt: bool = True
+) -> Iterator[StopRequest]:
+    """rclpy initialised (with the command line `args`) without its signal handlers,
+    SIGINT/SIGTERM a StopRequest while inside, and rclpy shut down at the end by this, the
+    main, thread."""
+    with StopRequest(interrupt) as stop:
+        if not rclpy.ok():
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            yield stop
+        finally:
+            if rclpy.ok():
+                rclpy.shutdown()

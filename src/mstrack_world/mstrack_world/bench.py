@@ -133,14 +133,7 @@ def bench_batch(replicas: tuple[int, ...] = (1, 5, 20), repeats: int = 5) -> dic
         big_n = Neighbours(
             **{f.name: np.concatenate([getattr(nbrs, f.name)] * r) for f in fields(Neighbours)}
         )
-        big_s = NodeState(
-            *(
-                None
-                if getattr(state, f.name) is None
-                else np.concatenate([getattr(state, f.name)] * r)
-                for f in fields(NodeState)
-            )
-        )
+        big_s = NodeState.concatenate([state] * r)
         big_ids, big_obs = np.concatenate([ids] * r), np.concatenate([obs] * r)
         best = float("inf")
         for _ in range(repeats):

@@ -19,11 +19,7 @@ import foxglove
 from rclpy.executors import ExternalShutdownException
 
 from mstrack_node.sensor_node import make_executor
-from mstrack_node.stop_signal import (
-    StopRequest,
-    init_rclpy_without_signal_handlers,
-    shutdown_rclpy,
-)
+from mstrack_node.stop_signal import rclpy_stopped_by_signals
 from mstrack_world.bag import message_definition
 from mstrack_world.graph import RawTopicFollower
 
@@ -56,8 +52,7 @@ def serve(port: int = DEFAULT_PORT) -> int:
         print(f"foxglove bridge: error: cannot listen on {HOST}:{port}: {exc}", file=sys.stderr)
         return 2
     print(f"foxglove ws://{HOST}:{server.port}", flush=True)
-    with StopRequest(interrupt=False) as stop:
-        init_rclpy_without_signal_handlers()
+    with rclpy_stopped_by_signals(interrupt=False) as stop:
         executor = make_executor()
         node = FoxgloveBridge()
         executor.add_node(node)
@@ -69,7 +64,6 @@ def serve(port: int = DEFAULT_PORT) -> int:
         finally:
             node.destroy_node()
             server.stop()
-            shutdown_rclpy()
     return 0
 
 

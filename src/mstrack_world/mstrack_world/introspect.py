@@ -9,6 +9,7 @@ import math
 import sys
 import time
 from collections import deque
+from contextlib import ExitStack
 from typing import Any
 
 import numpy as np
@@ -17,11 +18,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from mstrack_node.sensor_node import make_executor
-from mstrack_node.stop_signal import (
-    StopRequest,
-    init_rclpy_without_signal_handlers,
-    shutdown_rclpy,
-)
+from mstrack_node.stop_signal import rclpy_stopped_by_signals
 from mstrack_world.graph import (
     DISCOVERY_TIMEOUT_S,
     GraphError,
@@ -62,7 +59,7 @@ class _Session:
 
     def __init__(self, name: str) -> None:
         self.name = name
-        self.stop = StopRequest(interrupt=True)
+        self._rclpy = ExitStack()
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -70,8 +67,7 @@ class _Session:
             self.executor.spin_once(timeout_sec=min(0.1, max(0.0, end - time.monotonic())))
 
     def __enter__(self) -> _Session:
-        self.stop.__enter__()
-        init_rclpy_without_signal_handlers()
+        self.stop = self._rclpy.enter_context(rclpy_stopped_by_signals())
         self.executor = make_executor()
         self.node = Node(self.name, start_parameter_services=False)
         self.executor.add_node(self.node)
@@ -79,8 +75,7 @@ class _Session:
 
     def __exit__(self, *exc: object) -> None:
         self.node.destroy_node()
-        shutdown_rclpy()
-        self.stop.__exit__()
+        self._rclpy.close()
 
 
 def topics(wait_s: float = GRAPH_SETTLE_S, show_types: bool = True) -> int:

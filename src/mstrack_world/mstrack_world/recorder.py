@@ -22,11 +22,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from mstrack_node.sensor_node import make_executor
-from mstrack_node.stop_signal import (
-    StopRequest,
-    init_rclpy_without_signal_handlers,
-    shutdown_rclpy,
-)
+from mstrack_node.stop_signal import rclpy_stopped_by_signals
 from mstrack_world.bag import BagError, BagWriter, TopicSpec, check_new_bag_dir, qos_from_rclpy
 from mstrack_world.graph import (
     DISCOVERY_TIMEOUT_S,
@@ -86,8 +82,7 @@ def record(
     except BagError as exc:
         print(f"record: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    with StopRequest(interrupt=True) as stop:
-        init_rclpy_without_signal_handlers()
+    with rclpy_stopped_by_signals() as stop:
         executor = make_executor()
         probe = Node("mstrack_recorder_probe")
         executor.add_node(probe)
@@ -130,7 +125,6 @@ def record(
             for n in (node, probe):
                 if n is not None:
                     n.destroy_node()
-            shutdown_rclpy()
     return 0
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import fields, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -123,12 +123,5 @@ def _lossy_step(
         part, u_i = node_step(capped, ids[i : i + 1], own, state.take([i]), nbrs, own_scan)
         parts.append(part)
         u[i] = u_i[0]
-    merged = NodeState(
-        **{
-            f.name: None
-            if getattr(parts[0], f.name) is None
-            else np.concatenate([getattr(p, f.name) for p in parts])
-            for f in fields(NodeState)
-        }
-    )
+    merged = NodeState.concatenate(parts)
     return merged, u

@@ -34,11 +34,7 @@ from mstrack_node.core.tracker import NodeState
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
 from mstrack_node.sensor_node import make_executor, spin_until
-from mstrack_node.stop_signal import (
-    StopRequest,
-    init_rclpy_without_signal_handlers,
-    shutdown_rclpy,
-)
+from mstrack_node.stop_signal import rclpy_stopped_by_signals
 from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.scene import Scene
 from mstrack_world.core.world import World
@@ -501,8 +497,7 @@ def _invalid(counts: dict[str, int]) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of `ros2 run mstrack_world world_node`."""
-    with StopRequest(interrupt=True) as stop:
-        init_rclpy_without_signal_handlers(args)
+    with rclpy_stopped_by_signals(args) as stop:
         node = None
         code = 0
         try:
@@ -523,7 +518,6 @@ def main(args: list[str] | None = None) -> int:
             stop.interrupt = False
             if node is not None:
                 node.destroy_node()
-            shutdown_rclpy()
     return code
 
 

@@ -162,7 +162,7 @@ def predict_particles(
     """Sampled time update of particles (B,N,4), the model `predict` takes the moments of
     (eq. 11): the velocity turns by N(0, turn_sd^2) rad, the source moves dt with it, and the
     white-noise acceleration of `accel_psd` adds N(0, W); then the field walls reflect."""
-    b, n = particles.shape[:2]
+    n = particles.shape[1]
     turn = turn_sd * _normals(rngs, (n,))
     c, s_ = np.cos(turn), np.sin(turn)
     v = particles[..., 2:]

@@ -52,7 +52,7 @@ those of the point target.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from scipy.special import chdtri
@@ -211,6 +211,18 @@ class NodeState:
             np.full((count, MAX_WAKE), NO_WAKE),
             np.full((count, 2), np.nan),
             np.full(count, np.nan),
+        )
+
+    @staticmethod
+    def concatenate(parts: list[NodeState]) -> NodeState:
+        """The batches `parts` one after the other (fields that are None stay None)."""
+        return NodeState(
+            **{
+                f.name: None
+                if getattr(parts[0], f.name) is None
+                else np.concatenate([getattr(part, f.name) for part in parts])
+                for f in fields(NodeState)
+            }
         )
 
     def take(self, index: np.ndarray) -> NodeState:

@@ -26,6 +26,8 @@
                             # met both Fig. 2 targets on 9 of seeds 11-30, 2000 on 4
     quality_amplitude: 10.0 # a of the point sensing model in Q(eta, q) of eq. (24); chosen
                             # on seeds 6-10 (1, 3, 10, 30 tried), not on the seeds 1-5 reported
+    information_weight: 0.1 # beyond the paper: the information term in Q (core/source.py);
+                            # chosen on seeds 11-30 (0.03: both targets on 11, 0.1: on 12)
     gas_threshold: 0.5      # a node detects the gas at density 0.5 (10 noise sd)
     accel_psd: 0.1          # m^2/s^3: the car turns slowly (0.15 rad sd per step at 1.5 m/s)
     speed_prior_sd: 2.0     # m/s
@@ -61,5 +63,5 @@ world:
     target_clearance: 3.0   # m
     source_burn_in_steps: 10
     density_every: 10
-    step_deadline_s: 30.0   # s: generous; an active node step takes 70 ms of CPU (median, seed 2)
+    step_deadline_s: 30.0   # s: generous; an active node step takes 98 ms of CPU (median, seed 2)
     startup_timeout_s: 120.0

@@ -12,6 +12,8 @@ from mstrack_node.core.source import (
     PlumeModel,
     density,
     density_jacobian,
+    information_gain,
+    information_hypotheses,
     mode_moments,
     particle_generators,
     particle_log_likelihood,
@@ -74,7 +76,9 @@ def test_estimate_is_where_the_estimated_density_is_highest():
     assert np.linalg.norm(pts[np.argmax(rho)] - x[:2]) <= MODEL.cell / 8
 
 
-def test_source_quality_gradient_matches_finite_differences():
+@pytest.mark.parametrize("information_weight", [0.0, 0.5])
+def test_source_quality_gradient_matches_finite_differences(information_weight):
+    """With and without the information term (`information_gain`)."""
     model = replace(MODEL, emitted=30)
     own = np.array([[40.0, 50.0], [55.0, 47.0]])
     mean = np.array([[46.0, 51.0, 1.5, 0.0], [50.0, 50.0, 1.0, 0.5]])
@@ -91,6 +95,8 @@ def test_source_quality_gradient_matches_finite_differences():
         10.0,
         model,
         3.0,
+        np.concatenate([ring_of_hypotheses(64, m[:2], 4.0, 1.5) for m in mean]),
+        information_weight,
     )
     cand = own[:, None, :] + np.array([[0.0, 0.0], [1.3, -0.4], [-2.0, 1.0]])[None]
     g = source_quality_gradient(prob, cand)
@@ -99,7 +105,8 @@ def test_source_quality_gradient_matches_finite_differences():
         e[k] = 1e-6
         fd = (source_quality(prob, cand + e) - source_quality(prob, cand - e)) / 2e-6
         np.testing.assert_allclose(g[..., k], fd, rtol=1e-4, atol=1e-9)
-    assert np.all(source_quality(prob, cand) < 0) and np.all(source_quality(prob, cand) > -1)
+    if information_weight == 0.0:
+        assert np.all(source_quality(prob, cand) < 0) and np.all(source_quality(prob, cand) > -1)
 
 
 def test_quality_draws_a_node_towards_the_source():
@@ -125,6 +132,86 @@ def test_quality_draws_a_node_towards_the_source():
     assert np.linalg.norm(best - mean[0, :2]) < np.linalg.norm(own[0] - mean[0, :2])
 
 
+def ring_of_hypotheses(count: int, centre, radius: float, speed: float) -> np.ndarray:
+    """Sources that left `centre` in every direction: (1,count,4) at `radius`."""
+    ang = 2.0 * np.pi * (np.arange(count) + 0.5) / count
+    out = np.zeros((1, count, 4))
+    out[0, :, 0] = centre[0] + radius * np.cos(ang)
+    out[0, :, 1] = centre[1] + radius * np.sin(ang)
+    out[0, :, 2] = speed * np.cos(ang)
+    out[0, :, 3] = speed * np.sin(ang)
+    return out
+
+
+def test_information_gain_gradient_matches_finite_differences():
+    model = replace(MODEL, emitted=20)
+    rng = np.random.default_rng(4)
+    hyp = np.concatenate(
+        [ring_of_hypotheses(64, (50.0, 50.0), 6.0, 1.5), ring_of_hypotheses(64, (60, 45), 2, 1)]
+    )
+    hyp[1, :, :2] += rng.normal(0.0, 1.0, (64, 2))
+    cand = np.array([[50.0, 50.0], [57.0, 48.0]])[:, None] + rng.normal(0.0, 3.0, (2, 5, 2))
+    noise = np.array([0.05, 0.1])
+    gain, grad = information_gain(hyp, cand, noise, model, gradient=True)
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = 1e-6
+        up, _ = information_gain(hyp, cand + e, noise, model, gradient=False)
+        down, _ = information_gain(hyp, cand - e, noise, model, gradient=False)
+        np.testing.assert_allclose(grad[..., k], (up - down) / 2e-6, rtol=1e-5, atol=1e-9)
+    assert np.all(gain >= 0.0)
+
+
+def test_information_gain_against_a_brute_force_mixture():
+    """I = 1/2 log(1 + V / r) with V and the mean taken hypothesis by hypothesis."""
+    model = replace(MODEL, emitted=20)
+    hyp = ring_of_hypotheses(16, (50.0, 50.0), 5.0, 1.5)
+    cand = np.array([[[53.0, 51.0], [50.0, 50.0]]])
+    gain, _ = information_gain(hyp, cand, np.array([0.05]), model, gradient=False)
+    for c in range(2):
+        rho = np.array([density(cand[0, c : c + 1], h, model)[0] for h in hyp[0]])
+        r = 0.05 + (model.rel_error * rho.mean()) ** 2
+        assert gain[0, c] == pytest.approx(0.5 * np.log(1.0 + rho.var() / r), rel=1e-10)
+
+
+def test_information_gain_sends_a_lone_node_off_the_centre_of_a_ring():
+    """A source left a node in an unknown direction (a ring of hypotheses 6 m out): at the
+    node every hypothesis predicts the same reading (its trail passes there), so a reading
+    there tells nothing; 3 m out, towards any part of the ring, the hypotheses disagree.
+    Batch rows give the same figures as rows alone."""
+    model = replace(MODEL, emitted=20)
+    hyp = ring_of_hypotheses(64, (50.0, 50.0), 6.0, 1.5)
+    ang = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+    out = 50.0 + 3.0 * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    cand = np.concatenate([[[50.0, 50.0]], out])[None]
+    gain, _ = information_gain(hyp, cand, np.array([0.05]), model, gradient=False)
+    assert gain[0, 0] < 0.1 and np.all(gain[0, 1:] > 5.0 * gain[0, 0])
+    pair = np.concatenate([hyp, ring_of_hypotheses(64, (70.0, 40.0), 3.0, 1.0)])
+    both, _ = information_gain(pair, np.concatenate([cand, cand]), np.full(2, 0.05), model, False)
+    assert np.array_equal(both[0], gain[0])
+
+
+def test_information_hypotheses_are_systematic_draws_moved_one_step():
+    """Equal-weight draws reproduce the weighted mean; zero-weight particles never appear;
+    each draw moves by its velocity times dt."""
+    rng = np.random.default_rng(5)
+    particles = rng.normal(0.0, 1.0, (2, 3000, 4))
+    log_w = np.log(rng.uniform(0.0, 1.0, (2, 3000)))
+    log_w[:, :1000] = -np.inf
+    hyp = information_hypotheses(particles, log_w, 2.0, count=2000)
+    w = np.exp(log_w)
+    w /= w.sum(axis=1, keepdims=True)
+    moved = particles.copy()
+    moved[..., :2] += 2.0 * moved[..., 2:]
+    for i in range(2):
+        np.testing.assert_allclose(hyp[i].mean(axis=0), w[i] @ moved[i], atol=0.05)
+        rows = {tuple(r) for r in moved[i, 1000:].round(12)}
+        assert all(tuple(r) in rows for r in hyp[i].round(12))
+    np.testing.assert_array_equal(
+        information_hypotheses(particles[1:], log_w[1:], 2.0, 2000), hyp[1:]
+    )
+
+
 def test_correction_tracks_a_moving_source_from_a_wrong_start():
     """Five sensors around a source moving at 1.5 m/s (the world's grid plume, noise sd
     0.22): from particles around a 3.6 m wrong start with zero velocity the error falls
@@ -147,7 +234,7 @@ def test_correction_tracks_a_moving_source_from_a_wrong_start():
         rngs = particle_generators(np.array([0]), k)
         if k > 0:
             particles = predict_particles(particles, 1.0, 0.1, 0.0, FIELD, rngs)
-        particles, log_w, mean, _, _, _ = source_update(
+        particles, log_w, mean, _, _ = source_update(
             particles,
             log_w,
             sensors[None],

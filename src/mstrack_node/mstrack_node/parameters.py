@@ -198,6 +198,16 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         "quality (eq. 24) treats each point q as a point target",
     ),
     ParamSpec(
+        "information_weight",
+        float,
+        0.0,
+        0.0,
+        1e6,
+        "beyond the paper: weight in the source's tracking quality of the information a "
+        "reading at the node's next position would give on its source hypotheses (0: eq. 24 "
+        "alone)",
+    ),
+    ParamSpec(
         "model_rel_error",
         float,
         0.2,

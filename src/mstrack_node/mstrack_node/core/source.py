@@ -39,6 +39,10 @@ The divisions by the total density and by det P-_pos are constants of the step: 
 leave the maximiser of eq. (24) alone and give Q a unit scale (-1 without measurements)
 next to alpha U and beta C. The integral is a sum over a quadrature grid of the node's
 sensing disc at its current position (eq. 26: s_i(k)).
+Beyond the paper, Q gains information_weight times `information_gain`, the information a
+reading at the candidate position would give on the node's hypotheses of the source: where
+the posterior holds several (a ring around a node the source has just left), eq. (24) sees
+every direction alike.
 Departure: rho_hat in eq. (24) is the gas of the last FRESH_PUFFS steps only: in a closed
 field nothing decays, and the long trail the source leaves behind would otherwise hold most
 of the weight and draw the nodes away from the source, which is not where the old gas is.
@@ -269,9 +273,8 @@ def source_update(
     falls below RESAMPLE_BELOW_ESS * N are resampled (systematic) and jittered.
 
     sensors (B,M,2), z, noise_var, use (B,M). Returns (particles, log_weights, mean, cov,
-    spread, best): the posterior particles; the moments of its main mode (`mode_moments`),
-    the estimate and its covariance; the covariance of all particles (how lost the track
-    is); and the most probable particle (B,4)."""
+    best): the posterior particles; the moments of its main mode (`mode_moments`), the
+    estimate and its covariance; and the most probable particle (B,4)."""
     log_w = log_weights + particle_log_likelihood(particles, sensors, z, noise_var, use, model)
     w, _, spread = particle_moments(particles, log_w)
     mean, cov = mode_moments(particles, w, np.sqrt(spread[:, 0, 0] + spread[:, 1, 1]))
@@ -284,7 +287,7 @@ def source_update(
         pick = np.minimum(np.searchsorted(np.cumsum(w[i]), u), n - 1)
         out[i] = particles[i, pick] + PARTICLE_JITTER * rngs[i].standard_normal((n, 4))
         out_w[i] = 0.0
-    return out, out_w, mean, cov, spread, best
+    return out, out_w, mean, cov, best
 
 
 def source_residual_outlier(
@@ -367,6 +370,11 @@ class SourceQualityProblem:
     own_var: np.ndarray  # (B,) own measurement variance
     prior_det: np.ndarray  # (B,) det of the predicted position covariance: Q's unit
     amplitude: float  # a of the Section III sensing model that Q(eta, q) gives each point q
+    # the information term (beyond the paper, `information_gain`): equally weighted
+    # hypotheses (B,S,4) of the source at k+1, and the weight of the term in Q
+    hypotheses: np.ndarray | None = None
+    information_weight: float = 0.0
+    model: PlumeModel | None = None
 
 
 def source_quality_problem(
@@ -380,8 +388,11 @@ def source_quality_problem(
     sensing_radius: float,
     model: PlumeModel,
     amplitude: float,
+    hypotheses: np.ndarray | None = None,
+    information_weight: float = 0.0,
 ) -> SourceQualityProblem:
-    """Assemble eq. (24)-(26) for nodes at own (B,2) with predicted source mean (B,4)."""
+    """Assemble eq. (24)-(26) for nodes at own (B,2) with predicted source mean (B,4), and
+    the information term over `hypotheses` (B,S,4) when information_weight > 0."""
     quad = quadrature(own, sensing_radius)
     rho = density(quad, pred_mean, model, FRESH_PUFFS)  # (B,Q): the gas of the last steps only
     total = np.zeros(own.shape[0])
@@ -393,7 +404,18 @@ def source_quality_problem(
         h = amplitude_jacobian(quad, np.broadcast_to(nbr[:, None, j, :], quad.shape), amplitude)
         w = np.where(nbr_mask[:, j], 1.0 / nbr_var[:, j], 0.0)
         info = info + w[:, None, None, None] * outer(h, h)
-    return SourceQualityProblem(quad, weight, info, own_var, det2(pred_cov_pos), amplitude)
+    use = hypotheses is not None and information_weight > 0.0
+    return SourceQualityProblem(
+        quad,
+        weight,
+        info,
+        own_var,
+        det2(pred_cov_pos),
+        amplitude,
+        hypotheses if use else None,
+        information_weight if use else 0.0,
+        model if use else None,
+    )
 
 
 def _own_terms(p: SourceQualityProblem, cand: np.ndarray):
@@ -414,6 +436,9 @@ def source_quality(p: SourceQualityProblem, cand: np.ndarray) -> np.ndarray:
     total = np.zeros(cand.shape[:2])
     for q in range(p.quad.shape[1]):  # eq. (24)/(26): density-weighted sum over s_i(k)
         total = total + p.weight[:, None, q] * q_point[..., q]
+    if p.hypotheses is not None:
+        gain, _ = information_gain(p.hypotheses, cand, p.own_var, p.model, gradient=False)
+        total = total + p.information_weight * gain
     return total
 
 
@@ -427,4 +452,78 @@ def source_quality_gradient(p: SourceQualityProblem, cand: np.ndarray) -> np.nda
     total = np.zeros(cand.shape)
     for q in range(p.quad.shape[1]):
         total = total + p.weight[:, None, q, None] * g[..., q, :]
+    if p.hypotheses is not None:
+        _, gain_gradient = information_gain(p.hypotheses, cand, p.own_var, p.model, gradient=True)
+        total = total + p.information_weight * gain_gradient
     return total
+
+
+INFORMATION_HYPOTHESES = 64  # systematic draws of the posterior that information_gain uses
+
+
+def information_hypotheses(
+    particles: np.ndarray, log_weights: np.ndarray, dt: float, count: int = INFORMATION_HYPOTHESES
+) -> np.ndarray:
+    """`count` equally weighted draws (B,S,4) of weighted particles (B,N,4), by systematic
+    resampling with the fixed offset 1/2 (no random numbers: a row's draws depend on that
+    row alone), each moved one step at its own velocity: the source at k+1 given k."""
+    w = np.exp(log_weights - log_weights.max(axis=1, keepdims=True))
+    w = w / w.sum(axis=1, keepdims=True)
+    u = (0.5 + np.arange(count)) / count
+    out = np.zeros((particles.shape[0], count, 4))
+    for i in range(particles.shape[0]):
+        pick = np.minimum(np.searchsorted(np.cumsum(w[i]), u), particles.shape[1] - 1)
+        out[i] = particles[i, pick]
+    out[..., :2] = out[..., :2] + dt * out[..., 2:]
+    return out
+
+
+def information_gain(
+    hypotheses: np.ndarray,
+    cand: np.ndarray,
+    noise_var: np.ndarray,
+    model: PlumeModel,
+    gradient: bool,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """What a density reading at candidate positions cand (B,C,2) would tell about the
+    source, over equally weighted hypotheses (B,S,4): I = 1/2 log(1 + V / r), the mutual
+    information of a Gaussian reading whose mean varies across the hypotheses with variance
+    V, r = noise_var + (rel_error * mean)^2 the reading's own variance (as in
+    particle_log_likelihood). Returns (I (B,C), dI/dcand (B,C,2) or None).
+
+    Beyond the paper: its Q of eq. (24) is the quality of one Gaussian estimate; where the
+    posterior holds several hypotheses (a source that left a lone node in an unknown
+    direction: a ring of them), every direction looks alike to Q, while I is largest where
+    the hypotheses disagree, so the node goes where its next reading tells them apart.
+    (The log-det reduction of a Gaussian posterior, the paper's det P criterion in log
+    form, is the same quantity for a linear Gaussian reading.)"""
+    b, s = hypotheses.shape[:2]
+    points = np.broadcast_to(cand[:, None], (b, s) + cand.shape[1:])
+    rho = density(points, hypotheses, model)  # (B,S,C)
+    mean = np.zeros(cand.shape[:2])
+    for j in range(s):  # fixed order: results do not depend on the batch
+        mean = mean + rho[:, j]
+    mean = mean / s
+    dev = rho - mean[:, None]
+    var = np.zeros(cand.shape[:2])
+    for j in range(s):
+        var = var + dev[:, j] ** 2
+    var = var / s
+    r = noise_var[:, None] + (model.rel_error * mean) ** 2
+    gain = 0.5 * np.log1p(var / r)
+    if not gradient:
+        return gain, None
+    d_rho = -density_jacobian(points, hypotheses, model)[..., :2]  # d/dq = -d/ds (B,S,C,2)
+    d_mean = np.zeros(cand.shape)
+    for j in range(s):
+        d_mean = d_mean + d_rho[:, j]
+    d_mean = d_mean / s
+    d_var = np.zeros(cand.shape)
+    for j in range(s):
+        d_var = d_var + 2.0 * dev[:, j, :, None] * (d_rho[:, j] - d_mean)
+    d_var = d_var / s
+    d_r = 2.0 * model.rel_error**2 * mean[..., None] * d_mean
+    d_gain = (
+        0.5 / (1.0 + var / r)[..., None] * (d_var / r[..., None] - (var / r**2)[..., None] * d_r)
+    )
+    return gain, d_gain

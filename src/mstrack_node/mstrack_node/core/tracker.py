@@ -32,8 +32,11 @@ paper, whose idle nodes never move: standing still would be a collision).
 
 With `target_kind: source` (Section IV) the measurement is the gas density at the node,
 the estimate is the source state [s, v] of `core/source.py`, a node detects when its
-density reaches `gas_threshold`, and Q is eq. (24)-(26); roles, hand-off and motion are
-those of the point target.
+density reaches `gas_threshold`, and Q is eq. (24)-(26) plus, beyond the paper,
+`information_weight` times the information a reading at the candidate position would give
+on the node's source hypotheses (`source.information_gain`); a track starts around the
+node whose own reading rose, and is lost when its main mode's position variance exceeds
+`lost_variance`; roles, hand-off and motion are otherwise those of the point target.
 
 `TrackerParams.policy` selects the motion of step 5 (the baselines of issue 5):
 - `paper`: as above.
@@ -67,6 +70,7 @@ from mstrack_node.core.quality import measurement_information
 from mstrack_node.core.sensing import amplitude, linearization_variance
 from mstrack_node.core.source import (
     PlumeModel,
+    information_hypotheses,
     particle_generators,
     predict_particles,
     reflect_particles,
@@ -117,6 +121,7 @@ class TrackerParams:
     gas_threshold: float = 0.5
     source_particles: int = 5000  # particles of a node's source filter (core/source.py)
     quality_amplitude: float = 10.0  # a of the point sensing model in the source's Q (eq. 24)
+    information_weight: float = 0.0  # weight of the information term in the source's Q
     policy: str = "paper"
 
     @property
@@ -652,10 +657,11 @@ def _source_step(
     start &= all_det.sum(axis=1) >= p.min_detections
     if np.any(start):
         s = np.flatnonzero(start)
-        strongest = np.argmax(np.where(all_present[s], all_z[s], -np.inf), axis=1)
-        centre = all_pos[s, strongest]
+        # around the own position, where the gas rose, not the strongest reading in reach,
+        # which can be the old trail's pool (measured: a node 2 m from the car started 20 m
+        # behind it, at a neighbour in the trail, and woke the nodes there)
         mean[s], cov[s] = source_initial_estimate(
-            centre,
+            own[s],
             all_pos[s],
             all_z[s],
             all_var[s],
@@ -672,10 +678,10 @@ def _source_step(
 
     # 3. correction with the own and neighbours' densities (low readings inform too)
     active = has | adopt | start
-    best, spread = mean.copy(), cov.copy()
+    best = mean.copy()
     if np.any(active):
         f = np.flatnonzero(active)
-        particles[f], log_w[f], mean[f], cov[f], spread[f], best[f] = source_update(
+        particles[f], log_w[f], mean[f], cov[f], best[f] = source_update(
             particles[f],
             log_w[f],
             all_pos[f],
@@ -688,10 +694,14 @@ def _source_step(
 
     # 4. release: the source estimate has left, is lost, or the measurements contradict it
     dist = np.sqrt(((mean[:, :2] - own) ** 2).sum(axis=-1))
-    var_pos = spread[:, 0, 0] + spread[:, 1, 1]  # of all the particles, not just the mode
     # contradicted: even the most probable particle does not explain the readings
     wrong = source_residual_outlier(best, all_pos, all_z, all_var, all_present, model)
-    active = active & ~((dist > p.release_radius) | (var_pos > p.lost_variance) | wrong)
+    # lost: even the main mode is broad. Not the spread of all the particles: a source that
+    # has just left a lone node leaves a ring of hypotheses whose spread passes
+    # lost_variance within four steps, before the information term has told them apart
+    # (measured: released so at step 7 on seeds 2, 12 and 19, and the car lost)
+    var_mode = cov[:, 0, 0] + cov[:, 1, 1]
+    active = active & ~((dist > p.release_radius) | (var_mode > p.lost_variance) | wrong)
 
     # 5. motion of active nodes: max J with Q of eq. (24)-(26)
     u = np.zeros((b, 2))
@@ -713,6 +723,8 @@ def _source_step(
             p.sensing_radius,
             model,
             p.quality_amplitude,
+            information_hypotheses(particles[mv], log_w[mv], p.dt),
+            p.information_weight,
         )
         problem = MotionProblem(
             own=own[mv],

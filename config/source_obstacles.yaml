@@ -63,5 +63,5 @@ world:
     target_clearance: 3.0   # m
     source_burn_in_steps: 10
     density_every: 10
-    step_deadline_s: 30.0   # s: generous; an active node step takes 98 ms of CPU (median, seed 2)
+    step_deadline_s: 30.0   # s: generous; an active node step takes 76 ms of CPU (median, seed 2)
     startup_timeout_s: 120.0

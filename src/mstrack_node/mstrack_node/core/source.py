@@ -206,10 +206,22 @@ def particle_log_likelihood(
     return total
 
 
+def normalised_weights(log_weights: np.ndarray) -> np.ndarray:
+    """Weights (B,N) summing to 1 per row from log weights known up to a constant."""
+    w = np.exp(log_weights - log_weights.max(axis=1, keepdims=True))
+    return w / w.sum(axis=1, keepdims=True)
+
+
+def systematic_indices(weights: np.ndarray, offset: float, count: int) -> np.ndarray:
+    """Systematic resampling of one row of normalised weights (N,): the indices (count,) hit
+    by the evenly spaced points (offset + j) / count, offset in [0, 1)."""
+    u = (offset + np.arange(count)) / count
+    return np.minimum(np.searchsorted(np.cumsum(weights), u), weights.shape[0] - 1)
+
+
 def particle_moments(particles: np.ndarray, log_weights: np.ndarray):
     """Normalised weights (B,N), weighted mean (B,4) and covariance (B,4,4) of particles."""
-    w = np.exp(log_weights - log_weights.max(axis=1, keepdims=True))
-    w = w / w.sum(axis=1, keepdims=True)
+    w = normalised_weights(log_weights)
     mean = np.einsum("bn,bni->bi", w, particles)
     d = particles - mean[:, None, :]
     cov = np.einsum("bn,bni,bnj->bij", w, d, d)
@@ -283,8 +295,7 @@ def source_update(
     ess = 1.0 / (w * w).sum(axis=1)
     out, out_w = particles.copy(), log_w - log_w.max(axis=1, keepdims=True)
     for i in np.flatnonzero(ess < RESAMPLE_BELOW_ESS * n):
-        u = (rngs[i].random() + np.arange(n)) / n
-        pick = np.minimum(np.searchsorted(np.cumsum(w[i]), u), n - 1)
+        pick = systematic_indices(w[i], rngs[i].random(), n)
         out[i] = particles[i, pick] + PARTICLE_JITTER * rngs[i].standard_normal((n, 4))
         out_w[i] = 0.0
     return out, out_w, mean, cov, best
@@ -467,13 +478,10 @@ def information_hypotheses(
     """`count` equally weighted draws (B,S,4) of weighted particles (B,N,4), by systematic
     resampling with the fixed offset 1/2 (no random numbers: a row's draws depend on that
     row alone), each moved one step at its own velocity: the source at k+1 given k."""
-    w = np.exp(log_weights - log_weights.max(axis=1, keepdims=True))
-    w = w / w.sum(axis=1, keepdims=True)
-    u = (0.5 + np.arange(count)) / count
+    w = normalised_weights(log_weights)
     out = np.zeros((particles.shape[0], count, 4))
     for i in range(particles.shape[0]):
-        pick = np.minimum(np.searchsorted(np.cumsum(w[i]), u), particles.shape[1] - 1)
-        out[i] = particles[i, pick]
+        out[i] = particles[i, systematic_indices(w[i], 0.5, count)]
     out[..., :2] = out[..., :2] + dt * out[..., 2:]
     return out
 

@@ -723,7 +723,9 @@ def _source_step(
             p.sensing_radius,
             model,
             p.quality_amplitude,
-            information_hypotheses(particles[mv], log_w[mv], p.dt),
+            information_hypotheses(particles[mv], log_w[mv], p.dt)
+            if p.information_weight > 0.0
+            else None,
             p.information_weight,
         )
         problem = MotionProblem(

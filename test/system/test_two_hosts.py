@@ -177,7 +177,9 @@ def _run_split(ns: dict, out: Path, overrides: dict, watch=None) -> tuple[dict, 
 def test_two_hosts_give_one_hosts_figures_and_survive_a_cut_link(two_hosts, tmp_path):
     ns, veth = two_hosts
     overrides = {"nodes": 9, "steps": 60, "seed": 4, "startup_timeout_s": 60.0}
-    summary, arrays, _ = _run_split(ns, tmp_path / "split", overrides)
+    # this part compares figures with the simulator: a deadline a loaded machine cannot miss
+    # (a node late by the 2 s of the scenario would count as failed); the cut below keeps 2 s
+    summary, arrays, _ = _run_split(ns, tmp_path / "split", {**overrides, "step_deadline_s": 10.0})
     reference, ref_arrays = simulate(load_scenario(CONFIG, overrides))
     assert summary["failed_nodes"] == [] and summary["complete"] is True
     assert arrays["moves"].any()

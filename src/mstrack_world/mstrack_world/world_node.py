@@ -19,6 +19,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
@@ -73,7 +74,8 @@ WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
 )
 
 
-DRAIN_S = 5.0  # longest wait for the sensor nodes' final diagnostics at the end of a run
+DRAIN_S = 5.0  # longest wait for the sensor nodes' final diagnostics (and for every node's
+# acknowledgement of the end of the run) at the end of a run
 
 
 class WorldNode(Node):
@@ -225,7 +227,7 @@ class WorldNode(Node):
             self.sensor_drops[i] = counts
             if self.phase == "draining" and final:
                 self.final_diagnostics.add(i)
-                if self.last_reporters <= self.final_diagnostics:
+                if self._drained():
                     self._finish_end()
 
     def _on_cmd(self, i: int, msg: TwistStamped) -> None:
@@ -259,12 +261,21 @@ class WorldNode(Node):
             self._close_reports(timed_out=True)
         elif self.phase == "cmds" and now > self.phase_deadline:
             self._finish_step(timed_out=True)
+        elif self.phase == "draining" and self._drained():
+            self._finish_end()
         elif self.phase == "draining" and now > self.phase_deadline:
             late = sorted(self.last_reporters - self.final_diagnostics)
-            self.get_logger().warn(
-                f"no final diagnostics from nodes {late} within {DRAIN_S:g} s: "
-                "their last drop counts may be missing from summary.json"
-            )
+            if late:
+                self.get_logger().warn(
+                    f"no final diagnostics from nodes {late} within {DRAIN_S:g} s: "
+                    "their last drop counts may be missing from summary.json"
+                )
+            unacked = self._end_unacknowledged()
+            if unacked:
+                self.get_logger().warn(
+                    f"nodes {unacked} neither acknowledged the end of the run nor left within "
+                    f"{DRAIN_S:g} s (dead, cut off or stalled): a live one may not stop by itself"
+                )
             self._finish_end()
 
     def _deadline(self) -> float:
@@ -435,6 +446,24 @@ class WorldNode(Node):
         end[Obs.NOISE_VAR] = 1.0
         for p in self.obs_pubs:
             p.publish(wire.observation_msg(end))
+
+    def _end_unacknowledged(self) -> list[int]:
+        """Nodes whose observation reader is matched but has not acknowledged every sample,
+        the end of the run included. A node the world stopped waiting for (it missed a
+        deadline: a slow or stalled process) may still be running; the world must not leave
+        before the end reached it, or it never stops: the end is a volatile sample that
+        nobody resends once the world's writer is gone."""
+        now = Duration(seconds=0)
+        return [
+            i
+            for i, p in enumerate(self.obs_pubs)
+            if p.get_subscription_count() > 0 and not p.wait_for_all_acked(now)
+        ]
+
+    def _drained(self) -> bool:
+        """The final diagnostics of the last round's nodes are in and every node that is
+        still matched has acknowledged the end of the run (a node that leaves is unmatched)."""
+        return self.last_reporters <= self.final_diagnostics and not self._end_unacknowledged()
 
     def _finish_end(self) -> None:
         if self.phase == "done":

@@ -28,7 +28,11 @@
                             # on seeds 6-10 (1, 3, 10, 30 tried), not on the seeds 1-5 reported
     information_weight: 0.1 # beyond the paper: the information term in Q (core/source.py);
                             # chosen on seeds 11-30 (0.03: both targets on 11, 0.1: on 12)
-    gas_threshold: 0.5      # a node detects the gas at density 0.5 (10 noise sd)
+    neighbour_mix: 0.1      # beyond the paper: prior share a node's filter keeps near a
+                            # neighbour's track that contradicts its own (core/source.py,
+                            # mix_in_hypothesis); set once, not tuned
+    gas_threshold: 0.5      # a node detects the gas at density 0.5 (2.2 noise sd: noise alone
+                            # passes it in 1.3 % of the readings)
     accel_psd: 0.1          # m^2/s^3: the car turns slowly (0.15 rad sd per step at 1.5 m/s)
     speed_prior_sd: 2.0     # m/s
     wake_radius: 15.0       # m

@@ -9,11 +9,13 @@ import pytest
 
 from mstrack_node.core.estimation import predict
 from mstrack_node.core.source import (
+    MIX_GATE,
     PlumeModel,
     density,
     density_jacobian,
     information_gain,
     information_hypotheses,
+    mix_in_hypothesis,
     mode_moments,
     particle_generators,
     particle_log_likelihood,
@@ -375,3 +377,106 @@ def test_source_update_of_a_batch_is_the_update_of_each_row():
         )
         for a, t in zip(alone, together, strict=True):
             assert np.array_equal(a[0], t[i])
+
+
+def _gated_mass(particles, log_w, mean, cov):
+    w = np.exp(log_w - log_w.max())
+    w = w / w.sum()
+    d = particles[:, :2] - mean[:2]
+    m2 = np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov[:2, :2]), d)
+    return w[m2 <= MIX_GATE].sum(), m2 <= MIX_GATE, w
+
+
+def test_mix_in_gives_a_contradicting_hypothesis_its_share_and_no_more():
+    """A cloud around (50, 50) and a neighbour's track at (70, 50): afterwards 10 % of the
+    mass is carried by 200 draws from the track, in place of the lightest particles; the
+    rest keep their relative weights. Mixing again without evidence tops up a few draws
+    that fell outside the gate at most."""
+    rng = np.random.default_rng(8)
+    particles = np.concatenate([rng.normal(50, 1.0, (2000, 2)), rng.normal(0, 0.3, (2000, 2))], 1)
+    log_w = rng.normal(0.0, 0.5, 2000)
+    other = np.array([70.0, 50.0, 1.0, 0.0])
+    other_cov = np.diag([1.0, 2.0, 0.1, 0.1])
+    out, out_w = mix_in_hypothesis(
+        particles[None], log_w[None], other[None], other_cov[None], 0.1, FIELD,
+        particle_generators(np.array([3]), 7),
+    )  # fmt: skip
+    assert np.exp(out_w[0]).sum() == pytest.approx(1.0, abs=1e-12)
+    changed = np.any(out[0] != particles, axis=1)
+    assert changed.sum() == 200
+    assert np.exp(out_w[0, changed]).sum() == pytest.approx(0.1, abs=1e-12)
+    assert np.allclose(out[0, changed].mean(axis=0), other, atol=0.25)
+    drawn_cov = np.cov(out[0, changed, :2].T)  # 200 draws: variance sd ~10 %
+    assert np.allclose(np.diag(drawn_cov), [1.0, 2.0], rtol=0.3)
+    assert abs(drawn_cov[0, 1]) < 0.3
+    # the particles kept: the same relative weights, 90 % of the mass
+    w0 = np.exp(log_w - log_w.max())
+    ratio = np.exp(out_w[0, ~changed]) / w0[~changed]
+    assert np.allclose(ratio, ratio[0], rtol=1e-9)
+    # the lightest were replaced
+    assert w0[changed].max() <= w0[~changed].min()
+    held, _, _ = _gated_mass(out[0], out_w[0], other, other_cov)
+    assert held == pytest.approx(0.099, abs=0.003)  # the 99 % gate
+    again = mix_in_hypothesis(
+        out, out_w, other[None], other_cov[None], 0.1, FIELD, particle_generators(np.array([3]), 8)
+    )
+    assert np.any(again[0][0] != out[0], axis=1).sum() <= 5
+    held_again, _, _ = _gated_mass(again[0][0], again[1][0], other, other_cov)
+    assert held_again == pytest.approx(0.099, abs=0.003)
+
+
+def test_mix_in_leaves_a_cloud_that_already_holds_the_hypothesis():
+    rng = np.random.default_rng(9)
+    near = rng.normal([70.0, 50.0, 1.0, 0.0], 0.5, (300, 4))
+    far = rng.normal([50.0, 50.0, 1.0, 0.0], 0.5, (700, 4))
+    particles = np.concatenate([near, far])[None]
+    log_w = np.zeros((1, 1000))
+    out = mix_in_hypothesis(
+        particles, log_w, np.array([[70.0, 50, 1, 0]]), np.eye(4)[None], 0.1, FIELD,
+        particle_generators(np.array([0]), 1),
+    )  # fmt: skip
+    assert np.array_equal(out[0], particles) and np.array_equal(out[1], log_w)
+
+
+@pytest.mark.parametrize("right", ["own", "neighbour"])
+def test_readings_decide_between_the_own_and_a_mixed_in_track(right):
+    """Three sensors round the true source read its plume; one track is 15 m off. After the
+    mix-in and one correction the main mode is the right track, whichever holds it."""
+    plume, s, v = moving_source_plume(20)
+    model = replace(MODEL, emitted=21)
+    sensors = (s + np.array([[3.0, 0.0], [-3.0, 2.0], [0.0, -4.0]]))[None]
+    z = plume.sample(sensors[0])[None]
+    truth = np.array([*s, *v])
+    wrong = truth + np.array([0.0, -15.0, 0.0, 0.0])
+    own, other = (truth, wrong) if right == "own" else (wrong, truth)
+    rngs = particle_generators(np.array([2]), 21)
+    rng = np.random.default_rng(10)
+    particles = (own + rng.normal(0.0, [1.0, 1.0, 0.2, 0.2], (3000, 4)))[None]
+    cov = np.diag([1.0, 1.0, 0.04, 0.04])[None]
+    mixed, log_w = mix_in_hypothesis(
+        particles, np.zeros((1, 3000)), other[None], cov, 0.1, FIELD, rngs
+    )
+    var = np.full((1, 3), 0.05)
+    _, _, mean, _, _ = source_update(
+        mixed, log_w, sensors, z, var, np.ones((1, 3), bool), model, rngs
+    )
+    assert np.linalg.norm(mean[0, :2] - s) < 1.5
+
+
+def test_mix_in_of_a_batch_is_the_mix_in_of_each_row():
+    rng = np.random.default_rng(11)
+    ids = np.array([1, 5, 7])
+    particles = np.concatenate([rng.normal(50, 2, (3, 400, 2)), rng.normal(0, 1, (3, 400, 2))], -1)
+    log_w = rng.normal(0, 1, (3, 400))
+    mean = np.array([[60.0, 50, 0, 0], [50.0, 50, 0, 0], [40.0, 60, 1, 0]])
+    cov = np.tile(np.eye(4), (3, 1, 1))
+    together = mix_in_hypothesis(
+        particles, log_w, mean, cov, 0.2, FIELD, particle_generators(ids, 3)
+    )
+    for i in range(3):
+        alone = mix_in_hypothesis(
+            particles[i : i + 1], log_w[i : i + 1], mean[i : i + 1], cov[i : i + 1], 0.2,
+            FIELD, particle_generators(ids[i : i + 1], 3),
+        )  # fmt: skip
+        assert np.array_equal(alone[0][0], together[0][i])
+        assert np.array_equal(alone[1][0], together[1][i])

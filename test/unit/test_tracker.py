@@ -338,7 +338,7 @@ def test_square_spaced_at_comm_radius_still_moves():
     "config, steps, overrides",
     [
         ("point_obstacles.yaml", 25, {}),
-        ("source_obstacles.yaml", 12, {}),
+        ("source_obstacles.yaml", 12, {"seed": 5}),  # seed 5: a mix-in at steps 6-7
     ],
 )
 def test_batch_of_one_equals_batch_of_all_with_obstacles_and_source(config, steps, overrides):
@@ -378,3 +378,103 @@ def test_batch_of_one_equals_batch_of_all_with_obstacles_and_source(config, step
         state = new_state
         world.advance(u)
     assert seen["active"] > 5 and seen["moved"] > 5, seen
+
+
+def _source_pair_run(neighbour_mix: float, steps: int = 3):
+    """Node 0 holds a source track 15 m off the car, node 1 (6 m away) the right one; both
+    read the world's plume. Returns node 0's estimate errors and both nodes' active flags
+    per step."""
+    from mstrack_node.core.source import particle_generators, sample_particles
+    from mstrack_world.core.plume import Plume, PlumeParams
+
+    field = (0.0, 0.0, 200.0, 100.0)
+    params = TrackerParams(
+        target_kind="source", field=field, dt=1.0, sensing_radius=10.0, source_particles=2000,
+        model_puffs=60, model_rel_error=0.3, gas_threshold=0.5, accel_psd=0.1,
+        speed_prior_sd=2.0, wake_radius=15.0, release_radius=25.0, min_detections=1,
+        mobile=False, neighbour_mix=neighbour_mix,
+    )  # fmt: skip
+    plume = Plume(PlumeParams(field, 2.0, 1.0, 100.0), 1.0)
+    s, v = np.array([40.0, 50.0]), np.array([1.5, 0.0])
+    plume.emit(s)
+    for _ in range(20):
+        plume.diffuse()
+        s = s + v
+        plume.emit(s)
+    ids = np.array([0.0, 1.0])
+    truth = np.array([*s, *v])
+    means = np.stack([truth + [0.0, -15.0, 0.0, 0.0], truth])
+    cov = np.tile(np.diag([1.0, 1.0, 0.04, 0.04]), (2, 1, 1))
+    particles = sample_particles(means, cov, 2000, particle_generators(ids, 99))
+    state = replace(
+        NodeState.initial(2), has_estimate=np.ones(2, bool), mean=means, cov=cov,
+        particles=particles, log_weights=np.zeros((2, 2000)),
+    )  # fmt: skip
+    errors, active = [], []
+    for k in range(20, 20 + steps):
+        plume.diffuse()
+        s = s + v
+        plume.emit(s)
+        pos = np.stack([s + [3.0, 0.0], s + [-3.0, 2.0]])
+        obs = np.zeros((2, OBS.WIDTH))
+        obs[:, OBS.STEP], obs[:, POS], obs[:, OBS.NOISE_VAR] = k + 1, pos, 0.05
+        noise = np.sqrt(0.05) * np.random.default_rng(k).normal(size=2)
+        obs[:, OBS.Z] = plume.sample(pos) + noise
+        obs[:, OBS.DETECTED] = obs[:, OBS.Z] >= 0.5
+        nbrs = neighbours_from_reports(ids, pos, compose_reports(ids, obs, state), 30.0)
+        state, _ = node_step(params, ids, obs, state, nbrs)
+        errors.append(np.linalg.norm(state.mean[0, :2] - s))
+        active.append(state.has_estimate.tolist())
+    return np.array(errors), active
+
+
+def test_a_source_track_contradicted_by_a_neighbours_gets_its_hypothesis_and_the_readings_decide():
+    """With `neighbour_mix` the wrong track takes up the neighbour's right one within the
+    three steps, without being released on the way; without it, the node holds its wrong
+    track (measured: 15-18 m off, active all along), the failure the mix-in is for."""
+    errors, active = _source_pair_run(0.1)
+    assert np.all(active)
+    assert errors[-1] < 2.0, errors
+    errors, active = _source_pair_run(0.0)
+    assert np.all(active) and errors.min() > 10.0, errors
+
+
+@pytest.mark.parametrize("z, last, starts", [(0.69, -0.46, False), (1.5, 0.2, True)])
+def test_a_source_track_starts_on_gas_not_on_a_noise_peak(monkeypatch, z, last, starts):
+    """A lone node and four silent neighbours: 0.69 after -0.46 (noise sd 0.22; seed 26's
+    false start) passes the detection and rise tests but not the no-gas test; 1.5 after 0.2
+    starts a track. Without the no-gas test the noise peak would start one too."""
+    import mstrack_node.core.tracker as tracker
+
+    params = TrackerParams(
+        target_kind="source", field=(0.0, 0.0, 200.0, 100.0), sensing_radius=10.0,
+        source_particles=500, gas_threshold=0.5, min_detections=1, mobile=False,
+    )  # fmt: skip
+    ids = np.arange(5.0)
+    pos = np.array([[150.0, 50.0], [162.0, 50.0], [138.0, 50.0], [150.0, 62.0], [150.0, 38.0]])
+    obs = np.zeros((5, OBS.WIDTH))
+    obs[:, OBS.STEP], obs[:, POS], obs[:, OBS.NOISE_VAR] = 30, pos, 0.05
+    obs[:, OBS.Z] = [z, 0.1, -0.2, 0.05, 0.15]
+    obs[:, OBS.DETECTED] = obs[:, OBS.Z] >= 0.5
+    state = replace(NodeState.initial(5), last_z=np.array([last, 0.1, -0.1, 0.0, 0.1]))
+    nbrs = neighbours_from_reports(ids, pos, compose_reports(ids, obs, state), 30.0)
+    new, _ = node_step(params, ids, obs, state, nbrs)
+    assert new.has_estimate.tolist() == [starts, False, False, False, False]
+    if not starts:
+        monkeypatch.setattr(tracker, "_no_gas_in_reach", lambda z, v, p: np.zeros(len(z), bool))
+        new, _ = node_step(params, ids, obs, state, nbrs)
+        assert new.has_estimate[0]
+
+
+def test_no_gas_in_reach_is_the_chi_square_test_of_zero_density():
+    from scipy.stats import chi2
+
+    from mstrack_node.core.tracker import NO_GAS_PROB, _no_gas_in_reach
+
+    var = np.array([[0.05, 0.05, 0.1, 1.0]])
+    present = np.array([[True, True, True, False]])
+    limit = chi2.ppf(NO_GAS_PROB, 3)
+    for stat in (0.5 * limit, 0.999 * limit, 1.001 * limit, 3.0 * limit):
+        z = np.sqrt(np.array([[stat / 3, stat / 3, stat / 3, 50.0]]) * var)  # slot 3 absent
+        assert _no_gas_in_reach(z, var, present)[0] == (stat <= limit), stat
+    assert _no_gas_in_reach(np.zeros((1, 4)), var, np.zeros((1, 4), bool))[0]

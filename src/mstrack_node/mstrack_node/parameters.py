@@ -208,6 +208,15 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         "alone)",
     ),
     ParamSpec(
+        "neighbour_mix",
+        float,
+        0.0,
+        0.0,
+        0.5,
+        "beyond the paper: prior mass a node's source filter keeps near a neighbour's source "
+        "track that contradicts its own, so that the readings decide between them (0: none)",
+    ),
+    ParamSpec(
         "model_rel_error",
         float,
         0.2,

@@ -267,6 +267,57 @@ def mode_moments(
     return mean, symmetrize(cov) + 1e-9 * np.eye(4)
 
 
+MIX_GATE_PROB = 0.99  # a particle within this probability gate is "near" a hypothesis
+MIX_GATE = float(chdtri(2, 1.0 - MIX_GATE_PROB))
+
+
+def mix_in_hypothesis(
+    particles: np.ndarray,
+    log_weights: np.ndarray,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    fraction: float,
+    field: tuple[float, float, float, float],
+    rngs: list[np.random.Generator],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Particles (B,N,4) whose prior holds at least `fraction` of its mass near another
+    hypothesis N(mean (B,4), cov (B,4,4)), a neighbour's track (beyond the paper, which
+    hands tracks over only to nodes without one). Where the particles within the 99 %
+    position gate of that Gaussian hold a mass below 0.99 fraction, H = that mass / 0.99,
+    the lightest particles outside the gate, round((fraction - H) N) of them, make way for
+    draws from it, which share fraction - H; the particles inside keep their weights, the
+    others outside their relative weights. The readings then decide between the two
+    hypotheses over the following steps; with no evidence either way the other one's mass
+    stays at `fraction`. Rows already holding it are returned as they are."""
+    n = particles.shape[1]
+    out, out_w = particles.copy(), log_weights.copy()
+    w = normalised_weights(log_weights)
+    d = particles[..., :2] - mean[:, None, :2]
+    info = inv2(cov[:, :2, :2])
+    inside = np.einsum("bni,bij,bnj->bn", d, info, d) <= MIX_GATE
+    # the mass near the hypothesis, counting the 1 % of it that lies outside the gate
+    held = np.where(inside, w, 0.0).sum(axis=1)
+    need = fraction - held / MIX_GATE_PROB
+    for i in np.flatnonzero(need * n >= 0.5):
+        outside = np.flatnonzero(~inside[i])
+        k = min(int(round(need[i] * n)), outside.size - 1)
+        if k <= 0:
+            continue
+        drop = outside[np.argsort(w[i, outside], kind="stable")[:k]]
+        new_w = w[i].copy()
+        new_w[drop] = 0.0
+        rest, share = new_w[outside].sum(), 1.0 - held[i] - need[i]
+        if rest > 0.0:
+            new_w[outside] *= share / rest
+        else:  # every remaining particle outside weighs nothing: they share it evenly
+            new_w[outside] = share / (outside.size - k)
+        new_w[drop] = need[i] / k
+        drawn = sample_particles(mean[i : i + 1], cov[i : i + 1], k, [rngs[i]])
+        out[i, drop] = reflect_particles(drawn, field)[0]
+        out_w[i] = np.log(np.maximum(new_w, 1e-300))
+    return out, out_w
+
+
 def source_update(
     particles: np.ndarray,
     log_weights: np.ndarray,

@@ -35,8 +35,11 @@ the estimate is the source state [s, v] of `core/source.py`, a node detects when
 density reaches `gas_threshold`, and Q is eq. (24)-(26) plus, beyond the paper,
 `information_weight` times the information a reading at the candidate position would give
 on the node's source hypotheses (`source.information_gain`); a track starts around the
-node whose own reading rose, and is lost when its main mode's position variance exceeds
-`lost_variance`; roles, hand-off and motion are otherwise those of the point target.
+node whose own reading rose, if the readings in reach show gas beyond noise, and is lost
+when its main mode's position variance exceeds `lost_variance`. Beyond the paper, with
+`neighbour_mix` a node whose track an active neighbour's contradicts keeps that share of
+its prior near the neighbour's track (`source.mix_in_hypothesis`), so that the readings
+decide between the two; roles, hand-off and motion are otherwise those of the point target.
 
 `TrackerParams.policy` selects the motion of step 5 (the baselines of issue 5):
 - `paper`: as above.
@@ -71,6 +74,7 @@ from mstrack_node.core.sensing import amplitude, linearization_variance
 from mstrack_node.core.source import (
     PlumeModel,
     information_hypotheses,
+    mix_in_hypothesis,
     particle_generators,
     predict_particles,
     reflect_particles,
@@ -122,6 +126,7 @@ class TrackerParams:
     source_particles: int = 5000  # particles of a node's source filter (core/source.py)
     quality_amplitude: float = 10.0  # a of the point sensing model in the source's Q (eq. 24)
     information_weight: float = 0.0  # weight of the information term in the source's Q
+    neighbour_mix: float = 0.0  # prior mass kept near a neighbour's contradicting source track
     policy: str = "paper"
 
     @property
@@ -631,6 +636,22 @@ def _source_step(
         particles[h] = predict_particles(
             particles[h], p.dt, p.accel_psd, p.turn_sd, p.field, [rngs[i] for i in h]
         )
+    if p.neighbour_mix > 0.0 and nbrs.mask.shape[1]:
+        # a neighbour's track that contradicts the own keeps some prior mass in the own
+        # particles: tracks started apart (a ring read as one side) otherwise never meet
+        other, has_other = _contradicting_neighbour(mean, cov, nbr_mean, nbr_cov, nbrs.active)
+        mix = np.flatnonzero(has & has_other)
+        if mix.size:
+            rows_mix = (mix, other[mix])
+            particles[mix], log_w[mix] = mix_in_hypothesis(
+                particles[mix],
+                log_w[mix],
+                nbr_mean[rows_mix],
+                nbr_cov[rows_mix],
+                p.neighbour_mix,
+                p.field,
+                [rngs[i] for i in mix],
+            )
 
     # 2. hand-off (woken, or detecting gas near a neighbour's source estimate) and start
     rows = np.arange(b)
@@ -654,6 +675,10 @@ def _source_step(
     )
     # (a neighbour's track elsewhere does not stop it: that track may be a wrong one)
     start = ~has & ~adopt & ~(has_donor & donor_near) & detected & rising
+    # and only where the readings in reach show gas beyond noise: a reading of 0.69 after
+    # -0.46 (noise sd 0.22) passes the rise test, and the track it started held a node 60 m
+    # from the car for 25 steps, fresh and narrow, at times the network estimate (seed 26)
+    start &= ~_no_gas_in_reach(all_z, all_var, all_present)
     start &= all_det.sum(axis=1) >= p.min_detections
     if np.any(start):
         s = np.flatnonzero(start)
@@ -750,6 +775,37 @@ def _source_step(
     log_w = np.where(active[:, None], log_w, 0.0)
     new = replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake, home=home)
     return replace(new, last_z=z.copy(), particles=particles, log_weights=log_w), u
+
+
+CONTRADICTION_GATE = float(chdtri(2, 1.0 - 0.999))  # tracks whose positions differ beyond it
+
+
+def _contradicting_neighbour(
+    mean: np.ndarray, cov: np.ndarray, nbr_mean: np.ndarray, nbr_cov: np.ndarray, active
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each node (B) the active neighbour whose predicted track contradicts the node's
+    own (squared Mahalanobis distance of the positions under the sum of both covariances
+    beyond CONTRADICTION_GATE) with the smallest det P_pos, and whether there is one."""
+    d = nbr_mean[..., :2] - mean[:, None, :2]
+    info = inv2(nbr_cov[..., :2, :2] + cov[:, None, :2, :2])
+    d2 = np.einsum("bmi,bmij,bmj->bm", d, info, d)
+    contra = active & (d2 > CONTRADICTION_GATE)
+    dets = np.where(contra, det2(nbr_cov[..., :2, :2]), np.inf)
+    return np.argmin(dets, axis=1), np.any(contra, axis=1)
+
+
+NO_GAS_PROB = 0.999  # chi-square quantile below which the readings in reach show no gas
+
+
+def _no_gas_in_reach(z: np.ndarray, var: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """Whether the readings (B,M) of the own and neighbour sensors are all noise about zero
+    density: sum_j z_j^2 / var_j within the NO_GAS_PROB quantile of chi-square with one
+    degree of freedom per reading."""
+    e2 = np.where(present, z * z / np.where(present, var, 1.0), 0.0)
+    total = np.zeros(z.shape[0])
+    for m in range(z.shape[1]):  # fixed order: results do not depend on the batch
+        total = total + e2[:, m]
+    return total <= chdtri(np.maximum(present.sum(axis=1), 1), 1.0 - NO_GAS_PROB)
 
 
 def _greedy_step(

@@ -15,7 +15,10 @@ model; the correction weighs particles of the state [s, v] by the likelihood of 
 neighbours' density measurements (`source_update`): a Bayesian correction of a
 low-dimensional source model, in place of the paper's correction of the field itself,
 which lets a node hand its estimate off as mean and covariance (the report row), not as a
-grid, while the particles, which can hold several hypotheses, stay in the node.
+grid, while the particles, which can hold several hypotheses, stay in the node. Beyond the
+paper, a node keeps a share of its prior near a neighbour's track that contradicts its own
+(`mix_in_hypothesis`): its particles otherwise all lie on its own side, and the two tracks
+never meet.
 Departures: the plume of the last M steps only (older mass is spread out and weak near
 the source), a straight back-trajectory, free space (borders and obstacles reflect the real
 plume; measurements carry a model-error variance (rel_error * rho_hat)^2 for that).

@@ -676,8 +676,8 @@ def _source_step(
     # (a neighbour's track elsewhere does not stop it: that track may be a wrong one)
     start = ~has & ~adopt & ~(has_donor & donor_near) & detected & rising
     # and only where the readings in reach show gas beyond noise: a reading of 0.69 after
-    # -0.46 (noise sd 0.22) passes the rise test, and the track it started held a node 60 m
-    # from the car for 25 steps, fresh and narrow, at times the network estimate (seed 26)
+    # -0.46 (noise sd 0.22) passes the rise test, and the track it started held nodes 60 m
+    # from the car on most of steps 3-31, fresh and narrow, at times the network estimate
     start &= ~_no_gas_in_reach(all_z, all_var, all_present)
     start &= all_det.sum(axis=1) >= p.min_detections
     if np.any(start):
@@ -781,7 +781,11 @@ CONTRADICTION_GATE = float(chdtri(2, 1.0 - 0.999))  # tracks whose positions dif
 
 
 def _contradicting_neighbour(
-    mean: np.ndarray, cov: np.ndarray, nbr_mean: np.ndarray, nbr_cov: np.ndarray, active
+    mean: np.ndarray,
+    cov: np.ndarray,
+    nbr_mean: np.ndarray,
+    nbr_cov: np.ndarray,
+    active: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """For each node (B) the active neighbour whose predicted track contradicts the node's
     own (squared Mahalanobis distance of the positions under the sum of both covariances

@@ -31,6 +31,9 @@
     neighbour_mix: 0.1      # beyond the paper: prior share a node's filter keeps near a
                             # neighbour's track that contradicts its own (core/source.py,
                             # mix_in_hypothesis); set once, not tuned
+    wake_spread: 2.0        # beyond the paper: active nodes also wake idle neighbours 2 sd of the
+                            # estimate's major axis beyond wake_radius (a lone node's early track
+                            # is broad); set once (2 sd), checked on seeds 31-50, not tuned
     gas_threshold: 0.5      # a node detects the gas at density 0.5 (2.2 noise sd: noise alone
                             # passes it in 1.3 % of the readings)
     accel_psd: 0.1          # m^2/s^3: the car turns slowly (0.15 rad sd per step at 1.5 m/s)

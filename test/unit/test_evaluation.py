@@ -12,6 +12,7 @@ from mstrack_world.core.evaluation import (
     nees_band,
     pcrlb,
     pcrlb_cv,
+    pooled_mean_interval,
     step_interval,
     turn_linearisation,
 )
@@ -228,3 +229,26 @@ def test_step_interval_holds_95_percent_of_consistent_nees():
     lo, hi = step_interval()
     x = rng.chisquare(4, 20000)
     assert np.mean((x >= lo) & (x <= hi)) == pytest.approx(0.95, abs=0.01)
+
+
+def test_pooled_mean_interval_matches_the_exact_bootstrap_distribution():
+    # four runs: all 4^4 resamples are equally likely, so the bootstrap law is exact
+    runs = [np.array([1.0, 2.0]), np.array([30.0]), np.array([4.0, 5.0, 6.0]), np.array([0.5])]
+    sums = np.array([r.sum() for r in runs])
+    counts = np.array([r.size for r in runs], float)
+    grid = np.array(np.meshgrid(*[range(4)] * 4, indexing="ij")).reshape(4, -1).T
+    exact = np.sort(sums[grid].sum(axis=1) / counts[grid].sum(axis=1))
+    lo, hi = pooled_mean_interval(runs, resamples=20000)
+    assert np.quantile(exact, 0.015) <= lo <= np.quantile(exact, 0.035)
+    assert np.quantile(exact, 0.965) <= hi <= np.quantile(exact, 0.985)
+
+
+def test_pooled_mean_interval_of_consistent_nees_is_close_to_the_chi_square_band():
+    rng = np.random.default_rng(4)
+    runs = [rng.chisquare(4, 200) for _ in range(20)]
+    lo, hi = pooled_mean_interval(runs)
+    band = nees_band(4000)
+    assert lo < 4.0 < hi
+    assert abs((hi - lo) / (band[1] - band[0]) - 1.0) < 0.25
+    same = pooled_mean_interval([np.array([3.0, 5.0])] * 5)
+    assert same == (4.0, 4.0)

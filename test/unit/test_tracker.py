@@ -478,3 +478,34 @@ def test_no_gas_in_reach_is_the_chi_square_test_of_zero_density():
         z = np.sqrt(np.array([[stat / 3, stat / 3, stat / 3, 50.0]]) * var)  # slot 3 absent
         assert _no_gas_in_reach(z, var, present)[0] == (stat <= limit), stat
     assert _no_gas_in_reach(np.zeros((1, 4)), var, np.zeros((1, 4), bool))[0]
+
+
+def test_wake_spread_widens_the_wake_radius_by_the_major_axis_sd():
+    """Step 6 beyond the paper: with wake_spread c, idle neighbours within wake_radius + c
+    sd of the predicted position's major axis are woken; c = 0 is the paper's radius."""
+    from mstrack_node.core.linalg import major_axis_variance
+    from mstrack_node.core.tracker import Neighbours, _wake_list
+
+    rot = np.array([[np.cos(0.6), -np.sin(0.6)], [np.sin(0.6), np.cos(0.6)]])
+    cov = rot @ np.diag([9.0, 1.0]) @ rot.T  # major axis sd 3 m, turned
+    assert np.isclose(major_axis_variance(cov[None])[0], np.linalg.eigvalsh(cov)[-1])
+    pos = np.array([[[20.0, 0.0], [16.0, 0.0], [22.0, 0.0], [5.0, 0.0]]])  # from (0, 0)
+    nbrs = Neighbours(
+        mask=np.array([[True, True, True, True]]),
+        ids=np.array([[4.0, 6.0, 8.0, 9.0]]),
+        pos=pos,
+        detected=np.zeros((1, 4), bool),
+        z=np.zeros((1, 4)),
+        noise_var=np.ones((1, 4)),
+        active=np.array([[False, False, False, True]]),
+        mean=np.zeros((1, 4, 4)),
+        cov=np.tile(np.eye(4), (1, 4, 1, 1)),
+        wake=np.full((1, 4, MAX_WAKE), NO_WAKE),
+    )
+    active, target = np.array([True]), np.zeros((1, 2))
+    paper = _wake_list(active, nbrs, target, 15.0, cov[None], 0.0)
+    wide = _wake_list(active, nbrs, target, 15.0, cov[None], 2.0)  # radius 15 + 2 * 3 = 21 m
+    assert list(paper[0]) == [NO_WAKE] * MAX_WAKE
+    assert list(wide[0]) == [4.0, 6.0] + [NO_WAKE] * (MAX_WAKE - 2)  # not 8 (22 m), not 9
+    idle = _wake_list(np.array([False]), nbrs, target, 15.0, cov[None], 2.0)
+    assert list(idle[0]) == [NO_WAKE] * MAX_WAKE

@@ -217,6 +217,15 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         "track that contradicts its own, so that the readings decide between them (0: none)",
     ),
     ParamSpec(
+        "wake_spread",
+        float,
+        0.0,
+        0.0,
+        10.0,
+        "beyond the paper: active nodes also wake idle neighbours this many sd of the "
+        "predicted target position's major axis beyond wake_radius (0: wake_radius alone)",
+    ),
+    ParamSpec(
         "model_rel_error",
         float,
         0.2,

@@ -3,9 +3,11 @@
 Runs the three sweeps (Fig. 3-5) for all policies, and the consistency study on the
 scenario itself (seeds 1..N per policy, and the paper policy at other process-noise
 densities): the mean `rmse_over_pcrlb` with its 95% t interval, the pooled NEES against its
-bands, and the diagnostics that locate the gap to the bound. Writes docs/results/<kind>/
-(sweep.csv, runs.csv, sweep.png), docs/results/consistency.json, and replaces the part of
-docs/RESULTS.md between the GENERATED markers with the tables.
+bands, and the diagnostics that locate the gap to the bound; and a scan of the white-noise
+part of the process noise on seeds 1..N and N+1..2N. Writes docs/results/<kind>/
+(sweep.csv, runs.csv, sweep.png), docs/results/consistency.json and
+process_noise_scan.json, and replaces the part of docs/RESULTS.md between the GENERATED
+markers with the tables.
 """
 
 from __future__ import annotations
@@ -22,7 +24,12 @@ from typing import Any
 import numpy as np
 
 from mstrack_node.core.tracker import POLICIES
-from mstrack_world.core.evaluation import effective_sample_size, nees_band, step_interval
+from mstrack_world.core.evaluation import (
+    effective_sample_size,
+    nees_band,
+    pooled_mean_interval,
+    step_interval,
+)
 from mstrack_world.scenario import load_scenario
 from mstrack_world.sweep import SWEEPS, mean_ci, sweep
 
@@ -34,6 +41,8 @@ NOISE_VARIANTS = (
     ("paper, isotropic W (accel_psd 3, turn_sd 0)", {"accel_psd": 3.0, "turn_sd": 0.0}),
     ("paper, accel_psd 0.2", {"accel_psd": 0.2}),
 )
+# the white-noise part of W around the scenario's 0.05, on seeds 1..N and on N+1..2N
+PROCESS_NOISE_SCAN = (0.05, 0.06, 0.07, 0.08, 0.1, 0.12, 0.15, 0.2)
 
 
 def _study_run(job: tuple[str, dict[str, Any], int]) -> dict[str, Any]:
@@ -113,6 +122,9 @@ def consistency_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]
                 "connected_mean": mean_ci(r["summary"]["connected"] for r in rs)[0],
                 "runs_nees_inside": int(sum(r["summary"]["nees_inside"] for r in rs)),
                 "nees_pooled_mean": float(x.mean()),
+                "nees_pooled_seed_bootstrap": list(
+                    pooled_mean_interval([np.array(r["nees"]) for r in rs])
+                ),
                 "nees_median": float(np.median(x)),
                 "nees_q99": float(np.quantile(x, 0.99)),
                 "nees_lag1_autocorrelation": float(np.mean(lag1)),
@@ -138,38 +150,112 @@ def consistency_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]
     return out
 
 
+def process_noise_scan(config: str, seeds: int, jobs: int) -> list[dict[str, Any]]:
+    """The paper policy at each accel_psd of PROCESS_NOISE_SCAN on seeds 1..N and on
+    N+1..2N: mean rmse_over_pcrlb, pooled NEES with its ESS band and seed bootstrap."""
+    sets = ((1, seeds), (seeds + 1, 2 * seeds))
+    jobs_list = [
+        (config, {"accel_psd": q}, seed)
+        for q in PROCESS_NOISE_SCAN
+        for lo, hi in sets
+        for seed in range(lo, hi + 1)
+    ]
+    with get_context("fork").Pool(jobs) as pool:
+        runs = pool.map(_study_run, jobs_list)
+    out = []
+    for i, (q, (lo, hi)) in enumerate((q, s) for q in PROCESS_NOISE_SCAN for s in sets):
+        rs = runs[i * seeds : (i + 1) * seeds]
+        nees_runs = [np.array(r["nees"]) for r in rs]
+        x = np.concatenate(nees_runs)
+        band = nees_band(sum(effective_sample_size(v) for v in nees_runs))
+        ratio = mean_ci(r["summary"]["rmse_over_pcrlb"] for r in rs)
+        out.append(
+            {
+                "accel_psd": q,
+                "seeds": [lo, hi],
+                "rmse_over_pcrlb_mean": ratio[0],
+                "rmse_over_pcrlb_ci": [ratio[1], ratio[2]],
+                "nees_pooled_mean": float(x.mean()),
+                "nees_band_ess": list(band),
+                "nees_inside": bool(band[0] <= x.mean() <= band[1]),
+                "nees_pooled_seed_bootstrap": list(pooled_mean_interval(nees_runs)),
+                "nees_q99": float(np.quantile(x, 0.99)),
+                "min_coverage": float(min(r["summary"]["coverage"] for r in rs)),
+            }
+        )
+    return out
+
+
+def _markdown(header: list[str], rows: list[list[str]]) -> str:
+    """A Markdown table of the header cells and the rows' cells."""
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+
+
+def _bound_and_nees_cells(r: dict[str, Any]) -> list[str]:
+    """Cells of a study row: rmse/PCRLB with its interval, pooled NEES, ESS band, whether
+    inside, and the seed bootstrap of the pooled NEES."""
+    lo, hi = r["rmse_over_pcrlb_ci"]
+    b, bs = r["nees_band_ess"], r["nees_pooled_seed_bootstrap"]
+    inside = b[0] <= r["nees_pooled_mean"] <= b[1]
+    return [
+        f"{r['rmse_over_pcrlb_mean']:.3f} ({lo:.3f}-{hi:.3f})",
+        f"{r['nees_pooled_mean']:.2f}",
+        f"{b[0]:.2f}-{b[1]:.2f}",
+        "yes" if inside else "no",
+        f"{bs[0]:.2f}-{bs[1]:.2f}",
+    ]
+
+
+def _scan_table(rows: list[dict[str, Any]]) -> str:
+    header = (
+        "accel_psd | seeds | rmse/PCRLB (95% CI) | NEES pooled mean | NEES band "
+        "(ESS) | inside | pooled NEES, seed bootstrap 95% | NEES q99 | min "
+        "coverage"
+    ).split(" | ")
+    cells = [
+        [f"{r['accel_psd']:g}", f"{r['seeds'][0]}-{r['seeds'][1]}", *_bound_and_nees_cells(r)]
+        + [f"{r['nees_q99']:.1f}", f"{r['min_coverage']:.2f}"]
+        for r in rows
+    ]
+    return _markdown(header, cells)
+
+
 def _table(rows: list[dict[str, Any]]) -> str:
-    head = (
-        "| variant | rmse/PCRLB (95% CI) | rmse m | PCRLB m | NEES pooled mean | NEES band "
-        "(ESS) | NEES median / q99 | steps in per-step 95% | runs inside | coverage | "
-        "connected |\n|" + " --- |" * 11 + "\n"
-    )
-    lines = []
+    header = (
+        "variant | rmse/PCRLB (95% CI) | rmse m | PCRLB m | NEES pooled mean | "
+        "NEES band (ESS) | pooled NEES, seed bootstrap 95% | NEES median / q99 "
+        "| steps in per-step 95% | runs inside | coverage | connected"
+    ).split(" | ")
+    cells = []
     for r in rows:
-        lo, hi = r["rmse_over_pcrlb_ci"]
-        b = r["nees_band_ess"]
-        lines.append(
-            f"| {r['variant']} | {r['rmse_over_pcrlb_mean']:.3f} ({lo:.3f}-{hi:.3f}) | "
-            f"{r['rmse_m_mean']:.3f} | {r['pcrlb_rmse_m_mean']:.3f} | "
-            f"{r['nees_pooled_mean']:.2f} | {b[0]:.2f}-{b[1]:.2f} | "
-            f"{r['nees_median']:.2f} / {r['nees_q99']:.1f} | {r['nees_step_inside']:.3f} | "
-            f"{r['runs_nees_inside']} | {r['coverage_mean']:.3f} | {r['connected_mean']:.3f} |"
+        ratio, pooled, band, _, bootstrap = _bound_and_nees_cells(r)
+        cells.append(
+            [r["variant"], ratio, f"{r['rmse_m_mean']:.3f}", f"{r['pcrlb_rmse_m_mean']:.3f}"]
+            + [pooled, band, bootstrap, f"{r['nees_median']:.2f} / {r['nees_q99']:.1f}"]
+            + [f"{r['nees_step_inside']:.3f}", f"{r['runs_nees_inside']}"]
+            + [f"{r['coverage_mean']:.3f}", f"{r['connected_mean']:.3f}"]
         )
-    diag = (
-        "\n\n| variant | NEES lag-1 autocorr. | share of NEES sum in top 1 % | share of "
-        "squared error in top 1 % | rmse/PCRLB without them | steps with every in-range "
-        "sensor one hop from the best node | rmse/PCRLB there / elsewhere | rmse/PCRLB "
-        "with the best node chosen by an oracle |\n|" + " --- |" * 8 + "\n"
-    )
-    dl = []
-    for r in rows:
-        dl.append(
-            f"| {r['variant']} | {r['nees_lag1_autocorrelation']:.3f} | "
-            f"{r['nees_top1_share']:.3f} | {r['err_top1_share']:.3f} | "
-            f"{r['ratio_without_top1']:.3f} | {r['full_neighbourhood_fraction']:.3f} | "
-            f"{r['ratio_full']:.3f} / {r['ratio_partial']:.3f} | {r['ratio_oracle_node']:.3f} |"
-        )
-    return head + "\n".join(lines) + diag + "\n".join(dl) + "\n"
+    diag_header = (
+        "variant | NEES lag-1 autocorr. | share of NEES sum in top 1 % | share "
+        "of squared error in top 1 % | rmse/PCRLB without them | steps with "
+        "every in-range sensor one hop from the best node | rmse/PCRLB there / "
+        "elsewhere | rmse/PCRLB with the best node chosen by an oracle"
+    ).split(" | ")
+    diag = [
+        [
+            r["variant"],
+            f"{r['nees_lag1_autocorrelation']:.3f}",
+            f"{r['nees_top1_share']:.3f}",
+            f"{r['err_top1_share']:.3f}",
+            f"{r['ratio_without_top1']:.3f}",
+            f"{r['full_neighbourhood_fraction']:.3f}",
+            f"{r['ratio_full']:.3f} / {r['ratio_partial']:.3f}",
+            f"{r['ratio_oracle_node']:.3f}",
+        ]
+        for r in rows
+    ]
+    return _markdown(header, cells) + "\n" + _markdown(diag_header, diag)
 
 
 def _sweep_table(kind: str, out: Path) -> str:
@@ -185,21 +271,14 @@ def _sweep_table(kind: str, out: Path) -> str:
         "coverage",
         "connected",
     )
-    head = (
-        f"| {SWEEPS[kind][0]} | policy | "
-        + " | ".join(keys)
-        + " |\n|"
-        + " --- |" * (len(keys) + 2)
-        + "\n"
-    )
-    lines = []
+    cells = []
     for r in rows:
-        cells = []
+        row = [f"{float(r['x']):.4g}", r["policy"]]
         for k in keys:
             m, lo, hi = float(r[f"{k}_mean"]), float(r[f"{k}_lo"]), float(r[f"{k}_hi"])
-            cells.append(f"{m:.3g} ({lo:.3g}-{hi:.3g})")
-        lines.append(f"| {float(r['x']):.4g} | {r['policy']} | " + " | ".join(cells) + " |")
-    return head + "\n".join(lines) + "\n"
+            row.append(f"{m:.3g} ({lo:.3g}-{hi:.3g})")
+        cells.append(row)
+    return _markdown([SWEEPS[kind][0], "policy", *keys], cells)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -233,6 +312,10 @@ def main(argv: list[str] | None = None) -> int:
     study = consistency_study(args.config, args.seeds, args.jobs)
     timings["consistency"] = time.monotonic() - t0
     (res / "consistency.json").write_text(json.dumps(study, indent=2) + "\n")
+    t0 = time.monotonic()
+    scan = process_noise_scan(args.config, args.seeds, args.jobs)
+    timings["process-noise scan"] = time.monotonic() - t0
+    (res / "process_noise_scan.json").write_text(json.dumps(scan, indent=2) + "\n")
     total = time.monotonic() - start
     load = os.getloadavg()
     text = [
@@ -241,6 +324,9 @@ def main(argv: list[str] | None = None) -> int:
         f"(" + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + ").\n",
         f"### Consistency and the bound on `{args.config}`, seeds 1-{args.seeds}\n",
         _table(study),
+        f"\n### Process-noise scan: `paper` at other accel_psd, seeds 1-{args.seeds} and "
+        f"{args.seeds + 1}-{2 * args.seeds}\n",
+        _scan_table(scan),
     ]
     reused = " (reused from an earlier `make results`: --reuse-sweeps)" if args.reuse_sweeps else ""
     for kind in SWEEPS:

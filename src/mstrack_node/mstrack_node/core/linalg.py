@@ -49,3 +49,10 @@ def inv2(m: np.ndarray) -> np.ndarray:
 def symmetrize(m: np.ndarray) -> np.ndarray:
     """(m + m^T) / 2 over the last two axes."""
     return 0.5 * (m + np.swapaxes(m, -1, -2))
+
+
+def major_axis_variance(m: np.ndarray) -> np.ndarray:
+    """Largest eigenvalue of symmetric (..., 2, 2) matrices, in closed form."""
+    half_trace = 0.5 * (m[..., 0, 0] + m[..., 1, 1])
+    half_diff = 0.5 * (m[..., 0, 0] - m[..., 1, 1])
+    return half_trace + np.sqrt(half_diff * half_diff + m[..., 0, 1] * m[..., 1, 0])

@@ -23,7 +23,9 @@ Per step k, for each node i (Section II-B, III-A):
    as in the paper; with `idle_return` (off by default, beyond the paper) they return
    towards their deployment position under the same speed, connectivity and field
    limits, so that hand-offs leave no coverage holes behind.
-6. Active nodes name the idle neighbours within `wake_radius` of the predicted target.
+6. Active nodes name the idle neighbours within `wake_radius` of the predicted target
+   (beyond the paper, with `wake_spread` c > 0: within wake_radius + c sd of the predicted
+   position's major axis, so that a broad track wakes the nodes it may reach).
 
 With a range scan (obstacles, Section III-B) every step also turns the scan into virtual
 nodes (phi' in U, eq. 20-21) and the hard obstacle constraint of `core/obstacles.py`; an
@@ -66,7 +68,7 @@ from scipy.special import chdtri
 from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
 from mstrack_node.core.connectivity import feasible_fraction, rng_neighbours
 from mstrack_node.core.estimation import grid_initial_estimate, information_update, predict
-from mstrack_node.core.linalg import det2, inv2
+from mstrack_node.core.linalg import det2, inv2, major_axis_variance
 from mstrack_node.core.motion import MotionProblem, best_step
 from mstrack_node.core.obstacles import keepout_fraction, nearby, scan_points, virtual_nodes
 from mstrack_node.core.quality import measurement_information
@@ -127,6 +129,7 @@ class TrackerParams:
     quality_amplitude: float = 10.0  # a of the point sensing model in the source's Q (eq. 24)
     information_weight: float = 0.0  # weight of the information term in the source's Q
     neighbour_mix: float = 0.0  # prior mass kept near a neighbour's contradicting source track
+    wake_spread: float = 0.0  # sd of the predicted position's major axis added to wake_radius
     policy: str = "paper"
 
     @property
@@ -494,7 +497,7 @@ def node_step(
         u[mv] = best_step(problem)
 
     home = _idle_motion(p, own, active, state, nbrs, edges, view, u)
-    wake = _wake_list(active, nbrs, target, p.wake_radius)
+    wake = _wake_list(active, nbrs, target, p.wake_radius, next_cov[:, :2, :2], p.wake_spread)
     mean = np.where(active[:, None], mean, 0.0)
     cov = np.where(active[:, None, None], cov, np.eye(4))
     return replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake, home=home), u
@@ -582,11 +585,21 @@ def _idle_motion(
 
 
 def _wake_list(
-    active: np.ndarray, nbrs: Neighbours, target: np.ndarray, wake_radius: float
+    active: np.ndarray,
+    nbrs: Neighbours,
+    target: np.ndarray,
+    wake_radius: float,
+    target_cov: np.ndarray | None = None,
+    wake_spread: float = 0.0,
 ) -> np.ndarray:
-    """6. wake list: idle neighbours within wake_radius of the predicted target."""
+    """6. wake list: idle neighbours within wake_radius of the predicted target, widened by
+    wake_spread sd of its position's major axis (target_cov (B,2,2)) when wake_spread > 0."""
     b = active.shape[0]
-    near = np.sqrt(((nbrs.pos - target[:, None, :]) ** 2).sum(axis=-1)) <= wake_radius
+    radius = np.full(b, wake_radius)
+    if wake_spread > 0.0 and target_cov is not None:
+        radius = radius + wake_spread * np.sqrt(major_axis_variance(target_cov))
+    dist = np.sqrt(((nbrs.pos - target[:, None, :]) ** 2).sum(axis=-1))
+    near = dist <= radius[:, None]
     wake_mask = active[:, None] & nbrs.mask & ~nbrs.active & near
     wake = np.full((b, MAX_WAKE), NO_WAKE)
     if nbrs.mask.shape[1]:
@@ -768,7 +781,7 @@ def _source_step(
         )
         u[mv] = best_step(problem)
     home = _idle_motion(p, own, active, state, nbrs, edges, view, u)
-    wake = _wake_list(active, nbrs, target, p.wake_radius)
+    wake = _wake_list(active, nbrs, target, p.wake_radius, next_cov[:, :2, :2], p.wake_spread)
     mean = np.where(active[:, None], mean, 0.0)
     cov = np.where(active[:, None, None], cov, np.eye(4))
     particles = np.where(active[:, None, None], particles, 0.0)

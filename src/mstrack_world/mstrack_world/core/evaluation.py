@@ -223,3 +223,20 @@ def step_interval(dim: int = STATE_DIM, confidence: float = 0.95) -> tuple[float
     probability `confidence`: the chi-square quantiles with dim degrees of freedom."""
     tail = (1.0 - confidence) / 2.0
     return float(chi2.ppf(tail, dim)), float(chi2.ppf(1.0 - tail, dim))
+
+
+def pooled_mean_interval(
+    runs: list[np.ndarray], confidence: float = 0.95, resamples: int = 4000, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile interval of the pooled mean (all values of all runs over their count) when
+    whole runs are resampled with replacement (a seed bootstrap): how far the pooled NEES of
+    this many runs moves from one set of seeds to another, whatever the tails of the NEES.
+    Values within a run stay together, so their correlation is kept."""
+    sums = np.array([float(np.nansum(r)) for r in runs])
+    counts = np.array([float(np.isfinite(np.asarray(r, float)).sum()) for r in runs])
+    if sums.size == 0 or counts.sum() == 0:
+        return float("nan"), float("nan")
+    pick = np.random.default_rng(seed).integers(0, sums.size, (resamples, sums.size))
+    means = sums[pick].sum(axis=1) / np.maximum(counts[pick].sum(axis=1), 1.0)
+    tail = (1.0 - confidence) / 2.0
+    return float(np.quantile(means, tail)), float(np.quantile(means, 1.0 - tail))

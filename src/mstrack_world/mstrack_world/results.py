@@ -17,6 +17,7 @@ import json
 import os
 import sys
 import time
+from itertools import product
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -86,6 +87,22 @@ def _study_run(job: tuple[str, dict[str, Any], int]) -> dict[str, Any]:
     }
 
 
+def _bound_and_nees(rs: list[dict[str, Any]]) -> tuple[dict[str, Any], float]:
+    """Over a set of study runs: mean rmse_over_pcrlb with its interval, the pooled NEES,
+    its ESS band and seed bootstrap; and the summed effective sample size."""
+    nees_runs = [np.array(r["nees"]) for r in rs]
+    pooled = float(np.concatenate(nees_runs).mean())
+    ess = sum(effective_sample_size(v) for v in nees_runs)
+    ratio = mean_ci(r["summary"]["rmse_over_pcrlb"] for r in rs)
+    return {
+        "rmse_over_pcrlb_mean": ratio[0],
+        "rmse_over_pcrlb_ci": [ratio[1], ratio[2]],
+        "nees_pooled_mean": pooled,
+        "nees_band_ess": list(nees_band(ess)),
+        "nees_pooled_seed_bootstrap": list(pooled_mean_interval(nees_runs)),
+    }, ess
+
+
 def consistency_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]]:
     """Per policy (and the paper policy with other process noise): the 20-seed statistics."""
     variants: list[tuple[str, dict[str, Any]]] = [(p, {"policy": p}) for p in POLICIES]
@@ -101,9 +118,8 @@ def consistency_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]
             k: np.concatenate([np.array(r[k], float) for r in rs])
             for k in ("e2", "bound", "full", "oracle", "nees")
         }
-        ratio = mean_ci(r["summary"]["rmse_over_pcrlb"] for r in rs)
+        shared, ess = _bound_and_nees(rs)
         x = cat["nees"]
-        ess = sum(effective_sample_size(np.array(r["nees"])) for r in rs)
         top = cat["e2"] > np.quantile(cat["e2"], 0.99)
         full = cat["full"] > 0
         lag1 = [
@@ -114,22 +130,16 @@ def consistency_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]
         out.append(
             {
                 "variant": name,
-                "rmse_over_pcrlb_mean": ratio[0],
-                "rmse_over_pcrlb_ci": [ratio[1], ratio[2]],
+                **shared,
                 "rmse_m_mean": mean_ci(r["summary"]["rmse_m"] for r in rs)[0],
                 "pcrlb_rmse_m_mean": mean_ci(r["summary"]["pcrlb_rmse_m"] for r in rs)[0],
                 "coverage_mean": mean_ci(r["summary"]["coverage"] for r in rs)[0],
                 "connected_mean": mean_ci(r["summary"]["connected"] for r in rs)[0],
                 "runs_nees_inside": int(sum(r["summary"]["nees_inside"] for r in rs)),
-                "nees_pooled_mean": float(x.mean()),
-                "nees_pooled_seed_bootstrap": list(
-                    pooled_mean_interval([np.array(r["nees"]) for r in rs])
-                ),
                 "nees_median": float(np.median(x)),
                 "nees_q99": float(np.quantile(x, 0.99)),
                 "nees_lag1_autocorrelation": float(np.mean(lag1)),
                 "nees_ess": float(ess),
-                "nees_band_ess": list(nees_band(ess)),
                 "nees_band_iid": list(nees_band(x.size)),
                 "nees_step_inside": float(np.mean((x >= lo_step) & (x <= hi_step))),
                 "nees_top1_share": float(np.sort(x)[-max(1, x.size // 100) :].sum() / x.sum()),
@@ -154,31 +164,23 @@ def process_noise_scan(config: str, seeds: int, jobs: int) -> list[dict[str, Any
     """The paper policy at each accel_psd of PROCESS_NOISE_SCAN on seeds 1..N and on
     N+1..2N: mean rmse_over_pcrlb, pooled NEES with its ESS band and seed bootstrap."""
     sets = ((1, seeds), (seeds + 1, 2 * seeds))
+    cases = list(product(PROCESS_NOISE_SCAN, sets))
     jobs_list = [
-        (config, {"accel_psd": q}, seed)
-        for q in PROCESS_NOISE_SCAN
-        for lo, hi in sets
-        for seed in range(lo, hi + 1)
+        (config, {"accel_psd": q}, seed) for q, (lo, hi) in cases for seed in range(lo, hi + 1)
     ]
     with get_context("fork").Pool(jobs) as pool:
         runs = pool.map(_study_run, jobs_list)
     out = []
-    for i, (q, (lo, hi)) in enumerate((q, s) for q in PROCESS_NOISE_SCAN for s in sets):
+    for i, (q, (lo, hi)) in enumerate(cases):
         rs = runs[i * seeds : (i + 1) * seeds]
-        nees_runs = [np.array(r["nees"]) for r in rs]
-        x = np.concatenate(nees_runs)
-        band = nees_band(sum(effective_sample_size(v) for v in nees_runs))
-        ratio = mean_ci(r["summary"]["rmse_over_pcrlb"] for r in rs)
+        shared, _ = _bound_and_nees(rs)
+        band, x = shared["nees_band_ess"], np.concatenate([r["nees"] for r in rs])
         out.append(
             {
                 "accel_psd": q,
                 "seeds": [lo, hi],
-                "rmse_over_pcrlb_mean": ratio[0],
-                "rmse_over_pcrlb_ci": [ratio[1], ratio[2]],
-                "nees_pooled_mean": float(x.mean()),
-                "nees_band_ess": list(band),
-                "nees_inside": bool(band[0] <= x.mean() <= band[1]),
-                "nees_pooled_seed_bootstrap": list(pooled_mean_interval(nees_runs)),
+                **shared,
+                "nees_inside": bool(band[0] <= shared["nees_pooled_mean"] <= band[1]),
                 "nees_q99": float(np.quantile(x, 0.99)),
                 "min_coverage": float(min(r["summary"]["coverage"] for r in rs)),
             }

@@ -589,14 +589,14 @@ def _wake_list(
     nbrs: Neighbours,
     target: np.ndarray,
     wake_radius: float,
-    target_cov: np.ndarray | None = None,
-    wake_spread: float = 0.0,
+    target_cov: np.ndarray,
+    wake_spread: float,
 ) -> np.ndarray:
     """6. wake list: idle neighbours within wake_radius of the predicted target, widened by
     wake_spread sd of its position's major axis (target_cov (B,2,2)) when wake_spread > 0."""
     b = active.shape[0]
     radius = np.full(b, wake_radius)
-    if wake_spread > 0.0 and target_cov is not None:
+    if wake_spread > 0.0:
         radius = radius + wake_spread * np.sqrt(major_axis_variance(target_cov))
     dist = np.sqrt(((nbrs.pos - target[:, None, :]) ** 2).sum(axis=-1))
     near = dist <= radius[:, None]

@@ -5,8 +5,9 @@ state at the time; add a section by appending one):
 - sim: reference-simulator node-steps per second, 100 nodes, 1000 steps, best of repeats
   (wall time of the stepping, and per CPU second of the process, which a shared machine's
   load disturbs much less), with a cProfile of a shorter run saying where the time goes;
-- sim_batch: the headroom of batching seeds: one `node_step` on the 100-node scene
-  replicated 1, 5 and 20 times;
+- sim_batch: seeds stepped side by side (`reference_sim.simulate_batch`, as sweeps run
+  them): node-steps per second of 1, 5 and 20 seeds of the 100-node scene and of the
+  scenario itself;
 - run: `mstrack run` lockstep steps per second with 10 and with 30 sensor processes, the
   time from start to all nodes ready with 30, the resident memory (VmRSS) of every sensor
   process sampled during the run, and the CPU seconds the processes used per step;
@@ -95,60 +96,37 @@ def bench_sim(repeats: int = 3, steps: int = 1000) -> dict[str, Any]:
     }
 
 
-def bench_batch(replicas: tuple[int, ...] = (1, 5, 20), repeats: int = 5) -> dict[str, Any]:
-    """Headroom of batching seeds: CPU time of one `node_step` on the 100-node scene of step
-    60, the batch replicated 1, 5 and 20 times (as a simulator stepping that many seeds
-    through the same call would, neighbours kept within each copy)."""
-    from dataclasses import fields
-
-    import numpy as np
-
-    from mstrack_msgs_py.records import ObservationColumns as Obs
-    from mstrack_node.core.tracker import (
-        Neighbours,
-        NodeState,
-        compose_reports,
-        neighbours_from_reports,
-        node_step,
-    )
-    from mstrack_world.core.world import World
+def bench_batch(seeds: tuple[int, ...] = (1, 5, 20), steps: int = 200) -> dict[str, Any]:
+    """Seeds stepped side by side (`simulate_batch`, as sweeps and `make results` run
+    them), one process: node-steps per second and per CPU second of 1, 5 and 20 seeds of
+    the 100-node scene and of config/point_target.yaml (25 nodes, the sweeps' scene)."""
+    from mstrack_world.reference_sim import simulate_batch
     from mstrack_world.scenario import load_scenario
 
-    sc = load_scenario(CONFIG, {**SIM_100, "steps": 60})
-    p = sc.tracker
-    world = World(sc.world_params, sc.initial_positions())
-    n = world.positions.shape[0]
-    ids = np.arange(n, dtype=float)
-    state = NodeState.initial(n)
-    for k in range(60):
-        obs = world.observe()
-        nbrs = neighbours_from_reports(
-            ids, obs[:, Obs.X : Obs.Y + 1], compose_reports(ids, obs, state), p.comm_radius
-        )
-        if k < 59:
-            state, u = node_step(p, ids, obs, state, nbrs)
-            world.advance(u)
     out = []
-    for r in replicas:
-        big_n = Neighbours(
-            **{f.name: np.concatenate([getattr(nbrs, f.name)] * r) for f in fields(Neighbours)}
-        )
-        big_s = NodeState.concatenate([state] * r)
-        big_ids, big_obs = np.concatenate([ids] * r), np.concatenate([obs] * r)
-        best = float("inf")
-        for _ in range(repeats):
-            t0 = time.process_time()
-            node_step(p, big_ids, big_obs, big_s, big_n)
-            best = min(best, time.process_time() - t0)
-        out.append(
-            {
-                "nodes_in_batch": n * r,
-                "active": int(big_s.has_estimate.sum()),
-                "cpu_ms": round(best * 1e3, 2),
-                "node_steps_per_cpu_s": round(n * r / best, 1),
-            }
-        )
-    return {"node_step_batches": out, **machine()}
+    for scene, overrides in (("100 nodes", SIM_100), ("point_target", {})):
+        for count in seeds:
+            scenarios = [
+                load_scenario(CONFIG, {**overrides, "steps": steps, "seed": seed})
+                for seed in range(1, count + 1)
+            ]
+            load = round(os.getloadavg()[0], 2)
+            cpu0 = time.process_time()
+            runs = simulate_batch(scenarios)
+            cpu = time.process_time() - cpu0  # includes the summaries (bound, NEES)
+            node_steps = sum(s["nodes"] * s["steps"] for s, _ in runs)
+            out.append(
+                {
+                    "scene": scene,
+                    "seeds": count,
+                    "nodes_per_run": runs[0][0]["nodes"],
+                    "steps": steps,
+                    "node_steps_per_s": round(node_steps / runs[0][0]["wall_s"], 1),
+                    "node_steps_per_cpu_s": round(node_steps / cpu, 1),
+                    "load_average_at_start": load,
+                }
+            )
+    return {"batches": out, **machine()}
 
 
 def _sensor_pids(marker: str) -> list[int]:
@@ -414,10 +392,11 @@ def print_table(results: dict[str, Any]) -> None:
     sc = results.get("scale")
     if sc:
         print(f"  scale: {json.dumps(sc)}")
-    for b in results.get("sim_batch", {}).get("node_step_batches", []):
+    for b in results.get("sim_batch", {}).get("batches", []):
         print(
-            f"  sim_batch: node_step on {b['nodes_in_batch']} nodes ({b['active']} active): "
-            f"{b['cpu_ms']} ms CPU, {b['node_steps_per_cpu_s']:,.0f} node-steps per CPU s"
+            f"  sim_batch: {b['seeds']} x {b['scene']} ({b['nodes_per_run']} nodes) side by "
+            f"side: {b['node_steps_per_s']:,.0f} node-steps/s, "
+            f"{b['node_steps_per_cpu_s']:,.0f} per CPU s (load {b['load_average_at_start']})"
         )
     for key in ("sim", "run"):
         part = results.get(key, {})

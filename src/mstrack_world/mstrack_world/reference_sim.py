@@ -1,16 +1,22 @@
 """The in-process reference simulator: the world core and the node core for all nodes at
-once, in the same order of operations as the ROS system, without ROS."""
+once, in the same order of operations as the ROS system, without ROS.
+
+`simulate_batch` steps several runs that share their node parameters together: each run
+keeps its own world, radio and record, and one `node_step` call per step takes the nodes
+of all of them (a node's neighbours are only ever of its own run). Every row of the node
+core is computed on its own, so a run's numbers are the same alone or in a batch."""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from mstrack_msgs_py.records import ObservationColumns as Obs
 from mstrack_node.core.tracker import (
+    Neighbours,
     NodeState,
     Scans,
     TrackerParams,
@@ -29,16 +35,31 @@ def simulate(
     scenario: Scenario, progress: Callable[[int, int], None] | None = None
 ) -> tuple[dict, dict[str, np.ndarray]]:
     """Run the scenario; returns (summary, arrays)."""
+    return simulate_batch([scenario], progress)[0]
+
+
+@dataclass
+class _Run:
+    """One scenario's world, nodes and record while a batch steps."""
+
+    scenario: Scenario
+    world: World
+    ids: np.ndarray
+    state: NodeState
+    recorder: RunRecorder
+    radios: list[LossyReceiver]
+    drop: float
+    steps: int
+    alive: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.alive = np.ones(self.ids.shape[0], bool)
+
+
+def _start(scenario: Scenario) -> _Run:
     params = scenario.tracker
     world = World(scenario.world_params, scenario.initial_positions())
     n = world.positions.shape[0]
-    ids = np.arange(n, dtype=float)
-    state = NodeState.initial(n)
-    alive = np.ones(n, bool)
-    recorder = RunRecorder(n)
-    steps = scenario.world["steps"]
-    start = time.perf_counter()
-    every = scenario.world["density_every"]
     drop = float(scenario.shared["drop_probability"])
     radios = [
         LossyReceiver(
@@ -50,38 +71,129 @@ def simulate(
         )
         for i in range(n)
     ]
-    for k in range(steps):
-        obs = world.observe()
-        scans = world_scans(world)
-        reports = compose_reports(ids, obs, state)
-        if drop > 0:
-            state, u = _lossy_step(params, ids, obs, state, reports, radios, k, scans)
-        else:
-            nbrs = neighbours_from_reports(
-                ids, obs[:, Obs.X : Obs.Y + 1], reports, params.comm_radius
+    ids = np.arange(n, dtype=float)
+    return _Run(
+        scenario,
+        world,
+        ids,
+        NodeState.initial(n),
+        RunRecorder(n),
+        radios,
+        drop,
+        int(scenario.world["steps"]),
+    )
+
+
+def simulate_batch(
+    scenarios: list[Scenario], progress: Callable[[int, int], None] | None = None
+) -> list[tuple[dict, dict[str, np.ndarray]]]:
+    """Run scenarios with the same node parameters (`Scenario.tracker`) side by side;
+    returns (summary, arrays) of each, the same as `simulate` of each alone. Runs with the
+    lossy radio step alone (each of their nodes hears its own reports); in a batch of more
+    than one, `wall_s` is the whole batch's and the summary says `sim_batch`."""
+    if not scenarios:
+        return []
+    params = scenarios[0].tracker
+    for sc in scenarios[1:]:
+        if sc.tracker != params:
+            raise ValueError(
+                f"simulate_batch: {sc.path} (seed {sc.world['seed']}) has other node "
+                "parameters than the first scenario; a batch needs the same Scenario.tracker"
             )
-            state, u = node_step(params, ids, obs, state, nbrs, scans)
-        if params.motion_policy == "fisher":
-            u = apply_plan(ids, u, *fisher_plan(params, reports))
-        positions, target = world.positions.copy(), world.target_state
-        if world.plume is not None and k % every == 0:
-            recorder.add_density(k, world.plume.rho)
-        virtual = virtual_record(params, positions, scans)
-        before = world.collisions
-        moves = world.advance(u)
-        extras = {
-            "virtual": virtual,
-            "clearance": world.last_clearance.copy(),
-            "collisions": np.int64(world.collisions - before),
-        }
-        recorder.add(k * params.dt, target, positions, moves, state, alive, extras)
+    runs = [_start(sc) for sc in scenarios]
+    steps = max(r.steps for r in runs)
+    start = time.perf_counter()
+    for k in range(steps):
+        live = [r for r in runs if k < r.steps]
+        observed = [(r, r.world.observe(), world_scans(r.world)) for r in live]
+        reports = [compose_reports(r.ids, obs, r.state) for r, obs, _ in observed]
+        lossy = [i for i, (r, _, _) in enumerate(observed) if r.drop > 0]
+        together = [i for i in range(len(observed)) if observed[i][0].drop <= 0]
+        moves_of: dict[int, np.ndarray] = {}
+        for i in lossy:
+            r, obs, scans = observed[i]
+            r.state, moves_of[i] = _lossy_step(
+                params, r.ids, obs, r.state, reports[i], r.radios, k, scans
+            )
+        for group in _scan_groups(together, [s for _, _, s in observed]):
+            moves = _batched_step(params, [observed[i] for i in group], [reports[i] for i in group])
+            moves_of.update(zip(group, moves, strict=True))
+        for i, (r, _, scans) in enumerate(observed):
+            u = moves_of[i]
+            if params.motion_policy == "fisher":
+                u = apply_plan(r.ids, u, *fisher_plan(params, reports[i]))
+            _record(r, k, params, scans, u)
         if progress is not None:
             progress(k + 1, steps)
     wall = time.perf_counter() - start
-    arrays = recorder.arrays()
-    extra = {"radio_lost_reports": sum(r.dropped for r in radios)} if drop > 0 else None
-    summary = summarize(arrays, scenario, "sim", wall, extra=extra)
-    return summary, arrays
+    out = []
+    for r in runs:
+        arrays = r.recorder.arrays()
+        extra = {"radio_lost_reports": sum(x.dropped for x in r.radios)} if r.drop > 0 else {}
+        if len(runs) > 1:
+            extra["sim_batch"] = len(runs)
+        out.append((summarize(arrays, r.scenario, "sim", wall, extra=extra or None), arrays))
+    return out
+
+
+def _scan_groups(indices: list[int], scans: list[Scans | None]) -> list[list[int]]:
+    """Runs whose scans can share one node_step call: all without obstacles, or all with
+    scans of the same angles and range."""
+    groups: dict[object, list[int]] = {}
+    for i in indices:
+        s = scans[i]
+        key = None if s is None else (s.ranges.shape[1], s.angle_min, s.angle_increment)
+        key = key if s is None else (*key, s.range_max)
+        groups.setdefault(key, []).append(i)
+    return list(groups.values())
+
+
+def _batched_step(
+    params: TrackerParams,
+    observed: list[tuple[_Run, np.ndarray, Scans | None]],
+    reports: list[np.ndarray],
+) -> list[np.ndarray]:
+    """One node_step over the nodes of several runs (their observations, scans and
+    reports); stores each run's new state and returns its control inputs."""
+    nbrs = [
+        neighbours_from_reports(r.ids, obs[:, Obs.X : Obs.Y + 1], rep, params.comm_radius)
+        for (r, obs, _), rep in zip(observed, reports, strict=True)
+    ]
+    scans = observed[0][2]
+    if scans is not None:
+        scans = replace(scans, ranges=np.concatenate([s.ranges for _, _, s in observed]))
+    state, u = node_step(
+        params,
+        np.concatenate([r.ids for r, _, _ in observed]),
+        np.concatenate([obs for _, obs, _ in observed]),
+        NodeState.concatenate([r.state for r, _, _ in observed]),
+        Neighbours.concatenate(nbrs),
+        scans,
+    )
+    out, first = [], 0
+    for r, _, _ in observed:
+        rows = np.arange(first, first + r.ids.shape[0])
+        r.state = state.take(rows)
+        out.append(u[rows])
+        first += r.ids.shape[0]
+    return out
+
+
+def _record(run: _Run, k: int, params: TrackerParams, scans: Scans | None, u: np.ndarray) -> None:
+    """Advance the run's world by the moves u and record step k."""
+    world, recorder = run.world, run.recorder
+    positions, target = world.positions.copy(), world.target_state
+    if world.plume is not None and k % run.scenario.world["density_every"] == 0:
+        recorder.add_density(k, world.plume.rho)
+    virtual = virtual_record(params, positions, scans)
+    before = world.collisions
+    moves = world.advance(u)
+    extras = {
+        "virtual": virtual,
+        "clearance": world.last_clearance.copy(),
+        "collisions": np.int64(world.collisions - before),
+    }
+    recorder.add(k * params.dt, target, positions, moves, run.state, run.alive, extras)
 
 
 def world_scans(world: World) -> Scans | None:

@@ -17,6 +17,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import replace
 from itertools import product
 from multiprocessing import get_context
 from pathlib import Path
@@ -31,8 +32,8 @@ from mstrack_world.core.evaluation import (
     pooled_mean_interval,
     step_interval,
 )
-from mstrack_world.scenario import load_scenario
-from mstrack_world.sweep import SWEEPS, mean_ci, sweep
+from mstrack_world.scenario import Scenario, load_scenario
+from mstrack_world.sweep import SWEEPS, Task, mean_ci, sweep, task_batches
 
 START = "<!-- GENERATED:START (make results) -->"
 END = "<!-- GENERATED:END -->"
@@ -46,13 +47,33 @@ NOISE_VARIANTS = (
 PROCESS_NOISE_SCAN = (0.05, 0.06, 0.07, 0.08, 0.1, 0.12, 0.15, 0.2)
 
 
-def _study_run(job: tuple[str, dict[str, Any], int]) -> dict[str, Any]:
-    """One run of the consistency study and its per-step diagnostics."""
-    from mstrack_world.reference_sim import simulate
+def _study_runs(tasks: list[Task]) -> list[tuple[int, dict[str, Any]]]:
+    """Runs of the consistency study stepped side by side, each with its index."""
+    from mstrack_world.reference_sim import simulate_batch
 
-    config, overrides, seed = job
-    sc = load_scenario(config, {**overrides, "seed": seed})
-    s, a = simulate(sc)
+    scenarios = [load_scenario(t.config, {**t.overrides, "seed": t.seed}) for t in tasks]
+    runs = simulate_batch(scenarios)
+    return [
+        (t.index, _study_record(sc, s, a))
+        for t, sc, (s, a) in zip(tasks, scenarios, runs, strict=True)
+    ]
+
+
+def _study_map(config: str, cases: list[tuple[dict[str, Any], range]], jobs: int) -> list:
+    """The study records of every (overrides, seeds) case, in order, on `jobs` workers."""
+    tasks = [
+        Task(0, config, overrides, case, str(overrides.get("policy", "paper")), seed)
+        for case, (overrides, seeds) in enumerate(cases)
+        for seed in seeds
+    ]
+    tasks = [replace(t, index=i) for i, t in enumerate(tasks)]
+    with get_context("fork").Pool(jobs) as pool:
+        done = pool.map(_study_runs, task_batches(tasks, jobs))
+    return [record for _, record in sorted(pair for batch in done for pair in batch)]
+
+
+def _study_record(sc: Scenario, s: dict[str, Any], a: dict[str, np.ndarray]) -> dict[str, Any]:
+    """One run's summary figures and per-step diagnostics for the consistency study."""
     t, est = a["target"], a["estimate"]
     has = np.isfinite(est).all(axis=1)
     e2 = ((est - t) ** 2).sum(axis=1)
@@ -107,9 +128,7 @@ def consistency_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]
     """Per policy (and the paper policy with other process noise): the 20-seed statistics."""
     variants: list[tuple[str, dict[str, Any]]] = [(p, {"policy": p}) for p in POLICIES]
     variants += list(NOISE_VARIANTS)
-    jobs_list = [(config, o, seed) for _, o in variants for seed in range(1, seeds + 1)]
-    with get_context("fork").Pool(jobs) as pool:
-        runs = pool.map(_study_run, jobs_list)
+    runs = _study_map(config, [(o, range(1, seeds + 1)) for _, o in variants], jobs)
     lo_step, hi_step = step_interval()
     out = []
     for v, (name, _) in enumerate(variants):
@@ -165,11 +184,9 @@ def process_noise_scan(config: str, seeds: int, jobs: int) -> list[dict[str, Any
     N+1..2N: mean rmse_over_pcrlb, pooled NEES with its ESS band and seed bootstrap."""
     sets = ((1, seeds), (seeds + 1, 2 * seeds))
     cases = list(product(PROCESS_NOISE_SCAN, sets))
-    jobs_list = [
-        (config, {"accel_psd": q}, seed) for q, (lo, hi) in cases for seed in range(lo, hi + 1)
-    ]
-    with get_context("fork").Pool(jobs) as pool:
-        runs = pool.map(_study_run, jobs_list)
+    runs = _study_map(
+        config, [({"accel_psd": q}, range(lo, hi + 1)) for q, (lo, hi) in cases], jobs
+    )
     out = []
     for i, (q, (lo, hi)) in enumerate(cases):
         rs = runs[i * seeds : (i + 1) * seeds]

@@ -7,9 +7,11 @@ of active nodes, distance moved, det P, estimation error) and `rmse_over_pcrlb`.
 
 The swept quantities are scenario overrides (`SWEEPS`), so any scenario file can be swept,
 a point-target one as well as a later gas-source one (a kind that only makes sense for
-sources is one more entry of `SWEEPS`); a run is `reference_sim.simulate` of the scenario
-with the overrides, the seed and the policy, so every number comes from the same code as
-`mstrack sim`. Runs are independent tasks spread over J worker processes; each task's
+sources is one more entry of `SWEEPS`); a run is the reference simulator's run of the
+scenario with the overrides, the seed and the policy, so every number comes from the same
+code as `mstrack sim`. Runs are independent tasks; the seeds of one value and policy are
+stepped side by side in batches (`reference_sim.simulate_batch`, whose runs have the
+numbers they have alone), and the batches are spread over J worker processes; each task's
 numbers depend only on its scenario and seed, and the rows are sorted before they are
 written, so the same seeds give the same files whatever J is.
 """
@@ -40,6 +42,9 @@ MEASURES: tuple[tuple[str, str], ...] = (
     ("rmse_over_pcrlb", "RMSE / PCRLB"),
 )
 EXTRA = ("coverage", "connected", "nees_mean", "tracked")
+# runs a worker steps together: stepping 20 seeds of config/point_target.yaml at once takes
+# a third of the CPU time of stepping them one by one (README, "Benchmarks")
+BATCH_RUNS = 20
 
 
 @dataclass(frozen=True)
@@ -126,16 +131,29 @@ class Task:
     seed: int
 
 
-def run_task(task: Task) -> tuple[int, dict[str, Any]]:
-    """Simulate one task; returns (index, the summary's measures)."""
-    from mstrack_world.reference_sim import simulate
+def run_tasks(tasks: list[Task]) -> list[tuple[int, dict[str, Any]]]:
+    """Simulate tasks of one value and policy side by side (`simulate_batch`); returns
+    (index, the summary's measures) of each."""
+    from mstrack_world.reference_sim import simulate_batch
 
-    scenario = load_scenario(
-        task.config, {**task.overrides, "seed": task.seed, "policy": task.policy}
-    )
-    summary, _ = simulate(scenario)
+    scenarios = [
+        load_scenario(t.config, {**t.overrides, "seed": t.seed, "policy": t.policy}) for t in tasks
+    ]
     keys = [k for k, _ in MEASURES] + list(EXTRA)
-    return task.index, {k: summary[k] for k in keys}
+    return [
+        (t.index, {k: summary[k] for k in keys})
+        for t, (summary, _) in zip(tasks, simulate_batch(scenarios), strict=True)
+    ]
+
+
+def task_batches(tasks: list[Task], jobs: int, largest: int = BATCH_RUNS) -> list[list[Task]]:
+    """The tasks cut into batches of the same value and policy, at most `largest` runs
+    each and small enough that every worker gets about four of them."""
+    size = max(1, min(largest, math.ceil(len(tasks) / (4 * max(jobs, 1)))))
+    groups: dict[tuple[int, str], list[Task]] = {}
+    for t in tasks:
+        groups.setdefault((t.value, t.policy), []).append(t)
+    return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
 
 
 def plan_tasks(
@@ -179,20 +197,23 @@ def _progress(done: int, total: int, start: float) -> None:
 
 
 def execute(tasks: list[Task], jobs: int, progress: bool = True) -> list[dict[str, Any]]:
-    """Run the tasks on `jobs` worker processes (1: in this process); results in task order."""
+    """Run the tasks on `jobs` worker processes (1: in this process), in batches of the
+    same value and policy (`task_batches`); results in task order."""
     results: list[dict[str, Any] | None] = [None] * len(tasks)
     start = time.monotonic()
     done = 0
+    batches = task_batches(tasks, jobs)
     if jobs <= 1:
-        stream: Iterable[tuple[int, dict[str, Any]]] = map(run_task, tasks)
+        stream: Iterable[list[tuple[int, dict[str, Any]]]] = map(run_tasks, batches)
         pool = None
     else:
         pool = get_context("spawn" if sys.platform == "darwin" else "fork").Pool(jobs)
-        stream = pool.imap_unordered(run_task, tasks)
+        stream = pool.imap_unordered(run_tasks, batches)
     try:
-        for index, row in stream:
-            results[index] = row
-            done += 1
+        for rows in stream:
+            for index, row in rows:
+                results[index] = row
+            done += len(rows)
             if progress:
                 _progress(done, len(tasks), start)
     finally:

@@ -267,6 +267,25 @@ class Neighbours:
     cov: np.ndarray  # (B,M,4,4)
     wake: np.ndarray  # (B,M,MAX_WAKE)
 
+    @staticmethod
+    def concatenate(parts: list[Neighbours]) -> Neighbours:
+        """The batches `parts` one after the other, padded to the widest M with what
+        `neighbours_from_reports` pads with."""
+        width = max(part.mask.shape[1] for part in parts)
+
+        def padded(name: str, part: Neighbours) -> np.ndarray:
+            a = getattr(part, name)
+            fill = {"noise_var": 1.0, "wake": NO_WAKE}.get(name, 0)
+            extra = np.full((a.shape[0], width - a.shape[1], *a.shape[2:]), fill, a.dtype)
+            return np.concatenate([a, extra], axis=1)
+
+        return Neighbours(
+            **{
+                f.name: np.concatenate([padded(f.name, part) for part in parts])
+                for f in fields(Neighbours)
+            }
+        )
+
 
 def compose_reports(ids: np.ndarray, observations: np.ndarray, state: NodeState) -> np.ndarray:
     """Report rows (B, ReportColumns.WIDTH) that the nodes broadcast at the start of a step."""

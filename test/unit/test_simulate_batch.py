@@ -87,15 +87,21 @@ def test_neighbours_concatenate_pads_as_the_reports_do():
 
 
 def test_task_batches_keep_one_value_and_policy_and_share_the_work():
+    """Three values (16, 25 and 9 nodes) x two policies x ten seeds: batches of one value
+    and policy, sized by the worker count, the costliest (runs x nodes^2) first."""
+    path = str(CONFIGS / "point_target.yaml")
+    nodes = (16, 25, 9)
     tasks = [
-        Task(i, "c", {}, value, policy, seed)
+        Task(i, path, {"nodes": nodes[value]}, value, policy, seed)
         for i, (value, policy, seed) in enumerate(
             (v, p, s) for v in range(3) for p in ("paper", "static") for s in range(1, 11)
         )
     ]
-    for jobs, size in ((1, 15), (2, 8), (8, 2)):
+    for jobs, size in ((1, 10), (2, 8), (8, 2)):
         batches = task_batches(tasks, jobs, largest=15)
-        assert max(len(b) for b in batches) == min(size, 10)
+        assert max(len(b) for b in batches) == size
         assert sorted(t.index for b in batches for t in b) == list(range(len(tasks)))
         for b in batches:
             assert len({(t.value, t.policy) for t in b}) == 1
+        cost = [len(b) * nodes[b[0].value] ** 2 for b in batches]
+        assert cost == sorted(cost, reverse=True) and nodes[batches[0][0].value] == 25

@@ -123,3 +123,26 @@ def test_cli_sweep_writes_csv_and_png(tmp_path):
     assert len(rows) == 10 and {r["policy"] for r in rows} == {"paper", "static"}
     assert all(float(r["distance_m_mean"]) == 0.0 for r in rows if r["policy"] == "static")
     assert (out / "sweep.png").stat().st_size > 10_000
+
+
+def test_progress_off_a_terminal_prints_a_line_per_tenth_crossed(capsys):
+    """Batches of 3 of 20 runs: a line when a batch crosses a tenth, and at the end."""
+    from mstrack_world.sweep import _progress
+
+    done = 0
+    for size in (3, 3, 3, 3, 3, 3, 2):
+        done += size
+        _progress(done, 20, 0.0, done - size)
+    lines = capsys.readouterr().err.splitlines()
+    assert [line.split(" runs")[0] for line in lines] == [
+        "3/20", "6/20", "9/20", "12/20", "15/20", "18/20", "20/20"
+    ]  # fmt: skip
+
+
+def test_progress_off_a_terminal_is_quiet_between_tenths(capsys):
+    from mstrack_world.sweep import _progress
+
+    for done in range(1, 21):
+        _progress(done, 20, 0.0, done - 1)
+    lines = capsys.readouterr().err.splitlines()
+    assert [line.split(" runs")[0] for line in lines] == [f"{k}/20" for k in range(2, 21, 2)]

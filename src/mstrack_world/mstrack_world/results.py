@@ -1,13 +1,13 @@
 """`make results`: regenerate every figure and table of docs/RESULTS.md.
 
 Runs the three sweeps (Fig. 3-5) for all policies, and the consistency study on the
-scenario itself (seeds 1..N per policy, and the paper policy at other process-noise
-densities): the mean `rmse_over_pcrlb` with its 95% t interval, the pooled NEES against its
-bands, and the diagnostics that locate the gap to the bound; and a scan of the white-noise
-part of the process noise on seeds 1..N and N+1..2N. Writes docs/results/<kind>/
-(sweep.csv, runs.csv, sweep.png), docs/results/consistency.json and
-process_noise_scan.json, and replaces the part of docs/RESULTS.md between the GENERATED
-markers with the tables.
+scenario itself (seeds 1..N per policy, and the paper policy with other filter settings):
+the mean `rmse_over_pcrlb` with its 95% t interval, the pooled NEES against its bands, and
+the diagnostics that locate the gap to the bound; a scan of the white-noise part of the
+process noise on seeds 1..N and N+1..2N; and the paper policy on 200 further seeds. Writes
+docs/results/<kind>/ (sweep.csv, runs.csv, sweep.png), docs/results/consistency.json,
+process_noise_scan.json and wide_seed_check.json, and replaces the part of
+docs/RESULTS.md between the GENERATED markers with the tables.
 """
 
 from __future__ import annotations
@@ -37,12 +37,16 @@ from mstrack_world.sweep import SWEEPS, Task, mean_ci, sweep, task_batches
 
 START = "<!-- GENERATED:START (make results) -->"
 END = "<!-- GENERATED:END -->"
-# the paper policy with other process noise besides the scenario's: the paper's isotropic
-# W alone (no turn noise) at the accel_psd it needed, and a looser white-noise part
-NOISE_VARIANTS = (
+# the paper policy with another filter besides the scenario's: the paper's isotropic W
+# alone (no turn noise) at the accel_psd it needed, a looser white-noise part, and the
+# measurement update iterated 10 times instead of 3 (closer to the MAP point)
+FILTER_VARIANTS = (
     ("paper, isotropic W (accel_psd 3, turn_sd 0)", {"accel_psd": 3.0, "turn_sd": 0.0}),
     ("paper, accel_psd 0.2", {"accel_psd": 0.2}),
+    ("paper, iekf_iterations 10", {"iekf_iterations": 10}),
 )
+# the scenario itself (paper policy) on many seeds no choice was made on: 2N+1 .. 2N+200
+WIDE_SEEDS = 200
 # the white-noise part of W around the scenario's 0.05, on seeds 1..N and on N+1..2N
 PROCESS_NOISE_SCAN = (0.05, 0.06, 0.07, 0.08, 0.1, 0.12, 0.15, 0.2)
 
@@ -125,9 +129,9 @@ def _bound_and_nees(rs: list[dict[str, Any]]) -> tuple[dict[str, Any], float]:
 
 
 def consistency_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]]:
-    """Per policy (and the paper policy with other process noise): the 20-seed statistics."""
+    """Per policy (and the paper policy with other filters): the N-seed statistics."""
     variants: list[tuple[str, dict[str, Any]]] = [(p, {"policy": p}) for p in POLICIES]
-    variants += list(NOISE_VARIANTS)
+    variants += list(FILTER_VARIANTS)
     runs = _study_map(config, [(o, range(1, seeds + 1)) for _, o in variants], jobs)
     lo_step, hi_step = step_interval()
     out = []
@@ -205,6 +209,24 @@ def process_noise_scan(config: str, seeds: int, jobs: int) -> list[dict[str, Any
     return out
 
 
+def wide_seed_check(config: str, first: int, count: int, jobs: int) -> dict[str, Any]:
+    """The scenario (paper policy) on seeds first..first+count-1: how the N-seed figures
+    compare with many seeds, with the mean ratio's standard error and its median."""
+    rs = _study_map(config, [({}, range(first, first + count))], jobs)
+    shared, _ = _bound_and_nees(rs)
+    ratios = np.array([r["summary"]["rmse_over_pcrlb"] for r in rs])
+    x = np.concatenate([r["nees"] for r in rs])
+    return {
+        "seeds": [first, first + count - 1],
+        **shared,
+        "rmse_over_pcrlb_se": float(ratios.std(ddof=1) / np.sqrt(ratios.size)),
+        "rmse_over_pcrlb_median": float(np.median(ratios)),
+        "runs_ratio_above_2": int(np.sum(ratios > 2.0)),
+        "nees_median": float(np.median(x)),
+        "nees_q99": float(np.quantile(x, 0.99)),
+    }
+
+
 def _markdown(header: list[str], rows: list[list[str]]) -> str:
     """A Markdown table of the header cells and the rows' cells."""
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
@@ -238,6 +260,19 @@ def _scan_table(rows: list[dict[str, Any]]) -> str:
         for r in rows
     ]
     return _markdown(header, cells)
+
+
+def _wide_table(r: dict[str, Any]) -> str:
+    header = (
+        "seeds | rmse/PCRLB mean (95% CI) | standard error | median | runs above 2 | "
+        "NEES pooled mean | NEES band (ESS) | inside | pooled NEES, seed bootstrap 95% | "
+        "NEES median / q99"
+    ).split(" | ")
+    ratio, pooled, band, inside, bootstrap = _bound_and_nees_cells(r)
+    cells = [f"{r['seeds'][0]}-{r['seeds'][1]}", ratio, f"{r['rmse_over_pcrlb_se']:.3f}"]
+    cells += [f"{r['rmse_over_pcrlb_median']:.3f}", str(r["runs_ratio_above_2"])]
+    cells += [pooled, band, inside, bootstrap, f"{r['nees_median']:.2f} / {r['nees_q99']:.1f}"]
+    return _markdown(header, [cells])
 
 
 def _table(rows: list[dict[str, Any]]) -> str:
@@ -306,6 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default="config/point_target.yaml")
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--wide-seeds", type=int, default=WIDE_SEEDS)
     ap.add_argument("--docs", type=Path, default=Path("docs"))
     ap.add_argument(
         "--reuse-sweeps",
@@ -335,6 +371,10 @@ def main(argv: list[str] | None = None) -> int:
     scan = process_noise_scan(args.config, args.seeds, args.jobs)
     timings["process-noise scan"] = time.monotonic() - t0
     (res / "process_noise_scan.json").write_text(json.dumps(scan, indent=2) + "\n")
+    t0 = time.monotonic()
+    wide = wide_seed_check(args.config, 2 * args.seeds + 1, args.wide_seeds, args.jobs)
+    timings["wide-seed check"] = time.monotonic() - t0
+    (res / "wide_seed_check.json").write_text(json.dumps(wide, indent=2) + "\n")
     total = time.monotonic() - start
     load = os.getloadavg()
     text = [
@@ -346,6 +386,9 @@ def main(argv: list[str] | None = None) -> int:
         f"\n### Process-noise scan: `paper` at other accel_psd, seeds 1-{args.seeds} and "
         f"{args.seeds + 1}-{2 * args.seeds}\n",
         _scan_table(scan),
+        f"\n### The scenario on {args.wide_seeds} more seeds (`paper`, seeds "
+        f"{wide['seeds'][0]}-{wide['seeds'][1]})\n",
+        _wide_table(wide),
     ]
     reused = " (reused from an earlier `make results`: --reuse-sweeps)" if args.reuse_sweeps else ""
     for kind in SWEEPS:

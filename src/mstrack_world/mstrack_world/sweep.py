@@ -43,7 +43,7 @@ MEASURES: tuple[tuple[str, str], ...] = (
 )
 EXTRA = ("coverage", "connected", "nees_mean", "tracked")
 # runs a worker steps together: stepping 20 seeds of config/point_target.yaml at once takes
-# a third of the CPU time of stepping them one by one (README, "Benchmarks")
+# half the CPU time of stepping them one by one (README, "Performance")
 BATCH_RUNS = 20
 
 
@@ -148,12 +148,23 @@ def run_tasks(tasks: list[Task]) -> list[tuple[int, dict[str, Any]]]:
 
 def task_batches(tasks: list[Task], jobs: int, largest: int = BATCH_RUNS) -> list[list[Task]]:
     """The tasks cut into batches of the same value and policy, at most `largest` runs
-    each and small enough that every worker gets about four of them."""
+    each and small enough that every worker gets about four of them; the costliest first
+    (`_batch_cost`: a node step costs more with more neighbours), so that the workers end
+    together."""
     size = max(1, min(largest, math.ceil(len(tasks) / (4 * max(jobs, 1)))))
     groups: dict[tuple[int, str], list[Task]] = {}
     for t in tasks:
         groups.setdefault((t.value, t.policy), []).append(t)
-    return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
+    batches = [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
+    cost = {id(b): _batch_cost(b) for b in batches}
+    return sorted(batches, key=lambda b: -cost[id(b)])
+
+
+def _batch_cost(batch: list[Task]) -> float:
+    """Relative cost of a batch: runs x steps x nodes^2 of its scenario."""
+    t = batch[0]
+    world = load_scenario(t.config, {**t.overrides, "seed": t.seed, "policy": t.policy}).world
+    return float(len(batch) * world["steps"] * world["nodes"] ** 2)
 
 
 def plan_tasks(
@@ -181,7 +192,8 @@ def plan_tasks(
     return values, tasks
 
 
-def _progress(done: int, total: int, start: float) -> None:
+def _progress(done: int, total: int, start: float, before: int = 0) -> None:
+    """Progress bar on a terminal; else a line whenever `before` -> `done` crosses a tenth."""
     elapsed = time.monotonic() - start
     eta = elapsed / done * (total - done) if done else float("nan")
     if sys.stderr.isatty():
@@ -192,7 +204,7 @@ def _progress(done: int, total: int, start: float) -> None:
             file=sys.stderr,
             flush=True,
         )
-    elif done == total or done % max(1, total // 10) == 0:
+    elif done == total or 10 * done // max(total, 1) > 10 * before // max(total, 1):
         print(f"{done}/{total} runs  {elapsed:.1f} s", file=sys.stderr, flush=True)
 
 
@@ -215,7 +227,7 @@ def execute(tasks: list[Task], jobs: int, progress: bool = True) -> list[dict[st
                 results[index] = row
             done += len(rows)
             if progress:
-                _progress(done, len(tasks), start)
+                _progress(done, len(tasks), start, done - len(rows))
     finally:
         if pool is not None:
             pool.close()

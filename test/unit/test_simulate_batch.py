@@ -105,3 +105,9 @@ def test_task_batches_keep_one_value_and_policy_and_share_the_work():
             assert len({(t.value, t.policy) for t in b}) == 1
         cost = [len(b) * nodes[b[0].value] ** 2 for b in batches]
         assert cost == sorted(cost, reverse=True) and nodes[batches[0][0].value] == 25
+
+
+@pytest.mark.parametrize("config", ["point_obstacles.yaml", "source_obstacles.yaml"])
+def test_task_batches_run_obstacle_and_source_scenarios_one_by_one(config):
+    tasks = [Task(i, str(CONFIGS / config), {}, 0, "paper", i + 1) for i in range(6)]
+    assert [len(b) for b in task_batches(tasks, 1)] == [1] * 6

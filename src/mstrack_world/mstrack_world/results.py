@@ -17,7 +17,6 @@ import json
 import os
 import sys
 import time
-from dataclasses import replace
 from itertools import product
 from multiprocessing import get_context
 from pathlib import Path
@@ -65,12 +64,11 @@ def _study_runs(tasks: list[Task]) -> list[tuple[int, dict[str, Any]]]:
 
 def _study_map(config: str, cases: list[tuple[dict[str, Any], range]], jobs: int) -> list:
     """The study records of every (overrides, seeds) case, in order, on `jobs` workers."""
+    runs = [(case, o, seed) for case, (o, seeds) in enumerate(cases) for seed in seeds]
     tasks = [
-        Task(0, config, overrides, case, str(overrides.get("policy", "paper")), seed)
-        for case, (overrides, seeds) in enumerate(cases)
-        for seed in seeds
+        Task(i, config, o, case, str(o.get("policy", "paper")), seed)
+        for i, (case, o, seed) in enumerate(runs)
     ]
-    tasks = [replace(t, index=i) for i, t in enumerate(tasks)]
     with get_context("fork").Pool(jobs) as pool:
         done = pool.map(_study_runs, task_batches(tasks, jobs))
     return [record for _, record in sorted(pair for batch in done for pair in batch)]
@@ -341,7 +339,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default="config/point_target.yaml")
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--wide-seeds", type=int, default=WIDE_SEEDS)
+    ap.add_argument(
+        "--wide-seeds",
+        type=int,
+        default=WIDE_SEEDS,
+        help="seeds of the many-seed check, the ones after the scan's 2N (at least 2)",
+    )
     ap.add_argument("--docs", type=Path, default=Path("docs"))
     ap.add_argument(
         "--reuse-sweeps",
@@ -349,6 +352,8 @@ def main(argv: list[str] | None = None) -> int:
         help="do not rerun the sweeps: tabulate the sweep.csv files already in DOCS/results",
     )
     args = ap.parse_args(argv)
+    if args.seeds < 2 or args.wide_seeds < 2:
+        ap.error(f"--seeds {args.seeds} --wide-seeds {args.wide_seeds}: both must be at least 2")
     start = time.monotonic()
     res = args.docs / "results"
     res.mkdir(parents=True, exist_ok=True)

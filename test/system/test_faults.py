@@ -5,10 +5,14 @@ of the run and no shared-memory segment of a dead process is left behind."""
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
-from helpers_processes import mstrack
+from helpers_processes import VENV_BIN, kill_leftovers, mstrack, orphan_shm_segments
 
 from mstrack_world.launcher import FaultPlan
 
@@ -134,3 +138,39 @@ def test_bad_scenario_files_exit_2_with_one_message(command, text, named, tmp_pa
     lines = [line for line in res.stderr.strip().splitlines() if line]
     assert len(lines) == 1 and named in lines[0], res.stderr
     assert not (out / "logs").exists()
+
+
+STUCK_TEARDOWN = """
+import sys, time
+import mstrack_node.sensor_node as sensor
+sensor.TEARDOWN_LIMIT_S = 1.0
+sensor.SensorNode.destroy_node = lambda self: time.sleep(120)  # a teardown that never ends
+sys.exit(sensor.main(sys.argv))
+# {marker}
+"""
+
+
+def test_a_stuck_teardown_ends_the_sensor_process_with_its_stacks(tmp_path):
+    """A sensor process whose teardown blocks exits with code 1 once TEARDOWN_LIMIT_S has
+    passed, printing where every thread stood, instead of hanging."""
+    marker = f"stuck-teardown-{tmp_path.name}"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", STUCK_TEARDOWN.format(marker=marker), "--ros-args",
+         "--params-file", CONFIG, "-p", "node_id:=0"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        time.sleep(3.0)  # up and spinning (a stop before that is torn down the same way)
+        proc.send_signal(signal.SIGINT)
+        stopped = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+        waited = time.monotonic() - stopped
+    finally:
+        kill_leftovers(marker)
+        # the forced exit leaves the participant's shared memory, like a SIGKILL
+        subprocess.run([str(VENV_BIN / "fastdds"), "shm", "clean"], capture_output=True)
+    assert proc.returncode == 1, err
+    assert "<lambda>" in err and "Timeout" in err, err
+    assert waited < 20.0
+    assert not orphan_shm_segments(), "the test cleans the segments the exit leaves"

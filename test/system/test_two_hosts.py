@@ -161,10 +161,11 @@ def _run_split(ns: dict, out: Path, overrides: dict, watch=None) -> tuple[dict, 
                     world.send_signal(signal.SIGINT)
                     stopped = True
         assert world.wait(timeout=60) == (130 if stopped else 0), (out / "world.log").read_text()
-        for p in procs[1:]:
+        for p, h in zip(procs[1:], GROUPS, strict=True):
             if stopped:
                 p.send_signal(signal.SIGINT)
-            assert p.wait(timeout=30) == 0, (out / "world.log").read_text()
+            # a stuck teardown ends with code 1 and the stacks in the log (TEARDOWN_LIMIT_S)
+            assert p.wait(timeout=30) == 0, (out / f"sensors_{h}.log").read_text()
     finally:
         for p in procs:
             if p.poll() is None:

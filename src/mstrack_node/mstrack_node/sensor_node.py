@@ -8,6 +8,7 @@ report (radio uplink) and its control input. Topics and fields: mstrack_msgs_py/
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import os
 import sys
 import time
@@ -44,6 +45,11 @@ from mstrack_node.stop_signal import rclpy_stopped_by_signals
 
 POSITION_TOLERANCE_M = 1e-6  # rounding allowed beyond the field box and the speed limit
 LINGER_S = 0.3  # a node keeps spinning this long after the end of the run
+# longest teardown (nodes destroyed, rclpy shut down, interpreter exit) once the process
+# stops; past it the process prints every thread's stack to stderr and exits with code 1
+# rather than hang (one CI run saw a group of sensor nodes in a network namespace not exit
+# within 30 s of the end of its run)
+TEARDOWN_LIMIT_S = 15.0
 
 NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
@@ -342,6 +348,7 @@ def main(args: list[str] | None = None) -> int:
             pass
         finally:
             stop.interrupt = False
+            faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
             for node in nodes:
                 node.destroy_node()
     return code

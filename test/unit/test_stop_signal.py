@@ -37,3 +37,45 @@ def test_previous_handlers_are_restored():
     with StopRequest() as stop:
         assert all(signal.getsignal(s) == stop._on_signal for s in STOP_SIGNALS)
     assert {s: signal.getsignal(s) for s in STOP_SIGNALS} == before
+
+
+class _ConversionFailure:
+    """An executor whose slice fails as rclpy 7.1.6's EventsExecutor does when a signal
+    lands while it converts an event."""
+
+    def spin_until_future_complete(self, future, timeout_sec=None):
+        raise RuntimeError("Unable to convert call argument '0' to Python object")
+
+
+@pytest.fixture
+def live_context():
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    yield context
+    rclpy.shutdown(context=context)
+
+
+def test_a_stop_signal_hidden_in_a_conversion_error_still_stops_the_spin(live_context):
+    from rclpy.task import Future
+
+    from mstrack_node.sensor_node import spin_until
+
+    with StopRequest(interrupt=False) as stop:
+        stop.requested = True  # the signal arrived; pybind11 turned its interrupt into the error
+        with pytest.raises(KeyboardInterrupt):
+            spin_until(_ConversionFailure(), Future(), context=live_context, stop=stop)
+
+
+def test_a_conversion_error_without_a_stop_signal_is_an_error(live_context):
+    from rclpy.task import Future
+
+    from mstrack_node.sensor_node import spin_until
+
+    with StopRequest(interrupt=False) as stop:
+        with pytest.raises(RuntimeError, match="Unable to convert"):
+            spin_until(_ConversionFailure(), Future(), context=live_context, stop=stop)
+        with pytest.raises(RuntimeError, match="Unable to convert"):
+            spin_until(_ConversionFailure(), Future(), context=live_context)

@@ -41,7 +41,7 @@ from mstrack_node.core.tracker import (
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
 from mstrack_node.radio import LossyReceiver, capped_params
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
-from mstrack_node.stop_signal import rclpy_stopped_by_signals
+from mstrack_node.stop_signal import StopRequest, rclpy_stopped_by_signals
 
 POSITION_TOLERANCE_M = 1e-6  # rounding allowed beyond the field box and the speed limit
 LINGER_S = 0.3  # a node keeps spinning this long after the end of the run
@@ -339,7 +339,7 @@ def main(args: list[str] | None = None) -> int:
             executor = make_executor()
             for node in nodes:
                 executor.add_node(node)
-            spin_until_all(executor, [n.done for n in nodes])
+            spin_until_all(executor, [n.done for n in nodes], stop)
             linger(executor, LINGER_S)  # the last diagnostics reach the world before we go
         except ParameterError as exc:
             print(f"sensor_node: {exc}", file=sys.stderr)
@@ -382,17 +382,26 @@ def linger(executor: Executor, seconds: float) -> None:
         executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
 
 
-def spin_until_all(executor: Executor, futures: list[Future]) -> None:
+def spin_until_all(
+    executor: Executor, futures: list[Future], stop: StopRequest | None = None
+) -> None:
     """Spin until every future completes or the context shuts down."""
     for future in futures:
-        spin_until(executor, future)
+        spin_until(executor, future, stop=stop)
 
 
-def spin_until(executor: Executor, future: Future, context: Context | None = None) -> None:
+def spin_until(
+    executor: Executor,
+    future: Future,
+    context: Context | None = None,
+    stop: StopRequest | None = None,
+) -> None:
     """Spin until `future` completes or the context shuts down (SIGINT, SIGTERM).
 
     In slices of 0.5 s: rclpy 7.1.6's EventsExecutor.spin_until_future_complete without a
-    timeout blocks without running any callback.
+    timeout blocks without running any callback. With `stop` (the process's StopRequest), a
+    stop signal that lands while rclpy converts an event still ends the spin as the
+    KeyboardInterrupt it raised.
     """
     while not future.done() and rclpy.ok(context=context):
         try:
@@ -400,9 +409,13 @@ def spin_until(executor: Executor, future: Future, context: Context | None = Non
         except RuntimeError:
             # rclpy 7.1.6's EventsExecutor can fail to convert a pending event when SIGINT
             # shuts the context down in the middle of a slice; that is a shutdown, not an error
-            if rclpy.ok(context=context):
-                raise
-            return
+            if not rclpy.ok(context=context):
+                return
+            # pybind11 reports the KeyboardInterrupt of our own stop signal raised during that
+            # conversion as this RuntimeError (seen once in CI: the world then wrote nothing)
+            if stop is not None and stop.requested:
+                raise KeyboardInterrupt from None
+            raise
 
 
 def make_executor() -> Executor:

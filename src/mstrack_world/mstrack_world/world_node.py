@@ -533,7 +533,7 @@ def main(args: list[str] | None = None) -> int:
             node = WorldNode()
             executor = make_executor()
             executor.add_node(node)
-            spin_until(executor, node.done)
+            spin_until(executor, node.done, stop=stop)
         except ParameterError as exc:
             print(f"world_node: {exc}", file=sys.stderr)
             code = 2

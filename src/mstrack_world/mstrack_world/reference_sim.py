@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -48,23 +48,25 @@ class _Run:
     state: NodeState
     recorder: RunRecorder
     radios: list[LossyReceiver]
-    drop: float
-    steps: int
-    alive: np.ndarray = field(init=False)
+    alive: np.ndarray  # all True: the simulator's nodes never fail
 
-    def __post_init__(self) -> None:
-        self.alive = np.ones(self.ids.shape[0], bool)
+    @property
+    def drop(self) -> float:
+        return float(self.scenario.shared["drop_probability"])
+
+    @property
+    def steps(self) -> int:
+        return int(self.scenario.world["steps"])
 
 
 def _start(scenario: Scenario) -> _Run:
     params = scenario.tracker
     world = World(scenario.world_params, scenario.initial_positions())
     n = world.positions.shape[0]
-    drop = float(scenario.shared["drop_probability"])
     radios = [
         LossyReceiver(
             node_id=i,
-            probability=drop,
+            probability=float(scenario.shared["drop_probability"]),
             seed=int(scenario.shared["drop_seed"]),
             comm_radius=params.comm_radius,
             max_step=params.max_speed * params.dt,
@@ -73,14 +75,7 @@ def _start(scenario: Scenario) -> _Run:
     ]
     ids = np.arange(n, dtype=float)
     return _Run(
-        scenario,
-        world,
-        ids,
-        NodeState.initial(n),
-        RunRecorder(n),
-        radios,
-        drop,
-        int(scenario.world["steps"]),
+        scenario, world, ids, NodeState.initial(n), RunRecorder(n), radios, np.ones(n, bool)
     )
 
 
@@ -107,14 +102,15 @@ def simulate_batch(
         live = [r for r in runs if k < r.steps]
         observed = [(r, r.world.observe(), world_scans(r.world)) for r in live]
         reports = [compose_reports(r.ids, obs, r.state) for r, obs, _ in observed]
-        lossy = [i for i, (r, _, _) in enumerate(observed) if r.drop > 0]
-        together = [i for i in range(len(observed)) if observed[i][0].drop <= 0]
         moves_of: dict[int, np.ndarray] = {}
-        for i in lossy:
-            r, obs, scans = observed[i]
-            r.state, moves_of[i] = _lossy_step(
-                params, r.ids, obs, r.state, reports[i], r.radios, k, scans
-            )
+        together = []
+        for i, (r, obs, scans) in enumerate(observed):
+            if r.drop > 0:
+                r.state, moves_of[i] = _lossy_step(
+                    params, r.ids, obs, r.state, reports[i], r.radios, k, scans
+                )
+            else:
+                together.append(i)
         for group in _scan_groups(together, [s for _, _, s in observed]):
             moves = _batched_step(params, [observed[i] for i in group], [reports[i] for i in group])
             moves_of.update(zip(group, moves, strict=True))
@@ -142,8 +138,9 @@ def _scan_groups(indices: list[int], scans: list[Scans | None]) -> list[list[int
     groups: dict[object, list[int]] = {}
     for i in indices:
         s = scans[i]
-        key = None if s is None else (s.ranges.shape[1], s.angle_min, s.angle_increment)
-        key = key if s is None else (*key, s.range_max)
+        key = (
+            None if s is None else (s.ranges.shape[1], s.angle_min, s.angle_increment, s.range_max)
+        )
         groups.setdefault(key, []).append(i)
     return list(groups.values())
 

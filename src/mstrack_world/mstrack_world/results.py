@@ -18,7 +18,6 @@ import os
 import sys
 import time
 from itertools import product
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +31,7 @@ from mstrack_world.core.evaluation import (
     step_interval,
 )
 from mstrack_world.scenario import Scenario, load_scenario
-from mstrack_world.sweep import SWEEPS, Task, mean_ci, sweep, task_batches
+from mstrack_world.sweep import SWEEPS, Task, execute, mean_ci, sweep
 
 START = "<!-- GENERATED:START (make results) -->"
 END = "<!-- GENERATED:END -->"
@@ -69,9 +68,7 @@ def _study_map(config: str, cases: list[tuple[dict[str, Any], range]], jobs: int
         Task(i, config, o, case, str(o.get("policy", "paper")), seed)
         for i, (case, o, seed) in enumerate(runs)
     ]
-    with get_context("fork").Pool(jobs) as pool:
-        done = pool.map(_study_runs, task_batches(tasks, jobs))
-    return [record for _, record in sorted(pair for batch in done for pair in batch)]
+    return execute(tasks, jobs, progress=False, run=_study_runs)
 
 
 def _study_record(sc: Scenario, s: dict[str, Any], a: dict[str, np.ndarray]) -> dict[str, Any]:

@@ -195,7 +195,7 @@ def plan_tasks(
     return values, tasks
 
 
-def _progress(done: int, total: int, start: float, before: int = 0) -> None:
+def _progress(done: int, total: int, start: float, before: int) -> None:
     """Progress bar on a terminal; else a line whenever `before` -> `done` crosses a tenth."""
     elapsed = time.monotonic() - start
     eta = elapsed / done * (total - done) if done else float("nan")
@@ -211,19 +211,26 @@ def _progress(done: int, total: int, start: float, before: int = 0) -> None:
         print(f"{done}/{total} runs  {elapsed:.1f} s", file=sys.stderr, flush=True)
 
 
-def execute(tasks: list[Task], jobs: int, progress: bool = True) -> list[dict[str, Any]]:
+def execute(
+    tasks: list[Task],
+    jobs: int,
+    progress: bool = True,
+    run: Callable[[list[Task]], list[tuple[int, Any]]] | None = None,
+) -> list[Any]:
     """Run the tasks on `jobs` worker processes (1: in this process), in batches of the
-    same value and policy (`task_batches`); results in task order."""
-    results: list[dict[str, Any] | None] = [None] * len(tasks)
+    same value and policy (`task_batches`), with `run` (default `run_tasks`: the summary's
+    measures); results in task order."""
+    run = run_tasks if run is None else run
+    results: list[Any] = [None] * len(tasks)
     start = time.monotonic()
     done = 0
     batches = task_batches(tasks, jobs)
     if jobs <= 1:
-        stream: Iterable[list[tuple[int, dict[str, Any]]]] = map(run_tasks, batches)
+        stream: Iterable[list[tuple[int, Any]]] = map(run, batches)
         pool = None
     else:
         pool = get_context("spawn" if sys.platform == "darwin" else "fork").Pool(jobs)
-        stream = pool.imap_unordered(run_tasks, batches)
+        stream = pool.imap_unordered(run, batches)
     try:
         for rows in stream:
             for index, row in rows:

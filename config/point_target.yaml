@@ -14,18 +14,21 @@
     alpha: 1.0
     mass: 1.0               # kg
     stretch_start: 0.8      # phi starts to fall at 0.8 r_c
-    turn_sd: 0.3            # rad per step: the filter's W follows a target that turns by
-                            # N(0, 0.3^2) per step at constant speed (the world's motion): a
-                            # velocity increment of sd 0.3 |v| across the track, little along it
-    accel_psd: 0.05         # m^2/s^3: white-noise acceleration on top, for what the turn model
-                            # leaves out (chosen by NEES over seeds 1-20 among 0.05/0.1/0.2,
-                            # checked on seeds 21-40; the paper's isotropic W alone needed 3)
+    turn_sd: 0.3            # rad per step: the filter predicts a target that turns by
+                            # N(0, 0.3^2) per step at constant speed (the world's motion), with
+                            # the exact moments of that turn (estimation.turn_prediction)
+    accel_psd: 0.001        # m^2/s^3: white-noise acceleration on top, for what the Gaussian
+                            # filter leaves out (chosen by pooled NEES over seeds 1-40 among
+                            # 0/0.001/0.003/0.005/0.01/0.02/0.05, see docs/RESULTS.md; the paper's
+                            # isotropic W alone needed 3)
     speed_prior_sd: 5.0     # m/s
     wake_radius: 25.0       # m: = sensing_radius
     release_radius: 35.0    # m: sensing_radius + 10 m
     lost_variance: 100.0    # m^2: a position spread of about 7 m per axis
     min_detections: 2
-    iekf_iterations: 3
+    measurement_update: grid  # grid: posterior moments on a zooming position grid, with the
+                            # sensing-range limits (beyond the paper); iekf: eq. 12 linearised
+    iekf_iterations: 3      # relinearisations of the iekf update
     field: [0.0, 0.0, 120.0, 120.0]
     mobile: true
     idle_return: false      # true: idle nodes return home (beyond the paper, which keeps them still)

@@ -5,12 +5,15 @@ import pytest
 
 from mstrack_node.core.estimation import (
     grid_initial_estimate,
+    grid_loglik,
+    grid_update,
     information_update,
     predict,
     process_noise,
     reflect_at_field,
     transition_matrix,
     turn_noise,
+    turn_prediction,
 )
 from mstrack_node.core.sensing import amplitude, amplitude_jacobian, linearization_variance
 
@@ -349,21 +352,282 @@ def test_predict_reflects_at_the_field_and_leaves_the_inside_alone():
     np.testing.assert_array_equal(c[1], c0[1])
 
 
-@pytest.mark.parametrize("turn_sd", [0.1, 0.3])
-def test_turn_noise_matches_monte_carlo_turns(turn_sd):
-    """W of `turn_noise` against the sample covariance of [dt dv, dv] for velocities drawn
-    from N(v, P_vv) turned by N(0, turn_sd^2) (the world's motion) at constant speed."""
-    rng = np.random.default_rng(2)
-    v = np.array([4.0, -3.0])
-    pvv = np.array([[0.3, 0.1], [0.1, 0.2]])
-    dt = 1.0
-    vel = rng.multivariate_normal(v, pvv, size=400_000)
-    delta = rng.normal(0.0, turn_sd, size=vel.shape[0])
+def _turned(rng, states, turn_sd, dt):
+    """The world's motion: the velocity turns by N(0, turn_sd^2), then the position moves
+    with the new velocity."""
+    delta = rng.normal(0.0, turn_sd, size=states.shape[0])
     cos, sin = np.cos(delta), np.sin(delta)
-    turned = np.stack([cos * vel[:, 0] - sin * vel[:, 1], sin * vel[:, 0] + cos * vel[:, 1]], 1)
-    dv = turned - vel
-    # the increment's second moment (its mean, a second-order shrink, is not noise)
-    dv = dv - dv.mean(axis=0)
-    sample = np.cov(np.concatenate([dt * dv, dv], axis=1).T)
-    w = turn_noise(v[None], pvv[None], dt, turn_sd)[0]
-    np.testing.assert_allclose(w, sample, atol=0.03 * np.abs(sample).max())
+    vx, vy = states[:, 2], states[:, 3]
+    vel = np.stack([cos * vx - sin * vy, sin * vx + cos * vy], axis=1)
+    return np.concatenate([states[:, :2] + dt * vel, vel], axis=1)
+
+
+@pytest.mark.parametrize("turn_sd", [0.1, 0.3])
+def test_turn_noise_matches_monte_carlo_turns_of_a_known_velocity(turn_sd):
+    """W of `turn_noise` (the PCRLB's) against the sample covariance of the state increment
+    of a known velocity turned by N(0, turn_sd^2) at constant speed."""
+    rng = np.random.default_rng(2)
+    state = np.tile([10.0, 20.0, 4.0, -3.0], (400_000, 1))
+    dt = 1.0
+    sample = np.cov(_turned(rng, state, turn_sd, dt).T)
+    w = turn_noise(state[:1, 2:], dt, turn_sd)[0]
+    np.testing.assert_allclose(w, sample, atol=0.01 * np.abs(sample).max())
+
+
+@pytest.mark.parametrize("turn_sd", [0.1, 0.3, 0.6])
+def test_turn_prediction_matches_monte_carlo_of_the_worlds_motion(turn_sd):
+    """Mean and covariance of `turn_prediction` against states drawn from N(mean, P) and
+    moved as the world moves its target; the velocity's own uncertainty turns with it, so
+    the increment is not independent of the state (P + cov(increment) would be wrong)."""
+    rng = np.random.default_rng(3)
+    mean = np.array([10.0, 20.0, 4.0, -3.0])
+    cov = np.array(
+        [[2.0, 0.3, 0.8, 0.1], [0.3, 1.5, 0.2, 0.6], [0.8, 0.2, 1.2, 0.3], [0.1, 0.6, 0.3, 0.9]]
+    )
+    dt = 1.5
+    draws = _turned(rng, rng.multivariate_normal(mean, cov, size=1_000_000), turn_sd, dt)
+    m, c = turn_prediction(mean[None], cov[None], dt, turn_sd)
+    sample_m, sample_c = draws.mean(axis=0), np.cov(draws.T)
+    tol = 0.005 * np.abs(sample_c).max()
+    np.testing.assert_allclose(m[0], sample_m, atol=0.01)
+    np.testing.assert_allclose(c[0], sample_c, atol=tol)
+    if turn_sd >= 0.3:  # the independent-increment form misses by far more than that
+        f = transition_matrix(dt)
+        naive = f @ cov @ f.T + turn_noise(mean[None, 2:], dt, turn_sd)[0]
+        assert np.abs(naive - sample_c).max() > 3 * tol
+
+
+def test_turn_prediction_without_turns_is_the_constant_velocity_model():
+    """At turn_sd = 0 the moments are F mu and F P F^T (eq. 11 without W)."""
+    rng = np.random.default_rng(4)
+    mean = rng.normal(size=(5, 4)) * 10
+    cov = random_spd(rng, 5, 4, 0.1, 10.0)
+    f = transition_matrix(2.0)
+    m, c = turn_prediction(mean, cov, 2.0, 0.0)
+    np.testing.assert_allclose(m, mean @ f.T, rtol=1e-14, atol=1e-12)
+    np.testing.assert_allclose(c, f @ cov @ f.T, rtol=1e-13, atol=1e-12)
+
+
+def _brute_force_posterior(mean, cov, sensors, z, var, det, present, radius, half_width, n):
+    """Posterior moments of the position on a fine n x n grid of +-half_width around the prior
+    mean, exact likelihood (no cell averaging), the velocity by the Gaussian conditional."""
+    axis = np.linspace(-half_width, half_width, n)
+    gx, gy = np.meshgrid(axis, axis, indexing="ij")
+    pts = mean[:2] + np.stack([gx.ravel(), gy.ravel()], axis=-1)
+    dev = pts - mean[:2]
+    logw = -0.5 * np.einsum("gi,ij,gj->g", dev, np.linalg.inv(cov[:2, :2]), dev)
+    for m in range(sensors.shape[0]):
+        d = np.linalg.norm(pts - sensors[m], axis=1)
+        if det[m]:
+            logw += np.where(
+                d <= radius, -0.5 * (z[m] - A / np.maximum(d, 0.5)) ** 2 / var[m], -np.inf
+            )
+        elif present[m]:
+            logw += np.where(d <= radius, -np.inf, 0.0)
+    w = np.exp(logw - logw.max())
+    w /= w.sum()
+    pos = w @ pts
+    pos_cov = np.einsum("g,gi,gj->ij", w, pts - pos, pts - pos)
+    return pos, pos_cov
+
+
+GRID_CASES = {
+    # three sensors at 6-15 m around a prior 2 m off the truth
+    "three sensors": (
+        [52.0, 48.5],
+        np.diag([4.0, 4.0]),
+        [[44.0, 50.0], [57.0, 61.0], [60.0, 42.0]],
+        [True, True, True],
+    ),
+    # a sensor 2.2 m from the target: its range ring is 1.5 cm wide, far thinner than a cell
+    "thin ring": (
+        [104.1, 85.6],
+        np.array([[0.62, 0.1], [0.1, 1.93]]),
+        [[106.8, 85.9], [95.9, 69.6], [101.7, 90.3]],
+        [True, True, True],
+    ),
+    # two sensors: their rings cross twice; a silent sensor rules one crossing out
+    "two solutions and a silent sensor": (
+        [50.0, 50.0],
+        np.diag([16.0, 16.0]),
+        [[44.0, 50.0], [56.0, 50.0], [50.0, 70.0]],
+        [True, True, False],
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(GRID_CASES))
+def test_grid_update_matches_a_brute_force_posterior(case):
+    """`grid_update`'s position moments against a 1201 x 1201 grid with the exact
+    likelihood, and its velocity against the Gaussian conditional E[v|p]."""
+    rng = np.random.default_rng(5)
+    prior_pos, prior_pp, sensors, det = GRID_CASES[case]
+    sensors, det = np.array(sensors), np.array(det)
+    truth = np.array(prior_pos) + np.array([1.5, -1.0])
+    cov = np.zeros((4, 4))
+    cov[:2, :2] = prior_pp
+    cov[2:, 2:] = np.diag([1.0, 1.5])
+    cov[0, 2] = cov[2, 0] = 0.5 * np.sqrt(prior_pp[0, 0])
+    cov[1, 3] = cov[3, 1] = -0.4 * np.sqrt(prior_pp[1, 1])
+    mean = np.array([*prior_pos, 4.0, 2.0])
+    var = np.full(3, 0.1)
+    z = np.where(det, amplitude(truth, sensors, A) + rng.normal(0, 0.3, 3), 0.0)
+    present = np.ones(3, bool)
+    got_m, got_c = grid_update(
+        mean[None], cov[None], sensors[None], z[None], var[None], det[None], present[None], A, 25.0
+    )
+    half = 6.0 * np.sqrt(np.linalg.eigvalsh(prior_pp).max())
+    pos, pos_cov = _brute_force_posterior(
+        mean, cov, sensors, z, var, det, present, 25.0, half, 1201
+    )
+    sd = np.sqrt(np.diag(pos_cov))
+    np.testing.assert_allclose(got_m[0, :2], pos, atol=0.1 * sd.min() + 1e-3)
+    np.testing.assert_allclose(np.sqrt(np.diag(got_c[0, :2, :2])), sd, rtol=0.15, atol=2e-3)
+    gain = cov[2:, :2] @ np.linalg.inv(cov[:2, :2])
+    np.testing.assert_allclose(got_m[0, 2:], mean[2:] + gain @ (got_m[0, :2] - mean[:2]), atol=1e-9)
+    v_cov = cov[2:, 2:] - gain @ cov[:2, 2:] + gain @ got_c[0, :2, :2] @ gain.T
+    np.testing.assert_allclose(got_c[0, 2:, 2:], v_cov, atol=1e-9)
+    assert np.all(np.linalg.eigvalsh(got_c[0]) > 0)
+
+
+def test_grid_update_velocity_matches_importance_sampling_of_the_full_state():
+    """The velocity's posterior moments against importance sampling of the 4-d prior (no
+    conditional-Gaussian shortcut): draws from N(mean, P) weighted by the likelihood."""
+    rng = np.random.default_rng(6)
+    mean = np.array([50.0, 50.0, 4.0, -2.0])
+    cov = np.array(
+        [[3.0, 0.5, 1.2, 0.2], [0.5, 2.0, 0.1, 0.8], [1.2, 0.1, 1.5, 0.2], [0.2, 0.8, 0.2, 1.0]]
+    )
+    sensors = np.array([[40.0, 52.0], [58.0, 62.0], [61.0, 41.0]])
+    truth = np.array([51.0, 49.0])
+    z = amplitude(truth, sensors, A) + rng.normal(0, 0.3, 3)
+    var = np.full(3, 0.1)
+    draws = rng.multivariate_normal(mean, cov, size=2_000_000)
+    d = np.linalg.norm(draws[:, None, :2] - sensors[None], axis=-1)
+    logw = np.where(d <= 25.0, -0.5 * (z - A / d) ** 2 / var, -np.inf).sum(axis=1)
+    w = np.exp(logw - logw.max())
+    w /= w.sum()
+    ref_m = w @ draws
+    ref_c = np.einsum("g,gi,gj->ij", w, draws - ref_m, draws - ref_m)
+    ones = np.ones((1, 3), bool)
+    m, c = grid_update(
+        mean[None], cov[None], sensors[None], z[None], var[None], ones, ones, A, 25.0
+    )
+    sd = np.sqrt(np.diag(ref_c))
+    np.testing.assert_allclose(m[0], ref_m, atol=0.05 * sd.min())
+    np.testing.assert_allclose(np.sqrt(np.diag(c[0])), sd, rtol=0.05)
+
+
+def test_grid_update_is_consistent_over_targets_drawn_from_the_prior():
+    """Targets drawn from the prior, sensors at 3-30 m: the mean NEES of the posterior is
+    the state dimension (4), as for an exact Bayesian update. The iterated EKF of eq. (12)
+    fails the same draws by far (a mean above 100)."""
+    rng = np.random.default_rng(7)
+    n, m_count = 3000, 5
+    mean = np.zeros((n, 4))
+    mean[:, :2], mean[:, 2] = 60.0, 5.0
+    sd = rng.uniform(0.5, 3.0, (n, 2))
+    cov = np.zeros((n, 4, 4))
+    cov[:, 0, 0], cov[:, 1, 1] = sd[:, 0] ** 2, sd[:, 1] ** 2
+    cov[:, 2, 2] = cov[:, 3, 3] = 1.0
+    cov[:, 0, 2] = cov[:, 2, 0] = 0.5 * sd[:, 0]
+    cov[:, 1, 3] = cov[:, 3, 1] = 0.5 * sd[:, 1]
+    truth = mean + np.einsum("bij,bj->bi", np.linalg.cholesky(cov), rng.normal(size=(n, 4)))
+    ang, rad = rng.uniform(0, 2 * np.pi, (n, m_count)), rng.uniform(3, 30, (n, m_count))
+    sensors = mean[:, None, :2] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
+    det = np.linalg.norm(sensors - truth[:, None, :2], axis=-1) <= 25.0
+    noise = rng.normal(0, np.sqrt(0.1), (n, m_count))
+    z = np.where(det, amplitude(truth[:, None, :2], sensors, A) + noise, 0.0)
+    var = np.full((n, m_count), 0.1)
+    present = np.ones((n, m_count), bool)
+    keep = det.any(axis=1)
+
+    def mean_nees(m, c):
+        e = (m - truth)[keep]
+        return np.einsum("bi,bij,bj->b", e, np.linalg.inv(c[keep]), e).mean()
+
+    grid = mean_nees(*grid_update(mean, cov, sensors, z, var, det, present, A, 25.0))
+    assert 3.6 <= grid <= 4.2, grid
+    iekf = mean_nees(*information_update(mean, cov, sensors, z, var, det, A, 3))
+    assert iekf > 20.0, iekf
+
+
+def test_grid_update_rows_do_not_depend_on_the_batch():
+    """Each row alone gives bit for bit what it gives in a batch of many (the rclpy node
+    runs batches of one, the reference simulator batches of all)."""
+    rng = np.random.default_rng(8)
+    b, m_count = 7, 4
+    mean = np.concatenate([rng.uniform(40, 60, (b, 2)), rng.normal(size=(b, 2))], axis=1)
+    cov = random_spd(rng, b, 4, 0.2, 5.0)
+    sensors = mean[:, None, :2] + rng.uniform(-20, 20, (b, m_count, 2))
+    truth = mean[:, :2] + rng.normal(size=(b, 2))
+    det = rng.uniform(size=(b, m_count)) < 0.7
+    present = det | (rng.uniform(size=(b, m_count)) < 0.5)
+    z = np.where(det, amplitude(truth[:, None], sensors, A), 0.0)
+    var = np.full((b, m_count), 0.1)
+    all_m, all_c = grid_update(mean, cov, sensors, z, var, det, present, A, 25.0)
+    for i in range(b):
+        s = slice(i, i + 1)
+        one_m, one_c = grid_update(
+            mean[s], cov[s], sensors[s], z[s], var[s], det[s], present[s], A, 25.0
+        )
+        np.testing.assert_array_equal(one_m[0], all_m[i])
+        np.testing.assert_array_equal(one_c[0], all_c[i])
+
+
+def test_grid_update_with_contradicting_ranges_falls_back_to_the_amplitudes():
+    """A detection 40 m from a sensor of range 25 m and a silent sensor on top of the other
+    detector: no point meets the limits, not even relaxed; the update uses the amplitudes
+    alone and stays finite, positive definite and near the amplitudes' solution."""
+    sensors = np.array([[[40.0, 50.0], [60.0, 50.0], [60.0, 50.5]]])
+    truth = np.array([50.0, 50.0])
+    z = np.array([[10.0, 10.0, 0.0]])
+    det = np.array([[True, True, False]])
+    mean = np.array([[50.0, 52.0, 0.0, 0.0]])
+    cov = np.diag([9.0, 9.0, 1.0, 1.0])[None]
+    m, c = grid_update(
+        mean, cov, sensors, z, np.full((1, 3), 0.1), det, np.ones((1, 3), bool), A, 8.0
+    )
+    assert np.all(np.isfinite(m)) and np.all(np.linalg.eigvalsh(c[0]) > 0)
+    assert np.linalg.norm(m[0, :2] - truth) < 1.0
+
+
+def test_grid_loglik_names_the_kinds_it_knows():
+    """An unknown likelihood kind is an error that lists the right ones."""
+    pts = np.zeros((1, 4))
+    with pytest.raises(ValueError, match="strict"):
+        grid_loglik(
+            pts,
+            pts,
+            np.zeros((1, 1, 2)),
+            np.zeros((1, 1)),
+            np.ones((1, 1)),
+            np.ones((1, 1), bool),
+            np.ones((1, 1), bool),
+            A,
+            25.0,
+            kind="loose",
+        )
+
+
+def test_grid_update_without_ranges_ignores_silences_and_range_limits():
+    """ranges=False: the amplitudes alone (what the PCRLB counts). A silent sensor that
+    rules out one of two ring crossings moves the ranged posterior, not this one."""
+    prior_pos, prior_pp, sensors, det = GRID_CASES["two solutions and a silent sensor"]
+    sensors, det = np.array(sensors)[None], np.array(det)[None]
+    mean = np.array([[*prior_pos, 0.0, 0.0]])
+    cov = np.zeros((1, 4, 4))
+    cov[0, :2, :2], cov[0, 2:, 2:] = prior_pp, np.eye(2)
+    z = np.where(det, amplitude(np.array([51.5, 49.0]), sensors, A), 0.0)
+    var = np.full((1, 3), 0.1)
+    silent_there = np.ones((1, 3), bool)
+    silent_gone = np.array([[True, True, False]])
+    for ranges in (True, False):
+        there = grid_update(mean, cov, sensors, z, var, det, silent_there, A, 25.0, ranges=ranges)
+        gone = grid_update(mean, cov, sensors, z, var, det, silent_gone, A, 25.0, ranges=ranges)
+        moved = np.linalg.norm(there[0][0, :2] - gone[0][0, :2])
+        if ranges:
+            assert moved > 1.0, moved
+        else:
+            np.testing.assert_array_equal(there[0], gone[0])
+            np.testing.assert_array_equal(there[1], gone[1])

@@ -260,3 +260,9 @@ def test_bad_obstacles_and_plumes_exit_2_naming_the_key(config, key, value, wher
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1, err
     assert where in err[0] and reason in err[0], err[0]
+
+
+def test_an_unknown_measurement_update_names_the_known_ones():
+    """measurement_update must be grid or iekf; anything else is refused with both named."""
+    with pytest.raises(ScenarioError, match=r"measurement_update.*one of grid, iekf"):
+        load_scenario(CONFIG, {"measurement_update": "ukf"})

@@ -509,3 +509,31 @@ def test_wake_spread_widens_the_wake_radius_by_the_major_axis_sd():
     assert list(wide[0]) == [4.0, 6.0] + [NO_WAKE] * (MAX_WAKE - 2)  # not 8 (22 m), not 9
     idle = _wake_list(np.array([False]), nbrs, target, 15.0, cov[None], 2.0)
     assert list(idle[0]) == [NO_WAKE] * MAX_WAKE
+
+
+def test_fuse_measurements_runs_the_update_the_parameters_name():
+    """`measurement_update` picks grid_update (the default) or the paper's iterated EKF,
+    each called with exactly the node's predictions and sensors."""
+    from mstrack_node.core.estimation import grid_update, information_update
+    from mstrack_node.core.sensing import amplitude
+    from mstrack_node.core.tracker import fuse_measurements
+
+    rng = np.random.default_rng(11)
+    mean = np.array([[50.0, 50.0, 3.0, -1.0]])
+    cov = np.diag([4.0, 4.0, 1.0, 1.0])[None]
+    sensors = mean[:, None, :2] + rng.uniform(-15, 15, (1, 4, 2))
+    det = np.array([[True, True, True, False]])
+    z = np.where(det, amplitude(np.array([51.0, 49.0]), sensors, 100.0), 0.0)
+    var = np.full((1, 4), 0.1)
+    present = np.ones((1, 4), bool)
+    grid = TrackerParams()
+    assert grid.measurement_update == "grid"
+    got = fuse_measurements(grid, mean, cov, sensors, z, var, det, present)
+    want = grid_update(mean, cov, sensors, z, var, det, present, 100.0, grid.sensing_radius)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+    iekf = replace(grid, measurement_update="iekf", iekf_iterations=5)
+    got = fuse_measurements(iekf, mean, cov, sensors, z, var, det, present)
+    want = information_update(mean, cov, sensors, z, var, det, 100.0, 5)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from mstrack_node.core.tracker import POLICIES, TrackerParams
+from mstrack_node.core.tracker import MEASUREMENT_UPDATES, POLICIES, TrackerParams
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,7 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         "accel_psd",
         float,
         1.0,
-        1e-9,
+        0.0,
         1e6,
         "process-noise density of the constant-velocity model (m^2/s^3)",
     ),
@@ -117,7 +117,26 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         1000,
         "detections (own and neighbours') needed to start a track",
     ),
-    ParamSpec("iekf_iterations", int, 3, 1, 50, "relinearisations of the iterated EKF update"),
+    ParamSpec(
+        "measurement_update",
+        str,
+        "grid",
+        description="filter update: grid (posterior moments on a zooming position grid, "
+        "with the sensing-range limits; beyond the paper) or iekf (the paper's linearised "
+        "eq. 12, iterated)",
+        choices=MEASUREMENT_UPDATES,
+    ),
+    ParamSpec(
+        "grid_ranges",
+        bool,
+        True,
+        description="the grid update uses each detection's sensing-range limit and the "
+        "silence of the neighbours that do not detect (false: the amplitudes alone, the "
+        "information the PCRLB counts)",
+    ),
+    ParamSpec(
+        "iekf_iterations", int, 3, 1, 50, "relinearisations of the iterated EKF update (iekf)"
+    ),
     ParamSpec(
         "field",
         list,

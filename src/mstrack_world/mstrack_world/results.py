@@ -35,18 +35,26 @@ from mstrack_world.sweep import SWEEPS, Task, execute, mean_ci, sweep
 
 START = "<!-- GENERATED:START (make results) -->"
 END = "<!-- GENERATED:END -->"
-# the paper policy with another filter besides the scenario's: the paper's isotropic W
-# alone (no turn noise) at the accel_psd it needed, a looser white-noise part, and the
-# measurement update iterated 10 times instead of 3 (closer to the MAP point)
+# the paper policy with another filter besides the scenario's: the grid update with the
+# amplitudes alone (the information the PCRLB counts), the paper's linearised
+# update (eq. 12, iterated 3 times) at the white-noise part the earlier filter used, the
+# same iterated 10 times, and the paper's isotropic W alone at the accel_psd it needed
 FILTER_VARIANTS = (
+    ("paper, grid update without the sensing ranges", {"grid_ranges": False}),
+    (
+        "paper, iekf update (eq. 12), accel_psd 0.05",
+        {"measurement_update": "iekf", "accel_psd": 0.05},
+    ),
+    (
+        "paper, iekf update, 10 iterations, accel_psd 0.05",
+        {"measurement_update": "iekf", "iekf_iterations": 10, "accel_psd": 0.05},
+    ),
     ("paper, isotropic W (accel_psd 3, turn_sd 0)", {"accel_psd": 3.0, "turn_sd": 0.0}),
-    ("paper, accel_psd 0.2", {"accel_psd": 0.2}),
-    ("paper, iekf_iterations 10", {"iekf_iterations": 10}),
 )
 # the scenario itself (paper policy) on many seeds no choice was made on: 2N+1 .. 2N+200
 WIDE_SEEDS = 200
-# the white-noise part of W around the scenario's 0.05, on seeds 1..N and on N+1..2N
-PROCESS_NOISE_SCAN = (0.05, 0.06, 0.07, 0.08, 0.1, 0.12, 0.15, 0.2)
+# the white-noise part of W around the scenario's 0.001, on seeds 1..N and on N+1..2N
+PROCESS_NOISE_SCAN = (0.0, 0.001, 0.003, 0.005, 0.01, 0.02, 0.05)
 
 
 def _study_runs(tasks: list[Task]) -> list[tuple[int, dict[str, Any]]]:

@@ -1,8 +1,12 @@
-"""Constant-velocity target model and the iterated extended information filter.
+"""The target's motion model and the filter's updates.
 
-State x = [px, py, vx, vy]. Measurements are acoustic amplitudes of the node itself and of
-its one-hop neighbours (eq. 8-12, corrected: W is the process noise and V the measurement
-noise, the Jacobian has d^3).
+State x = [px, py, vx, vy]. Prediction: the constant-velocity model of eq. (2), (11) with
+the exact moments of the world's turning target (`turn_prediction`) and the field's walls
+(`reflect_at_field`). Measurements are acoustic amplitudes of the node itself and of its
+one-hop neighbours (eq. 8-10, corrected: W is the process noise and V the measurement
+noise, the Jacobian has d^3). Updates: `grid_update`, the posterior moments on a zooming
+position grid (the default), and `information_update`, the paper's linearised eq. (12)
+iterated; tracks start from `grid_initial_estimate`.
 """
 
 from __future__ import annotations
@@ -10,7 +14,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtr
 
-from mstrack_node.core.linalg import matmul, matvec, outer, symmetrize
+from mstrack_node.core.linalg import (
+    inv2,
+    major_axis_variance,
+    matmul,
+    matvec,
+    outer,
+    symmetrize,
+)
 from mstrack_node.core.sensing import amplitude, amplitude_jacobian, linearization_variance
 
 
@@ -34,27 +45,54 @@ def process_noise(dt: float, accel_psd: float) -> np.ndarray:
 ROTATE_90 = np.array([[0.0, -1.0], [1.0, 0.0]])
 
 
-def turn_noise(velocity: np.ndarray, velocity_cov: np.ndarray, dt: float, turn_sd: float):
-    """Process noise (B,4,4) of a target that turns its velocity by N(0, turn_sd^2) rad per
-    step at constant speed, then moves with the new velocity (the world's motion).
+def turn_noise(velocity: np.ndarray, dt: float, turn_sd: float) -> np.ndarray:
+    """Covariance (B,4,4) of the state increment of a target with known velocity (B,2) that
+    turns it by N(0, turn_sd^2) rad at constant speed, then moves with the new velocity (the
+    world's motion): with V = E[R v v^T R^T] - E[cos]^2 v v^T, [[dt^2 V, dt V], [dt V, V]].
 
-    A turn by delta maps v to v cos(delta) + R90 v sin(delta). With M = E[v v^T] = v v^T +
-    P_vv over the uncertain velocity, the increment's covariance is E[sin^2] R90 M R90^T +
-    Var(cos) M + (E[cos] - 1)^2 P_vv (E[cos] = exp(-s^2/2), E[sin^2] = (1 - exp(-2 s^2))/2,
-    E[cos^2] = 1 - E[sin^2]); the position takes dt times the same increment. Beyond the
-    paper, whose W (eq. 11) is isotropic.
+    The process noise of the PCRLB's true trajectory; the filter, whose velocity is
+    uncertain, takes the exact moments of `turn_prediction` instead. Beyond the paper, whose
+    W (eq. 11) is isotropic.
     """
-    mean_cos = np.exp(-0.5 * turn_sd**2)
-    mean_sin2 = 0.5 * (1.0 - np.exp(-2.0 * turn_sd**2))
-    var_cos = 1.0 - mean_sin2 - mean_cos**2
-    second = outer(velocity, velocity) + velocity_cov
-    qv = mean_sin2 * matmul(matmul(ROTATE_90, second), ROTATE_90.T)
-    qv = qv + var_cos * second + (mean_cos - 1.0) ** 2 * velocity_cov
+    speed = outer(velocity, velocity)
+    qv = rotation_second_moment(speed, turn_sd) - np.exp(-(turn_sd**2)) * speed
     q = np.zeros(velocity.shape[:-1] + (4, 4))
     q[..., :2, :2] = dt**2 * qv
     q[..., :2, 2:] = q[..., 2:, :2] = dt * qv
     q[..., 2:, 2:] = qv
     return q
+
+
+def rotation_second_moment(x: np.ndarray, turn_sd: float) -> np.ndarray:
+    """E[R X R^T] (...,2,2) over rotations R by N(0, turn_sd^2):
+    E[cos^2] X + E[sin^2] R90 X R90^T (the E[sin cos] terms vanish)."""
+    mean_sin2 = 0.5 * (1.0 - np.exp(-2.0 * turn_sd**2))
+    return (1.0 - mean_sin2) * x + mean_sin2 * matmul(matmul(ROTATE_90, x), ROTATE_90.T)
+
+
+def turn_prediction(
+    mean: np.ndarray, cov: np.ndarray, dt: float, turn_sd: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact moments of x' = (p + dt R v, R v) for x ~ N(mean, cov) (B,4) and R a rotation by
+    N(0, turn_sd^2), independent of x: the world's turning constant-speed target.
+
+    With c = E[cos] = exp(-s^2/2): E[x'] = (mu_p + dt c mu_v, c mu_v), and with
+    V = E[R (P_vv + mu_v mu_v^T) R^T] - c^2 mu_v mu_v^T: P'_vv = V, P'_pv = c P_pv + dt V,
+    P'_pp = P_pp + dt c (P_pv + P_vp) + dt^2 V. Beyond the paper (eq. 11's W is isotropic and
+    additive); at turn_sd = 0 it is F P F^T.
+    """
+    c = np.exp(-0.5 * turn_sd**2)
+    mv = mean[..., 2:]
+    speed = outer(mv, mv)
+    v = rotation_second_moment(cov[..., 2:, 2:] + speed, turn_sd) - c**2 * speed
+    pv = cov[..., :2, 2:]
+    out_mean = np.concatenate([mean[..., :2] + dt * c * mv, c * mv], axis=-1)
+    out_cov = np.empty_like(cov)
+    out_cov[..., :2, :2] = cov[..., :2, :2] + dt * c * (pv + np.swapaxes(pv, -1, -2)) + dt**2 * v
+    out_cov[..., :2, 2:] = c * pv + dt * v
+    out_cov[..., 2:, :2] = np.swapaxes(out_cov[..., :2, 2:], -1, -2)
+    out_cov[..., 2:, 2:] = v
+    return out_mean, out_cov
 
 
 def predict(
@@ -67,15 +105,17 @@ def predict(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Time update mu(k|k-1) = F mu, P(k|k-1) = F P F^T + W (eq. 11 with velocity).
 
-    W is the white-noise acceleration of `accel_psd`, plus with `turn_sd` > 0 the noise of a
-    turning constant-speed target (`turn_noise`). With `field`, the target cannot leave the
-    field box: the prediction is reflected at its walls (`reflect_at_field`).
+    W is the white-noise acceleration of `accel_psd`. With `turn_sd` > 0 the velocity also
+    turns by N(0, turn_sd^2) per step at constant speed, and F mu, F P F^T become the exact
+    moments of `turn_prediction`. With `field`, the target cannot leave the field box: the
+    prediction is reflected at its walls (`reflect_at_field`).
     """
-    f = transition_matrix(dt)
-    mean_p = matvec(f, mean)
-    cov_p = matmul(matmul(f, cov), f.T) + process_noise(dt, accel_psd)
     if turn_sd > 0.0:
-        cov_p = cov_p + turn_noise(mean[..., 2:], cov[..., 2:, 2:], dt, turn_sd)
+        mean_p, cov_p = turn_prediction(mean, cov, dt, turn_sd)
+    else:
+        f = transition_matrix(dt)
+        mean_p, cov_p = matvec(f, mean), matmul(matmul(f, cov), f.T)
+    cov_p = cov_p + process_noise(dt, accel_psd)
     if field is not None:
         mean_p, cov_p = reflect_at_field(mean_p, cov_p, field)
     return mean_p, symmetrize(cov_p)
@@ -208,6 +248,223 @@ def information_update(
     return x, cov_new
 
 
+LIKELIHOOD_KINDS = ("strict", "relaxed", "amplitudes")
+
+
+def grid_loglik(
+    px: np.ndarray,
+    py: np.ndarray,
+    sensors: np.ndarray,
+    z: np.ndarray,
+    noise_var: np.ndarray,
+    detected: np.ndarray,
+    present: np.ndarray,
+    a: float,
+    sensing_radius: float,
+    kind: str = "strict",
+    slack: np.ndarray | float = 0.0,
+    cell_cov: np.ndarray | None = None,
+) -> np.ndarray:
+    """Log-likelihood (B,G) of target positions (px, py) (B,G) given the sensors (B,M,2).
+
+    `strict`: each detecting sensor contributes its Gaussian amplitude likelihood (eq. 9)
+    and a hard sensing-range limit, each present but silent sensor rules out its sensing
+    disc. `relaxed`: the same with every range limit widened by `slack` (B,), for a sliver
+    thinner than the grid spacing that no point hits. `amplitudes`: no range limits.
+
+    With `cell_cov` (B,2,2), the covariance of a point's grid cell, each amplitude likelihood
+    is averaged over the cell to first order, N(z; h, r + grad h^T cell_cov grad h): a range
+    ring thinner than the spacing still weighs the points next to it by how near they are.
+    """
+    if kind not in LIKELIHOOD_KINDS:
+        raise ValueError(f"likelihood kind {kind!r}: expected one of {LIKELIHOOD_KINDS}")
+    out = np.zeros(px.shape)
+    slack = np.broadcast_to(np.asarray(slack, float), (px.shape[0],))[:, None]
+    if cell_cov is not None:
+        cxx, cxy, cyy = (cell_cov[:, i, j, None] for i, j in ((0, 0), (0, 1), (1, 1)))
+    # a silent sensor farther than the sensing radius from every point's bounding box
+    # excludes nothing: skipped (adding zeros would not change a bit)
+    low = np.stack([px.min(axis=1), py.min(axis=1)], axis=1)
+    high = np.stack([px.max(axis=1), py.max(axis=1)], axis=1)
+    for m in range(sensors.shape[1]):  # fixed order: results do not depend on the batch
+        det_m = detected[:, m] & present[:, m]
+        silent_m = ~detected[:, m] & present[:, m]
+        if silent_m.any() and kind != "amplitudes":
+            gap = np.maximum(np.maximum(low - sensors[:, m], sensors[:, m] - high), 0.0)
+            silent_m = silent_m & (np.sqrt((gap * gap).sum(axis=1)) <= sensing_radius)
+        if not (det_m.any() or (silent_m.any() and kind != "amplitudes")):
+            continue
+        ex = px - sensors[:, m, 0, None]
+        ey = py - sensors[:, m, 1, None]
+        d = np.sqrt(ex * ex + ey * ey)
+        det_m, silent_m = det_m[:, None], silent_m[:, None]
+        if det_m.any():
+            r = np.where(present[:, m], noise_var[:, m], 1.0)[:, None]
+            clamped = np.maximum(d, 0.5)
+            if cell_cov is None:
+                term = -0.5 * (z[:, m, None] - a / clamped) ** 2 / r
+            else:  # grad h = -a e / d^3 (amplitude_jacobian)
+                spread = (cxx * ex * ex + 2.0 * cxy * ex * ey + cyy * ey * ey) * (
+                    a / clamped**3
+                ) ** 2
+                r = r + spread
+                term = -0.5 * (z[:, m, None] - a / clamped) ** 2 / r - 0.5 * np.log(r)
+            if kind == "strict":
+                out = out + np.where(det_m, np.where(d <= sensing_radius, term, -np.inf), 0.0)
+            elif kind == "relaxed":
+                near = d <= sensing_radius + slack
+                out = out + np.where(det_m, np.where(near, term, -np.inf), 0.0)
+            else:
+                out = out + np.where(det_m, term, 0.0)
+        if silent_m.any() and kind == "strict":
+            out = out + np.where(silent_m & (d <= sensing_radius), -np.inf, 0.0)
+        elif silent_m.any() and kind == "relaxed":
+            out = out + np.where(silent_m & (d < sensing_radius - slack), -np.inf, 0.0)
+    return out
+
+
+def _cholesky2(m: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factor of symmetric positive definite (B,2,2) matrices, closed form."""
+    out = np.zeros_like(m)
+    out[:, 0, 0] = np.sqrt(m[:, 0, 0])
+    out[:, 1, 0] = m[:, 1, 0] / out[:, 0, 0]
+    out[:, 1, 1] = np.sqrt(np.maximum(m[:, 1, 1] - out[:, 1, 0] ** 2, 0.0))
+    return out
+
+
+def _weighted_moments(
+    logpost: np.ndarray, px: np.ndarray, py: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (B,2) and covariance (B,2,2) of grid points (px, py) under weights exp(logpost)."""
+    w = np.exp(logpost - np.max(logpost, axis=1, keepdims=True))
+    w = w / w.sum(axis=1, keepdims=True)
+    mx, my = (w * px).sum(axis=1), (w * py).sum(axis=1)
+    dx, dy = px - mx[:, None], py - my[:, None]
+    cov = np.empty((px.shape[0], 2, 2))
+    cov[:, 0, 0] = (w * dx * dx).sum(axis=1)
+    cov[:, 0, 1] = cov[:, 1, 0] = (w * dx * dy).sum(axis=1)
+    cov[:, 1, 1] = (w * dy * dy).sum(axis=1)
+    return np.stack([mx, my], axis=1), cov
+
+
+GRID_CELLS = 31  # points per axis of the update's grids
+PRIOR_SPAN_SD = 5.0  # the first grid spans +-5 prior standard deviations on each axis
+ZOOM_SPAN_SD = 6.0  # each zoomed grid spans +-6 sd of the previous grid's posterior
+RESOLVED_SPACING_SD = 0.5  # a grid resolves a posterior whose sd is >= 2 spacings everywhere
+MAX_GRIDS = 6
+
+
+def _spacing_over_sd(cell_cov: np.ndarray, post_cov: np.ndarray) -> np.ndarray:
+    """Largest ratio (B,) of grid spacing to posterior sd over all directions: the square
+    root of 12 times the largest eigenvalue of post_cov^-1 cell_cov (both SPD, 2x2)."""
+    m = matmul(inv2(post_cov), cell_cov)
+    half_trace = 0.5 * (m[:, 0, 0] + m[:, 1, 1])
+    det = m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
+    top = half_trace + np.sqrt(np.maximum(half_trace**2 - det, 0.0))
+    return np.sqrt(12.0 * top)
+
+
+def grid_update(
+    mean: np.ndarray,
+    cov: np.ndarray,
+    sensors: np.ndarray,
+    z: np.ndarray,
+    noise_var: np.ndarray,
+    detected: np.ndarray,
+    present: np.ndarray,
+    a: float,
+    sensing_radius: float,
+    cells: int = GRID_CELLS,
+    max_grids: int = MAX_GRIDS,
+    ranges: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior moments of the state (B,4) given its Gaussian prediction and one step's
+    amplitudes, detections and silences, computed on a position grid.
+
+    Replaces eq. (12)'s linearised update (the paper's; `information_update` here): the
+    prior density times `grid_loglik`'s cell-averaged likelihood is evaluated on a grid of
+    +-5 prior sd, then, for each row whose posterior that grid does not resolve (spacing
+    above RESOLVED_SPACING_SD of its sd in some direction), on a grid zoomed to +-6 sd of
+    the posterior found so far, up to `max_grids` grids. So an update far from the
+    prediction, a thin range ring or the two solutions of an ambiguous geometry are weighed
+    as they are. The measurements see only the position, so the velocity follows exactly
+    from its Gaussian conditional given the position: E[v|p] = mu_v + K (p - mu_p),
+    K = P_vp P_pp^-1. A row where no grid point meets the range limits falls back to the
+    relaxed limits, then to the amplitudes alone, and keeps that choice on its later grids;
+    with `ranges` false every row uses the amplitudes alone (what the PCRLB counts).
+    """
+    b = mean.shape[0]
+    prior_pos = mean[:, :2]
+    prior_cov = symmetrize(cov[:, :2, :2])
+    prior_info = inv2(prior_cov)
+    unit = np.linspace(-1.0, 1.0, cells)
+    ux, uy = (g.ravel()[None, :] for g in np.meshgrid(unit, unit, indexing="ij"))
+    post_mean, post_cov = prior_pos.copy(), prior_cov.copy()
+    level = np.full(b, 0 if ranges else LIKELIHOOD_KINDS.index("amplitudes"))
+    rows = np.arange(b)  # the rows still zooming
+    span = PRIOR_SPAN_SD
+    for _ in range(max_grids):
+        centre, chol = post_mean[rows], _cholesky2(post_cov[rows])
+        px = centre[:, 0, None] + span * chol[:, 0, 0, None] * ux
+        py = centre[:, 1, None] + span * (chol[:, 1, 0, None] * ux + chol[:, 1, 1, None] * uy)
+        dx, dy = px - prior_pos[rows, 0, None], py - prior_pos[rows, 1, None]
+        info = prior_info[rows]
+        logpost = -0.5 * (
+            info[:, 0, 0, None] * dx * dx
+            + 2.0 * info[:, 0, 1, None] * dx * dy
+            + info[:, 1, 1, None] * dy * dy
+        )
+        spacing = 2.0 * span / (cells - 1)
+        cell_cov = matmul(chol, np.swapaxes(chol, -1, -2)) * (spacing**2 / 12.0)
+        # half a cell diagonal: a cell extends sqrt(12) sd along each grid axis
+        slack = np.sqrt(6.0 * major_axis_variance(cell_cov))
+        pending = np.ones(rows.size, bool)
+        for k, kind in enumerate(LIKELIHOOD_KINDS):
+            sub = np.flatnonzero(pending & (level[rows] <= k))
+            if sub.size == 0:
+                continue
+            r = rows[sub]
+            loglik = grid_loglik(
+                px[sub],
+                py[sub],
+                sensors[r],
+                z[r],
+                noise_var[r],
+                detected[r],
+                present[r],
+                a,
+                sensing_radius,
+                kind,
+                slack[sub],
+                cell_cov[sub],
+            )
+            ok = np.isfinite(np.max(loglik, axis=1)) | (k == len(LIKELIHOOD_KINDS) - 1)
+            logpost[sub[ok]] += loglik[ok]
+            level[r[ok]] = k
+            pending[sub[ok]] = False
+        m, c = _weighted_moments(logpost, px, py)
+        c = symmetrize(c + cell_cov)  # the grid's own resolution
+        post_mean[rows], post_cov[rows] = m, c
+        rows = rows[_spacing_over_sd(cell_cov, c) > RESOLVED_SPACING_SD]
+        if rows.size == 0:
+            break
+        span = ZOOM_SPAN_SD
+    gain = matmul(cov[:, 2:, :2], prior_info)  # K = P_vp P_pp^-1 (B,2,2)
+    out_mean = mean.copy()
+    out_mean[:, :2] = post_mean
+    out_mean[:, 2:] = mean[:, 2:] + matvec(gain, post_mean - prior_pos)
+    out_cov = np.empty_like(cov)
+    out_cov[:, :2, :2] = post_cov
+    out_cov[:, 2:, :2] = matmul(gain, post_cov)
+    out_cov[:, :2, 2:] = np.swapaxes(out_cov[:, 2:, :2], -1, -2)
+    out_cov[:, 2:, 2:] = (
+        cov[:, 2:, 2:]
+        - matmul(gain, cov[:, :2, 2:])
+        + matmul(matmul(gain, post_cov), np.swapaxes(gain, -1, -2))
+    )
+    return out_mean, symmetrize(out_cov)
+
+
 def grid_initial_estimate(
     centre: np.ndarray,
     sensors: np.ndarray,
@@ -230,25 +487,17 @@ def grid_initial_estimate(
     offsets = np.linspace(-sensing_radius, sensing_radius, cells)
     gx, gy = np.meshgrid(offsets, offsets, indexing="ij")
     grid = centre[:, None, :] + np.stack([gx.ravel(), gy.ravel()], axis=-1)[None]  # (B,G,2)
-    loglik = np.zeros(grid.shape[:2])
-    # The same with every range limit widened by half a cell diagonal: used where the ranges
-    # leave a sliver thinner than a cell that no grid point hits (all of loglik is -inf).
-    relaxed = np.zeros(grid.shape[:2])
-    slack = (offsets[1] - offsets[0]) / np.sqrt(2.0)
-    for m in range(sensors.shape[1]):
-        e = grid - sensors[:, m, None, :]
-        d = np.sqrt((e * e).sum(axis=-1))
-        inside = d <= sensing_radius
-        det_m = (detected[:, m] & present[:, m])[:, None]
-        silent_m = (~detected[:, m] & present[:, m])[:, None]
-        r = np.where(present[:, m], noise_var[:, m], 1.0)[:, None]
-        term = -0.5 * (z[:, m, None] - a / np.maximum(d, 0.5)) ** 2 / r
-        loglik = loglik + np.where(det_m, np.where(inside, term, -np.inf), 0.0)
-        loglik = loglik + np.where(silent_m & inside, -np.inf, 0.0)
-        near = d <= sensing_radius + slack
-        relaxed = relaxed + np.where(det_m, np.where(near, term, -np.inf), 0.0)
-        relaxed = relaxed + np.where(silent_m & (d < sensing_radius - slack), -np.inf, 0.0)
-    loglik = np.where(np.isfinite(np.max(loglik, axis=1, keepdims=True)), loglik, relaxed)
+    args = (sensors, z, noise_var, detected, present, a, sensing_radius)
+    loglik = grid_loglik(grid[..., 0], grid[..., 1], *args)
+    # where the ranges leave a sliver thinner than a cell that no grid point hits (all of
+    # loglik is -inf), every range limit widened by half a cell diagonal
+    empty = np.flatnonzero(~np.isfinite(np.max(loglik, axis=1)))
+    if empty.size:
+        slack = (offsets[1] - offsets[0]) / np.sqrt(2.0)
+        pick = (sensors[empty], z[empty], noise_var[empty], detected[empty], present[empty])
+        loglik[empty] = grid_loglik(
+            grid[empty, :, 0], grid[empty, :, 1], *pick, a, sensing_radius, "relaxed", slack
+        )
     best = np.max(loglik, axis=1, keepdims=True)
     best = np.where(np.isfinite(best), best, 0.0)
     w = np.exp(loglik - best)

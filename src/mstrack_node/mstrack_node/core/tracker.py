@@ -11,14 +11,15 @@ Per step k, for each node i (Section II-B, III-A):
    no estimate around, a node that detects the target together with at least
    `min_detections - 1` neighbours starts a track from its grid posterior.
 3. Active nodes (those holding an estimate) fuse their own and their neighbours' amplitudes
-   with the iterated extended information filter. Predictions respect the field: a
-   predicted mean beyond a border is mirrored back with its normal velocity reversed.
+   and silences (`fuse_measurements`: the grid posterior of `grid_update` by default, or
+   the paper's iterated EKF). Predictions follow the world's turning target and respect
+   the field (the part of the predicted Gaussian beyond a wall is reflected).
    A track restarts from the grid posterior when the sensing ranges contradict it or when
    the detecting sensors' residuals fail a chi-square test (the update found a wrong mode).
 4. A node drops its track when the estimate has left its release radius and it does not
    detect the target, or when the position variance exceeds `lost_variance`.
-5. Active nodes take one step of max J, with Q evaluated on the information the filter will
-   actually use (noise plus linearization variance under the predicted covariance): Q then
+5. Active nodes take one step of max J, with Q evaluated on the information a linearised
+   update would use (noise plus linearization variance under the predicted covariance): Q then
    has a finite standoff instead of a pole at the target. Idle nodes stay where they are,
    as in the paper; with `idle_return` (off by default, beyond the paper) they return
    towards their deployment position under the same speed, connectivity and field
@@ -67,7 +68,12 @@ from scipy.special import chdtri
 
 from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
 from mstrack_node.core.connectivity import feasible_fraction, rng_neighbours
-from mstrack_node.core.estimation import grid_initial_estimate, information_update, predict
+from mstrack_node.core.estimation import (
+    grid_initial_estimate,
+    grid_update,
+    information_update,
+    predict,
+)
 from mstrack_node.core.linalg import det2, inv2, major_axis_variance
 from mstrack_node.core.motion import MotionProblem, best_step
 from mstrack_node.core.obstacles import keepout_fraction, nearby, scan_points, virtual_nodes
@@ -110,6 +116,8 @@ class TrackerParams:
     release_radius: float = 35.0
     lost_variance: float = 100.0
     min_detections: int = 2
+    measurement_update: str = "grid"  # "grid" (grid_update) or "iekf" (eq. 12)
+    grid_ranges: bool = True  # the grid update uses the sensing-range limits and silences
     iekf_iterations: int = 3
     field: tuple[float, float, float, float] = (0.0, 0.0, 120.0, 120.0)
     mobile: bool = True
@@ -198,6 +206,7 @@ def obstacle_view(p: TrackerParams, own: np.ndarray, scans: Scans) -> ObstacleVi
 
 
 POLICIES = ("paper", "static", "greedy", "all-active", "fisher")
+MEASUREMENT_UPDATES = ("grid", "iekf")
 
 
 @dataclass(frozen=True)
@@ -364,6 +373,36 @@ def _predictions_and_donor(
     return mean, cov, nbr_mean, nbr_cov, woken, donor, np.any(nbrs.active, axis=1)
 
 
+def fuse_measurements(
+    p: TrackerParams,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    sensors: np.ndarray,
+    z: np.ndarray,
+    noise_var: np.ndarray,
+    detected: np.ndarray,
+    present: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The measurement update of `p.measurement_update` for predictions (B,4), (B,4,4) and
+    the sensors (B,M,2) that hear the target (`detected`) or are there and silent."""
+    if p.measurement_update == "grid":
+        return grid_update(
+            mean,
+            cov,
+            sensors,
+            z,
+            noise_var,
+            detected,
+            present,
+            p.amplitude,
+            p.sensing_radius,
+            ranges=p.grid_ranges,
+        )
+    return information_update(
+        mean, cov, sensors, z, noise_var, detected, p.amplitude, p.iekf_iterations
+    )
+
+
 def node_step(
     p: TrackerParams,
     ids: np.ndarray,
@@ -427,15 +466,8 @@ def node_step(
     fuse = (has | adopt) & np.any(all_det, axis=1)
     if np.any(fuse):
         f = np.flatnonzero(fuse)
-        mean[f], cov[f] = information_update(
-            mean[f],
-            cov[f],
-            all_pos[f],
-            all_z[f],
-            all_var[f],
-            all_det[f],
-            p.amplitude,
-            p.iekf_iterations,
+        mean[f], cov[f] = fuse_measurements(
+            p, mean[f], cov[f], all_pos[f], all_z[f], all_var[f], all_det[f], all_present[f]
         )
     active = has | adopt | start
     mean[:, :2] = np.clip(mean[:, :2], p.field[:2], p.field[2:])  # the target is in the field
@@ -913,8 +945,8 @@ def _residual_outlier(
 ) -> np.ndarray:
     """Whether the detecting sensors' normalised residuals at the posterior,
     sum_j (z_j - h_j(x+))^2 / r_eff_j, exceed the RESIDUAL_GATE_PROB quantile of the
-    chi-square distribution with one degree of freedom per detection: the iterated update
-    has converged to a wrong mode (e.g. the far side of a close sensor's range circle)."""
+    chi-square distribution with one degree of freedom per detection: the update has
+    settled on a wrong mode (e.g. the far side of a close sensor's range circle)."""
     x = mean[:, None, :2]
     r = var + linearization_variance(x, pos, cov[:, None, :2, :2], p.amplitude)
     e2 = np.where(det, (z - amplitude(x, pos, p.amplitude)) ** 2 / np.where(det, r, 1.0), 0.0)

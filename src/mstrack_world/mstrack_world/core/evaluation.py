@@ -157,7 +157,7 @@ def pcrlb_cv(
         if k > 0:
             wk = w
             if turn_sd > 0.0 and velocity is not None:
-                wk = w + turn_noise(velocity[k - 1][None], np.zeros((1, 2, 2)), dt, turn_sd)[0]
+                wk = w + turn_noise(velocity[k - 1][None], dt, turn_sd)[0]
             info = np.linalg.inv(wk + f @ np.linalg.inv(info) @ f.T)
         d = np.linalg.norm(nodes[k] - target[k], axis=1)
         seeing = alive[k] & (d <= sensing_radius)

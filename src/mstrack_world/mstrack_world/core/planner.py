@@ -5,8 +5,8 @@ at the network's predicted estimate.
 It is an implementable centralized planner: it uses only what the world hears on the radio
 at step k, the nodes' reports (positions, measurements, noise, roles, and the posteriors of
 step k-1), never the true target. It takes the network estimate of step k-1 (smallest det
-P_pos), predicts it to k, fuses every detection of step k into it with the nodes' own
-iterated filter (`information_update`: a centralized update, no one-hop limit), and
+P_pos), predicts it to k, fuses every report of step k into it with the nodes' own
+measurement update (`fuse_measurements`: a centralized update, no one-hop limit), and
 predicts to k+1. Both the reference simulator and the ROS world node call
 `fisher_plan` with the report rows of step k and override the controls of the nodes it
 returns; the sensor nodes still run the paper's roles and filter (policy `fisher` makes
@@ -30,10 +30,10 @@ from __future__ import annotations
 import numpy as np
 
 from mstrack_msgs_py.records import ReportColumns
-from mstrack_node.core.estimation import information_update, predict
+from mstrack_node.core.estimation import predict
 from mstrack_node.core.linalg import det2, inv2, outer
 from mstrack_node.core.sensing import amplitude_jacobian, linearization_variance
-from mstrack_node.core.tracker import TrackerParams
+from mstrack_node.core.tracker import TrackerParams, fuse_measurements
 
 ROUNDS = 3
 _DIRECTIONS = 16
@@ -84,15 +84,9 @@ def fisher_plan(p: TrackerParams, reports: np.ndarray) -> tuple[np.ndarray, np.n
     mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field, p.turn_sd)
     det = rows[:, c.DETECTED] > 0
     if np.any(det):
-        mean, cov = information_update(
-            mean,
-            cov,
-            pos[None],
-            rows[None, :, c.Z],
-            var[None],
-            det[None],
-            p.amplitude,
-            p.iekf_iterations,
+        everyone = np.ones_like(det)
+        mean, cov = fuse_measurements(
+            p, mean, cov, pos[None], rows[None, :, c.Z], var[None], det[None], everyone[None]
         )
     mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field, p.turn_sd)
     target, cov_pos = mean[0, :2], cov[0, :2, :2]

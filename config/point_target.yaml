@@ -26,8 +26,10 @@
     release_radius: 35.0    # m: sensing_radius + 10 m
     lost_variance: 100.0    # m^2: a position spread of about 7 m per axis
     min_detections: 2
-    measurement_update: grid  # grid: posterior moments on a zooming position grid, with the
-                            # sensing-range limits (beyond the paper); iekf: eq. 12 linearised
+    measurement_update: grid  # grid: posterior moments on a zooming position grid (beyond the
+                            # paper); iekf: eq. 12 linearised
+    grid_ranges: false      # true: the grid update also uses the sensing-range limits and
+                            # the silences, information the PCRLB does not count
     iekf_iterations: 3      # relinearisations of the iekf update
     field: [0.0, 0.0, 120.0, 120.0]
     mobile: true

@@ -527,9 +527,11 @@ def test_fuse_measurements_runs_the_update_the_parameters_name():
     var = np.full((1, 4), 0.1)
     present = np.ones((1, 4), bool)
     grid = TrackerParams()
-    assert grid.measurement_update == "grid"
+    assert grid.measurement_update == "grid" and not grid.grid_ranges
     got = fuse_measurements(grid, mean, cov, sensors, z, var, det, present)
-    want = grid_update(mean, cov, sensors, z, var, det, present, 100.0, grid.sensing_radius)
+    want = grid_update(
+        mean, cov, sensors, z, var, det, present, 100.0, grid.sensing_radius, ranges=False
+    )
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(g, w)
     iekf = replace(grid, measurement_update="iekf", iekf_iterations=5)

@@ -129,10 +129,10 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "grid_ranges",
         bool,
-        True,
-        description="the grid update uses each detection's sensing-range limit and the "
-        "silence of the neighbours that do not detect (false: the amplitudes alone, the "
-        "information the PCRLB counts)",
+        False,
+        description="true: the grid update also uses each detection's sensing-range limit "
+        "and the silence of the neighbours that do not detect (false, the default: the "
+        "amplitudes alone, the information the PCRLB counts)",
     ),
     ParamSpec(
         "iekf_iterations", int, 3, 1, 50, "relinearisations of the iterated EKF update (iekf)"

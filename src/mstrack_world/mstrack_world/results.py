@@ -35,12 +35,12 @@ from mstrack_world.sweep import SWEEPS, Task, execute, mean_ci, sweep
 
 START = "<!-- GENERATED:START (make results) -->"
 END = "<!-- GENERATED:END -->"
-# the paper policy with another filter besides the scenario's: the grid update with the
-# amplitudes alone (the information the PCRLB counts), the paper's linearised
+# the paper policy with another filter besides the scenario's: the grid update that also
+# uses the sensing ranges (information the PCRLB does not count), the paper's linearised
 # update (eq. 12, iterated 3 times) at the white-noise part the earlier filter used, the
 # same iterated 10 times, and the paper's isotropic W alone at the accel_psd it needed
 FILTER_VARIANTS = (
-    ("paper, grid update without the sensing ranges", {"grid_ranges": False}),
+    ("paper, grid update with the sensing ranges", {"grid_ranges": True}),
     (
         "paper, iekf update (eq. 12), accel_psd 0.05",
         {"measurement_update": "iekf", "accel_psd": 0.05},

@@ -117,7 +117,7 @@ class TrackerParams:
     lost_variance: float = 100.0
     min_detections: int = 2
     measurement_update: str = "grid"  # "grid" (grid_update) or "iekf" (eq. 12)
-    grid_ranges: bool = True  # the grid update uses the sensing-range limits and silences
+    grid_ranges: bool = False  # the grid update also uses the sensing-range limits and silences
     iekf_iterations: int = 3
     field: tuple[float, float, float, float] = (0.0, 0.0, 120.0, 120.0)
     mobile: bool = True

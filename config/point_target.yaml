@@ -17,8 +17,8 @@
     turn_sd: 0.3            # rad per step: the filter predicts a target that turns by
                             # N(0, 0.3^2) per step at constant speed (the world's motion), with
                             # the exact moments of that turn (estimation.turn_prediction)
-    accel_psd: 0.001        # m^2/s^3: white-noise acceleration on top, for what the Gaussian
-                            # filter leaves out (chosen by pooled NEES over seeds 1-40 among
+    accel_psd: 0.0          # m^2/s^3: no white-noise acceleration on top of the turn model
+                            # (chosen by pooled NEES over seeds 1-40 among
                             # 0/0.001/0.003/0.005/0.01/0.02/0.05, see docs/RESULTS.md; the paper's
                             # isotropic W alone needed 3)
     speed_prior_sd: 5.0     # m/s

@@ -53,7 +53,7 @@ FILTER_VARIANTS = (
 )
 # the scenario itself (paper policy) on many seeds no choice was made on: 2N+1 .. 2N+200
 WIDE_SEEDS = 200
-# the white-noise part of W around the scenario's 0.001, on seeds 1..N and on N+1..2N
+# the white-noise part of W from the scenario's 0 up, on seeds 1..N and on N+1..2N
 PROCESS_NOISE_SCAN = (0.0, 0.001, 0.003, 0.005, 0.01, 0.02, 0.05)
 
 

@@ -15,6 +15,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from mstrack_node.core.linalg import (
+    det2,
     inv2,
     major_axis_variance,
     matmul,
@@ -48,19 +49,14 @@ ROTATE_90 = np.array([[0.0, -1.0], [1.0, 0.0]])
 def turn_noise(velocity: np.ndarray, dt: float, turn_sd: float) -> np.ndarray:
     """Covariance (B,4,4) of the state increment of a target with known velocity (B,2) that
     turns it by N(0, turn_sd^2) rad at constant speed, then moves with the new velocity (the
-    world's motion): with V = E[R v v^T R^T] - E[cos]^2 v v^T, [[dt^2 V, dt V], [dt V, V]].
+    world's motion): `turn_prediction` of a state without uncertainty.
 
     The process noise of the PCRLB's true trajectory; the filter, whose velocity is
     uncertain, takes the exact moments of `turn_prediction` instead. Beyond the paper, whose
     W (eq. 11) is isotropic.
     """
-    speed = outer(velocity, velocity)
-    qv = rotation_second_moment(speed, turn_sd) - np.exp(-(turn_sd**2)) * speed
-    q = np.zeros(velocity.shape[:-1] + (4, 4))
-    q[..., :2, :2] = dt**2 * qv
-    q[..., :2, 2:] = q[..., 2:, :2] = dt * qv
-    q[..., 2:, 2:] = qv
-    return q
+    state = np.concatenate([np.zeros_like(velocity), velocity], axis=-1)
+    return turn_prediction(state, np.zeros(state.shape + (4,)), dt, turn_sd)[1]
 
 
 def rotation_second_moment(x: np.ndarray, turn_sd: float) -> np.ndarray:
@@ -359,8 +355,7 @@ def _spacing_over_sd(cell_cov: np.ndarray, post_cov: np.ndarray) -> np.ndarray:
     root of 12 times the largest eigenvalue of post_cov^-1 cell_cov (both SPD, 2x2)."""
     m = matmul(inv2(post_cov), cell_cov)
     half_trace = 0.5 * (m[:, 0, 0] + m[:, 1, 1])
-    det = m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
-    top = half_trace + np.sqrt(np.maximum(half_trace**2 - det, 0.0))
+    top = half_trace + np.sqrt(np.maximum(half_trace**2 - det2(m), 0.0))
     return np.sqrt(12.0 * top)
 
 

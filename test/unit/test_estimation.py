@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from mstrack_node.core.estimation import (
+    Readings,
     grid_initial_estimate,
     grid_loglik,
     grid_update,
@@ -196,17 +197,9 @@ def test_grid_initial_estimate_finds_the_target_from_three_sensors():
         var = np.full(3, 1e-4)
         z = amplitude(truth, sensors, A) + rng.normal(size=3) * 1e-2
         centre = sensors[0]
-        mean, cov = grid_initial_estimate(
-            centre[None],
-            sensors[None],
-            z[None],
-            var[None],
-            np.ones((1, 3), bool),
-            np.ones((1, 3), bool),
-            A,
-            20.0,
-            5.0,
-        )
+        ones = np.ones((1, 3), bool)
+        readings = Readings(sensors[None], z[None], var[None], ones, ones)
+        mean, cov = grid_initial_estimate(centre[None], readings, A, 20.0, 5.0)
         assert np.linalg.norm(mean[0, :2] - truth) < 1.0
         np.testing.assert_array_equal(mean[0, 2:], 0.0)
         np.testing.assert_allclose(np.diag(cov[0])[2:], 25.0)
@@ -220,17 +213,10 @@ def test_grid_initial_estimate_excludes_silent_sensor_discs():
     truth = np.array([62.0, 50.0])
     z = amplitude(truth, sensors[0, :1], A)
     zz = np.array([[z[0], 0.0]])
-    mean, _ = grid_initial_estimate(
-        sensors[:, 0],
-        sensors,
-        zz,
-        np.full((1, 2), 0.01),
-        np.array([[True, False]]),
-        np.array([[True, True]]),
-        A,
-        20.0,
-        5.0,
+    readings = Readings(
+        sensors, zz, np.full((1, 2), 0.01), np.array([[True, False]]), np.array([[True, True]])
     )
+    mean, _ = grid_initial_estimate(sensors[:, 0], readings, A, 20.0, 5.0)
     assert mean[0, 0] > 55.0 - 1e-9
     assert np.linalg.norm(mean[0, :2] - sensors[0, 1]) > 20.0
 
@@ -249,17 +235,10 @@ def test_grid_initial_estimate_handles_a_sliver_thinner_than_a_cell():
     det = d <= 20.0
     np.testing.assert_array_equal(det, [True, False, True])
     z = np.where(det, amplitude(SLIVER_TRUTH, SLIVER_SENSORS, A), 0.0)
-    mean, cov = grid_initial_estimate(
-        SLIVER_SENSORS[:1],
-        SLIVER_SENSORS[None],
-        z[None],
-        np.full((1, 3), 0.1),
-        det[None],
-        np.ones((1, 3), bool),
-        A,
-        20.0,
-        5.0,
+    readings = Readings(
+        SLIVER_SENSORS[None], z[None], np.full((1, 3), 0.1), det[None], np.ones((1, 3), bool)
     )
+    mean, cov = grid_initial_estimate(SLIVER_SENSORS[:1], readings, A, 20.0, 5.0)
     assert np.all(np.abs(mean[0, :2] - SLIVER_SENSORS[0]) <= 20.0)
     assert np.all(np.linalg.eigvalsh(cov[0]) > 0)
     err = mean[0, :2] - SLIVER_TRUTH
@@ -285,9 +264,8 @@ def test_grid_initial_estimate_stays_in_its_grid_square():
     det = np.linalg.norm(sensors - truth[:, None], axis=-1) <= rs
     noise = rng.normal(size=det.shape) * np.sqrt(0.1)
     z = np.where(det, amplitude(truth[:, None], sensors, A) + noise, 0.0)
-    mean, cov = grid_initial_estimate(
-        own, sensors, z, np.full(det.shape, 0.1), det, np.ones(det.shape, bool), A, rs, 5.0
-    )
+    readings = Readings(sensors, z, np.full(det.shape, 0.1), det, np.ones(det.shape, bool))
+    mean, cov = grid_initial_estimate(own, readings, A, rs, 5.0)
     starts = det.sum(axis=1) >= 2
     assert np.all(np.abs(mean[starts, :2] - own[starts]) <= rs + 1e-9)
     assert np.all(np.linalg.norm(mean[starts, :2] - truth[starts], axis=1) <= 2 * np.sqrt(2) * rs)
@@ -300,9 +278,8 @@ def test_grid_initial_estimate_with_contradicting_ranges_is_uniform():
     sensors = np.array([[[50.0, 50.0], [110.0, 50.0]]])
     z = np.array([[5.0, 5.0]])
     both = np.ones((1, 2), bool)
-    mean, cov = grid_initial_estimate(
-        sensors[:, 0], sensors, z, np.full((1, 2), 0.1), both, both, A, 20.0, 5.0
-    )
+    readings = Readings(sensors, z, np.full((1, 2), 0.1), both, both)
+    mean, cov = grid_initial_estimate(sensors[:, 0], readings, A, 20.0, 5.0)
     np.testing.assert_allclose(mean[0, :2], [50.0, 50.0], atol=1e-9)
     assert np.all(np.diag(cov[0])[:2] > 0.9 * 40.0**2 / 12)
 
@@ -473,9 +450,8 @@ def test_grid_update_matches_a_brute_force_posterior(case):
     var = np.full(3, 0.1)
     z = np.where(det, amplitude(truth, sensors, A) + rng.normal(0, 0.3, 3), 0.0)
     present = np.ones(3, bool)
-    got_m, got_c = grid_update(
-        mean[None], cov[None], sensors[None], z[None], var[None], det[None], present[None], A, 25.0
-    )
+    readings = Readings(sensors[None], z[None], var[None], det[None], present[None])
+    got_m, got_c = grid_update(mean[None], cov[None], readings, A, 25.0)
     half = 6.0 * np.sqrt(np.linalg.eigvalsh(prior_pp).max())
     pos, pos_cov = _brute_force_posterior(
         mean, cov, sensors, z, var, det, present, 25.0, half, 1201
@@ -511,7 +487,7 @@ def test_grid_update_velocity_matches_importance_sampling_of_the_full_state():
     ref_c = np.einsum("g,gi,gj->ij", w, draws - ref_m, draws - ref_m)
     ones = np.ones((1, 3), bool)
     m, c = grid_update(
-        mean[None], cov[None], sensors[None], z[None], var[None], ones, ones, A, 25.0
+        mean[None], cov[None], Readings(sensors[None], z[None], var[None], ones, ones), A, 25.0
     )
     sd = np.sqrt(np.diag(ref_c))
     np.testing.assert_allclose(m[0], ref_m, atol=0.05 * sd.min())
@@ -546,7 +522,7 @@ def test_grid_update_is_consistent_over_targets_drawn_from_the_prior():
         e = (m - truth)[keep]
         return np.einsum("bi,bij,bj->b", e, np.linalg.inv(c[keep]), e).mean()
 
-    grid = mean_nees(*grid_update(mean, cov, sensors, z, var, det, present, A, 25.0))
+    grid = mean_nees(*grid_update(mean, cov, Readings(sensors, z, var, det, present), A, 25.0))
     assert 3.6 <= grid <= 4.2, grid
     iekf = mean_nees(*information_update(mean, cov, sensors, z, var, det, A, 3))
     assert iekf > 20.0, iekf
@@ -565,12 +541,11 @@ def test_grid_update_rows_do_not_depend_on_the_batch():
     present = det | (rng.uniform(size=(b, m_count)) < 0.5)
     z = np.where(det, amplitude(truth[:, None], sensors, A), 0.0)
     var = np.full((b, m_count), 0.1)
-    all_m, all_c = grid_update(mean, cov, sensors, z, var, det, present, A, 25.0)
+    readings = Readings(sensors, z, var, det, present)
+    all_m, all_c = grid_update(mean, cov, readings, A, 25.0)
     for i in range(b):
         s = slice(i, i + 1)
-        one_m, one_c = grid_update(
-            mean[s], cov[s], sensors[s], z[s], var[s], det[s], present[s], A, 25.0
-        )
+        one_m, one_c = grid_update(mean[s], cov[s], readings.take(s), A, 25.0)
         np.testing.assert_array_equal(one_m[0], all_m[i])
         np.testing.assert_array_equal(one_c[0], all_c[i])
 
@@ -585,9 +560,8 @@ def test_grid_update_with_contradicting_ranges_falls_back_to_the_amplitudes():
     det = np.array([[True, True, False]])
     mean = np.array([[50.0, 52.0, 0.0, 0.0]])
     cov = np.diag([9.0, 9.0, 1.0, 1.0])[None]
-    m, c = grid_update(
-        mean, cov, sensors, z, np.full((1, 3), 0.1), det, np.ones((1, 3), bool), A, 8.0
-    )
+    readings = Readings(sensors, z, np.full((1, 3), 0.1), det, np.ones((1, 3), bool))
+    m, c = grid_update(mean, cov, readings, A, 8.0)
     assert np.all(np.isfinite(m)) and np.all(np.linalg.eigvalsh(c[0]) > 0)
     assert np.linalg.norm(m[0, :2] - truth) < 1.0
 
@@ -596,18 +570,9 @@ def test_grid_loglik_names_the_kinds_it_knows():
     """An unknown likelihood kind is an error that lists the right ones."""
     pts = np.zeros((1, 4))
     with pytest.raises(ValueError, match="strict"):
-        grid_loglik(
-            pts,
-            pts,
-            np.zeros((1, 1, 2)),
-            np.zeros((1, 1)),
-            np.ones((1, 1)),
-            np.ones((1, 1), bool),
-            np.ones((1, 1), bool),
-            A,
-            25.0,
-            kind="loose",
-        )
+        one = np.ones((1, 1), bool)
+        readings = Readings(np.zeros((1, 1, 2)), np.zeros((1, 1)), np.ones((1, 1)), one, one)
+        grid_loglik(pts, pts, readings, A, 25.0, kind="loose")
 
 
 def test_grid_update_without_ranges_ignores_silences_and_range_limits():
@@ -623,8 +588,10 @@ def test_grid_update_without_ranges_ignores_silences_and_range_limits():
     silent_there = np.ones((1, 3), bool)
     silent_gone = np.array([[True, True, False]])
     for ranges in (True, False):
-        there = grid_update(mean, cov, sensors, z, var, det, silent_there, A, 25.0, ranges=ranges)
-        gone = grid_update(mean, cov, sensors, z, var, det, silent_gone, A, 25.0, ranges=ranges)
+        there, gone = (
+            grid_update(mean, cov, Readings(sensors, z, var, det, present), A, 25.0, ranges=ranges)
+            for present in (silent_there, silent_gone)
+        )
         moved = np.linalg.norm(there[0][0, :2] - gone[0][0, :2])
         if ranges:
             assert moved > 1.0, moved

@@ -514,7 +514,7 @@ def test_wake_spread_widens_the_wake_radius_by_the_major_axis_sd():
 def test_fuse_measurements_runs_the_update_the_parameters_name():
     """`measurement_update` picks grid_update (the default) or the paper's iterated EKF,
     each called with exactly the node's predictions and sensors."""
-    from mstrack_node.core.estimation import grid_update, information_update
+    from mstrack_node.core.estimation import Readings, grid_update, information_update
     from mstrack_node.core.sensing import amplitude
     from mstrack_node.core.tracker import fuse_measurements
 
@@ -528,14 +528,13 @@ def test_fuse_measurements_runs_the_update_the_parameters_name():
     present = np.ones((1, 4), bool)
     grid = TrackerParams()
     assert grid.measurement_update == "grid" and not grid.grid_ranges
-    got = fuse_measurements(grid, mean, cov, sensors, z, var, det, present)
-    want = grid_update(
-        mean, cov, sensors, z, var, det, present, 100.0, grid.sensing_radius, ranges=False
-    )
+    readings = Readings(sensors, z, var, det, present)
+    got = fuse_measurements(grid, mean, cov, readings)
+    want = grid_update(mean, cov, readings, 100.0, grid.sensing_radius, ranges=False)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(g, w)
     iekf = replace(grid, measurement_update="iekf", iekf_iterations=5)
-    got = fuse_measurements(iekf, mean, cov, sensors, z, var, det, present)
+    got = fuse_measurements(iekf, mean, cov, readings)
     want = information_update(mean, cov, sensors, z, var, det, 100.0, 5)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(g, w)

@@ -83,6 +83,13 @@ def bench_sim(repeats: int = 3, steps: int = 1000) -> dict[str, Any]:
         for (f, line, name), v in top
     ]
     best = max(rates)
+    stages = profile_stages(stats, best)
+    calls = stats.total_calls  # type: ignore[attr-defined]
+    # 1M node-steps/s on 100 nodes leaves 100 us a step: compare with the calls a step makes
+    stages.append(
+        f"{calls / short.world['steps']:,.0f} Python function calls a step "
+        f"({1e6 * total / calls:.2f} us each on average, profiled)"
+    )
     return {
         "node_steps_per_s": round(best, 1),
         "node_steps_per_cpu_s": round(max(cpu_rates), 1),
@@ -92,8 +99,40 @@ def bench_sim(repeats: int = 3, steps: int = 1000) -> dict[str, Any]:
         "target": TARGETS["sim_node_steps_per_s"],
         "met": best >= TARGETS["sim_node_steps_per_s"],
         "profile_top_self_time": where,
+        "profile_stages": stages,
         **machine(),
     }
+
+
+# the stages of a simulator step, by the function that does each (cumulative time)
+PROFILE_STAGES = {
+    "measurement update": "fuse_measurements",
+    "motion planner": "best_step",
+    "prediction": "_predictions_and_donor",
+    "neighbour reports": "neighbours_from_reports",
+    "outlier test": "_residual_outlier",
+    "observations": "observe",
+    "world advance and recording": "_record",
+    "bound, NEES and metrics": "summarize",
+}
+
+
+def profile_stages(stats: pstats.Stats, rate: float) -> list[str]:
+    """Share of the profiled run's time in each stage of PROFILE_STAGES, and the rate the
+    simulator could reach at most if that stage took no time at all (`rate` / (1 - share))."""
+    table = stats.stats  # type: ignore[attr-defined]
+    total = sum(v[2] for v in table.values())
+    out = []
+    for stage, func in PROFILE_STAGES.items():
+        cum = sum(v[3] for (_, _, name), v in table.items() if name == func)
+        if cum == 0.0:
+            continue
+        share = min(cum / total, 0.999)
+        out.append(
+            f"{stage} ({func}) {100.0 * share:.0f}% of the time: without it at most "
+            f"{rate / (1.0 - share):,.0f} node-steps/s"
+        )
+    return out
 
 
 def bench_batch(seeds: tuple[int, ...] = (1, 5, 20), steps: int = 200) -> dict[str, Any]:
@@ -400,7 +439,8 @@ def print_table(results: dict[str, Any]) -> None:
         )
     for key in ("sim", "run"):
         part = results.get(key, {})
-        for note in part.get("notes", []) + part.get("profile_top_self_time", []):
+        notes = part.get("notes", []) + part.get("profile_top_self_time", [])
+        for note in notes + part.get("profile_stages", []):
             print(f"  {key}: {note}")
 
 

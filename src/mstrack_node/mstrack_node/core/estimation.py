@@ -11,6 +11,8 @@ iterated; tracks start from `grid_initial_estimate`.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.special import ndtr
 
@@ -244,24 +246,44 @@ def information_update(
     return x, cov_new
 
 
+@dataclass(frozen=True)
+class Readings:
+    """One step's readings of the sensors a track's update hears, per row (B) and sensor
+    slot (M): positions (B,M,2), amplitudes z (B,M) (any value where not detected),
+    noise variances (B,M), whether the sensor detects the target (B,M) and whether the
+    slot holds a sensor at all (B,M; a present sensor that does not detect is silent)."""
+
+    sensors: np.ndarray
+    z: np.ndarray
+    noise_var: np.ndarray
+    detected: np.ndarray
+    present: np.ndarray
+
+    def take(self, rows: np.ndarray) -> Readings:
+        """The readings of the given rows."""
+        return Readings(
+            self.sensors[rows],
+            self.z[rows],
+            self.noise_var[rows],
+            self.detected[rows],
+            self.present[rows],
+        )
+
+
 LIKELIHOOD_KINDS = ("strict", "relaxed", "amplitudes")
 
 
 def grid_loglik(
     px: np.ndarray,
     py: np.ndarray,
-    sensors: np.ndarray,
-    z: np.ndarray,
-    noise_var: np.ndarray,
-    detected: np.ndarray,
-    present: np.ndarray,
+    readings: Readings,
     a: float,
     sensing_radius: float,
     kind: str = "strict",
     slack: np.ndarray | float = 0.0,
     cell_cov: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Log-likelihood (B,G) of target positions (px, py) (B,G) given the sensors (B,M,2).
+    """Log-likelihood (B,G) of target positions (px, py) (B,G) given the readings.
 
     `strict`: each detecting sensor contributes its Gaussian amplitude likelihood (eq. 9)
     and a hard sensing-range limit, each present but silent sensor rules out its sensing
@@ -274,6 +296,8 @@ def grid_loglik(
     """
     if kind not in LIKELIHOOD_KINDS:
         raise ValueError(f"likelihood kind {kind!r}: expected one of {LIKELIHOOD_KINDS}")
+    sensors, z, noise_var = readings.sensors, readings.z, readings.noise_var
+    detected, present = readings.detected, readings.present
     out = np.zeros(px.shape)
     slack = np.broadcast_to(np.asarray(slack, float), (px.shape[0],))[:, None]
     if cell_cov is not None:
@@ -362,11 +386,7 @@ def _spacing_over_sd(cell_cov: np.ndarray, post_cov: np.ndarray) -> np.ndarray:
 def grid_update(
     mean: np.ndarray,
     cov: np.ndarray,
-    sensors: np.ndarray,
-    z: np.ndarray,
-    noise_var: np.ndarray,
-    detected: np.ndarray,
-    present: np.ndarray,
+    readings: Readings,
     a: float,
     sensing_radius: float,
     cells: int = GRID_CELLS,
@@ -422,11 +442,7 @@ def grid_update(
             loglik = grid_loglik(
                 px[sub],
                 py[sub],
-                sensors[r],
-                z[r],
-                noise_var[r],
-                detected[r],
-                present[r],
+                readings.take(r),
                 a,
                 sensing_radius,
                 kind,
@@ -462,11 +478,7 @@ def grid_update(
 
 def grid_initial_estimate(
     centre: np.ndarray,
-    sensors: np.ndarray,
-    z: np.ndarray,
-    noise_var: np.ndarray,
-    detected: np.ndarray,
-    present: np.ndarray,
+    readings: Readings,
     a: float,
     sensing_radius: float,
     speed_sd: float,
@@ -482,16 +494,20 @@ def grid_initial_estimate(
     offsets = np.linspace(-sensing_radius, sensing_radius, cells)
     gx, gy = np.meshgrid(offsets, offsets, indexing="ij")
     grid = centre[:, None, :] + np.stack([gx.ravel(), gy.ravel()], axis=-1)[None]  # (B,G,2)
-    args = (sensors, z, noise_var, detected, present, a, sensing_radius)
-    loglik = grid_loglik(grid[..., 0], grid[..., 1], *args)
+    loglik = grid_loglik(grid[..., 0], grid[..., 1], readings, a, sensing_radius)
     # where the ranges leave a sliver thinner than a cell that no grid point hits (all of
     # loglik is -inf), every range limit widened by half a cell diagonal
     empty = np.flatnonzero(~np.isfinite(np.max(loglik, axis=1)))
     if empty.size:
         slack = (offsets[1] - offsets[0]) / np.sqrt(2.0)
-        pick = (sensors[empty], z[empty], noise_var[empty], detected[empty], present[empty])
         loglik[empty] = grid_loglik(
-            grid[empty, :, 0], grid[empty, :, 1], *pick, a, sensing_radius, "relaxed", slack
+            grid[empty, :, 0],
+            grid[empty, :, 1],
+            readings.take(empty),
+            a,
+            sensing_radius,
+            "relaxed",
+            slack,
         )
     best = np.max(loglik, axis=1, keepdims=True)
     best = np.where(np.isfinite(best), best, 0.0)

@@ -69,6 +69,7 @@ from scipy.special import chdtri
 from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
 from mstrack_node.core.connectivity import feasible_fraction, rng_neighbours
 from mstrack_node.core.estimation import (
+    Readings,
     grid_initial_estimate,
     grid_update,
     information_update,
@@ -374,33 +375,23 @@ def _predictions_and_donor(
 
 
 def fuse_measurements(
-    p: TrackerParams,
-    mean: np.ndarray,
-    cov: np.ndarray,
-    sensors: np.ndarray,
-    z: np.ndarray,
-    noise_var: np.ndarray,
-    detected: np.ndarray,
-    present: np.ndarray,
+    p: TrackerParams, mean: np.ndarray, cov: np.ndarray, readings: Readings
 ) -> tuple[np.ndarray, np.ndarray]:
     """The measurement update of `p.measurement_update` for predictions (B,4), (B,4,4) and
-    the sensors (B,M,2) that hear the target (`detected`) or are there and silent."""
+    the readings of the sensors that hear the target or are there and silent."""
     if p.measurement_update == "grid":
-        return grid_update(
-            mean,
-            cov,
-            sensors,
-            z,
-            noise_var,
-            detected,
-            present,
-            p.amplitude,
-            p.sensing_radius,
-            ranges=p.grid_ranges,
-        )
+        return grid_update(mean, cov, readings, p.amplitude, p.sensing_radius, ranges=p.grid_ranges)
+    r = readings
     return information_update(
-        mean, cov, sensors, z, noise_var, detected, p.amplitude, p.iekf_iterations
+        mean, cov, r.sensors, r.z, r.noise_var, r.detected, p.amplitude, p.iekf_iterations
     )
+
+
+def _start_tracks(
+    p: TrackerParams, own: np.ndarray, readings: Readings
+) -> tuple[np.ndarray, np.ndarray]:
+    """New tracks (B,4), (B,4,4) around the nodes' own positions (B,2) from the readings."""
+    return grid_initial_estimate(own, readings, p.amplitude, p.sensing_radius, p.speed_prior_sd)
 
 
 def node_step(
@@ -446,29 +437,17 @@ def node_step(
     all_z = np.concatenate([z[:, None], nbrs.z], axis=1)
     all_var = np.concatenate([own_var[:, None], nbrs.noise_var], axis=1)
     all_present = np.concatenate([np.ones((b, 1), bool), nbrs.mask], axis=1)
+    readings = Readings(all_pos, all_z, all_var, all_det, all_present)
     start = ~has & ~adopt & detected & (all_det.sum(axis=1) >= p.min_detections)
     if np.any(start):
         s = np.flatnonzero(start)
-        m0, c0 = grid_initial_estimate(
-            own[s],
-            all_pos[s],
-            all_z[s],
-            all_var[s],
-            all_det[s],
-            all_present[s],
-            p.amplitude,
-            p.sensing_radius,
-            p.speed_prior_sd,
-        )
-        mean[s], cov[s] = m0, c0
+        mean[s], cov[s] = _start_tracks(p, own[s], readings.take(s))
 
     # 3. fusion of own and neighbour measurements (tracks just started have used them)
     fuse = (has | adopt) & np.any(all_det, axis=1)
     if np.any(fuse):
         f = np.flatnonzero(fuse)
-        mean[f], cov[f] = fuse_measurements(
-            p, mean[f], cov[f], all_pos[f], all_z[f], all_var[f], all_det[f], all_present[f]
-        )
+        mean[f], cov[f] = fuse_measurements(p, mean[f], cov[f], readings.take(f))
     active = has | adopt | start
     mean[:, :2] = np.clip(mean[:, :2], p.field[:2], p.field[2:])  # the target is in the field
 
@@ -485,17 +464,7 @@ def node_step(
     restart = conflict & detected & (all_det.sum(axis=1) >= p.min_detections)
     if np.any(restart):
         s = np.flatnonzero(restart)
-        mean[s], cov[s] = grid_initial_estimate(
-            own[s],
-            all_pos[s],
-            all_z[s],
-            all_var[s],
-            all_det[s],
-            all_present[s],
-            p.amplitude,
-            p.sensing_radius,
-            p.speed_prior_sd,
-        )
+        mean[s], cov[s] = _start_tracks(p, own[s], readings.take(s))
     active = active & ~(conflict & ~restart)
 
     # 4. release

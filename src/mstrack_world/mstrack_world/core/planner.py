@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from mstrack_msgs_py.records import ReportColumns
-from mstrack_node.core.estimation import predict
+from mstrack_node.core.estimation import Readings, predict
 from mstrack_node.core.linalg import det2, inv2, outer
 from mstrack_node.core.sensing import amplitude_jacobian, linearization_variance
 from mstrack_node.core.tracker import TrackerParams, fuse_measurements
@@ -85,9 +85,8 @@ def fisher_plan(p: TrackerParams, reports: np.ndarray) -> tuple[np.ndarray, np.n
     det = rows[:, c.DETECTED] > 0
     if np.any(det):
         everyone = np.ones_like(det)
-        mean, cov = fuse_measurements(
-            p, mean, cov, pos[None], rows[None, :, c.Z], var[None], det[None], everyone[None]
-        )
+        readings = Readings(pos[None], rows[None, :, c.Z], var[None], det[None], everyone[None])
+        mean, cov = fuse_measurements(p, mean, cov, readings)
     mean, cov = predict(mean, cov, p.dt, p.accel_psd, p.field, p.turn_sd)
     target, cov_pos = mean[0, :2], cov[0, :2, :2]
     fixed = inv2(cov_pos) + sensor_information(target, pos[~active], var[~active], cov_pos, p).sum(

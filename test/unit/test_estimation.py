@@ -9,6 +9,7 @@ from mstrack_node.core.estimation import (
     grid_loglik,
     grid_update,
     information_update,
+    mixture_moments,
     predict,
     process_noise,
     reflect_at_field,
@@ -598,3 +599,26 @@ def test_grid_update_without_ranges_ignores_silences_and_range_limits():
         else:
             np.testing.assert_array_equal(there[0], gone[0])
             np.testing.assert_array_equal(there[1], gone[1])
+
+
+def test_mixture_moments_match_samples_of_the_mixture():
+    """(1 - w) N(a, P_a) + w N(b, P_b): mean and covariance against 2M draws of the mixture;
+    w = 0 gives the first component exactly."""
+    rng = np.random.default_rng(12)
+    mean_a, mean_b = np.array([50.0, 40.0, 2.0, -1.0]), np.array([58.0, 35.0, -1.0, 1.0])
+    cov_a, cov_b = (0.5 * (c + c.T) for c in random_spd(rng, 2, 4, 0.3, 3.0))
+    w = 0.3
+    n = 2_000_000
+    pick_b = rng.uniform(size=n) < w
+    draws = np.where(
+        pick_b[:, None],
+        rng.multivariate_normal(mean_b, cov_b, size=n),
+        rng.multivariate_normal(mean_a, cov_a, size=n),
+    )
+    m, c = mixture_moments(mean_a[None], cov_a[None], mean_b[None], cov_b[None], w)
+    sd = np.sqrt(np.diag(np.cov(draws.T)))
+    np.testing.assert_allclose(m[0], draws.mean(axis=0), atol=5e-3 * sd.max())
+    np.testing.assert_allclose(c[0], np.cov(draws.T), atol=0.01 * sd.max() ** 2)
+    m0, c0 = mixture_moments(mean_a[None], cov_a[None], mean_b[None], cov_b[None], 0.0)
+    np.testing.assert_array_equal(m0[0], mean_a)
+    np.testing.assert_array_equal(c0[0], cov_a)

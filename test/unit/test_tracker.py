@@ -8,7 +8,7 @@ import pytest
 
 from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
 from mstrack_node.core.connectivity import rng_neighbours
-from mstrack_node.core.estimation import predict
+from mstrack_node.core.estimation import mixture_moments, predict
 from mstrack_node.core.tracker import (
     NodeState,
     TrackerParams,
@@ -159,14 +159,14 @@ def states(active, means, covs, wakes):
     return NodeState(np.array(active), np.array(means, float), np.array(covs, float), wake)
 
 
-def step_node(index, ids, obs, state):
+def step_node(index, ids, obs, state, params=PARAMS):
     """node_step for node `index` alone, from the reports of all."""
     reports = compose_reports(ids, obs, state)
     nbrs = neighbours_from_reports(
-        ids[index : index + 1], obs[index : index + 1, POS], reports, PARAMS.comm_radius
+        ids[index : index + 1], obs[index : index + 1, POS], reports, params.comm_radius
     )
     return node_step(
-        PARAMS, ids[index : index + 1], obs[index : index + 1], state.take(np.array([index])), nbrs
+        params, ids[index : index + 1], obs[index : index + 1], state.take(np.array([index])), nbrs
     )
 
 
@@ -538,3 +538,29 @@ def test_fuse_measurements_runs_the_update_the_parameters_name():
     want = information_update(mean, cov, sensors, z, var, det, 100.0, 5)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(g, w)
+
+
+@pytest.mark.parametrize("gap", [10.0, 1.0])
+def test_a_track_a_neighbours_contradicts_takes_their_mixture_as_prior(gap):
+    """neighbour_mix w: node 0's prediction and its active neighbour's, 10 m apart with
+    unit variances (beyond the contradiction gate), become the moments of the mixture
+    (1 - w) own + w neighbour's before anything else (nobody detects: nothing is fused); 1 m
+    apart they agree and the own prediction stays; with w = 0 it always stays."""
+    ids = np.array([0.0, 1.0])
+    # both tracks beyond the nodes' sensing range (their silence rules nothing out) and
+    # within node 0's release radius
+    obs = np.stack([observation(40.0, 60.0), observation(40.0, 85.0)])
+    own, theirs = [40.0, 35.0, 1.0, 0.0], [40.0 + gap, 35.0, 0.0, 1.0]
+    cov = np.diag([1.0, 1.0, 0.5, 0.5])
+    state = states([True, True], [own, theirs], [cov, 2.0 * cov], [[], []])
+    pred_own = predict(np.array([own]), cov[None], PARAMS.dt, PARAMS.accel_psd)
+    pred_theirs = predict(np.array([theirs]), 2.0 * cov[None], PARAMS.dt, PARAMS.accel_psd)
+    for w in (0.0, 0.5, 0.2):
+        new, _ = step_node(0, ids, obs, state, replace(PARAMS, neighbour_mix=w))
+        assert new.has_estimate[0]
+        if w == 0.0 or gap < 5.0:
+            want = pred_own
+        else:
+            want = mixture_moments(*pred_own, *pred_theirs, w)
+        np.testing.assert_array_equal(new.mean[0], want[0][0])
+        np.testing.assert_array_equal(new.cov[0], want[1][0])

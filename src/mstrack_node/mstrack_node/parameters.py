@@ -232,8 +232,9 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         0.0,
         0.0,
         0.5,
-        "beyond the paper: prior mass a node's source filter keeps near a neighbour's source "
-        "track that contradicts its own, so that the readings decide between them (0: none)",
+        "beyond the paper: prior share a node gives a neighbour's track that contradicts its "
+        "own, so that the readings decide between them (source: particles kept near it; "
+        "point target: the moments of the mixture; 0: none)",
     ),
     ParamSpec(
         "wake_spread",

@@ -93,6 +93,20 @@ def turn_prediction(
     return out_mean, out_cov
 
 
+def mixture_moments(
+    mean_a: np.ndarray, cov_a: np.ndarray, mean_b: np.ndarray, cov_b: np.ndarray, weight_b: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (B,n) and covariance (B,n,n) of the mixture (1 - w) N(mean_a, cov_a) +
+    w N(mean_b, cov_b): (1 - w) a + w b and (1 - w) P_a + w P_b + w (1 - w) d d^T, d = b - a.
+
+    Beyond the paper: the prior of a track that a neighbour's contradicts (tracker step 1b).
+    """
+    d = mean_b - mean_a
+    mean = mean_a + weight_b * d
+    cov = (1.0 - weight_b) * cov_a + weight_b * cov_b + weight_b * (1.0 - weight_b) * outer(d, d)
+    return mean, symmetrize(cov)
+
+
 def predict(
     mean: np.ndarray,
     cov: np.ndarray,

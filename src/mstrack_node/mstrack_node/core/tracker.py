@@ -16,6 +16,9 @@ Per step k, for each node i (Section II-B, III-A):
    the field (the part of the predicted Gaussian beyond a wall is reflected).
    A track restarts from the grid posterior when the sensing ranges contradict it or when
    the detecting sensors' residuals fail a chi-square test (the update found a wrong mode).
+   Beyond the paper, with `neighbour_mix` w > 0 a track that an active neighbour's
+   contradicts is first replaced by the moments of the mixture (1 - w) own + w
+   neighbour's, so that the readings choose between the two (step 1b).
 4. A node drops its track when the estimate has left its release radius and it does not
    detect the target, or when the position variance exceeds `lost_variance`.
 5. Active nodes take one step of max J, with Q evaluated on the information a linearised
@@ -73,6 +76,7 @@ from mstrack_node.core.estimation import (
     grid_initial_estimate,
     grid_update,
     information_update,
+    mixture_moments,
     predict,
 )
 from mstrack_node.core.linalg import det2, inv2, major_axis_variance
@@ -137,7 +141,7 @@ class TrackerParams:
     source_particles: int = 5000  # particles of a node's source filter (core/source.py)
     quality_amplitude: float = 10.0  # a of the point sensing model in the source's Q (eq. 24)
     information_weight: float = 0.0  # weight of the information term in the source's Q
-    neighbour_mix: float = 0.0  # prior mass kept near a neighbour's contradicting source track
+    neighbour_mix: float = 0.0  # prior share of a neighbour's contradicting track (both kinds)
     wake_spread: float = 0.0  # sd of the predicted position's major axis added to wake_radius
     policy: str = "paper"
 
@@ -419,9 +423,20 @@ def node_step(
     mean, cov, nbr_mean, nbr_cov, woken, donor, has_donor = _predictions_and_donor(
         p, ids, state, nbrs
     )
+    has = state.has_estimate.copy()
+    if p.neighbour_mix > 0.0 and nbrs.mask.shape[1]:
+        # 1b. a track that an active neighbour's contradicts takes their mixture as its
+        # prior: two tracks on the two crossings of the same rings otherwise never meet,
+        # and the wrong one, heard by fewer sensors, can be the narrower
+        other, has_other = _contradicting_neighbour(mean, cov, nbr_mean, nbr_cov, nbrs.active)
+        mix = np.flatnonzero(has & has_other)
+        if mix.size:
+            pick = (mix, other[mix])
+            mean[mix], cov[mix] = mixture_moments(
+                mean[mix], cov[mix], nbr_mean[pick], nbr_cov[pick], p.neighbour_mix
+            )
 
     # 2. hand-off and track start
-    has = state.has_estimate.copy()
     policy = p.motion_policy
     if policy == "all-active":
         adopt = ~has & has_donor

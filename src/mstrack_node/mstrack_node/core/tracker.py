@@ -424,17 +424,14 @@ def node_step(
         p, ids, state, nbrs
     )
     has = state.has_estimate.copy()
-    if p.neighbour_mix > 0.0 and nbrs.mask.shape[1]:
-        # 1b. a track that an active neighbour's contradicts takes their mixture as its
-        # prior: two tracks on the two crossings of the same rings otherwise never meet,
-        # and the wrong one, heard by fewer sensors, can be the narrower
-        other, has_other = _contradicting_neighbour(mean, cov, nbr_mean, nbr_cov, nbrs.active)
-        mix = np.flatnonzero(has & has_other)
-        if mix.size:
-            pick = (mix, other[mix])
-            mean[mix], cov[mix] = mixture_moments(
-                mean[mix], cov[mix], nbr_mean[pick], nbr_cov[pick], p.neighbour_mix
-            )
+    # 1b. a track that an active neighbour's contradicts takes their mixture as its prior:
+    # two tracks on the two crossings of the same rings otherwise never meet, and the wrong
+    # one, heard by fewer sensors, can be the narrower
+    mix, pick = _tracks_to_mix(p, has, mean, cov, nbr_mean, nbr_cov, nbrs)
+    if mix.size:
+        mean[mix], cov[mix] = mixture_moments(
+            mean[mix], cov[mix], nbr_mean[pick], nbr_cov[pick], p.neighbour_mix
+        )
 
     # 2. hand-off and track start
     policy = p.motion_policy
@@ -684,22 +681,19 @@ def _source_step(
         particles[h] = predict_particles(
             particles[h], p.dt, p.accel_psd, p.turn_sd, p.field, [rngs[i] for i in h]
         )
-    if p.neighbour_mix > 0.0 and nbrs.mask.shape[1]:
-        # a neighbour's track that contradicts the own keeps some prior mass in the own
-        # particles: tracks started apart (a ring read as one side) otherwise never meet
-        other, has_other = _contradicting_neighbour(mean, cov, nbr_mean, nbr_cov, nbrs.active)
-        mix = np.flatnonzero(has & has_other)
-        if mix.size:
-            rows_mix = (mix, other[mix])
-            particles[mix], log_w[mix] = mix_in_hypothesis(
-                particles[mix],
-                log_w[mix],
-                nbr_mean[rows_mix],
-                nbr_cov[rows_mix],
-                p.neighbour_mix,
-                p.field,
-                [rngs[i] for i in mix],
-            )
+    # a neighbour's track that contradicts the own keeps some prior mass in the own
+    # particles: tracks started apart (a ring read as one side) otherwise never meet
+    mix, rows_mix = _tracks_to_mix(p, has, mean, cov, nbr_mean, nbr_cov, nbrs)
+    if mix.size:
+        particles[mix], log_w[mix] = mix_in_hypothesis(
+            particles[mix],
+            log_w[mix],
+            nbr_mean[rows_mix],
+            nbr_cov[rows_mix],
+            p.neighbour_mix,
+            p.field,
+            [rngs[i] for i in mix],
+        )
 
     # 2. hand-off (woken, or detecting gas near a neighbour's source estimate) and start
     rows = np.arange(b)
@@ -826,6 +820,26 @@ def _source_step(
 
 
 CONTRADICTION_GATE = float(chdtri(2, 1.0 - 0.999))  # tracks whose positions differ beyond it
+
+
+def _tracks_to_mix(
+    p: TrackerParams,
+    has: np.ndarray,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    nbr_mean: np.ndarray,
+    nbr_cov: np.ndarray,
+    nbrs: Neighbours,
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """With `neighbour_mix` on, the rows (R,) holding a track that an active neighbour's
+    contradicts and, as an index pair into the neighbour arrays, that neighbour (the
+    narrowest such); empty rows otherwise."""
+    none = np.zeros(0, int)
+    if p.neighbour_mix <= 0.0 or not nbrs.mask.shape[1]:
+        return none, (none, none)
+    other, has_other = _contradicting_neighbour(mean, cov, nbr_mean, nbr_cov, nbrs.active)
+    mix = np.flatnonzero(has & has_other)
+    return mix, (mix, other[mix])
 
 
 def _contradicting_neighbour(

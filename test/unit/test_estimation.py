@@ -576,6 +576,63 @@ def test_grid_loglik_names_the_kinds_it_knows():
         grid_loglik(pts, pts, readings, A, 25.0, kind="loose")
 
 
+def _loglik_one_point(x, y, sensors, z, var, det, present, kind, slack, cell, radius):
+    """grid_loglik of one point, written out sensor by sensor (eq. 9 and the range limits)."""
+    total = 0.0
+    for (sx, sy), zm, rm, dm, pm in zip(sensors, z, var, det, present, strict=True):
+        if not pm:
+            continue
+        d = float(np.hypot(x - sx, y - sy))
+        if dm:
+            r = rm
+            if cell is not None:
+                grad = -A * np.array([x - sx, y - sy]) / max(d, 0.5) ** 3
+                r = rm + grad @ cell @ grad
+            h = A / max(d, 0.5)
+            term = -0.5 * (zm - h) ** 2 / r - (0.5 * np.log(r) if cell is not None else 0.0)
+            limit = radius + (slack if kind == "relaxed" else 0.0)
+            total += term if kind == "amplitudes" or d <= limit else -np.inf
+        elif kind == "strict" and d <= radius:
+            total += -np.inf
+        elif kind == "relaxed" and d < radius - slack:
+            total += -np.inf
+    return total
+
+
+@pytest.mark.parametrize("kind", ["strict", "relaxed", "amplitudes"])
+@pytest.mark.parametrize("averaged", [False, True])
+def test_grid_loglik_matches_a_point_by_point_sum(kind, averaged):
+    """Every row, point and sensor against the likelihood written out one at a time: rows
+    with different numbers of present, detecting and silent sensors in one batch, silent
+    sensors inside and far outside the range, and sensors closer than the 0.5 m clamp."""
+    rng = np.random.default_rng(8)
+    rows, sensors_per_row, points, radius = 7, 6, 40, 25.0
+    sensors = rng.uniform(0.0, 60.0, (rows, sensors_per_row, 2))
+    sensors[0, 0] = [500.0, 500.0]  # silent and out of reach of every point
+    present = rng.random((rows, sensors_per_row)) < 0.7
+    present[1] = False  # a row without readings
+    detected = rng.random((rows, sensors_per_row)) < 0.5
+    detected[0, 0] = False
+    z = rng.uniform(3.0, 40.0, (rows, sensors_per_row))
+    var = rng.uniform(0.05, 0.5, (rows, sensors_per_row))
+    px, py = rng.uniform(10.0, 50.0, (2, rows, points))
+    px[2, 0], py[2, 0] = sensors[2, 1] + 0.1  # inside the clamp of sensor 1
+    slack = rng.uniform(0.0, 3.0, rows)
+    cells = random_spd(rng, rows, 2, 0.01, 1.0) if averaged else None
+    readings = Readings(sensors, z, var, detected, present)
+    got = grid_loglik(px, py, readings, A, radius, kind, slack, cells)
+    want = np.zeros((rows, points))
+    for b in range(rows):
+        row = (sensors[b], z[b], var[b], detected[b], present[b], kind, slack[b])
+        cell = None if cells is None else cells[b]
+        for g in range(points):
+            want[b, g] = _loglik_one_point(px[b, g], py[b, g], *row, cell, radius)
+    assert np.array_equal(np.isinf(got), np.isinf(want))
+    assert np.isfinite(want).any() and (kind == "amplitudes" or np.isinf(want).any())
+    np.testing.assert_allclose(got[np.isfinite(want)], want[np.isfinite(want)], rtol=1e-12)
+    assert np.all(got[1] == 0.0)
+
+
 def test_grid_update_without_ranges_ignores_silences_and_range_limits():
     """ranges=False: the amplitudes alone (what the PCRLB counts). A silent sensor that
     rules out one of two ring crossings moves the ranged posterior, not this one."""

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mstrack_node.core.linalg import planar_norm
+
 EDGE_MARGIN_M = 1e-6  # keeps rounding from pushing a kept edge past r_c
 
 
@@ -26,10 +28,10 @@ def rng_neighbours(
     max(d_iw, d_jw) < d_ij. Every possible witness lies within d_ij of i, so the test is
     exact with one-hop information only and both ends agree on it.
     """
-    d_own = np.sqrt(((nbr - own[:, None, :]) ** 2).sum(axis=-1))  # (B,M)
+    d_own = planar_norm(nbr - own[:, None, :])  # (B,M)
     valid = mask & (d_own <= comm_radius)
     diff = nbr[:, :, None, :] - nbr[:, None, :, :]
-    d_nn = np.sqrt((diff**2).sum(axis=-1))  # (B,M,M): d_jw
+    d_nn = planar_norm(diff)  # (B,M,M): d_jw
     witness = valid[:, None, :] & (np.maximum(d_own[:, None, :], d_nn) < d_own[:, :, None])
     return valid & ~np.any(witness, axis=2)
 
@@ -55,7 +57,7 @@ def node_potential(
     own (B,C,2) candidate positions, nbr (B,M,2), edges (B,M) -> (B,C). The factor 2 is
     eq. (21)'s: each edge appears once in i's and once in j's neighbour sum.
     """
-    d = np.sqrt(((own[:, :, None, :] - nbr[:, None, :, :]) ** 2).sum(axis=-1))  # (B,C,M)
+    d = planar_norm(own[:, :, None, :] - nbr[:, None, :, :])  # (B,C,M)
     terms = np.where(edges[:, None, :], phi(d, comm_radius, stretch_start), 0.0)
     total = np.zeros(own.shape[:2])
     for m in range(nbr.shape[1]):
@@ -68,7 +70,7 @@ def node_potential_gradient(
 ) -> np.ndarray:
     """dU/deta_i (eq. 21, without obstacles) at candidate positions own (B,C,2)."""
     diff = own[:, :, None, :] - nbr[:, None, :, :]
-    d = np.sqrt((diff**2).sum(axis=-1))
+    d = planar_norm(diff)
     coef = np.where(edges[:, None, :], phi_derivative(d, comm_radius, stretch_start), 0.0)
     coef = coef / np.maximum(d, 1e-12)
     grad = np.zeros(own.shape)

@@ -311,49 +311,73 @@ def grid_loglik(
     if kind not in LIKELIHOOD_KINDS:
         raise ValueError(f"likelihood kind {kind!r}: expected one of {LIKELIHOOD_KINDS}")
     sensors, z, noise_var = readings.sensors, readings.z, readings.noise_var
-    detected, present = readings.detected, readings.present
+    detected = readings.detected & readings.present
     out = np.zeros(px.shape)
-    slack = np.broadcast_to(np.asarray(slack, float), (px.shape[0],))[:, None]
-    if cell_cov is not None:
-        cxx, cxy, cyy = (cell_cov[:, i, j, None] for i, j in ((0, 0), (0, 1), (1, 1)))
-    # a silent sensor farther than the sensing radius from every point's bounding box
-    # excludes nothing: skipped (adding zeros would not change a bit)
-    low = np.stack([px.min(axis=1), py.min(axis=1)], axis=1)
-    high = np.stack([px.max(axis=1), py.max(axis=1)], axis=1)
-    for m in range(sensors.shape[1]):  # fixed order: results do not depend on the batch
-        det_m = detected[:, m] & present[:, m]
-        silent_m = ~detected[:, m] & present[:, m]
-        if silent_m.any() and kind != "amplitudes":
-            gap = np.maximum(np.maximum(low - sensors[:, m], sensors[:, m] - high), 0.0)
-            silent_m = silent_m & (np.sqrt((gap * gap).sum(axis=1)) <= sensing_radius)
-        if not (det_m.any() or (silent_m.any() and kind != "amplitudes")):
-            continue
-        ex = px - sensors[:, m, 0, None]
-        ey = py - sensors[:, m, 1, None]
-        d = np.sqrt(ex * ex + ey * ey)
-        det_m, silent_m = det_m[:, None], silent_m[:, None]
-        if det_m.any():
-            r = np.where(present[:, m], noise_var[:, m], 1.0)[:, None]
-            clamped = np.maximum(d, 0.5)
-            if cell_cov is None:
-                term = -0.5 * (z[:, m, None] - a / clamped) ** 2 / r
-            else:  # grad h = -a e / d^3 (amplitude_jacobian)
-                spread = (cxx * ex * ex + 2.0 * cxy * ex * ey + cyy * ey * ey) * (
-                    a / clamped**3
-                ) ** 2
-                r = r + spread
-                term = -0.5 * (z[:, m, None] - a / clamped) ** 2 / r - 0.5 * np.log(r)
-            if kind == "strict":
-                out = out + np.where(det_m, np.where(d <= sensing_radius, term, -np.inf), 0.0)
-            elif kind == "relaxed":
-                near = d <= sensing_radius + slack
-                out = out + np.where(det_m, np.where(near, term, -np.inf), 0.0)
-            else:
-                out = out + np.where(det_m, term, 0.0)
-        if silent_m.any() and kind == "strict":
-            out = out + np.where(silent_m & (d <= sensing_radius), -np.inf, 0.0)
-        elif silent_m.any() and kind == "relaxed":
-            out = out + np.where(silent_m & (d < sensing_radius - slack), -np.inf, 0.0)
+    slack = np.broadcast_to(np.asarray(slack, float), (px.shape[0],))
+    if kind == "amplitudes":
+        used = detected
+    else:
+        # a silent sensor farther than the sensing radius from every point's bounding box
+        # excludes nothing: skipped (adding zeros would not change a bit)
+        low = np.stack([px.min(axis=1), py.min(axis=1)], axis=1)[:, None, :]
+        high = np.stack([px.max(axis=1), py.max(axis=1)], axis=1)[:, None, :]
+        gap = np.maximum(np.maximum(low - sensors, sensors - high), 0.0)
+        near_box = np.sqrt((gap * gap).sum(axis=2)) <= sensing_radius
+        used = detected | (~readings.detected & readings.present & near_box)
+    # each row's used sensors in ascending index, packed to the front: slot k of a row is
+    # its k-th used sensor, so every row adds its terms in sensor order whatever the batch
+    order = np.argsort(~used, axis=1, kind="stable")
+    counts = used.sum(axis=1)
+    for k in range(int(counts.max(initial=0))):
+        idx = np.flatnonzero(counts > k)
+        m = order[idx, k]
+        # the rows' own arrays by a slice where every row takes part: no copies of the points
+        rows = slice(None) if idx.size == counts.size else idx
+        det = detected[idx, m][:, None]
+        # in place where it saves a temporary, each operation in the order written out
+        ex = px[rows] - sensors[idx, m, 0, None]
+        ey = py[rows] - sensors[idx, m, 1, None]
+        d = ex * ex
+        d += ey * ey
+        np.sqrt(d, out=d)
+        clamped = np.maximum(d, 0.5)
+        term = z[idx, m, None] - a / clamped
+        term **= 2
+        term *= -0.5
+        if cell_cov is None:  # -0.5 (z - h)^2 / r
+            term /= noise_var[idx, m, None]
+        else:  # -0.5 (z - h)^2 / r' - 0.5 log r', r' = r + grad h^T C grad h, grad h = -a e / d^3
+            c = cell_cov[rows]
+            r = c[:, 0, 0, None] * ex
+            r *= ex
+            part = 2.0 * c[:, 0, 1, None] * ex
+            part *= ey
+            r += part
+            np.multiply(c[:, 1, 1, None], ey, out=part)
+            part *= ey
+            r += part
+            np.power(clamped, 3, out=part)
+            np.divide(a, part, out=part)
+            part **= 2
+            r *= part
+            np.add(noise_var[idx, m, None], r, out=r)
+            term /= r
+            np.log(r, out=part)
+            part *= 0.5
+            term -= part
+        if kind == "strict":
+            inside = d <= sensing_radius
+            add = np.where(det, np.where(inside, term, -np.inf), np.where(inside, -np.inf, 0.0))
+        elif kind == "relaxed":
+            edge = slack[rows, None]
+            add = np.where(
+                det,
+                np.where(d <= sensing_radius + edge, term, -np.inf),
+                np.where(d < sensing_radius - edge, -np.inf, 0.0),
+            )
+        else:
+            add = term
+        out[rows] += add
     return out
 
 

@@ -25,6 +25,13 @@ def quadratic(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     return (x * matvec(a, x)).sum(axis=-1)
 
 
+def planar_norm(v: np.ndarray) -> np.ndarray:
+    """Euclidean length of planar vectors (..., 2): the same bits as summing their squares
+    over the last axis, several times faster than numpy's reduction over a length-2 axis."""
+    x, y = v[..., 0], v[..., 1]
+    return np.sqrt(x * x + y * y)
+
+
 def outer(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Batched outer product x y^T."""
     return x[..., :, None] * y[..., None, :]

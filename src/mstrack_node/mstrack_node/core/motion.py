@@ -16,6 +16,7 @@ from mstrack_node.core.connectivity import (
     node_potential,
     node_potential_gradient,
 )
+from mstrack_node.core.linalg import planar_norm
 from mstrack_node.core.obstacles import (
     keepout_fraction,
     obstacle_potential,
@@ -137,7 +138,7 @@ def _escape(problem: MotionProblem, steps: np.ndarray) -> np.ndarray:
     t = feasible_fraction(p.own, steps, p.nbr, p.edges, p.comm_radius, p.max_step, p.field)
     cand = steps * t[..., None]
     end = p.own[:, None, None, :] + cand[:, :, None, :]
-    d = np.sqrt(((end - p.keep_points[:, None, :, :]) ** 2).sum(axis=-1))
+    d = planar_norm(end - p.keep_points[:, None, :, :])
     d = np.where(p.keep_mask[:, None, :], d, np.inf).min(axis=2)
     pick = np.argmax(d, axis=1)
     return cand[np.arange(cand.shape[0]), pick]
@@ -157,7 +158,7 @@ def best_step(problem: MotionProblem) -> np.ndarray:
     p = problem
     b = p.own.shape[0]
     grad = objective_gradient(p, np.zeros((b, 1, 2)))[:, 0]
-    norm = np.sqrt((grad * grad).sum(axis=-1))
+    norm = planar_norm(grad)
     gdir = np.where(norm[:, None] > 0, grad / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
     dirs = np.concatenate(
         [gdir[:, None, :], np.broadcast_to(_unit_directions(_DIRECTIONS), (b, _DIRECTIONS, 2))],

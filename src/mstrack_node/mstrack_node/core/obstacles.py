@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mstrack_node.core.linalg import planar_norm
+
 
 def scan_points(
     own: np.ndarray,
@@ -90,7 +92,7 @@ def obstacle_potential(
     cand: np.ndarray, virtual: np.ndarray, mask: np.ndarray, safe_distance: float
 ) -> np.ndarray:
     """sum_{m,l} phi'(||eta_i - eta'_{m,l}||) (eq. 20) at candidate positions (B,C,2) -> (B,C)."""
-    d = np.sqrt(((cand[:, :, None, :] - virtual[:, None, :, :]) ** 2).sum(axis=-1))
+    d = planar_norm(cand[:, :, None, :] - virtual[:, None, :, :])
     terms = np.where(mask[:, None, :], phi_obstacle(d, safe_distance), 0.0)
     total = np.zeros(cand.shape[:2])
     for v in range(virtual.shape[1]):  # fixed order: results do not depend on the batch
@@ -103,7 +105,7 @@ def obstacle_potential_gradient(
 ) -> np.ndarray:
     """Gradient of obstacle_potential in eta_i (the phi' part of eq. 21); (B,C,2)."""
     diff = cand[:, :, None, :] - virtual[:, None, :, :]
-    d = np.sqrt((diff**2).sum(axis=-1))
+    d = planar_norm(diff)
     coef = np.where(mask[:, None, :], phi_obstacle_derivative(d, safe_distance), 0.0)
     coef = coef / np.maximum(d, 1e-12)
     grad = np.zeros(cand.shape)

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from mstrack_node.core.linalg import planar_norm
+
 MIN_RANGE_M = 0.5  # ranges below this are clamped: the model is singular at the source
 
 
 def _offset(target: np.ndarray, sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     e = target - sensor
-    d = np.sqrt((e * e).sum(axis=-1))
+    d = planar_norm(e)
     return e, np.maximum(d, MIN_RANGE_M)
 
 

@@ -79,7 +79,7 @@ from mstrack_node.core.estimation import (
     mixture_moments,
     predict,
 )
-from mstrack_node.core.linalg import det2, inv2, major_axis_variance
+from mstrack_node.core.linalg import det2, inv2, major_axis_variance, planar_norm
 from mstrack_node.core.motion import MotionProblem, best_step
 from mstrack_node.core.obstacles import keepout_fraction, nearby, scan_points, virtual_nodes
 from mstrack_node.core.quality import measurement_information
@@ -326,7 +326,7 @@ def neighbours_from_reports(
     c = ReportColumns
     order = np.argsort(reports[:, c.ID], kind="stable")
     rows = reports[order]
-    d = np.sqrt(((rows[None, :, c.X : c.Y + 1] - receiver_pos[:, None, :]) ** 2).sum(axis=-1))
+    d = planar_norm(rows[None, :, c.X : c.Y + 1] - receiver_pos[:, None, :])
     keep = (d <= comm_radius) & (rows[None, :, c.ID] != receiver_ids[:, None])
     width = int(keep.sum(axis=1).max()) if keep.size else 0
     # stable sort of "not kept" moves kept rows to the front in id order
@@ -480,7 +480,7 @@ def node_step(
     active = active & ~(conflict & ~restart)
 
     # 4. release
-    dist = np.sqrt(((mean[:, :2] - own) ** 2).sum(axis=-1))
+    dist = planar_norm(mean[:, :2] - own)
     var_pos = cov[:, 0, 0] + cov[:, 1, 1]
     left = (~detected & (dist > p.release_radius)) if policy != "all-active" else False
     release = active & (left | (var_pos > p.lost_variance))
@@ -498,7 +498,7 @@ def node_step(
     if np.any(movers):
         mv = np.flatnonzero(movers)
         sensing = nbrs.mask[mv] & (
-            np.sqrt(((nbrs.pos[mv] - target[mv, None, :]) ** 2).sum(axis=-1)) <= p.sensing_radius
+            planar_norm(nbrs.pos[mv] - target[mv, None, :]) <= p.sensing_radius
         )
         # every measurement of step k+1 carries the information the filter will give it:
         # noise plus linearization variance under the predicted covariance
@@ -569,7 +569,7 @@ def _idle_motion(
         idle = np.flatnonzero(~active)
         if idle.size:
             step = home[idle] - own[idle]
-            norm = np.sqrt((step * step).sum(axis=-1))
+            norm = planar_norm(step)
             step = (
                 step * np.where(norm > limit, limit / np.where(norm > 0, norm, 1.0), 1.0)[:, None]
             )
@@ -630,7 +630,7 @@ def _wake_list(
     radius = np.full(b, wake_radius)
     if wake_spread > 0.0:
         radius = radius + wake_spread * np.sqrt(major_axis_variance(target_cov))
-    dist = np.sqrt(((nbrs.pos - target[:, None, :]) ** 2).sum(axis=-1))
+    dist = planar_norm(nbrs.pos - target[:, None, :])
     near = dist <= radius[:, None]
     wake_mask = active[:, None] & nbrs.mask & ~nbrs.active & near
     wake = np.full((b, MAX_WAKE), NO_WAKE)
@@ -699,7 +699,7 @@ def _source_step(
     rows = np.arange(b)
     donor_mean = nbr_mean[rows, donor] if nbrs.mask.shape[1] else mean
     donor_cov = nbr_cov[rows, donor] if nbrs.mask.shape[1] else cov
-    donor_near = np.sqrt(((donor_mean[:, :2] - own) ** 2).sum(axis=-1)) <= p.wake_radius
+    donor_near = planar_norm(donor_mean[:, :2] - own) <= p.wake_radius
     adopt = ~has & has_donor & (woken | (detected & donor_near))
     mean = np.where(adopt[:, None], donor_mean, mean)
     cov = np.where(adopt[:, None, None], donor_cov, cov)
@@ -760,7 +760,7 @@ def _source_step(
         )
 
     # 4. release: the source estimate has left, is lost, or the measurements contradict it
-    dist = np.sqrt(((mean[:, :2] - own) ** 2).sum(axis=-1))
+    dist = planar_norm(mean[:, :2] - own)
     # contradicted: even the most probable particle does not explain the readings
     wrong = source_residual_outlier(best, all_pos, all_z, all_var, all_present, model)
     # lost: even the main mode is broad. Not the spread of all the particles: a source that
@@ -905,7 +905,7 @@ def _greedy_step(
     go = detected & (active | has_donor)
     limit = p.max_speed * p.dt
     step = goal - own
-    norm = np.sqrt((step * step).sum(axis=-1))
+    norm = planar_norm(step)
     step = step * np.where(norm > limit, limit / np.where(norm > 0, norm, 1.0), 1.0)[:, None]
     step = np.where(go[:, None], step, 0.0)
     t = feasible_fraction(own, step[:, None], nbrs.pos, edges, p.comm_radius, limit, p.field)
@@ -922,7 +922,7 @@ def _contradicted(
 ) -> np.ndarray:
     """Whether an estimate lies well inside the range of a silent sensor or well outside the
     range of a detecting one; the margin grows with the estimate's own uncertainty."""
-    d = np.sqrt(((pos - mean[:, None, :2]) ** 2).sum(axis=-1))
+    d = planar_norm(pos - mean[:, None, :2])
     margin = (2.0 * np.sqrt(cov[:, 0, 0] + cov[:, 1, 1]) + 1.0)[:, None]
     silent = present & ~det & (d < p.sensing_radius - margin)
     far = det & (d > p.sensing_radius + margin)

@@ -32,3 +32,18 @@ def test_stage_shares_and_ceilings_follow_the_profile() -> None:
         "4,000 node-steps/s",
         "motion planner (best_step) 25% of the time: without it at most 1,333 node-steps/s",
     ]
+
+
+def test_grid_work_counts_the_terms_and_puts_grid_loglik_back() -> None:
+    """A short run of the grid-work section: it counts terms (the 100-node scene updates
+    on some steps), derives its ceiling from them, and leaves the core as it found it."""
+    from mstrack_node.core import estimation
+
+    real = estimation.grid_loglik
+    work = bench.bench_grid_work(steps=4)
+    assert estimation.grid_loglik is real
+    assert work["terms_per_node_step"] > 0 and work["largest_call_terms"] > 0
+    per_term = min(work["numpy_ns_per_term_in_run"], work["numpy_ns_per_term_batched"])
+    ceiling = 1e9 / (work["terms_per_node_step"] * per_term)
+    assert abs(work["ceiling_node_steps_per_s"] - ceiling) <= 1e-3 * ceiling
+    assert work["ns_per_term_for_target"] == round(1e3 / work["terms_per_node_step"], 2)

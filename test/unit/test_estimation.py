@@ -9,6 +9,7 @@ from mstrack_node.core.estimation import (
     grid_loglik,
     grid_update,
     information_update,
+    loglik_sensors,
     mixture_moments,
     predict,
     process_noise,
@@ -631,6 +632,34 @@ def test_grid_loglik_matches_a_point_by_point_sum(kind, averaged):
     assert np.isfinite(want).any() and (kind == "amplitudes" or np.isinf(want).any())
     np.testing.assert_allclose(got[np.isfinite(want)], want[np.isfinite(want)], rtol=1e-12)
     assert np.all(got[1] == 0.0)
+
+
+@pytest.mark.parametrize("kind", ["strict", "relaxed", "amplitudes"])
+def test_loglik_sensors_leaves_out_only_sensors_that_change_nothing(kind):
+    """Every detecting sensor is used; a sensor left out is a silent one whose term is zero
+    at every point: beyond reach of all of them, or any under `amplitudes`."""
+    rng = np.random.default_rng(12)
+    rows, count, points = 5, 8, 30
+    sensors = rng.uniform(0.0, 150.0, (rows, count, 2))
+    present = rng.random((rows, count)) < 0.8
+    detected = rng.random((rows, count)) < 0.4
+    z, var = rng.uniform(3.0, 40.0, (rows, count)), np.full((rows, count), 0.2)
+    px, py = rng.uniform(60.0, 90.0, (2, rows, points))
+    used = loglik_sensors(px, py, Readings(sensors, z, var, detected, present), 25.0, kind)
+    assert np.all(used[detected & present]) and not np.any(used[~present])
+    left_out = np.argwhere(present & ~used)
+    assert left_out.size and (kind == "amplitudes" or np.any(used & ~detected))
+    slack = 1.0
+    reach = {"strict": 25.0, "relaxed": 25.0 - slack, "amplitudes": -1.0}[kind]
+    for b, m in left_out:  # a silent sensor's term is -inf at points within its reach, else 0
+        nearest = np.min(np.hypot(px[b] - sensors[b, m, 0], py[b] - sensors[b, m, 1]))
+        assert nearest > reach
+    # and the sensors that reach a point are there (so that the check above has teeth)
+    reached = [
+        np.min(np.hypot(px[b] - sensors[b, m, 0], py[b] - sensors[b, m, 1])) <= reach
+        for b, m in np.argwhere(present & ~detected)
+    ]
+    assert kind == "amplitudes" or 0 < sum(reached) < len(reached)
 
 
 def test_grid_update_without_ranges_ignores_silences_and_range_limits():

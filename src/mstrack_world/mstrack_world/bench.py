@@ -8,6 +8,8 @@ state at the time; add a section by appending one):
 - sim_batch: seeds stepped side by side (`reference_sim.simulate_batch`, as sweeps run
   them): node-steps per second of 1, 5 and 20 seeds of the 100-node scene and of the
   scenario itself;
+- grid_work: the grid measurement update's point-sensor likelihood terms per node-step on
+  the 100-node scene, numpy's time per term, and the rate that arithmetic alone allows;
 - run: `mstrack run` lockstep steps per second with 10 and with 30 sensor processes, the
   time from start to all nodes ready with 30, the resident memory (VmRSS) of every sensor
   process sampled during the run, and the CPU seconds the processes used per step;
@@ -30,6 +32,7 @@ import sys
 import tempfile
 import threading
 import time
+import timeit
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -133,6 +136,75 @@ def profile_stages(stats: pstats.Stats, rate: float) -> list[str]:
             f"{rate / (1.0 - share):,.0f} node-steps/s"
         )
     return out
+
+
+BATCHED_COPIES = 64  # the largest call's rows repeated: numpy's per-call overhead amortized
+
+
+def bench_grid_work(steps: int = 200) -> dict[str, Any]:
+    """The grid measurement update's arithmetic on the 100-node scene: the point-sensor
+    likelihood terms it adds per node-step (counted with `loglik_sensors`, the terms
+    `grid_loglik` computes), numpy's time per term on the run's largest call, and the rate
+    the simulator could reach at most if nothing but those terms took any time (CPU time
+    of that call as it was, and with its rows repeated so that numpy's call overhead is
+    spread over more terms; the ceiling takes the faster of the two)."""
+    from unittest import mock
+
+    import numpy as np
+
+    from mstrack_node.core import estimation
+    from mstrack_world.reference_sim import simulate
+    from mstrack_world.scenario import load_scenario
+
+    real = estimation.grid_loglik
+    seen = {"calls": 0, "rows": 0, "terms": 0, "largest": 0}
+    largest: list[tuple] = []
+
+    def counting(px, py, readings, a, sensing_radius, kind="strict", *rest, **kw):
+        used = estimation.loglik_sensors(px, py, readings, sensing_radius, kind)
+        terms = int(used.sum()) * px.shape[1]
+        seen["calls"] += 1
+        seen["rows"] += px.shape[0]
+        seen["terms"] += terms
+        if terms > seen["largest"]:
+            seen["largest"] = terms
+            largest[:] = [(px, py, readings, a, sensing_radius, kind, *rest)]
+            largest.append(kw)
+        return real(px, py, readings, a, sensing_radius, kind, *rest, **kw)
+
+    scenario = load_scenario(CONFIG, {**SIM_100, "steps": steps})
+    with mock.patch.object(estimation, "grid_loglik", counting):
+        summary, _ = simulate(scenario)
+    node_steps = summary["steps"] * summary["nodes"]
+    (px, py, readings, *rest), kw = largest
+
+    def ns_per_term(copies: int) -> float:
+        """numpy's time per term of the largest call with its rows repeated `copies` times."""
+        rows = np.tile(np.arange(px.shape[0]), copies)
+        args = (px[rows], py[rows], readings.take(rows), *rest[:3])
+        extra = [np.asarray(x)[rows] if np.ndim(x) else x for x in rest[3:]]
+        kws = {k: np.asarray(v)[rows] if np.ndim(v) else v for k, v in kw.items()}
+        call = lambda: real(*args, *extra, **kws)  # noqa: E731
+        best = min(timeit.repeat(call, timer=time.process_time, number=3, repeat=5)) / 3
+        return 1e9 * best / (copies * seen["largest"])
+
+    in_run, batched = ns_per_term(1), ns_per_term(BATCHED_COPIES)
+    per_node_step = seen["terms"] / node_steps
+    target = TARGETS["sim_node_steps_per_s"]
+    return {
+        "steps": steps,
+        "nodes": summary["nodes"],
+        "grid_loglik_calls_per_step": round(seen["calls"] / summary["steps"], 2),
+        "grid_rows_per_node_step": round(seen["rows"] / node_steps, 4),
+        "terms_per_node_step": round(per_node_step, 1),
+        "largest_call_terms": seen["largest"],
+        "numpy_ns_per_term_in_run": round(in_run, 2),
+        "numpy_ns_per_term_batched": round(batched, 2),
+        "batched_copies": BATCHED_COPIES,
+        "ceiling_node_steps_per_s": round(1e9 / (per_node_step * min(in_run, batched))),
+        "ns_per_term_for_target": round(1e9 / target / per_node_step, 2),
+        **machine(),
+    }
 
 
 def bench_batch(seeds: tuple[int, ...] = (1, 5, 20), steps: int = 200) -> dict[str, Any]:
@@ -347,6 +419,7 @@ def bench_scale() -> dict[str, Any]:
 SECTIONS: list[tuple[str, Callable[[], dict[str, Any]]]] = [
     ("sim", bench_sim),
     ("sim_batch", bench_batch),
+    ("grid_work", bench_grid_work),
     ("run", bench_run),
     ("sweep", bench_sweep),
     ("scale", bench_scale),
@@ -424,13 +497,24 @@ def print_table(results: dict[str, Any]) -> None:
                 w["load_average_at_start"],
             )
         )
-    width = max(len(x[0]) for x in rows)
-    print(f"{'figure':<{width}}  {'value':>12}  {'target':>12}  {'met':>5}  cores  load")
+    width = max((len(x[0]) for x in rows), default=0)
+    if rows:
+        print(f"{'figure':<{width}}  {'value':>12}  {'target':>12}  {'met':>5}  cores  load")
     for name, value, target, met, cores, load in rows:
         print(f"{name:<{width}}  {value!s:>12}  {target:>12}  {met!s:>5}  {cores:>5}  {load}")
     sc = results.get("scale")
     if sc:
         print(f"  scale: {json.dumps(sc)}")
+    g = results.get("grid_work")
+    if g:
+        print(
+            f"  grid_work: {g['terms_per_node_step']:,.0f} point-sensor likelihood terms per "
+            f"node-step ({g['nodes']} nodes, {g['steps']} steps); numpy: "
+            f"{g['numpy_ns_per_term_in_run']} ns a term in the run's largest call, "
+            f"{g['numpy_ns_per_term_batched']} ns with its rows x {g['batched_copies']}: at most "
+            f"{g['ceiling_node_steps_per_s']:,} node-steps/s if nothing else took time; "
+            f"1,000,000 needs {g['ns_per_term_for_target']} ns a term"
+        )
     for b in results.get("sim_batch", {}).get("batches", []):
         print(
             f"  sim_batch: {b['seeds']} x {b['scene']} ({b['nodes_per_run']} nodes) side by "

@@ -23,6 +23,7 @@ from mstrack_node.core.linalg import (
     matmul,
     matvec,
     outer,
+    planar_norm,
     symmetrize,
 )
 from mstrack_node.core.sensing import amplitude, amplitude_jacobian, linearization_variance
@@ -287,6 +288,22 @@ class Readings:
 LIKELIHOOD_KINDS = ("strict", "relaxed", "amplitudes")
 
 
+def loglik_sensors(
+    px: np.ndarray, py: np.ndarray, readings: Readings, sensing_radius: float, kind: str
+) -> np.ndarray:
+    """The sensors (B,M) whose terms `grid_loglik` adds for each row's points (px, py) (B,G):
+    the detecting ones, and for the kinds with range limits the silent ones that reach
+    some point (a silent sensor farther than the sensing radius from every point's
+    bounding box excludes nothing: skipped, since adding zeros would not change a bit)."""
+    detected = readings.detected & readings.present
+    if kind == "amplitudes":
+        return detected
+    low = np.stack([px.min(axis=1), py.min(axis=1)], axis=1)[:, None, :]
+    high = np.stack([px.max(axis=1), py.max(axis=1)], axis=1)[:, None, :]
+    gap = np.maximum(np.maximum(low - readings.sensors, readings.sensors - high), 0.0)
+    return detected | (~readings.detected & readings.present & (planar_norm(gap) <= sensing_radius))
+
+
 def grid_loglik(
     px: np.ndarray,
     py: np.ndarray,
@@ -314,16 +331,7 @@ def grid_loglik(
     detected = readings.detected & readings.present
     out = np.zeros(px.shape)
     slack = np.broadcast_to(np.asarray(slack, float), (px.shape[0],))
-    if kind == "amplitudes":
-        used = detected
-    else:
-        # a silent sensor farther than the sensing radius from every point's bounding box
-        # excludes nothing: skipped (adding zeros would not change a bit)
-        low = np.stack([px.min(axis=1), py.min(axis=1)], axis=1)[:, None, :]
-        high = np.stack([px.max(axis=1), py.max(axis=1)], axis=1)[:, None, :]
-        gap = np.maximum(np.maximum(low - sensors, sensors - high), 0.0)
-        near_box = np.sqrt((gap * gap).sum(axis=2)) <= sensing_radius
-        used = detected | (~readings.detected & readings.present & near_box)
+    used = loglik_sensors(px, py, readings, sensing_radius, kind)
     # each row's used sensors in ascending index, packed to the front: slot k of a row is
     # its k-th used sensor, so every row adds its terms in sensor order whatever the batch
     order = np.argsort(~used, axis=1, kind="stable")

@@ -31,8 +31,9 @@
     grid_ranges: false      # true: the grid update also uses the sensing-range limits and
                             # the silences, information the PCRLB does not count
     iekf_iterations: 3      # relinearisations of the iekf update
-    neighbour_mix: 0.0      # 0.5: a track that a neighbour's contradicts first becomes
-                            # their mixture (beyond the paper; docs/RESULTS.md sec. 4)
+    neighbour_mix: 0.5      # a track that an active neighbour's contradicts first becomes
+                            # their mixture, half each, so that the readings choose (beyond
+                            # the paper; 0 turns it off; docs/RESULTS.md sec. 4)
     field: [0.0, 0.0, 120.0, 120.0]
     mobile: true
     idle_return: false      # true: idle nodes return home (beyond the paper, which keeps them still)

@@ -647,10 +647,13 @@ def test_loglik_sensors_leaves_out_only_sensors_that_change_nothing(kind):
     px, py = rng.uniform(60.0, 90.0, (2, rows, points))
     used = loglik_sensors(px, py, Readings(sensors, z, var, detected, present), 25.0, kind)
     assert np.all(used[detected & present]) and not np.any(used[~present])
+    if kind == "amplitudes":  # no range limits: the silent sensors add nothing anywhere
+        assert np.array_equal(used, detected & present)
+        return
     left_out = np.argwhere(present & ~used)
-    assert left_out.size and (kind == "amplitudes" or np.any(used & ~detected))
+    assert left_out.size and np.any(used & ~detected)
     slack = 1.0
-    reach = {"strict": 25.0, "relaxed": 25.0 - slack, "amplitudes": -1.0}[kind]
+    reach = {"strict": 25.0, "relaxed": 25.0 - slack}[kind]
     for b, m in left_out:  # a silent sensor's term is -inf at points within its reach, else 0
         nearest = np.min(np.hypot(px[b] - sensors[b, m, 0], py[b] - sensors[b, m, 1]))
         assert nearest > reach
@@ -659,7 +662,7 @@ def test_loglik_sensors_leaves_out_only_sensors_that_change_nothing(kind):
         np.min(np.hypot(px[b] - sensors[b, m, 0], py[b] - sensors[b, m, 1])) <= reach
         for b, m in np.argwhere(present & ~detected)
     ]
-    assert kind == "amplitudes" or 0 < sum(reached) < len(reached)
+    assert 0 < sum(reached) < len(reached)
 
 
 def test_grid_update_without_ranges_ignores_silences_and_range_limits():

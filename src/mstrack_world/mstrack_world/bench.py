@@ -158,7 +158,7 @@ def bench_grid_work(steps: int = 200) -> dict[str, Any]:
 
     real = estimation.grid_loglik
     seen = {"calls": 0, "rows": 0, "terms": 0, "largest": 0}
-    largest: list[tuple] = []
+    largest: dict[str, Any] = {}  # the arguments of the call with the most terms
 
     def counting(px, py, readings, a, sensing_radius, kind="strict", *rest, **kw):
         used = estimation.loglik_sensors(px, py, readings, sensing_radius, kind)
@@ -168,15 +168,14 @@ def bench_grid_work(steps: int = 200) -> dict[str, Any]:
         seen["terms"] += terms
         if terms > seen["largest"]:
             seen["largest"] = terms
-            largest[:] = [(px, py, readings, a, sensing_radius, kind, *rest)]
-            largest.append(kw)
+            largest.update(args=(px, py, readings, a, sensing_radius, kind, *rest), kw=kw)
         return real(px, py, readings, a, sensing_radius, kind, *rest, **kw)
 
     scenario = load_scenario(CONFIG, {**SIM_100, "steps": steps})
     with mock.patch.object(estimation, "grid_loglik", counting):
         summary, _ = simulate(scenario)
     node_steps = summary["steps"] * summary["nodes"]
-    (px, py, readings, *rest), kw = largest
+    (px, py, readings, *rest), kw = largest["args"], largest["kw"]
 
     def ns_per_term(copies: int) -> float:
         """numpy's time per term of the largest call with its rows repeated `copies` times."""

@@ -341,7 +341,6 @@ def grid_loglik(
         m = order[idx, k]
         # the rows' own arrays by a slice where every row takes part: no copies of the points
         rows = slice(None) if idx.size == counts.size else idx
-        det = detected[idx, m][:, None]
         # in place where it saves a temporary, each operation in the order written out
         ex = px[rows] - sensors[idx, m, 0, None]
         ey = py[rows] - sensors[idx, m, 1, None]
@@ -373,6 +372,8 @@ def grid_loglik(
             np.log(r, out=part)
             part *= 0.5
             term -= part
+        if kind != "amplitudes":  # under the amplitudes alone every used sensor detects
+            det = detected[idx, m][:, None]
         if kind == "strict":
             inside = d <= sensing_radius
             add = np.where(det, np.where(inside, term, -np.inf), np.where(inside, -np.inf, 0.0))

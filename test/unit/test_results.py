@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from mstrack_world.reference_sim import simulate
-from mstrack_world.results import _study_map, _study_record, main, wide_seed_check
+from mstrack_world.results import (
+    _nearest_table,
+    _study_map,
+    _study_record,
+    main,
+    nearest_node_bins,
+    nees_by_nearest_node,
+    wide_seed_check,
+)
 from mstrack_world.scenario import load_scenario
 
 CONFIG = str(Path(__file__).resolve().parents[2] / "config" / "point_target.yaml")
@@ -47,3 +55,104 @@ def test_results_refuses_fewer_than_two_seeds(args, tmp_path, capsys):
     assert stop.value.code == 2
     assert "at least 2" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def _records(rng: np.random.Generator, runs: int) -> list[dict]:
+    """Study records of random NEES values and nearest-node distances, in every bin."""
+    out = []
+    for _ in range(runs):
+        n = int(rng.integers(5, 40))
+        out.append(
+            {
+                "nees": rng.chisquare(4, n).tolist(),
+                "nees_position": rng.chisquare(2, n).tolist(),
+                "nees_velocity": rng.chisquare(2, n).tolist(),
+                "nearest_node_m": rng.uniform(0.0, 30.0, n).tolist(),
+            }
+        )
+    return out
+
+
+def test_nearest_node_bins_match_a_step_by_step_count():
+    rs = _records(np.random.default_rng(3), 6)
+    rs[0]["nearest_node_m"][0] = 2.0  # an edge belongs to the bin it starts
+    out = nearest_node_bins(rs)
+    steps = [(x, d) for r in rs for x, d in zip(r["nees"], r["nearest_node_m"], strict=True)]
+    total = sum(x for x, _ in steps)
+    assert out["steps"] == len(steps)
+    assert out["nees_pooled_mean"] == pytest.approx(total / len(steps))
+    pos = [x for r in rs for x in r["nees_position"]]
+    assert out["nees_position_pooled_mean"] == pytest.approx(sum(pos) / len(pos))
+    edges = [0.0, 2.0, 4.0, 7.0, 12.0, None]
+    assert [b["nearest_node_m"] for b in out["bins"]] == [
+        list(e) for e in zip(edges[:-1], edges[1:], strict=True)
+    ]
+    for b in out["bins"]:
+        lo, hi = b["nearest_node_m"]
+        inside = [x for x, d in steps if lo <= d and (hi is None or d < hi)]
+        assert b["step_share"] == pytest.approx(len(inside) / len(steps))
+        assert b["nees_pooled_mean"] == pytest.approx(sum(inside) / len(inside))
+        assert b["nees_sum_share"] == pytest.approx(sum(inside) / total)
+    assert sum(b["step_share"] for b in out["bins"]) == pytest.approx(1.0)
+
+
+def test_nearest_node_bins_leave_out_empty_bins():
+    rs = _records(np.random.default_rng(4), 2)
+    for r in rs:
+        r["nearest_node_m"] = [3.0] * len(r["nees"])
+    out = nearest_node_bins(rs)
+    assert [b["nearest_node_m"] for b in out["bins"]] == [[2.0, 4.0]]
+    assert out["bins"][0]["step_share"] == 1.0 and out["bins"][0]["nees_sum_share"] == 1.0
+
+
+def test_study_record_splits_nees_and_finds_the_nearest_node():
+    sc = load_scenario(CONFIG, {"steps": 30, "seed": 3, "target_speed": 0.3})
+    s, a = simulate(sc)
+    k0 = int(np.flatnonzero(np.isfinite(a["estimate"]).all(axis=1))[0])
+    a["alive"][k0, np.argmin(np.linalg.norm(a["nodes"][k0] - a["target"][k0], axis=1))] = False
+    rec = _study_record(sc, s, a)  # the nearest node of step k0 counted as dead
+    has = np.flatnonzero(np.isfinite(a["estimate"]).all(axis=1))
+    assert len(rec["nees_position"]) == len(rec["nees_velocity"]) == has.size > 0
+    for j, k in enumerate(has):
+        e = np.r_[a["target"][k], a["target_velocity"][k]] - a["estimate_state"][k]
+        p = a["estimate_cov"][k]
+        assert rec["nees_position"][j] == pytest.approx(e[:2] @ np.linalg.inv(p[:2, :2]) @ e[:2])
+        assert rec["nees_velocity"][j] == pytest.approx(e[2:] @ np.linalg.inv(p[2:, 2:]) @ e[2:])
+        nodes = a["nodes"][k][a["alive"][k]]
+        assert rec["nearest_node_m"][j] == pytest.approx(
+            min(np.hypot(*(q - a["target"][k])) for q in nodes)
+        )
+
+
+def test_nees_by_nearest_node_covers_every_speed_of_the_speed_sweep(tmp_path):
+    config = tmp_path / "short.yaml"
+    config.write_text(Path(CONFIG).read_text().replace("steps: 200", "steps: 15"))
+    out = nees_by_nearest_node(str(config), 2, jobs=1)
+    assert [r["speed_ratio"] for r in out] == [0.1, 0.316, 1.0, 3.16, 10.0]
+    for r, speed in zip(out, (0.3, 0.948, 3.0, 9.48, 30.0), strict=True):
+        runs = [
+            simulate(load_scenario(str(config), {"seed": s, "target_speed": speed})) for s in (1, 2)
+        ]
+        x = np.concatenate([a["nees"][np.isfinite(a["nees"])] for _, a in runs])
+        assert r["steps"] == x.size and r["nees_pooled_mean"] == pytest.approx(x.mean())
+        assert r["seeds"] == [1, 2]
+
+
+def test_nearest_table_names_each_bin_with_its_figures():
+    row = {
+        "speed_ratio": 0.316,
+        "seeds": [1, 2],
+        **nearest_node_bins(
+            [
+                {
+                    "nees": [1.0, 3.0, 8.0, 4.0],
+                    "nees_position": [1.0] * 4,
+                    "nees_velocity": [2.0] * 4,
+                    "nearest_node_m": [3.0, 3.5, 13.0, 20.0],
+                }
+            ]
+        ),
+    }
+    line = _nearest_table([row]).splitlines()[-1]
+    assert line.startswith("| 0.316 | 4 | 4.00 / 3.50 | 1.00 | 2.00 | ")
+    assert line.endswith("| 2-4 m: 50%, 2.0, 25%; 12 m and beyond: 50%, 6.0, 75% |")

@@ -26,12 +26,13 @@ import numpy as np
 from mstrack_node.core.tracker import POLICIES
 from mstrack_world.core.evaluation import (
     effective_sample_size,
+    nees,
     nees_band,
     pooled_mean_interval,
     step_interval,
 )
 from mstrack_world.scenario import Scenario, load_scenario
-from mstrack_world.sweep import SWEEPS, Task, execute, mean_ci, sweep
+from mstrack_world.sweep import SWEEPS, Task, execute, mean_ci, speed_values, sweep
 
 START = "<!-- GENERATED:START (make results) -->"
 END = "<!-- GENERATED:END -->"
@@ -55,6 +56,8 @@ FILTER_VARIANTS = (
 WIDE_SEEDS = 200
 # the white-noise part of W from the scenario's 0 up, on seeds 1..N and on N+1..2N
 PROCESS_NOISE_SCAN = (0.0, 0.001, 0.003, 0.005, 0.01, 0.02, 0.05)
+# bin edges (m) of the distance from the target to its nearest node, for the NEES by bin
+NEAREST_NODE_BINS_M = (0.0, 2.0, 4.0, 7.0, 12.0, float("inf"))
 
 
 def _study_runs(tasks: list[Task]) -> list[tuple[int, dict[str, Any]]]:
@@ -93,6 +96,9 @@ def _study_record(sc: Scenario, s: dict[str, Any], a: dict[str, np.ndarray]) -> 
         near = np.linalg.norm(a["nodes"][k] - a["nodes"][k, b], axis=1) <= sc.shared["comm_radius"]
         full[k] = bool(np.all(near[in_range[k]]))
     node_e2 = np.where(a["active"], ((a["node_estimate"] - t[:, None]) ** 2).sum(axis=2), np.inf)
+    error = a["estimate_state"] - np.concatenate([t, a["target_velocity"]], axis=1)
+    cov = a["estimate_cov"]
+    nearest = np.where(a["alive"], d, np.inf).min(axis=1)
     return {
         "summary": {
             k: s[k]
@@ -112,6 +118,9 @@ def _study_record(sc: Scenario, s: dict[str, Any], a: dict[str, np.ndarray]) -> 
         "full": full[has].tolist(),
         "oracle": node_e2.min(axis=1)[has].tolist(),
         "nees": a["nees"][has].tolist(),
+        "nees_position": nees(error[:, :2], cov[:, :2, :2])[has].tolist(),
+        "nees_velocity": nees(error[:, 2:], cov[:, 2:, 2:])[has].tolist(),
+        "nearest_node_m": nearest[has].tolist(),
     }
 
 
@@ -230,9 +239,54 @@ def wide_seed_check(config: str, first: int, count: int, jobs: int) -> dict[str,
     }
 
 
-def _markdown(header: list[str], rows: list[list[str]]) -> str:
-    """A Markdown table of the header cells and the rows' cells."""
-    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+def nees_by_nearest_node(config: str, seeds: int, jobs: int) -> list[dict[str, Any]]:
+    """The paper policy at each target speed of the speed sweep (Fig. 4) on seeds 1..N: the
+    pooled NEES with its position and velocity parts (2 dof each), and per bin of the
+    distance from the target to its nearest node (`NEAREST_NODE_BINS_M`) the share of the
+    steps, the pooled NEES there and its share of the NEES summed over all steps."""
+    values = speed_values(load_scenario(config))
+    runs = _study_map(config, [(v.overrides, range(1, seeds + 1)) for v in values], jobs)
+    out = []
+    for i, v in enumerate(values):
+        rs = runs[i * seeds : (i + 1) * seeds]
+        out.append({"speed_ratio": v.x, "seeds": [1, seeds], **nearest_node_bins(rs)})
+    return out
+
+
+def nearest_node_bins(rs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Pooled NEES (whole, position, velocity) of study records and its split by the
+    nearest node's distance (`NEAREST_NODE_BINS_M`); bins without steps are left out."""
+    cat = {
+        k: np.concatenate([np.array(r[k], float) for r in rs])
+        for k in ("nees", "nees_position", "nees_velocity", "nearest_node_m")
+    }
+    x, near = cat["nees"], cat["nearest_node_m"]
+    bins = []
+    for lo, hi in zip(NEAREST_NODE_BINS_M[:-1], NEAREST_NODE_BINS_M[1:], strict=True):
+        inside = (near >= lo) & (near < hi)
+        if inside.any():
+            bins.append(
+                {
+                    "nearest_node_m": [lo, hi if np.isfinite(hi) else None],  # JSON: no inf
+                    "step_share": float(inside.mean()),
+                    "nees_pooled_mean": float(x[inside].mean()),
+                    "nees_sum_share": float(x[inside].sum() / x.sum()),
+                }
+            )
+    return {
+        "steps": int(x.size),
+        "nees_pooled_mean": float(x.mean()),
+        "nees_median": float(np.median(x)),
+        "nees_position_pooled_mean": float(cat["nees_position"].mean()),
+        "nees_velocity_pooled_mean": float(cat["nees_velocity"].mean()),
+        "bins": bins,
+    }
+
+
+def _markdown(header: str, rows: list[list[str]]) -> str:
+    """A Markdown table of the header (its cells joined by " | ") and the rows' cells."""
+    cells = header.split(" | ")
+    lines = ["| " + " | ".join(cells) + " |", "|" + " --- |" * len(cells)]
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
 
 
@@ -256,7 +310,7 @@ def _scan_table(rows: list[dict[str, Any]]) -> str:
         "accel_psd | seeds | rmse/PCRLB (95% CI) | NEES pooled mean | NEES band "
         "(ESS) | inside | pooled NEES, seed bootstrap 95% | NEES q99 | min "
         "coverage"
-    ).split(" | ")
+    )
     cells = [
         [f"{r['accel_psd']:g}", f"{r['seeds'][0]}-{r['seeds'][1]}", *_bound_and_nees_cells(r)]
         + [f"{r['nees_q99']:.1f}", f"{r['min_coverage']:.2f}"]
@@ -270,7 +324,7 @@ def _wide_table(r: dict[str, Any]) -> str:
         "seeds | rmse/PCRLB mean (95% CI) | standard error | median | runs above 2 | "
         "NEES pooled mean | NEES band (ESS) | inside | pooled NEES, seed bootstrap 95% | "
         "NEES median / q99"
-    ).split(" | ")
+    )
     ratio, pooled, band, inside, bootstrap = _bound_and_nees_cells(r)
     cells = [f"{r['seeds'][0]}-{r['seeds'][1]}", ratio, f"{r['rmse_over_pcrlb_se']:.3f}"]
     cells += [f"{r['rmse_over_pcrlb_median']:.3f}", str(r["runs_ratio_above_2"])]
@@ -278,12 +332,35 @@ def _wide_table(r: dict[str, Any]) -> str:
     return _markdown(header, [cells])
 
 
+def _nearest_table(rows: list[dict[str, Any]]) -> str:
+    header = (
+        "speed ratio | steps | NEES pooled mean / median | position part (2 dof) | "
+        "velocity part (2 dof) | by the nearest node's distance: share of steps, pooled "
+        "NEES, share of the NEES sum"
+    )
+    cells = [
+        [f"{r['speed_ratio']:g}", str(r["steps"])]
+        + [f"{r['nees_pooled_mean']:.2f} / {r['nees_median']:.2f}"]
+        + [f"{r['nees_position_pooled_mean']:.2f}", f"{r['nees_velocity_pooled_mean']:.2f}"]
+        + ["; ".join(_bin_text(b) for b in r["bins"])]
+        for r in rows
+    ]
+    return _markdown(header, cells)
+
+
+def _bin_text(b: dict[str, Any]) -> str:
+    """One bin of the nearest-node study: its distances, step share, NEES, NEES share."""
+    lo, hi = b["nearest_node_m"]
+    where = f"{lo:g}-{hi:g} m" if hi is not None else f"{lo:g} m and beyond"
+    return f"{where}: {b['step_share']:.0%}, {b['nees_pooled_mean']:.1f}, {b['nees_sum_share']:.0%}"
+
+
 def _table(rows: list[dict[str, Any]]) -> str:
     header = (
         "variant | rmse/PCRLB (95% CI) | rmse m | PCRLB m | NEES pooled mean | "
         "NEES band (ESS) | pooled NEES, seed bootstrap 95% | NEES median / q99 "
         "| steps in per-step 95% | runs inside | coverage | connected"
-    ).split(" | ")
+    )
     cells = []
     for r in rows:
         ratio, pooled, band, _, bootstrap = _bound_and_nees_cells(r)
@@ -298,7 +375,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
         "of squared error in top 1 % | rmse/PCRLB without them | steps with "
         "every in-range sensor one hop from the best node | rmse/PCRLB there / "
         "elsewhere | rmse/PCRLB with the best node chosen by an oracle"
-    ).split(" | ")
+    )
     diag = [
         [
             r["variant"],
@@ -335,7 +412,7 @@ def _sweep_table(kind: str, out: Path) -> str:
             m, lo, hi = float(r[f"{k}_mean"]), float(r[f"{k}_lo"]), float(r[f"{k}_hi"])
             row.append(f"{m:.3g} ({lo:.3g}-{hi:.3g})")
         cells.append(row)
-    return _markdown([SWEEPS[kind][0], "policy", *keys], cells)
+    return _markdown(" | ".join([SWEEPS[kind][0], "policy", *keys]), cells)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -385,6 +462,10 @@ def main(argv: list[str] | None = None) -> int:
     wide = wide_seed_check(args.config, 2 * args.seeds + 1, args.wide_seeds, args.jobs)
     timings["wide-seed check"] = time.monotonic() - t0
     (res / "wide_seed_check.json").write_text(json.dumps(wide, indent=2) + "\n")
+    t0 = time.monotonic()
+    nearest = nees_by_nearest_node(args.config, args.seeds, args.jobs)
+    timings["nearest-node study"] = time.monotonic() - t0
+    (res / "nees_by_nearest_node.json").write_text(json.dumps(nearest, indent=2) + "\n")
     total = time.monotonic() - start
     load = os.getloadavg()
     text = [
@@ -399,6 +480,9 @@ def main(argv: list[str] | None = None) -> int:
         f"\n### The scenario on {args.wide_seeds} more seeds (`paper`, seeds "
         f"{wide['seeds'][0]}-{wide['seeds'][1]})\n",
         _wide_table(wide),
+        f"\n### NEES by the distance from the target to its nearest node (`paper`, the speed "
+        f"sweep's speeds, seeds 1-{args.seeds})\n",
+        _nearest_table(nearest),
     ]
     reused = " (reused from an earlier `make results`: --reuse-sweeps)" if args.reuse_sweeps else ""
     for kind in SWEEPS:

@@ -357,21 +357,22 @@ def grid_loglik(
             c = cell_cov[rows]
             r = c[:, 0, 0, None] * ex
             r *= ex
-            part = 2.0 * c[:, 0, 1, None] * ex
-            part *= ey
-            r += part
-            np.multiply(c[:, 1, 1, None], ey, out=part)
-            part *= ey
-            r += part
-            np.power(clamped, 3, out=part)
-            np.divide(a, part, out=part)
-            part **= 2
-            r *= part
+            # one buffer in turn: the cross and y terms of e^T C e, (a / d^3)^2, log r'
+            scratch = 2.0 * c[:, 0, 1, None] * ex
+            scratch *= ey
+            r += scratch
+            np.multiply(c[:, 1, 1, None], ey, out=scratch)
+            scratch *= ey
+            r += scratch
+            np.power(clamped, 3, out=scratch)
+            np.divide(a, scratch, out=scratch)
+            scratch **= 2
+            r *= scratch
             np.add(noise_var[idx, m, None], r, out=r)
             term /= r
-            np.log(r, out=part)
-            part *= 0.5
-            term -= part
+            np.log(r, out=scratch)
+            scratch *= 0.5
+            term -= scratch
         if kind != "amplitudes":  # under the amplitudes alone every used sensor detects
             det = detected[idx, m][:, None]
         if kind == "strict":

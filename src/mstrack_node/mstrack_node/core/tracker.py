@@ -427,10 +427,10 @@ def node_step(
     # 1b. a track that an active neighbour's contradicts takes their mixture as its prior:
     # two tracks on the two crossings of the same rings otherwise never meet, and the wrong
     # one, heard by fewer sensors, can be the narrower
-    mix, pick = _tracks_to_mix(p, has, mean, cov, nbr_mean, nbr_cov, nbrs)
+    mix, slot = _tracks_to_mix(p, has, mean, cov, nbr_mean, nbr_cov, nbrs)
     if mix.size:
         mean[mix], cov[mix] = mixture_moments(
-            mean[mix], cov[mix], nbr_mean[pick], nbr_cov[pick], p.neighbour_mix
+            mean[mix], cov[mix], nbr_mean[mix, slot], nbr_cov[mix, slot], p.neighbour_mix
         )
 
     # 2. hand-off and track start
@@ -683,13 +683,13 @@ def _source_step(
         )
     # a neighbour's track that contradicts the own keeps some prior mass in the own
     # particles: tracks started apart (a ring read as one side) otherwise never meet
-    mix, rows_mix = _tracks_to_mix(p, has, mean, cov, nbr_mean, nbr_cov, nbrs)
+    mix, slot = _tracks_to_mix(p, has, mean, cov, nbr_mean, nbr_cov, nbrs)
     if mix.size:
         particles[mix], log_w[mix] = mix_in_hypothesis(
             particles[mix],
             log_w[mix],
-            nbr_mean[rows_mix],
-            nbr_cov[rows_mix],
+            nbr_mean[mix, slot],
+            nbr_cov[mix, slot],
             p.neighbour_mix,
             p.field,
             [rngs[i] for i in mix],
@@ -830,16 +830,16 @@ def _tracks_to_mix(
     nbr_mean: np.ndarray,
     nbr_cov: np.ndarray,
     nbrs: Neighbours,
-) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+) -> tuple[np.ndarray, np.ndarray]:
     """With `neighbour_mix` on, the rows (R,) holding a track that an active neighbour's
-    contradicts and, as an index pair into the neighbour arrays, that neighbour (the
-    narrowest such); empty rows otherwise."""
+    contradicts and each one's neighbour slot (R,) of that neighbour (the narrowest such);
+    both empty otherwise."""
     none = np.zeros(0, int)
     if p.neighbour_mix <= 0.0 or not nbrs.mask.shape[1]:
-        return none, (none, none)
+        return none, none
     other, has_other = _contradicting_neighbour(mean, cov, nbr_mean, nbr_cov, nbrs.active)
     mix = np.flatnonzero(has & has_other)
-    return mix, (mix, other[mix])
+    return mix, other[mix]
 
 
 def _contradicting_neighbour(

@@ -832,8 +832,8 @@ def _tracks_to_mix(
     nbrs: Neighbours,
 ) -> tuple[np.ndarray, np.ndarray]:
     """With `neighbour_mix` on, the rows (R,) holding a track that an active neighbour's
-    contradicts and each one's neighbour slot (R,) of that neighbour (the narrowest such);
-    both empty otherwise."""
+    contradicts and, for each, that neighbour's slot (R,) in the neighbour arrays (the
+    narrowest such neighbour); both empty otherwise."""
     none = np.zeros(0, int)
     if p.neighbour_mix <= 0.0 or not nbrs.mask.shape[1]:
         return none, none

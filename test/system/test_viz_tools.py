@@ -6,6 +6,7 @@ discovery, one domain id) and stops them, by their own ids, before it ends.
 
 import asyncio
 import json
+import re
 import signal
 import socket
 import struct
@@ -277,6 +278,14 @@ def _free_port():
         return s.getsockname()[1]
 
 
+# The Foxglove server refuses a subscription to a channel it does not know with a status
+# message "Unknown channel ID: N". foxglove-sdk 0.30 can send a new channel's advertisement
+# before it knows the channel, so a client that subscribes at once is sometimes refused
+# (seen once in CI: /mstrack/markers); the client here subscribes again when refused.
+UNKNOWN_CHANNEL = re.compile(r"Unknown channel ID: (\d+)")
+BOGUS_CHANNEL = 2**31 - 1
+
+
 async def _foxglove_messages(port, wanted, timeout_s):
     import websockets
 
@@ -291,9 +300,24 @@ async def _foxglove_messages(port, wanted, timeout_s):
             if time.monotonic() > end:
                 raise
             await asyncio.sleep(0.3)
-    channels, subscribed, got = {}, {}, {}
+    channels, subscribed, got, unknown = {}, {}, {}, set()
+
+    async def subscribe(chs):
+        subs = []
+        for ch in chs:
+            sid = len(subscribed) + 1
+            subscribed[sid] = ch
+            subs.append({"id": sid, "channelId": ch["id"]})
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
     async with ws:
-        while time.monotonic() < end and not wanted <= set(got):
+        # a channel id no server has: its answer says how a refused subscription is reported
+        await ws.send(
+            json.dumps(
+                {"op": "subscribe", "subscriptions": [{"id": 0, "channelId": BOGUS_CHANNEL}]}
+            )
+        )
+        while time.monotonic() < end and not (wanted <= set(got) and BOGUS_CHANNEL in unknown):
             try:
                 frame = await asyncio.wait_for(ws.recv(), max(0.1, end - time.monotonic()))
             except TimeoutError:
@@ -301,18 +325,22 @@ async def _foxglove_messages(port, wanted, timeout_s):
             if isinstance(frame, str):
                 doc = json.loads(frame)
                 if doc.get("op") == "advertise":
-                    subs = []
                     for ch in doc["channels"]:
                         channels[ch["id"]] = ch
-                        sid = len(subscribed) + 1
-                        subscribed[sid] = ch
-                        subs.append({"id": sid, "channelId": ch["id"]})
-                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    await subscribe(doc["channels"])
+                refused = UNKNOWN_CHANNEL.search(str(doc.get("message", "")))
+                if doc.get("op") == "status" and refused:
+                    cid = int(refused.group(1))
+                    unknown.add(cid)
+                    if cid in channels:  # advertised, then refused (foxglove-sdk race): again
+                        await asyncio.sleep(0.2)
+                        await subscribe([channels[cid]])
             elif frame[0] == 0x01:
                 (sid,) = struct.unpack_from("<I", frame, 1)
                 ch = subscribed[sid]
                 got.setdefault(ch["topic"], (ch, 0))
                 got[ch["topic"]] = (ch, got[ch["topic"]][1] + 1)
+    assert BOGUS_CHANNEL in unknown, "the server did not report the unknown channel"
     return got
 
 

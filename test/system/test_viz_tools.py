@@ -279,9 +279,9 @@ def _free_port():
 
 
 # The Foxglove server refuses a subscription to a channel it does not know with a status
-# message "Unknown channel ID: N". foxglove-sdk 0.30 can send a new channel's advertisement
-# before it knows the channel, so a client that subscribes at once is sometimes refused
-# (seen once in CI: /mstrack/markers); the client here subscribes again when refused.
+# message "Unknown channel ID: N". foxglove-sdk 0.30.3 once refused it for a channel it had
+# just advertised (CI, /mstrack/markers: the client subscribes only to advertised ids), so
+# the client here subscribes again when an advertised channel is refused.
 UNKNOWN_CHANNEL = re.compile(r"Unknown channel ID: (\d+)")
 BOGUS_CHANNEL = 2**31 - 1
 
@@ -328,8 +328,9 @@ async def _foxglove_messages(port, wanted, timeout_s):
                     for ch in doc["channels"]:
                         channels[ch["id"]] = ch
                     await subscribe(doc["channels"])
-                refused = UNKNOWN_CHANNEL.search(str(doc.get("message", "")))
-                if doc.get("op") == "status" and refused:
+                elif doc.get("op") == "status" and (
+                    refused := UNKNOWN_CHANNEL.search(str(doc.get("message", "")))
+                ):
                     cid = int(refused.group(1))
                     unknown.add(cid)
                     if cid in channels:  # advertised, then refused (foxglove-sdk race): again

@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
+from mstrack_node.core import connectivity
 from mstrack_node.core.connectivity import (
     EDGE_MARGIN_M,
+    NEAREST_WITNESSES,
     feasible_fraction,
     network_potential,
     node_potential,
@@ -106,6 +108,55 @@ def test_rng_keeps_every_edge_of_a_square_grid():
     got = as_matrix(rng_neighbours(pts, nbr, np.ones(idx.shape, bool), RC), idx, 25)
     np.testing.assert_array_equal(got, brute_force_rng(pts, RC))
     assert got.sum() == 2 * 40  # 40 grid sides, counted from both ends
+
+
+def blocked_only_beyond_nearest(points, comm_radius, nearest):
+    """Pairs (i, j) within r_c that some witness blocks, but none of i's `nearest` nearest
+    other nodes: the edges the two-pass test decides in its second pass."""
+    d = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    n = len(points)
+    count = 0
+    for i in range(n):
+        near = [w for w in np.argsort(d[i], kind="stable") if w != i][:nearest]
+        for j in range(n):
+            if i == j or d[i, j] > comm_radius:
+                continue
+            blocks = [max(d[i, w], d[j, w]) < d[i, j] for w in range(n) if w not in (i, j)]
+            if any(blocks) and not any(max(d[i, w], d[j, w]) < d[i, j] for w in near if w != j):
+                count += 1
+    return count
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rng_of_a_crowd_takes_two_passes_and_matches_brute_force(seed):
+    """A crowd (every node within r_c of most others, as under `all-active`) is tested in two
+    passes, the nearest witnesses first; the edges are the brute force's, also with ties (a
+    fine grid), with junk padding, and where only a farther witness blocks an edge."""
+    rng = np.random.default_rng(300 + seed)
+    crowd = random_points(rng, 60, size=40.0)
+    fine = grid_points(8, 5.0) + rng.uniform(0.0, 40.0, 2)
+    for pts in (crowd, fine):
+        nbr, mask, idx = one_hop(pts, RC, rng)
+        assert len(pts) * nbr.shape[1] ** 2 >= connectivity.FIRST_PASS_MIN_TRIPLES
+        expected = brute_force_rng(pts, RC)
+        got = as_matrix(rng_neighbours(pts, nbr, mask, RC), idx, len(pts))
+        np.testing.assert_array_equal(got, expected)
+    assert blocked_only_beyond_nearest(crowd, RC, NEAREST_WITNESSES) > 0
+
+
+def test_rng_one_pass_and_two_passes_agree(monkeypatch):
+    """The same edges from the single pass (forced by a high threshold) and the two passes,
+    row by row, on random crowds of several sizes."""
+    rng = np.random.default_rng(17)
+    for count in (8, 20, 45):
+        pts = random_points(rng, count, size=35.0)
+        nbr, mask, _ = one_hop(pts, RC, rng)
+        two = rng_neighbours(pts, nbr, mask, RC)
+        monkeypatch.setattr(connectivity, "FIRST_PASS_MIN_TRIPLES", 10**12)
+        one = rng_neighbours(pts, nbr, mask, RC)
+        monkeypatch.undo()
+        np.testing.assert_array_equal(two, one)
+        assert two.any()
 
 
 def test_phi_is_zero_while_slack_and_minus_one_at_comm_radius():

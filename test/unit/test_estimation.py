@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from mstrack_node.core import estimation
 from mstrack_node.core.estimation import (
     Readings,
     grid_initial_estimate,
@@ -632,6 +633,34 @@ def test_grid_loglik_matches_a_point_by_point_sum(kind, averaged):
     assert np.isfinite(want).any() and (kind == "amplitudes" or np.isinf(want).any())
     np.testing.assert_allclose(got[np.isfinite(want)], want[np.isfinite(want)], rtol=1e-12)
     assert np.all(got[1] == 0.0)
+
+
+@pytest.mark.parametrize("kind", ["strict", "relaxed", "amplitudes"])
+@pytest.mark.parametrize("averaged", [False, True])
+def test_grid_loglik_in_blocks_of_rows_equals_each_row_alone(kind, averaged):
+    """A batch larger than a block (GRID_BLOCK_POINTS points) is taken block by block: every
+    row is bit for bit what it is alone, with other numbers of sensors in other blocks."""
+    rng = np.random.default_rng(21)
+    points = 961  # a 31 x 31 grid, as in grid_update
+    block = estimation.GRID_BLOCK_POINTS // points
+    rows, sensors_per_row = 2 * block + 5, 8
+    sensors = rng.uniform(0.0, 60.0, (rows, sensors_per_row, 2))
+    present = rng.random((rows, sensors_per_row)) < 0.7
+    present[block:] &= rng.random((rows - block, sensors_per_row)) < 0.5  # fewer further on
+    detected = rng.random((rows, sensors_per_row)) < 0.5
+    z = rng.uniform(3.0, 40.0, (rows, sensors_per_row))
+    var = rng.uniform(0.05, 0.5, (rows, sensors_per_row))
+    px, py = rng.uniform(10.0, 50.0, (2, rows, points))
+    slack = rng.uniform(0.0, 3.0, rows)
+    cells = random_spd(rng, rows, 2, 0.01, 1.0) if averaged else None
+    readings = Readings(sensors, z, var, detected, present)
+    got = grid_loglik(px, py, readings, A, 25.0, kind, slack, cells)
+    for b in range(rows):
+        s = slice(b, b + 1)
+        cell = None if cells is None else cells[s]
+        one = grid_loglik(px[s], py[s], readings.take(s), A, 25.0, kind, slack[s], cell)
+        np.testing.assert_array_equal(got[b], one[0])
+    assert np.isfinite(got).any()
 
 
 @pytest.mark.parametrize("kind", ["strict", "relaxed", "amplitudes"])

@@ -19,6 +19,10 @@ from mstrack_node.core.linalg import planar_norm
 EDGE_MARGIN_M = 1e-6  # keeps rounding from pushing a kept edge past r_c
 
 
+NEAREST_WITNESSES = 4  # witnesses tried first on every edge: the nearest few block most
+FIRST_PASS_MIN_TRIPLES = 4096  # below this many (node, edge, witness) triples: one pass
+
+
 def rng_neighbours(
     own: np.ndarray, nbr: np.ndarray, mask: np.ndarray, comm_radius: float
 ) -> np.ndarray:
@@ -26,14 +30,47 @@ def rng_neighbours(
 
     Edge (i, j) with d_ij <= r_c is kept unless a witness w among i's neighbours has
     max(d_iw, d_jw) < d_ij. Every possible witness lies within d_ij of i, so the test is
-    exact with one-hop information only and both ends agree on it.
+    exact with one-hop information only and both ends agree on it. On large batches the
+    NEAREST_WITNESSES nearest neighbours are tried first on every edge, then all of them on
+    the edges that survive: the same edges (the same comparisons of the same distances),
+    without the (B,M,M) arrays of a crowd of nodes.
     """
     d_own = planar_norm(nbr - own[:, None, :])  # (B,M)
     valid = mask & (d_own <= comm_radius)
-    diff = nbr[:, :, None, :] - nbr[:, None, :, :]
-    d_nn = planar_norm(diff)  # (B,M,M): d_jw
-    witness = valid[:, None, :] & (np.maximum(d_own[:, None, :], d_nn) < d_own[:, :, None])
-    return valid & ~np.any(witness, axis=2)
+    b, m = valid.shape
+    if m <= NEAREST_WITNESSES or b * m * m < FIRST_PASS_MIN_TRIPLES:
+        return valid & ~_witnessed(d_own, valid, nbr, nbr, d_own)
+    near = np.argpartition(np.where(valid, d_own, np.inf), NEAREST_WITNESSES - 1, axis=1)
+    near = near[:, :NEAREST_WITNESSES]
+    first = _witnessed(
+        np.take_along_axis(d_own, near, axis=1),
+        np.take_along_axis(valid, near, axis=1),
+        np.take_along_axis(nbr, near[..., None], axis=1),
+        nbr,
+        d_own,
+    )
+    row, slot = np.nonzero(valid & ~first)
+    rest = _witnessed(
+        d_own[row],
+        valid[row],
+        nbr[row],
+        nbr[row, slot][:, None],
+        d_own[row, slot][:, None],
+    )
+    out = np.zeros_like(valid)
+    out[row, slot] = ~rest[:, 0]
+    return out
+
+
+def _witnessed(
+    d_w: np.ndarray, valid_w: np.ndarray, pos_w: np.ndarray, pos_j: np.ndarray, d_j: np.ndarray
+) -> np.ndarray:
+    """Whether some valid witness (d_iw (B,W), valid (B,W), positions (B,W,2)) blocks each
+    edge to j (positions (B,J,2), d_ij (B,J)): max(d_iw, d_jw) < d_ij; (B,J)."""
+    d_jw = planar_norm(pos_j[:, :, None, :] - pos_w[:, None, :, :])  # (B,J,W)
+    return np.any(
+        valid_w[:, None, :] & (np.maximum(d_w[:, None, :], d_jw) < d_j[:, :, None]), axis=2
+    )
 
 
 def phi(d: np.ndarray, comm_radius: float, stretch_start: float) -> np.ndarray:

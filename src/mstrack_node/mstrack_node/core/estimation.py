@@ -274,7 +274,7 @@ class Readings:
     detected: np.ndarray
     present: np.ndarray
 
-    def take(self, rows: np.ndarray) -> Readings:
+    def take(self, rows: np.ndarray | slice) -> Readings:
         """The readings of the given rows."""
         return Readings(
             self.sensors[rows],
@@ -327,10 +327,44 @@ def grid_loglik(
     """
     if kind not in LIKELIHOOD_KINDS:
         raise ValueError(f"likelihood kind {kind!r}: expected one of {LIKELIHOOD_KINDS}")
+    slack = np.broadcast_to(np.asarray(slack, float), (px.shape[0],))
+    block = max(1, GRID_BLOCK_POINTS // max(px.shape[1], 1))
+    if px.shape[0] <= block:
+        return _grid_loglik_rows(px, py, readings, a, sensing_radius, kind, slack, cell_cov)
+    # row by row the same terms in the same order: blocks only keep the temporaries in cache
+    out = np.empty(px.shape)
+    for start in range(0, px.shape[0], block):
+        rows = slice(start, start + block)
+        out[rows] = _grid_loglik_rows(
+            px[rows],
+            py[rows],
+            readings.take(rows),
+            a,
+            sensing_radius,
+            kind,
+            slack[rows],
+            None if cell_cov is None else cell_cov[rows],
+        )
+    return out
+
+
+GRID_BLOCK_POINTS = 65536  # grid points (rows x points) that `grid_loglik` takes at a time
+
+
+def _grid_loglik_rows(
+    px: np.ndarray,
+    py: np.ndarray,
+    readings: Readings,
+    a: float,
+    sensing_radius: float,
+    kind: str,
+    slack: np.ndarray,
+    cell_cov: np.ndarray | None,
+) -> np.ndarray:
+    """`grid_loglik` of one block of rows; `slack` (B,)."""
     sensors, z, noise_var = readings.sensors, readings.z, readings.noise_var
     detected = readings.detected & readings.present
     out = np.zeros(px.shape)
-    slack = np.broadcast_to(np.asarray(slack, float), (px.shape[0],))
     used = loglik_sensors(px, py, readings, sensing_radius, kind)
     # each row's used sensors in ascending index, packed to the front: slot k of a row is
     # its k-th used sensor, so every row adds its terms in sensor order whatever the batch

@@ -47,3 +47,18 @@ def test_grid_work_counts_the_terms_and_puts_grid_loglik_back() -> None:
     ceiling = 1e9 / (work["terms_per_node_step"] * per_term)
     assert abs(work["ceiling_node_steps_per_s"] - ceiling) <= 1e-3 * ceiling
     assert work["ns_per_term_for_target"] == round(1e3 / work["terms_per_node_step"], 2)
+
+
+def test_crowd_runs_the_density_sweeps_densest_scene_under_all_active() -> None:
+    """A short crowd section: every run has the densest scene's node count, and the rate
+    is the node-steps of the batch over its stepping time."""
+    from mstrack_world.scenario import load_scenario
+    from mstrack_world.sweep import density_values
+
+    densest = density_values(load_scenario(bench.CONFIG))[-1].overrides
+    crowd = bench.bench_crowd(seeds=2, steps=3)
+    assert crowd["nodes_per_run"] == densest["nodes"] == 100
+    assert crowd["policy"] == "all-active" and crowd["seeds"] == 2 and crowd["steps"] == 3
+    node_steps, wall = 2 * 3 * crowd["nodes_per_run"], crowd["wall_s"]  # wall to 1 ms
+    assert node_steps / (wall + 6e-4) <= crowd["node_steps_per_s"] <= node_steps / (wall - 6e-4)
+    assert crowd["cores"] >= 1

@@ -10,15 +10,19 @@ import pytest
 
 from mstrack_world.reference_sim import simulate
 from mstrack_world.results import (
+    SPEED_PRIOR_POLICIES,
     _nearest_table,
+    _speed_prior_table,
     _study_map,
     _study_record,
     main,
     nearest_node_bins,
     nees_by_nearest_node,
+    speed_prior_study,
     wide_seed_check,
 )
 from mstrack_world.scenario import load_scenario
+from mstrack_world.sweep import speed_values
 
 CONFIG = str(Path(__file__).resolve().parents[2] / "config" / "point_target.yaml")
 
@@ -156,3 +160,53 @@ def test_nearest_table_names_each_bin_with_its_figures():
     line = _nearest_table([row]).splitlines()[-1]
     assert line.startswith("| 0.316 | 4 | 4.00 / 3.50 | 1.00 | 2.00 | ")
     assert line.endswith("| 2-4 m: 50%, 2.0, 25%; 12 m and beyond: 50%, 6.0, 75% |")
+
+
+def test_speed_prior_study_runs_each_speed_and_policy_with_both_priors(tmp_path):
+    """Every speed of the speed sweep and every policy of the study, once with the sweep's
+    own prior (the same runs as the sweep's: no override) and once with the prior's sd
+    carried along (5 m/s at the scenario's 5 m/s: sd = target speed)."""
+    config = tmp_path / "short.yaml"
+    config.write_text(Path(CONFIG).read_text().replace("steps: 200", "steps: 12"))
+    out = speed_prior_study(str(config), 2, jobs=1)
+    speeds = [v.overrides["target_speed"] for v in speed_values(load_scenario(str(config)))]
+    assert speeds == pytest.approx([0.3, 0.948, 3.0, 9.48, 30.0])
+    assert [(r["speed_ratio"], r["policy"], r["speed_prior_sd"]) for r in out] == [
+        (ratio, policy, sd)
+        for ratio, speed in zip((0.1, 0.316, 1.0, 3.16, 10.0), speeds, strict=True)
+        for policy in SPEED_PRIOR_POLICIES
+        for sd in (5.0, speed)
+    ]
+    assert [r["as_in_the_sweep"] for r in out] == [True, False] * 15
+    for r in out[:2]:  # ratio 0.1, paper: the sweep's run and the one with sd 0.3
+        o = {"target_speed": speeds[0], "policy": "paper"}
+        if not r["as_in_the_sweep"]:
+            o["speed_prior_sd"] = speeds[0]
+        runs = [simulate(load_scenario(str(config), {**o, "seed": s}))[0] for s in (1, 2)]
+        assert r["rmse_m_mean"] == pytest.approx(np.mean([s["rmse_m"] for s in runs]))
+        assert r["seeds"] == [1, 2]
+    assert out[0]["rmse_m_mean"] != out[1]["rmse_m_mean"]
+
+
+def test_speed_prior_table_marks_the_sweeps_prior():
+    row = {
+        "speed_ratio": 10.0,
+        "policy": "paper",
+        "speed_prior_sd": 5.0,
+        "as_in_the_sweep": True,
+        "rmse_m_mean": 4.5,
+        "rmse_over_pcrlb_mean": 1.25,
+        "rmse_over_pcrlb_ci": [1.2, 1.3],
+        "nees_pooled_mean": 136.6,
+        "nees_band_ess": [3.9, 4.1],
+        "nees_pooled_seed_bootstrap": [50.0, 200.0],
+        "nees_velocity_pooled_mean": 33.0,
+        "coverage_mean": 0.95,
+    }
+    line = _speed_prior_table([row, {**row, "as_in_the_sweep": False, "speed_prior_sd": 30.0}])
+    first, second = line.splitlines()[-2:]
+    assert first == (
+        "| 10 | paper | 5 (the sweep's) | 4.500 | 1.250 (1.200-1.300) | 136.60 | 3.90-4.10 "
+        "| no | 33.00 | 0.950 |"
+    )
+    assert second.startswith("| 10 | paper | 30 | ")

@@ -8,6 +8,8 @@ state at the time; add a section by appending one):
 - sim_batch: seeds stepped side by side (`reference_sim.simulate_batch`, as sweeps run
   them): node-steps per second of 1, 5 and 20 seeds of the 100-node scene and of the
   scenario itself;
+- crowd: the density sweep's costliest batch (20 seeds of its densest scene, `all-active`,
+  40 steps): node-steps per second;
 - grid_work: the grid measurement update's point-sensor likelihood terms per node-step on
   the 100-node scene, numpy's time per term, and the rate that arithmetic alone allows;
 - run: `mstrack run` lockstep steps per second with 10 and with 30 sensor processes, the
@@ -239,6 +241,37 @@ def bench_batch(seeds: tuple[int, ...] = (1, 5, 20), steps: int = 200) -> dict[s
     return {"batches": out, **machine()}
 
 
+def bench_crowd(seeds: int = 20, steps: int = 40) -> dict[str, Any]:
+    """The density sweep's costliest batch, stepped as `make results` steps it: `seeds`
+    runs of its densest scene (the last `sweep.density_values` value) under `all-active`,
+    whose nodes gather round the target and hear about every other node."""
+    from mstrack_world.reference_sim import simulate_batch
+    from mstrack_world.scenario import load_scenario
+    from mstrack_world.sweep import density_values
+
+    densest = density_values(load_scenario(CONFIG))[-1].overrides
+    scenarios = [
+        load_scenario(CONFIG, {**densest, "policy": "all-active", "steps": steps, "seed": seed})
+        for seed in range(1, seeds + 1)
+    ]
+    load = round(os.getloadavg()[0], 2)
+    cpu0 = time.process_time()
+    runs = simulate_batch(scenarios)
+    cpu = time.process_time() - cpu0  # includes the summaries (bound, NEES)
+    node_steps = sum(summary["nodes"] * summary["steps"] for summary, _ in runs)
+    return {
+        "seeds": seeds,
+        "nodes_per_run": runs[0][0]["nodes"],
+        "steps": steps,
+        "policy": "all-active",
+        "wall_s": round(runs[0][0]["wall_s"], 3),
+        "node_steps_per_s": round(node_steps / runs[0][0]["wall_s"], 1),
+        "node_steps_per_cpu_s": round(node_steps / cpu, 1),
+        "load_average_at_start": load,
+        **machine(),
+    }
+
+
 def _sensor_pids(marker: str) -> list[int]:
     pids = []
     for entry in Path("/proc").iterdir():
@@ -418,6 +451,7 @@ def bench_scale() -> dict[str, Any]:
 SECTIONS: list[tuple[str, Callable[[], dict[str, Any]]]] = [
     ("sim", bench_sim),
     ("sim_batch", bench_batch),
+    ("crowd", bench_crowd),
     ("grid_work", bench_grid_work),
     ("run", bench_run),
     ("sweep", bench_sweep),
@@ -519,6 +553,13 @@ def print_table(results: dict[str, Any]) -> None:
             f"  sim_batch: {b['seeds']} x {b['scene']} ({b['nodes_per_run']} nodes) side by "
             f"side: {b['node_steps_per_s']:,.0f} node-steps/s, "
             f"{b['node_steps_per_cpu_s']:,.0f} per CPU s (load {b['load_average_at_start']})"
+        )
+    c = results.get("crowd")
+    if c:
+        print(
+            f"  crowd: {c['seeds']} x {c['nodes_per_run']} nodes, {c['policy']}, {c['steps']} "
+            f"steps side by side: {c['wall_s']} s, {c['node_steps_per_s']:,.0f} node-steps/s, "
+            f"{c['node_steps_per_cpu_s']:,.0f} per CPU s (load {c['load_average_at_start']})"
         )
     for key in ("sim", "run"):
         part = results.get(key, {})

@@ -4,10 +4,12 @@ Runs the three sweeps (Fig. 3-5) for all policies, and the consistency study on 
 scenario itself (seeds 1..N per policy, and the paper policy with other filter settings):
 the mean `rmse_over_pcrlb` with its 95% t interval, the pooled NEES against its bands, and
 the diagnostics that locate the gap to the bound; a scan of the white-noise part of the
-process noise on seeds 1..N and N+1..2N; and the paper policy on 200 further seeds. Writes
-docs/results/<kind>/ (sweep.csv, runs.csv, sweep.png), docs/results/consistency.json,
-process_noise_scan.json and wide_seed_check.json, and replaces the part of
-docs/RESULTS.md between the GENERATED markers with the tables.
+process noise on seeds 1..N and N+1..2N; the paper policy on 200 further seeds; the NEES
+by the nearest node's distance at the speed sweep's speeds; and the speed sweep with the
+velocity prior carried along with the target speed. Writes docs/results/<kind>/
+(sweep.csv, runs.csv, sweep.png), docs/results/consistency.json, process_noise_scan.json,
+wide_seed_check.json, nees_by_nearest_node.json and speed_prior_study.json, and replaces
+the part of docs/RESULTS.md between the GENERATED markers with the tables.
 """
 
 from __future__ import annotations
@@ -58,6 +60,8 @@ WIDE_SEEDS = 200
 PROCESS_NOISE_SCAN = (0.0, 0.001, 0.003, 0.005, 0.01, 0.02, 0.05)
 # bin edges (m) of the distance from the target to its nearest node, for the NEES by bin
 NEAREST_NODE_BINS_M = (0.0, 2.0, 4.0, 7.0, 12.0, float("inf"))
+# the policies of the speed-prior study: the three that the fast-target claim compares
+SPEED_PRIOR_POLICIES = ("paper", "static", "greedy")
 
 
 def _study_runs(tasks: list[Task]) -> list[tuple[int, dict[str, Any]]]:
@@ -253,6 +257,43 @@ def nees_by_nearest_node(config: str, seeds: int, jobs: int) -> list[dict[str, A
     return out
 
 
+def speed_prior_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]]:
+    """The speed sweep's target speeds (Fig. 4) for SPEED_PRIOR_POLICIES on seeds 1..N, with
+    the filter's prior on a new track's velocity as the sweep has it (the scenario's
+    `speed_prior_sd` at every speed) and carried along with the target speed (sd = target
+    speed x the scenario's ratio of the two, 5 / 5 m/s): mean RMSE, rmse/PCRLB, pooled
+    NEES with its band, coverage, and the pooled NEES's velocity part (2 dof)."""
+    base = load_scenario(config)
+    prior = base.shared["speed_prior_sd"]
+    per_speed = prior / base.world["target_speed"]
+    cases = []
+    for v, policy in product(speed_values(base), SPEED_PRIOR_POLICIES):
+        for sd in dict.fromkeys((prior, v.overrides["target_speed"] * per_speed)):
+            o = {**v.overrides, "policy": policy, "speed_prior_sd": sd}
+            cases.append((v.x, policy, sd == prior, o))
+    runs = _study_map(config, [(o, range(1, seeds + 1)) for *_, o in cases], jobs)
+    out = []
+    for i, (ratio, policy, as_sweep, o) in enumerate(cases):
+        rs = runs[i * seeds : (i + 1) * seeds]
+        shared, _ = _bound_and_nees(rs)
+        out.append(
+            {
+                "speed_ratio": ratio,
+                "policy": policy,
+                "speed_prior_sd": o["speed_prior_sd"],
+                "as_in_the_sweep": as_sweep,
+                "seeds": [1, seeds],
+                **shared,
+                "rmse_m_mean": mean_ci(r["summary"]["rmse_m"] for r in rs)[0],
+                "coverage_mean": mean_ci(r["summary"]["coverage"] for r in rs)[0],
+                "nees_velocity_pooled_mean": float(
+                    np.concatenate([np.array(r["nees_velocity"], float) for r in rs]).mean()
+                ),
+            }
+        )
+    return out
+
+
 def nearest_node_bins(rs: list[dict[str, Any]]) -> dict[str, Any]:
     """Pooled NEES (whole, position, velocity) of study records and its split by the
     nearest node's distance (`NEAREST_NODE_BINS_M`); bins without steps are left out."""
@@ -345,6 +386,23 @@ def _nearest_table(rows: list[dict[str, Any]]) -> str:
         + ["; ".join(_bin_text(b) for b in r["bins"])]
         for r in rows
     ]
+    return _markdown(header, cells)
+
+
+def _speed_prior_table(rows: list[dict[str, Any]]) -> str:
+    header = (
+        "speed ratio | policy | speed_prior_sd (m/s) | rmse m | rmse/PCRLB (95% CI) | NEES "
+        "pooled mean | NEES band (ESS) | inside | velocity part (2 dof) | coverage"
+    )
+    cells = []
+    for r in rows:
+        ratio, pooled, band, inside, _ = _bound_and_nees_cells(r)
+        sd = f"{r['speed_prior_sd']:g}" + (" (the sweep's)" if r["as_in_the_sweep"] else "")
+        cells.append(
+            [f"{r['speed_ratio']:g}", r["policy"], sd, f"{r['rmse_m_mean']:.3f}", ratio]
+            + [pooled, band, inside, f"{r['nees_velocity_pooled_mean']:.2f}"]
+            + [f"{r['coverage_mean']:.3f}"]
+        )
     return _markdown(header, cells)
 
 
@@ -466,6 +524,10 @@ def main(argv: list[str] | None = None) -> int:
     nearest = nees_by_nearest_node(args.config, args.seeds, args.jobs)
     timings["nearest-node study"] = time.monotonic() - t0
     (res / "nees_by_nearest_node.json").write_text(json.dumps(nearest, indent=2) + "\n")
+    t0 = time.monotonic()
+    priors = speed_prior_study(args.config, args.seeds, args.jobs)
+    timings["speed-prior study"] = time.monotonic() - t0
+    (res / "speed_prior_study.json").write_text(json.dumps(priors, indent=2) + "\n")
     total = time.monotonic() - start
     load = os.getloadavg()
     text = [
@@ -483,6 +545,8 @@ def main(argv: list[str] | None = None) -> int:
         f"\n### NEES by the distance from the target to its nearest node (`paper`, the speed "
         f"sweep's speeds, seeds 1-{args.seeds})\n",
         _nearest_table(nearest),
+        f"\n### The speed sweep with the velocity prior carried along (seeds 1-{args.seeds})\n",
+        _speed_prior_table(priors),
     ]
     reused = " (reused from an earlier `make results`: --reuse-sweeps)" if args.reuse_sweeps else ""
     for kind in SWEEPS:

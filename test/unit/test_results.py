@@ -210,3 +210,15 @@ def test_speed_prior_table_marks_the_sweeps_prior():
         "| no | 33.00 | 0.950 |"
     )
     assert second.startswith("| 10 | paper | 30 | ")
+
+
+def test_speed_prior_study_of_a_standing_target_has_the_sweeps_prior_only(tmp_path):
+    """A scenario whose target stands still has no prior-to-speed ratio to carry along:
+    each speed and policy is run once, with the sweep's prior, instead of failing."""
+    text = Path(CONFIG).read_text().replace("steps: 200", "steps: 4")
+    config = tmp_path / "standing.yaml"
+    config.write_text(text.replace("target_speed: 5.0", "target_speed: 0.0"))
+    assert load_scenario(str(config)).world["target_speed"] == 0.0
+    out = speed_prior_study(str(config), 2, jobs=1)
+    assert len(out) == 5 * len(SPEED_PRIOR_POLICIES)
+    assert all(r["as_in_the_sweep"] and r["speed_prior_sd"] == 5.0 for r in out)

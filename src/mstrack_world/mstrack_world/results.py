@@ -261,14 +261,16 @@ def speed_prior_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]
     """The speed sweep's target speeds (Fig. 4) for SPEED_PRIOR_POLICIES on seeds 1..N, with
     the filter's prior on a new track's velocity as the sweep has it (the scenario's
     `speed_prior_sd` at every speed) and carried along with the target speed (sd = target
-    speed x the scenario's ratio of the two, 5 / 5 m/s): mean RMSE, rmse/PCRLB, pooled
-    NEES with its band, coverage, and the pooled NEES's velocity part (2 dof)."""
+    speed x the scenario's ratio of the two, 5 / 5 m/s; left out when the scenario's target
+    stands still): mean RMSE, rmse/PCRLB, pooled NEES with its band, coverage, and the
+    pooled NEES's velocity part (2 dof)."""
     base = load_scenario(config)
-    prior = base.shared["speed_prior_sd"]
-    per_speed = prior / base.world["target_speed"]
+    prior, speed = base.shared["speed_prior_sd"], base.world["target_speed"]
     cases = []
     for v, policy in product(speed_values(base), SPEED_PRIOR_POLICIES):
-        for sd in dict.fromkeys((prior, v.overrides["target_speed"] * per_speed)):
+        # a scenario whose target stands still gives no ratio to carry: the sweep's arm only
+        carried = (v.overrides["target_speed"] * (prior / speed),) if speed > 0 else ()
+        for sd in dict.fromkeys((prior, *carried)):
             o = {**v.overrides, "policy": policy, "speed_prior_sd": sd}
             cases.append((v.x, policy, sd == prior, o))
     runs = _study_map(config, [(o, range(1, seeds + 1)) for *_, o in cases], jobs)

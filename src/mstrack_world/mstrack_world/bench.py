@@ -212,7 +212,6 @@ def bench_batch(seeds: tuple[int, ...] = (1, 5, 20), steps: int = 200) -> dict[s
     """Seeds stepped side by side (`simulate_batch`, as sweeps and `make results` run
     them), one process: node-steps per second and per CPU second of 1, 5 and 20 seeds of
     the 100-node scene and of config/point_target.yaml (25 nodes, the sweeps' scene)."""
-    from mstrack_world.reference_sim import simulate_batch
     from mstrack_world.scenario import load_scenario
 
     out = []
@@ -222,54 +221,45 @@ def bench_batch(seeds: tuple[int, ...] = (1, 5, 20), steps: int = 200) -> dict[s
                 load_scenario(CONFIG, {**overrides, "steps": steps, "seed": seed})
                 for seed in range(1, count + 1)
             ]
-            load = round(os.getloadavg()[0], 2)
-            cpu0 = time.process_time()
-            runs = simulate_batch(scenarios)
-            cpu = time.process_time() - cpu0  # includes the summaries (bound, NEES)
-            node_steps = sum(s["nodes"] * s["steps"] for s, _ in runs)
-            out.append(
-                {
-                    "scene": scene,
-                    "seeds": count,
-                    "nodes_per_run": runs[0][0]["nodes"],
-                    "steps": steps,
-                    "node_steps_per_s": round(node_steps / runs[0][0]["wall_s"], 1),
-                    "node_steps_per_cpu_s": round(node_steps / cpu, 1),
-                    "load_average_at_start": load,
-                }
-            )
+            out.append({"scene": scene, "seeds": count, "steps": steps, **_side_by_side(scenarios)})
     return {"batches": out, **machine()}
+
+
+def _side_by_side(scenarios: list[Any]) -> dict[str, Any]:
+    """Step `scenarios` as one batch (`simulate_batch`): nodes per run, the batch's stepping
+    wall time, node-steps per second of it and per CPU second, and the load at the start."""
+    from mstrack_world.reference_sim import simulate_batch
+
+    load = round(os.getloadavg()[0], 2)
+    cpu0 = time.process_time()
+    runs = simulate_batch(scenarios)
+    cpu = time.process_time() - cpu0  # includes the summaries (bound, NEES)
+    node_steps = sum(summary["nodes"] * summary["steps"] for summary, _ in runs)
+    wall = runs[0][0]["wall_s"]  # the whole batch's
+    return {
+        "nodes_per_run": runs[0][0]["nodes"],
+        "wall_s": round(wall, 3),
+        "node_steps_per_s": round(node_steps / wall, 1),
+        "node_steps_per_cpu_s": round(node_steps / cpu, 1),
+        "load_average_at_start": load,
+    }
 
 
 def bench_crowd(seeds: int = 20, steps: int = 40) -> dict[str, Any]:
     """The density sweep's costliest batch, stepped as `make results` steps it: `seeds`
     runs of its densest scene (the last `sweep.density_values` value) under `all-active`,
     whose nodes gather round the target and hear about every other node."""
-    from mstrack_world.reference_sim import simulate_batch
     from mstrack_world.scenario import load_scenario
     from mstrack_world.sweep import density_values
 
     densest = density_values(load_scenario(CONFIG))[-1].overrides
+    policy = "all-active"
     scenarios = [
-        load_scenario(CONFIG, {**densest, "policy": "all-active", "steps": steps, "seed": seed})
+        load_scenario(CONFIG, {**densest, "policy": policy, "steps": steps, "seed": seed})
         for seed in range(1, seeds + 1)
     ]
-    load = round(os.getloadavg()[0], 2)
-    cpu0 = time.process_time()
-    runs = simulate_batch(scenarios)
-    cpu = time.process_time() - cpu0  # includes the summaries (bound, NEES)
-    node_steps = sum(summary["nodes"] * summary["steps"] for summary, _ in runs)
-    return {
-        "seeds": seeds,
-        "nodes_per_run": runs[0][0]["nodes"],
-        "steps": steps,
-        "policy": "all-active",
-        "wall_s": round(runs[0][0]["wall_s"], 3),
-        "node_steps_per_s": round(node_steps / runs[0][0]["wall_s"], 1),
-        "node_steps_per_cpu_s": round(node_steps / cpu, 1),
-        "load_average_at_start": load,
-        **machine(),
-    }
+    figures = _side_by_side(scenarios)
+    return {"seeds": seeds, "steps": steps, "policy": policy, **figures, **machine()}
 
 
 def _sensor_pids(marker: str) -> list[int]:

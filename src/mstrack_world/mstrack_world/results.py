@@ -288,9 +288,7 @@ def speed_prior_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]
                 **shared,
                 "rmse_m_mean": mean_ci(r["summary"]["rmse_m"] for r in rs)[0],
                 "coverage_mean": mean_ci(r["summary"]["coverage"] for r in rs)[0],
-                "nees_velocity_pooled_mean": float(
-                    np.concatenate([np.array(r["nees_velocity"], float) for r in rs]).mean()
-                ),
+                "nees_velocity_pooled_mean": nearest_node_bins(rs)["nees_velocity_pooled_mean"],
             }
         )
     return out
@@ -500,6 +498,7 @@ def main(argv: list[str] | None = None) -> int:
     res = args.docs / "results"
     res.mkdir(parents=True, exist_ok=True)
     timings = {}
+    common = (args.config, args.seeds, args.jobs)
     for kind in SWEEPS:
         if args.reuse_sweeps:
             if not (res / kind / "sweep.csv").exists():
@@ -510,26 +509,22 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.monotonic()
         sweep(kind, args.config, args.seeds, list(POLICIES), res / kind, args.jobs)
         timings[kind] = time.monotonic() - t0
-    t0 = time.monotonic()
-    study = consistency_study(args.config, args.seeds, args.jobs)
-    timings["consistency"] = time.monotonic() - t0
-    (res / "consistency.json").write_text(json.dumps(study, indent=2) + "\n")
-    t0 = time.monotonic()
-    scan = process_noise_scan(args.config, args.seeds, args.jobs)
-    timings["process-noise scan"] = time.monotonic() - t0
-    (res / "process_noise_scan.json").write_text(json.dumps(scan, indent=2) + "\n")
-    t0 = time.monotonic()
-    wide = wide_seed_check(args.config, 2 * args.seeds + 1, args.wide_seeds, args.jobs)
-    timings["wide-seed check"] = time.monotonic() - t0
-    (res / "wide_seed_check.json").write_text(json.dumps(wide, indent=2) + "\n")
-    t0 = time.monotonic()
-    nearest = nees_by_nearest_node(args.config, args.seeds, args.jobs)
-    timings["nearest-node study"] = time.monotonic() - t0
-    (res / "nees_by_nearest_node.json").write_text(json.dumps(nearest, indent=2) + "\n")
-    t0 = time.monotonic()
-    priors = speed_prior_study(args.config, args.seeds, args.jobs)
-    timings["speed-prior study"] = time.monotonic() - t0
-    (res / "speed_prior_study.json").write_text(json.dumps(priors, indent=2) + "\n")
+    studies: dict[str, Any] = {}
+    for name, label, run in (
+        ("consistency", "consistency", lambda: consistency_study(*common)),
+        ("process_noise_scan", "process-noise scan", lambda: process_noise_scan(*common)),
+        (
+            "wide_seed_check",
+            "wide-seed check",
+            lambda: wide_seed_check(args.config, 2 * args.seeds + 1, args.wide_seeds, args.jobs),
+        ),
+        ("nees_by_nearest_node", "nearest-node study", lambda: nees_by_nearest_node(*common)),
+        ("speed_prior_study", "speed-prior study", lambda: speed_prior_study(*common)),
+    ):
+        t0 = time.monotonic()
+        studies[name] = run()
+        timings[label] = time.monotonic() - t0
+        (res / f"{name}.json").write_text(json.dumps(studies[name], indent=2) + "\n")
     total = time.monotonic() - start
     load = os.getloadavg()
     text = [
@@ -537,18 +532,18 @@ def main(argv: list[str] | None = None) -> int:
         f"{os.cpu_count()} cores, load average {load[0]:.1f} at the end) in {total:.0f} s "
         f"(" + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + ").\n",
         f"### Consistency and the bound on `{args.config}`, seeds 1-{args.seeds}\n",
-        _table(study),
+        _table(studies["consistency"]),
         f"\n### Process-noise scan: `paper` at other accel_psd, seeds 1-{args.seeds} and "
         f"{args.seeds + 1}-{2 * args.seeds}\n",
-        _scan_table(scan),
+        _scan_table(studies["process_noise_scan"]),
         f"\n### The scenario on {args.wide_seeds} more seeds (`paper`, seeds "
-        f"{wide['seeds'][0]}-{wide['seeds'][1]})\n",
-        _wide_table(wide),
+        f"{studies['wide_seed_check']['seeds'][0]}-{studies['wide_seed_check']['seeds'][1]})\n",
+        _wide_table(studies["wide_seed_check"]),
         f"\n### NEES by the distance from the target to its nearest node (`paper`, the speed "
         f"sweep's speeds, seeds 1-{args.seeds})\n",
-        _nearest_table(nearest),
+        _nearest_table(studies["nees_by_nearest_node"]),
         f"\n### The speed sweep with the velocity prior carried along (seeds 1-{args.seeds})\n",
-        _speed_prior_table(priors),
+        _speed_prior_table(studies["speed_prior_study"]),
     ]
     reused = " (reused from an earlier `make results`: --reuse-sweeps)" if args.reuse_sweeps else ""
     for kind in SWEEPS:

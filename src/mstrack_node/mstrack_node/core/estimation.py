@@ -304,6 +304,9 @@ def loglik_sensors(
     return detected | (~readings.detected & readings.present & (planar_norm(gap) <= sensing_radius))
 
 
+GRID_BLOCK_POINTS = 65536  # grid points (rows x points) that `grid_loglik` takes at a time
+
+
 def grid_loglik(
     px: np.ndarray,
     py: np.ndarray,
@@ -346,9 +349,6 @@ def grid_loglik(
             None if cell_cov is None else cell_cov[rows],
         )
     return out
-
-
-GRID_BLOCK_POINTS = 65536  # grid points (rows x points) that `grid_loglik` takes at a time
 
 
 def _grid_loglik_rows(

@@ -30,6 +30,9 @@
                             # paper); iekf: eq. 12 linearised
     grid_ranges: false      # true: the grid update also uses the sensing-range limits and
                             # the silences, information the PCRLB does not count
+    cell_average: per_sensor  # per_sensor: the grid update averages each amplitude likelihood
+                            # over its cell on its own; joint: all of them together, to second
+                            # order (docs/RESULTS.md sec. 4, sensors at one place)
     iekf_iterations: 3      # relinearisations of the iekf update
     neighbour_mix: 0.5      # a track that an active neighbour's contradicts first becomes
                             # their mixture, half each, so that the readings choose (beyond

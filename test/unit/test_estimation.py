@@ -469,6 +469,37 @@ def test_grid_update_matches_a_brute_force_posterior(case):
     assert np.all(np.linalg.eigvalsh(got_c[0]) > 0)
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_joint_cell_average_keeps_both_crossings_of_sensors_at_one_place(seed):
+    """`cell_average` joint: four sensors at one place 0.6 m from the target (as `greedy`
+    gathers them) and one more 1.6 m away; their rings cross twice, about 1.2 m apart, and
+    the prior cannot tell the crossings apart. The posterior's moments span both, as a
+    2401 x 2401 brute-force grid shows. Averaging each sensor over the cell on its own
+    (per_sensor, the default) weighs one crossing by the grid's alignment: on these seeds
+    its sd comes out 28-98 % too small."""
+    rng = np.random.default_rng(seed)
+    truth = np.array([60.0, 60.0])
+    place = truth + 0.6 * np.array([np.cos(2.6), np.sin(2.6)])
+    others = truth + np.array([[-1.14, -1.06], [-11.4, 12.0], [7.8, 12.2]])
+    sensors = np.concatenate([[place] * 4, others])
+    det, present, var = np.ones(7, bool), np.ones(7, bool), np.full(7, 1.0)
+    z = amplitude(truth, sensors, A) + rng.normal(0.0, 1.0, 7)
+    cov = np.zeros((4, 4))
+    cov[:2, :2] = [[0.0816, -0.0338], [-0.0338, 0.0209]]
+    cov[2:, 2:] = np.eye(2)
+    mean = np.array([*place, 0.9, 0.0])
+    readings = Readings(sensors[None], z[None], var[None], det[None], present[None])
+    got_m, got_c = grid_update(
+        mean[None], cov[None], readings, A, 25.0, ranges=False, cell_average="joint"
+    )
+    half = 6.0 * np.sqrt(np.linalg.eigvalsh(cov[:2, :2]).max())
+    pos, pos_cov = _brute_force_posterior(mean, cov, sensors, z, var, det, present, 1e9, half, 2401)
+    got_sd, want_sd = np.sqrt(np.diag(got_c[0, :2, :2])), np.sqrt(np.diag(pos_cov))
+    np.testing.assert_allclose(got_sd, want_sd, rtol=0.25)
+    off = got_m[0, :2] - pos
+    assert off @ np.linalg.solve(pos_cov, off) <= 1.0
+
+
 def test_grid_update_velocity_matches_importance_sampling_of_the_full_state():
     """The velocity's posterior moments against importance sampling of the 4-d prior (no
     conditional-Gaussian shortcut): draws from N(mean, P) weighted by the likelihood."""
@@ -576,22 +607,69 @@ def test_grid_loglik_names_the_kinds_it_knows():
         one = np.ones((1, 1), bool)
         readings = Readings(np.zeros((1, 1, 2)), np.zeros((1, 1)), np.ones((1, 1)), one, one)
         grid_loglik(pts, pts, readings, A, 25.0, kind="loose")
+    with pytest.raises(ValueError, match="per_sensor"):
+        grid_loglik(pts, pts, readings, A, 25.0, cell_average="both")
 
 
-def _loglik_one_point(x, y, sensors, z, var, det, present, kind, slack, cell, radius):
-    """grid_loglik of one point, written out sensor by sensor (eq. 9 and the range limits)."""
+def _amplitude_hessian(x, y, sx, sy):
+    """Hessian of a / d at (x, y), d the distance to (sx, sy) > 0.5 m, written out."""
+    e = np.array([x - sx, y - sy])
+    d = float(np.hypot(*e))
+    return A * (3.0 * np.outer(e, e) / d**5 - np.eye(2) / d**3)
+
+
+def _loglik_one_point(
+    x, y, sensors, z, var, det, present, kind, slack, cell, radius, average="per_sensor"
+):
+    """grid_loglik of one point, written out sensor by sensor (eq. 9 and the range limits).
+    With a cell covariance C, `per_sensor`: each detection's N(z; h, r + g^T C g); `joint`:
+    the detecting sensors' joint density N(e; 0, R' + G C G^T), e_i = z_i - h_i - tr(H_i C)
+    / 2, r'_i = r_i + tr((H_i C)^2) / 2, evaluated as an M-dimensional Gaussian."""
+    if cell is not None and average == "per_sensor":
+        return _loglik_one_point_per_sensor(
+            x, y, sensors, z, var, det, present, kind, slack, cell, radius
+        )
+    total, resid, grads, noise = 0.0, [], [], []
+    for (sx, sy), zm, rm, dm, pm in zip(sensors, z, var, det, present, strict=True):
+        if not pm:
+            continue
+        d = float(np.hypot(x - sx, y - sy))
+        if dm:
+            h = A / max(d, 0.5)
+            if cell is None:
+                total += -0.5 * (zm - h) ** 2 / rm
+            elif d > 0.5:
+                hc = _amplitude_hessian(x, y, sx, sy) @ cell
+                resid.append(zm - h - 0.5 * np.trace(hc))
+                grads.append(-A * np.array([x - sx, y - sy]) / d**3)
+                noise.append(rm + 0.5 * np.trace(hc @ hc))
+            else:  # inside the clamp h is flat
+                resid.append(zm - h)
+                grads.append(np.zeros(2))
+                noise.append(rm)
+            limit = radius + (slack if kind == "relaxed" else 0.0)
+            total += 0.0 if kind == "amplitudes" or d <= limit else -np.inf
+        elif kind == "strict" and d <= radius:
+            total += -np.inf
+        elif kind == "relaxed" and d < radius - slack:
+            total += -np.inf
+    if cell is not None and resid:
+        e, g = np.array(resid), np.array(grads)
+        joint = np.diag(noise) + g @ cell @ g.T
+        total += -0.5 * (e @ np.linalg.solve(joint, e) + np.linalg.slogdet(joint)[1])
+    return total
+
+
+def _loglik_one_point_per_sensor(x, y, sensors, z, var, det, present, kind, slack, cell, radius):
     total = 0.0
     for (sx, sy), zm, rm, dm, pm in zip(sensors, z, var, det, present, strict=True):
         if not pm:
             continue
         d = float(np.hypot(x - sx, y - sy))
         if dm:
-            r = rm
-            if cell is not None:
-                grad = -A * np.array([x - sx, y - sy]) / max(d, 0.5) ** 3
-                r = rm + grad @ cell @ grad
-            h = A / max(d, 0.5)
-            term = -0.5 * (zm - h) ** 2 / r - (0.5 * np.log(r) if cell is not None else 0.0)
+            grad = -A * np.array([x - sx, y - sy]) / max(d, 0.5) ** 3
+            r = rm + grad @ cell @ grad
+            term = -0.5 * (zm - A / max(d, 0.5)) ** 2 / r - 0.5 * np.log(r)
             limit = radius + (slack if kind == "relaxed" else 0.0)
             total += term if kind == "amplitudes" or d <= limit else -np.inf
         elif kind == "strict" and d <= radius:
@@ -601,9 +679,90 @@ def _loglik_one_point(x, y, sensors, z, var, det, present, kind, slack, cell, ra
     return total
 
 
+def test_amplitude_hessian_matches_finite_differences():
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        (x, y), (sx, sy) = rng.uniform(0.0, 10.0, (2, 2))
+        step = 1e-4
+
+        def grad(px, py, sx=sx, sy=sy):
+            d = np.hypot(px - sx, py - sy)
+            return -A * np.array([px - sx, py - sy]) / d**3
+
+        numeric = np.stack(
+            [
+                (grad(x + step, y) - grad(x - step, y)) / (2 * step),
+                (grad(x, y + step) - grad(x, y - step)) / (2 * step),
+            ],
+            axis=1,
+        )
+        np.testing.assert_allclose(_amplitude_hessian(x, y, sx, sy), numeric, rtol=1e-6)
+
+
+def _hermite_offsets(cell, points=40):
+    """Gauss-Hermite nodes (2,Q,Q) and weights (Q,Q) for offsets delta ~ N(0, cell)."""
+    nodes, weights = np.polynomial.hermite_e.hermegauss(points)  # weight exp(-u^2 / 2)
+    weights = weights / np.sqrt(2.0 * np.pi)
+    u1, u2 = np.meshgrid(nodes, nodes, indexing="ij")
+    offsets = np.einsum("ij,jab->iab", np.linalg.cholesky(cell), np.stack([u1, u2]))
+    return offsets, np.outer(weights, weights)
+
+
+def test_cell_moments_are_those_of_the_second_order_expansion():
+    """`cell_moments`' mean shift and variance against quadrature of h's second-order
+    expansion h + g.delta + delta^T H delta / 2 over delta ~ N(0, C): the mean shift is
+    tr(HC)/2 and the variance g^T C g + tr((HC)^2)/2, of which the function gives the
+    curvature's part; and its gradient is zero inside the 0.5 m clamp."""
+    from mstrack_node.core.estimation import cell_moments
+
+    rng = np.random.default_rng(6)
+    points = rng.uniform(0.0, 10.0, (6, 2))
+    sensor = np.array([5.0, 5.0])
+    points[0] = sensor + [0.3, -0.2]  # inside the clamp
+    cells = random_spd(rng, 6, 2, 0.01, 1.0)
+    ex, ey = (points - sensor).T
+    d = np.hypot(ex, ey)
+    slope, shift, spread = cell_moments(ex[:, None], ey[:, None], d[:, None], cells, A)
+    assert slope[0, 0] == shift[0, 0] == spread[0, 0] == 0.0
+    for b in range(1, 6):
+        offsets, weights = _hermite_offsets(cells[b])
+        g = -A * (points[b] - sensor) / d[b] ** 3
+        hess = _amplitude_hessian(*points[b], *sensor)
+        change = np.einsum("i,iab->ab", g, offsets) + 0.5 * np.einsum(
+            "iab,ij,jab->ab", offsets, hess, offsets
+        )
+        mean = np.sum(weights * change)
+        var = np.sum(weights * (change - mean) ** 2)
+        np.testing.assert_allclose(slope[b, 0], A / d[b] ** 3, rtol=1e-12)
+        np.testing.assert_allclose(shift[b, 0], mean, rtol=1e-9)
+        np.testing.assert_allclose(spread[b, 0] + g @ cells[b] @ g, var, rtol=1e-9)
+
+
+def test_cell_averaged_gaussian_is_the_cell_integral_of_the_linearised_likelihoods():
+    """N(e; 0, R + G C G^T), the density `_loglik_one_point` takes over the cell, is the
+    integral over delta ~ N(0, C) of the product of N(e_i - g_i . delta; 0, r_i): checked by
+    Gauss-Hermite quadrature for four sensors, two of them at one place."""
+    rng = np.random.default_rng(3)
+    angle, distance = rng.uniform(0.0, 2.0 * np.pi, 4), rng.uniform(5.0, 10.0, 4)
+    g = A * np.stack([np.cos(angle), np.sin(angle)], axis=1) / distance[:, None] ** 2
+    g[1] = g[0]
+    var = rng.uniform(0.05, 0.5, 4)
+    e = rng.normal(0.0, 2.0 * np.sqrt(var))
+    cell = random_spd(rng, 1, 2, 0.001, 0.01)[0]
+    offsets, weights = _hermite_offsets(cell, 60)
+    density = weights.copy()
+    for gm, em, rm in zip(g, e, var, strict=True):
+        lin = em - np.einsum("i,iab->ab", gm, offsets)
+        density = density * np.exp(-0.5 * lin**2 / rm) / np.sqrt(2.0 * np.pi * rm)
+    joint = np.diag(var) + g @ cell @ g.T
+    quad, logdet = e @ np.linalg.solve(joint, e), np.linalg.slogdet(joint)[1]
+    want = -0.5 * (quad + logdet + 4 * np.log(2 * np.pi))
+    np.testing.assert_allclose(np.log(density.sum()), want, rtol=1e-9)
+
+
 @pytest.mark.parametrize("kind", ["strict", "relaxed", "amplitudes"])
-@pytest.mark.parametrize("averaged", [False, True])
-def test_grid_loglik_matches_a_point_by_point_sum(kind, averaged):
+@pytest.mark.parametrize("average", [None, *estimation.CELL_AVERAGES])
+def test_grid_loglik_matches_a_point_by_point_sum(kind, average):
     """Every row, point and sensor against the likelihood written out one at a time: rows
     with different numbers of present, detecting and silent sensors in one batch, silent
     sensors inside and far outside the range, and sensors closer than the 0.5 m clamp."""
@@ -620,15 +779,15 @@ def test_grid_loglik_matches_a_point_by_point_sum(kind, averaged):
     px, py = rng.uniform(10.0, 50.0, (2, rows, points))
     px[2, 0], py[2, 0] = sensors[2, 1] + 0.1  # inside the clamp of sensor 1
     slack = rng.uniform(0.0, 3.0, rows)
-    cells = random_spd(rng, rows, 2, 0.01, 1.0) if averaged else None
+    cells = random_spd(rng, rows, 2, 0.01, 1.0) if average else None
     readings = Readings(sensors, z, var, detected, present)
-    got = grid_loglik(px, py, readings, A, radius, kind, slack, cells)
+    got = grid_loglik(px, py, readings, A, radius, kind, slack, cells, average or "per_sensor")
     want = np.zeros((rows, points))
     for b in range(rows):
         row = (sensors[b], z[b], var[b], detected[b], present[b], kind, slack[b])
         cell = None if cells is None else cells[b]
         for g in range(points):
-            want[b, g] = _loglik_one_point(px[b, g], py[b, g], *row, cell, radius)
+            want[b, g] = _loglik_one_point(px[b, g], py[b, g], *row, cell, radius, average)
     assert np.array_equal(np.isinf(got), np.isinf(want))
     assert np.isfinite(want).any() and (kind == "amplitudes" or np.isinf(want).any())
     np.testing.assert_allclose(got[np.isfinite(want)], want[np.isfinite(want)], rtol=1e-12)
@@ -636,8 +795,8 @@ def test_grid_loglik_matches_a_point_by_point_sum(kind, averaged):
 
 
 @pytest.mark.parametrize("kind", ["strict", "relaxed", "amplitudes"])
-@pytest.mark.parametrize("averaged", [False, True])
-def test_grid_loglik_in_blocks_of_rows_equals_each_row_alone(kind, averaged):
+@pytest.mark.parametrize("average", [None, *estimation.CELL_AVERAGES])
+def test_grid_loglik_in_blocks_of_rows_equals_each_row_alone(kind, average):
     """A batch larger than a block (GRID_BLOCK_POINTS points) is taken block by block: every
     row is bit for bit what it is alone, with other numbers of sensors in other blocks."""
     rng = np.random.default_rng(21)
@@ -652,13 +811,14 @@ def test_grid_loglik_in_blocks_of_rows_equals_each_row_alone(kind, averaged):
     var = rng.uniform(0.05, 0.5, (rows, sensors_per_row))
     px, py = rng.uniform(10.0, 50.0, (2, rows, points))
     slack = rng.uniform(0.0, 3.0, rows)
-    cells = random_spd(rng, rows, 2, 0.01, 1.0) if averaged else None
+    cells = random_spd(rng, rows, 2, 0.01, 1.0) if average else None
     readings = Readings(sensors, z, var, detected, present)
-    got = grid_loglik(px, py, readings, A, 25.0, kind, slack, cells)
+    how = average or "per_sensor"
+    got = grid_loglik(px, py, readings, A, 25.0, kind, slack, cells, how)
     for b in range(rows):
         s = slice(b, b + 1)
         cell = None if cells is None else cells[s]
-        one = grid_loglik(px[s], py[s], readings.take(s), A, 25.0, kind, slack[s], cell)
+        one = grid_loglik(px[s], py[s], readings.take(s), A, 25.0, kind, slack[s], cell, how)
         np.testing.assert_array_equal(got[b], one[0])
     assert np.isfinite(got).any()
 

@@ -11,10 +11,12 @@ import pytest
 from mstrack_world.reference_sim import simulate
 from mstrack_world.results import (
     SPEED_PRIOR_POLICIES,
+    _cell_average_table,
     _nearest_table,
     _speed_prior_table,
     _study_map,
     _study_record,
+    cell_average_study,
     main,
     nearest_node_bins,
     nees_by_nearest_node,
@@ -222,3 +224,50 @@ def test_speed_prior_study_of_a_standing_target_has_the_sweeps_prior_only(tmp_pa
     out = speed_prior_study(str(config), 2, jobs=1)
     assert len(out) == 5 * len(SPEED_PRIOR_POLICIES)
     assert all(r["as_in_the_sweep"] and r["speed_prior_sd"] == 5.0 for r in out)
+
+
+def test_cell_average_study_runs_each_speed_and_policy_with_each_average(tmp_path):
+    """Every speed of the speed sweep and policy of the study, with the scenario's cell
+    average (the sweep's runs: per_sensor) and with the joint one, each the runs it says."""
+    config = tmp_path / "short.yaml"
+    config.write_text(Path(CONFIG).read_text().replace("steps: 200", "steps: 12"))
+    out = cell_average_study(str(config), 2, jobs=1)
+    assert [(r["speed_ratio"], r["policy"], r["cell_average"]) for r in out] == [
+        (ratio, policy, how)
+        for ratio in (0.1, 0.316, 1.0, 3.16, 10.0)
+        for policy in SPEED_PRIOR_POLICIES
+        for how in ("per_sensor", "joint")
+    ]
+    assert [r["as_in_the_sweep"] for r in out] == [True, False] * 15
+    speed = speed_values(load_scenario(str(config)))[0].overrides["target_speed"]
+    for r in out[:2]:  # ratio 0.1, paper
+        o = {"target_speed": speed, "policy": "paper", "cell_average": r["cell_average"]}
+        runs = [simulate(load_scenario(str(config), {**o, "seed": s})) for s in (1, 2)]
+        assert r["rmse_m_mean"] == pytest.approx(np.mean([s["rmse_m"] for s, _ in runs]))
+        steps = np.concatenate([a["nees"][np.isfinite(a["estimate"]).all(axis=1)] for _, a in runs])
+        assert r["nees_median"] == pytest.approx(np.median(steps))
+    assert out[0]["rmse_m_mean"] != out[1]["rmse_m_mean"]
+
+
+def test_cell_average_table_marks_the_sweeps_average():
+    row = {
+        "speed_ratio": 0.316,
+        "policy": "greedy",
+        "cell_average": "per_sensor",
+        "as_in_the_sweep": True,
+        "rmse_m_mean": 0.666,
+        "rmse_over_pcrlb_mean": 3.866,
+        "rmse_over_pcrlb_ci": [3.1, 4.6],
+        "nees_pooled_mean": 4542.3,
+        "nees_median": 196.4,
+        "nees_band_ess": [3.9, 4.1],
+        "nees_pooled_seed_bootstrap": [900.0, 9000.0],
+        "coverage_mean": 1.0,
+    }
+    lines = _cell_average_table([row, {**row, "as_in_the_sweep": False, "cell_average": "joint"}])
+    first, second = lines.splitlines()[-2:]
+    assert first == (
+        "| 0.316 | greedy | per_sensor (the sweep's) | 0.666 | 3.866 (3.100-4.600) | 4542.30 "
+        "| 3.90-4.10 | no | 196.40 | 1.000 |"
+    )
+    assert second.startswith("| 0.316 | greedy | joint | 0.666 | ")

@@ -262,6 +262,11 @@ def test_bad_obstacles_and_plumes_exit_2_naming_the_key(config, key, value, wher
     assert where in err[0] and reason in err[0], err[0]
 
 
+def test_an_unknown_cell_average_names_the_known_ones():
+    with pytest.raises(ScenarioError, match=r"cell_average.*one of per_sensor, joint"):
+        load_scenario(CONFIG, {"cell_average": "both"})
+
+
 def test_an_unknown_measurement_update_names_the_known_ones():
     """measurement_update must be grid or iekf; anything else is refused with both named."""
     with pytest.raises(ScenarioError, match=r"measurement_update.*one of grid, iekf"):

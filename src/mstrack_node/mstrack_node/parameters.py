@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from mstrack_node.core.estimation import CELL_AVERAGES
 from mstrack_node.core.tracker import MEASUREMENT_UPDATES, POLICIES, TrackerParams
 
 
@@ -133,6 +134,15 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         description="true: the grid update also uses each detection's sensing-range limit "
         "and the silence of the neighbours that do not detect (false, the default: the "
         "amplitudes alone, the information the PCRLB counts)",
+    ),
+    ParamSpec(
+        "cell_average",
+        str,
+        "per_sensor",
+        description="how the grid update averages the amplitude likelihoods over a grid "
+        "cell: per_sensor (each on its own, to first order; the default) or joint (their "
+        "product, to second order: sensors at one place are averaged together)",
+        choices=CELL_AVERAGES,
     ),
     ParamSpec(
         "iekf_iterations", int, 3, 1, 50, "relinearisations of the iterated EKF update (iekf)"

@@ -5,11 +5,12 @@ scenario itself (seeds 1..N per policy, and the paper policy with other filter s
 the mean `rmse_over_pcrlb` with its 95% t interval, the pooled NEES against its bands, and
 the diagnostics that locate the gap to the bound; a scan of the white-noise part of the
 process noise on seeds 1..N and N+1..2N; the paper policy on 200 further seeds; the NEES
-by the nearest node's distance at the speed sweep's speeds; and the speed sweep with the
-velocity prior carried along with the target speed. Writes docs/results/<kind>/
-(sweep.csv, runs.csv, sweep.png), docs/results/consistency.json, process_noise_scan.json,
-wide_seed_check.json, nees_by_nearest_node.json and speed_prior_study.json, and replaces
-the part of docs/RESULTS.md between the GENERATED markers with the tables.
+by the nearest node's distance at the speed sweep's speeds; the speed sweep with the
+velocity prior carried along with the target speed; and the speed sweep with each cell
+average of the grid update. Writes docs/results/<kind>/ (sweep.csv, runs.csv,
+sweep.png), docs/results/consistency.json, process_noise_scan.json, wide_seed_check.json,
+nees_by_nearest_node.json, speed_prior_study.json and cell_average_study.json, and
+replaces the part of docs/RESULTS.md between the GENERATED markers with the tables.
 """
 
 from __future__ import annotations
@@ -19,12 +20,14 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from itertools import product
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mstrack_node.core.estimation import CELL_AVERAGES
 from mstrack_node.core.tracker import POLICIES
 from mstrack_world.core.evaluation import (
     effective_sample_size,
@@ -39,11 +42,13 @@ from mstrack_world.sweep import SWEEPS, Task, execute, mean_ci, speed_values, sw
 START = "<!-- GENERATED:START (make results) -->"
 END = "<!-- GENERATED:END -->"
 # the paper policy with another filter besides the scenario's: the grid update that also
-# uses the sensing ranges (information the PCRLB does not count), the paper's linearised
+# uses the sensing ranges (information the PCRLB does not count), the grid update that
+# averages the amplitudes over a cell jointly (`cell_average` joint), the paper's linearised
 # update (eq. 12, iterated 3 times) at the white-noise part the earlier filter used, the
 # same iterated 10 times, and the paper's isotropic W alone at the accel_psd it needed
 FILTER_VARIANTS = (
     ("paper, grid update with the sensing ranges", {"grid_ranges": True}),
+    ("paper, grid update with the joint cell average", {"cell_average": "joint"}),
     (
         "paper, iekf update (eq. 12), accel_psd 0.05",
         {"measurement_update": "iekf", "accel_psd": 0.05},
@@ -262,35 +267,70 @@ def speed_prior_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]
     the filter's prior on a new track's velocity as the sweep has it (the scenario's
     `speed_prior_sd` at every speed) and carried along with the target speed (sd = target
     speed x the scenario's ratio of the two, 5 / 5 m/s; left out when the scenario's target
-    stands still): mean RMSE, rmse/PCRLB, pooled NEES with its band, coverage, and the
-    pooled NEES's velocity part (2 dof)."""
+    stands still): `_speed_arms_study`'s figures."""
     base = load_scenario(config)
     prior, speed = base.shared["speed_prior_sd"], base.world["target_speed"]
-    cases = []
-    for v, policy in product(speed_values(base), SPEED_PRIOR_POLICIES):
+
+    def arms(target_speed: float) -> list[tuple[dict[str, Any], dict[str, Any]]]:
         # a scenario whose target stands still gives no ratio to carry: the sweep's arm only
-        carried = (v.overrides["target_speed"] * (prior / speed),) if speed > 0 else ()
-        for sd in dict.fromkeys((prior, *carried)):
-            o = {**v.overrides, "policy": policy, "speed_prior_sd": sd}
-            cases.append((v.x, policy, sd == prior, o))
+        carried = (target_speed * (prior / speed),) if speed > 0 else ()
+        return [
+            ({"speed_prior_sd": sd, "as_in_the_sweep": sd == prior}, {"speed_prior_sd": sd})
+            for sd in dict.fromkeys((prior, *carried))
+        ]
+
+    return _speed_arms_study(config, seeds, jobs, arms)
+
+
+def cell_average_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]]:
+    """The speed sweep's target speeds for SPEED_PRIOR_POLICIES on seeds 1..N with each of
+    the grid update's cell averages (`cell_average`; the scenario's is the sweep's):
+    `_speed_arms_study`'s figures and the runs' median NEES."""
+    own = load_scenario(config).shared["cell_average"]
+
+    def arms(_: float) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+        return [
+            ({"cell_average": c, "as_in_the_sweep": c == own}, {"cell_average": c})
+            for c in CELL_AVERAGES
+        ]
+
+    return _speed_arms_study(config, seeds, jobs, arms, with_median=True)
+
+
+def _speed_arms_study(
+    config: str,
+    seeds: int,
+    jobs: int,
+    arms: Callable[[float], list[tuple[dict[str, Any], dict[str, Any]]]],
+    with_median: bool = False,
+) -> list[dict[str, Any]]:
+    """Every speed of the speed sweep and policy of SPEED_PRIOR_POLICIES, run on seeds 1..N
+    in each arm that `arms(target_speed)` gives (the row's labels, the scenario overrides):
+    mean RMSE, rmse/PCRLB, pooled NEES with its band, coverage, the pooled NEES's velocity
+    part (2 dof) and, `with_median`, the median of the steps' NEES."""
+    cases = []
+    for v, policy in product(speed_values(load_scenario(config)), SPEED_PRIOR_POLICIES):
+        for labels, extra in arms(v.overrides["target_speed"]):
+            cases.append((v.x, policy, labels, {**v.overrides, "policy": policy, **extra}))
     runs = _study_map(config, [(o, range(1, seeds + 1)) for *_, o in cases], jobs)
     out = []
-    for i, (ratio, policy, as_sweep, o) in enumerate(cases):
+    for i, (ratio, policy, labels, _) in enumerate(cases):
         rs = runs[i * seeds : (i + 1) * seeds]
         shared, _ = _bound_and_nees(rs)
-        out.append(
-            {
-                "speed_ratio": ratio,
-                "policy": policy,
-                "speed_prior_sd": o["speed_prior_sd"],
-                "as_in_the_sweep": as_sweep,
-                "seeds": [1, seeds],
-                **shared,
-                "rmse_m_mean": mean_ci(r["summary"]["rmse_m"] for r in rs)[0],
-                "coverage_mean": mean_ci(r["summary"]["coverage"] for r in rs)[0],
-                "nees_velocity_pooled_mean": nearest_node_bins(rs)["nees_velocity_pooled_mean"],
-            }
-        )
+        bins = nearest_node_bins(rs)
+        row = {
+            "speed_ratio": ratio,
+            "policy": policy,
+            **labels,
+            "seeds": [1, seeds],
+            **shared,
+            "rmse_m_mean": mean_ci(r["summary"]["rmse_m"] for r in rs)[0],
+            "coverage_mean": mean_ci(r["summary"]["coverage"] for r in rs)[0],
+            "nees_velocity_pooled_mean": bins["nees_velocity_pooled_mean"],
+        }
+        if with_median:
+            row["nees_median"] = bins["nees_median"]
+        out.append(row)
     return out
 
 
@@ -390,18 +430,39 @@ def _nearest_table(rows: list[dict[str, Any]]) -> str:
 
 
 def _speed_prior_table(rows: list[dict[str, Any]]) -> str:
+    return _speed_arms_table(
+        rows,
+        ("speed_prior_sd (m/s)", lambda r: f"{r['speed_prior_sd']:g}"),
+        ("velocity part (2 dof)", lambda r: f"{r['nees_velocity_pooled_mean']:.2f}"),
+    )
+
+
+def _cell_average_table(rows: list[dict[str, Any]]) -> str:
+    return _speed_arms_table(
+        rows,
+        ("cell average", lambda r: r["cell_average"]),
+        ("NEES median", lambda r: f"{r['nees_median']:.2f}"),
+    )
+
+
+def _speed_arms_table(
+    rows: list[dict[str, Any]],
+    arm: tuple[str, Callable[[dict[str, Any]], str]],
+    extra: tuple[str, Callable[[dict[str, Any]], str]],
+) -> str:
+    """A `_speed_arms_study` table: the arm's column (header, cell text; the sweep's own
+    arm marked) after the policy, and one more column before the coverage."""
     header = (
-        "speed ratio | policy | speed_prior_sd (m/s) | rmse m | rmse/PCRLB (95% CI) | NEES "
-        "pooled mean | NEES band (ESS) | inside | velocity part (2 dof) | coverage"
+        f"speed ratio | policy | {arm[0]} | rmse m | rmse/PCRLB (95% CI) | NEES pooled mean "
+        f"| NEES band (ESS) | inside | {extra[0]} | coverage"
     )
     cells = []
     for r in rows:
         ratio, pooled, band, inside, _ = _bound_and_nees_cells(r)
-        sd = f"{r['speed_prior_sd']:g}" + (" (the sweep's)" if r["as_in_the_sweep"] else "")
+        label = arm[1](r) + (" (the sweep's)" if r["as_in_the_sweep"] else "")
         cells.append(
-            [f"{r['speed_ratio']:g}", r["policy"], sd, f"{r['rmse_m_mean']:.3f}", ratio]
-            + [pooled, band, inside, f"{r['nees_velocity_pooled_mean']:.2f}"]
-            + [f"{r['coverage_mean']:.3f}"]
+            [f"{r['speed_ratio']:g}", r["policy"], label, f"{r['rmse_m_mean']:.3f}", ratio]
+            + [pooled, band, inside, extra[1](r), f"{r['coverage_mean']:.3f}"]
         )
     return _markdown(header, cells)
 
@@ -520,6 +581,7 @@ def main(argv: list[str] | None = None) -> int:
         ),
         ("nees_by_nearest_node", "nearest-node study", lambda: nees_by_nearest_node(*common)),
         ("speed_prior_study", "speed-prior study", lambda: speed_prior_study(*common)),
+        ("cell_average_study", "cell-average study", lambda: cell_average_study(*common)),
     ):
         t0 = time.monotonic()
         studies[name] = run()
@@ -544,6 +606,8 @@ def main(argv: list[str] | None = None) -> int:
         _nearest_table(studies["nees_by_nearest_node"]),
         f"\n### The speed sweep with the velocity prior carried along (seeds 1-{args.seeds})\n",
         _speed_prior_table(studies["speed_prior_study"]),
+        f"\n### The speed sweep with each cell average of the grid update (seeds 1-{args.seeds})\n",
+        _cell_average_table(studies["cell_average_study"]),
     ]
     reused = " (reused from an earlier `make results`: --reuse-sweeps)" if args.reuse_sweeps else ""
     for kind in SWEEPS:

@@ -286,6 +286,7 @@ class Readings:
 
 
 LIKELIHOOD_KINDS = ("strict", "relaxed", "amplitudes")
+CELL_AVERAGES = ("per_sensor", "joint")  # how `grid_loglik` averages over a grid cell
 
 
 def loglik_sensors(
@@ -304,6 +305,25 @@ def loglik_sensors(
     return detected | (~readings.detected & readings.present & (planar_norm(gap) <= sensing_radius))
 
 
+def cell_moments(
+    ex: np.ndarray, ey: np.ndarray, d: np.ndarray, cell_cov: np.ndarray, a: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Second-order moments of the amplitude h = a / max(d, 0.5) over a cell offset
+    delta ~ N(0, C) from points at offsets (ex, ey) (b,G) and distances d from a sensor,
+    C = `cell_cov` (b,2,2): the gradient's |grad h| / d = a / d^3 (zero inside the 0.5 m
+    clamp, where h is flat), the mean shift E[h] - h = tr(H C) / 2 and the curvature's
+    variance tr((H C)^2) / 2, H = a / d^3 (3 u u^T - I) the Hessian, u = e / d."""
+    slope = np.where(d > 0.5, a / np.maximum(d, 0.5) ** 3, 0.0)
+    ux, uy = ex / np.maximum(d, 0.5), ey / np.maximum(d, 0.5)
+    c00, c01, c11 = (cell_cov[:, i, j, None] for i, j in ((0, 0), (0, 1), (1, 1)))
+    s00, s01, s11 = c00 * c00 + c01 * c01, c01 * (c00 + c11), c01 * c01 + c11 * c11  # C^2
+    u_c_u = c00 * ux * ux + 2.0 * c01 * ux * uy + c11 * uy * uy
+    u_cc_u = s00 * ux * ux + 2.0 * s01 * ux * uy + s11 * uy * uy
+    mean_shift = 0.5 * slope * (3.0 * u_c_u - (c00 + c11))
+    spread = 0.5 * slope * slope * (9.0 * u_c_u * u_c_u - 6.0 * u_cc_u + (s00 + s11))
+    return slope, mean_shift, spread
+
+
 GRID_BLOCK_POINTS = 65536  # grid points (rows x points) that `grid_loglik` takes at a time
 
 
@@ -316,6 +336,7 @@ def grid_loglik(
     kind: str = "strict",
     slack: np.ndarray | float = 0.0,
     cell_cov: np.ndarray | None = None,
+    cell_average: str = "per_sensor",
 ) -> np.ndarray:
     """Log-likelihood (B,G) of target positions (px, py) (B,G) given the readings.
 
@@ -324,16 +345,27 @@ def grid_loglik(
     disc. `relaxed`: the same with every range limit widened by `slack` (B,), for a sliver
     thinner than the grid spacing that no point hits. `amplitudes`: no range limits.
 
-    With `cell_cov` (B,2,2), the covariance of a point's grid cell, each amplitude likelihood
-    is averaged over the cell to first order, N(z; h, r + grad h^T cell_cov grad h): a range
-    ring thinner than the spacing still weighs the points next to it by how near they are.
+    With `cell_cov` (B,2,2), the covariance C of a point's grid cell, the amplitude
+    likelihoods are averaged over the cell, so that a range ring thinner than the spacing
+    still weighs the points next to it by how near they are. `cell_average` "per_sensor":
+    each on its own to first order, N(z; h, r + grad h^T C grad h). "joint": their product,
+    with each h expanded to second order about the point (`cell_moments`): N(e; 0, R' +
+    G C G^T) for the residuals e = z - E[h] (M,), gradients G (M,2) and R' = R + each
+    curvature's variance (taken as independent from sensor to sensor, which it is not for
+    sensors at one place). Sensors that see the point along one gradient (several at one
+    place) are then averaged together; one by one, each counts the same cell offset again,
+    which sharpens their joint ring by their number.
     """
     if kind not in LIKELIHOOD_KINDS:
         raise ValueError(f"likelihood kind {kind!r}: expected one of {LIKELIHOOD_KINDS}")
+    if cell_average not in CELL_AVERAGES:
+        raise ValueError(f"cell average {cell_average!r}: expected one of {CELL_AVERAGES}")
     slack = np.broadcast_to(np.asarray(slack, float), (px.shape[0],))
     block = max(1, GRID_BLOCK_POINTS // max(px.shape[1], 1))
     if px.shape[0] <= block:
-        return _grid_loglik_rows(px, py, readings, a, sensing_radius, kind, slack, cell_cov)
+        return _grid_loglik_rows(
+            px, py, readings, a, sensing_radius, kind, slack, cell_cov, cell_average
+        )
     # row by row the same terms in the same order: blocks only keep the temporaries in cache
     out = np.empty(px.shape)
     for start in range(0, px.shape[0], block):
@@ -347,6 +379,7 @@ def grid_loglik(
             kind,
             slack[rows],
             None if cell_cov is None else cell_cov[rows],
+            cell_average,
         )
     return out
 
@@ -360,12 +393,16 @@ def _grid_loglik_rows(
     kind: str,
     slack: np.ndarray,
     cell_cov: np.ndarray | None,
+    cell_average: str,
 ) -> np.ndarray:
     """`grid_loglik` of one block of rows; `slack` (B,)."""
     sensors, z, noise_var = readings.sensors, readings.z, readings.noise_var
     detected = readings.detected & readings.present
     out = np.zeros(px.shape)
     used = loglik_sensors(px, py, readings, sensing_radius, kind)
+    joint_average = cell_cov is not None and cell_average == "joint"
+    if joint_average:  # the cell average's sums over the detecting sensors, per point
+        joint = _CellAverage(px.shape)
     # each row's used sensors in ascending index, packed to the front: slot k of a row is
     # its k-th used sensor, so every row adds its terms in sensor order whatever the batch
     order = np.argsort(~used, axis=1, kind="stable")
@@ -383,11 +420,14 @@ def _grid_loglik_rows(
         np.sqrt(d, out=d)
         clamped = np.maximum(d, 0.5)
         term = z[idx, m, None] - a / clamped
-        term **= 2
-        term *= -0.5
+        if kind != "amplitudes":  # under the amplitudes alone every used sensor detects
+            det = detected[idx, m][:, None]
+        if cell_cov is None or not joint_average:
+            term **= 2
+            term *= -0.5
         if cell_cov is None:  # -0.5 (z - h)^2 / r
             term /= noise_var[idx, m, None]
-        else:  # -0.5 (z - h)^2 / r' - 0.5 log r', r' = r + grad h^T C grad h, grad h = -a e / d^3
+        elif not joint_average:  # -0.5 (z - h)^2 / r' - 0.5 log r', r' = r + grad h^T C grad h
             c = cell_cov[rows]
             r = c[:, 0, 0, None] * ex
             r *= ex
@@ -407,8 +447,14 @@ def _grid_loglik_rows(
             np.log(r, out=scratch)
             scratch *= 0.5
             term -= scratch
-        if kind != "amplitudes":  # under the amplitudes alone every used sensor detects
-            det = detected[idx, m][:, None]
+        else:  # the cell's residual, gradient and variance go into the sums; no term here
+            slope, mean_shift, spread = cell_moments(ex, ey, d, cell_cov[rows], a)
+            term -= mean_shift
+            weight = 1.0 / (noise_var[idx, m, None] + spread)
+            if kind != "amplitudes":
+                weight = np.where(det, weight, 0.0)
+            joint.add(rows, term, ex, ey, slope, weight)
+            term = 0.0
         if kind == "strict":
             inside = d <= sensing_radius
             add = np.where(det, np.where(inside, term, -np.inf), np.where(inside, -np.inf, 0.0))
@@ -422,7 +468,58 @@ def _grid_loglik_rows(
         else:
             add = term
         out[rows] += add
+    if joint_average:
+        out += joint.loglik(cell_cov)
     return out
+
+
+class _CellAverage:
+    """Sums over a grid's detecting sensors, per point (B,G): sum e^2 / r, b = G^T R^-1 e,
+    F = G^T R^-1 G and sum log r, from which `loglik` averages their product over a cell."""
+
+    def __init__(self, shape: tuple[int, ...]) -> None:
+        self.sq, self.bx, self.by = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        self.fxx, self.fxy, self.fyy = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        self.log_r = np.zeros(shape)
+
+    def add(
+        self,
+        rows: slice | np.ndarray,
+        resid: np.ndarray,
+        ex: np.ndarray,
+        ey: np.ndarray,
+        slope: np.ndarray,
+        weight: np.ndarray,
+    ) -> None:
+        """One sensor per row in `rows`: residuals (b,G), offsets from the sensor (b,G),
+        |grad h| / d (b,G) and 1 / r (b,G), zero where the sensor adds no amplitude."""
+        gx, gy = slope * ex, slope * ey
+        gx *= weight  # G^T R^-1, one axis at a time
+        self.bx[rows] += gx * resid
+        self.fxx[rows] += gx * (slope * ex)
+        self.fxy[rows] += gx * gy
+        gy *= weight
+        self.by[rows] += gy * resid
+        self.fyy[rows] += gy * (slope * ey)
+        resid *= resid
+        resid *= weight
+        self.sq[rows] += resid
+        self.log_r[rows] -= np.log(weight, out=np.zeros_like(weight), where=weight > 0.0)
+
+    def loglik(self, cell_cov: np.ndarray) -> np.ndarray:
+        """log N(e; 0, R + G C G^T) (B,G) for cell covariances C (B,2,2): by Woodbury and the
+        determinant lemma, -0.5 (sum e^2/r - b^T (C^-1 + F)^-1 b + log det(I + C F) + sum
+        log r), with (C^-1 + F)^-1 = C (I + F C)^-1, which needs no C^-1."""
+        c00, c01, c11 = (cell_cov[:, i, j, None] for i, j in ((0, 0), (0, 1), (1, 1)))
+        n00 = 1.0 + self.fxx * c00 + self.fxy * c01  # N = I + F C
+        n01 = self.fxx * c01 + self.fxy * c11
+        n10 = self.fxy * c00 + self.fyy * c01
+        n11 = 1.0 + self.fxy * c01 + self.fyy * c11
+        det_n = n00 * n11 - n01 * n10  # det(I + F C) = det(I + C F) >= 1
+        vx = (n11 * self.bx - n01 * self.by) / det_n  # N^-1 b
+        vy = (n00 * self.by - n10 * self.bx) / det_n
+        quad = (c00 * self.bx + c01 * self.by) * vx + (c01 * self.bx + c11 * self.by) * vy
+        return -0.5 * (self.sq - quad + np.log(det_n) + self.log_r)
 
 
 def _cholesky2(m: np.ndarray) -> np.ndarray:
@@ -474,6 +571,7 @@ def grid_update(
     cells: int = GRID_CELLS,
     max_grids: int = MAX_GRIDS,
     ranges: bool = True,
+    cell_average: str = "per_sensor",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Posterior moments of the state (B,4) given its Gaussian prediction and one step's
     amplitudes, detections and silences, computed on a position grid.
@@ -489,6 +587,7 @@ def grid_update(
     K = P_vp P_pp^-1. A row where no grid point meets the range limits falls back to the
     relaxed limits, then to the amplitudes alone, and keeps that choice on its later grids;
     with `ranges` false every row uses the amplitudes alone (what the PCRLB counts).
+    `cell_average` is `grid_loglik`'s.
     """
     b = mean.shape[0]
     prior_pos = mean[:, :2]
@@ -530,6 +629,7 @@ def grid_update(
                 kind,
                 slack[sub],
                 cell_cov[sub],
+                cell_average,
             )
             ok = np.isfinite(np.max(loglik, axis=1)) | (k == len(LIKELIHOOD_KINDS) - 1)
             logpost[sub[ok]] += loglik[ok]

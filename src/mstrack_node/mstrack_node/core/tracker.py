@@ -123,6 +123,7 @@ class TrackerParams:
     min_detections: int = 2
     measurement_update: str = "grid"  # "grid" (grid_update) or "iekf" (eq. 12)
     grid_ranges: bool = False  # the grid update also uses the sensing-range limits and silences
+    cell_average: str = "per_sensor"  # the grid update's cell average (CELL_AVERAGES)
     iekf_iterations: int = 3
     field: tuple[float, float, float, float] = (0.0, 0.0, 120.0, 120.0)
     mobile: bool = True
@@ -384,7 +385,15 @@ def fuse_measurements(
     """The measurement update of `p.measurement_update` for predictions (B,4), (B,4,4) and
     the readings of the sensors that hear the target or are there and silent."""
     if p.measurement_update == "grid":
-        return grid_update(mean, cov, readings, p.amplitude, p.sensing_radius, ranges=p.grid_ranges)
+        return grid_update(
+            mean,
+            cov,
+            readings,
+            p.amplitude,
+            p.sensing_radius,
+            ranges=p.grid_ranges,
+            cell_average=p.cell_average,
+        )
     r = readings
     return information_update(
         mean, cov, r.sensors, r.z, r.noise_var, r.detected, p.amplitude, p.iekf_iterations

@@ -405,9 +405,16 @@ def launch(
         for s, handler in old.items():
             signal.signal(s, handler)
         group.stop()
-        if group.killed or faults.kills:
+        if group.killed or faults.kills or exited_uncleanly(group.all() + group.observers):
             clean_shared_memory()
     return code
+
+
+def exited_uncleanly(processes: list[subprocess.Popen]) -> list[subprocess.Popen]:
+    """The ended processes whose exit code is not 0: they may have left Fast DDS shared
+    memory behind (a sensor node whose teardown outlived TEARDOWN_LIMIT_S exits with 1
+    without destroying its participant; seen once in CI)."""
+    return [p for p in processes if p.poll() not in (0, None)]
 
 
 def _start_observers(

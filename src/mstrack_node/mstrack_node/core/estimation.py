@@ -347,14 +347,15 @@ def grid_loglik(
 
     With `cell_cov` (B,2,2), the covariance C of a point's grid cell, the amplitude
     likelihoods are averaged over the cell, so that a range ring thinner than the spacing
-    still weighs the points next to it by how near they are. `cell_average` "per_sensor":
-    each on its own to first order, N(z; h, r + grad h^T C grad h). "joint": their product,
-    with each h expanded to second order about the point (`cell_moments`): N(e; 0, R' +
-    G C G^T) for the residuals e = z - E[h] (M,), gradients G (M,2) and R' = R + each
-    curvature's variance (taken as independent from sensor to sensor, which it is not for
-    sensors at one place). Sensors that see the point along one gradient (several at one
-    place) are then averaged together; one by one, each counts the same cell offset again,
-    which sharpens their joint ring by their number.
+    still weighs the points next to it by how near they are (both beyond the paper, whose
+    eq. 12 linearises instead). `cell_average` "per_sensor": each on its own to first
+    order, N(z; h, r + grad h^T C grad h). "joint": their product, with each h expanded to
+    second order about the point (`cell_moments`): N(e; 0, R' + G C G^T) for the residuals
+    e = z - E[h] (M,), gradients G (M,2) and R' = R + each curvature's variance (taken as
+    independent from sensor to sensor, which it is not for sensors at one place). Sensors
+    that see the point along one gradient (several at one place) are then averaged
+    together; one by one, each counts the same cell offset again, which sharpens their
+    joint ring by their number.
     """
     if kind not in LIKELIHOOD_KINDS:
         raise ValueError(f"likelihood kind {kind!r}: expected one of {LIKELIHOOD_KINDS}")
@@ -422,7 +423,7 @@ def _grid_loglik_rows(
         term = z[idx, m, None] - a / clamped
         if kind != "amplitudes":  # under the amplitudes alone every used sensor detects
             det = detected[idx, m][:, None]
-        if cell_cov is None or not joint_average:
+        if not joint_average:
             term **= 2
             term *= -0.5
         if cell_cov is None:  # -0.5 (z - h)^2 / r
@@ -474,8 +475,8 @@ def _grid_loglik_rows(
 
 
 class _CellAverage:
-    """Sums over a grid's detecting sensors, per point (B,G): sum e^2 / r, b = G^T R^-1 e,
-    F = G^T R^-1 G and sum log r, from which `loglik` averages their product over a cell."""
+    """Sums over a grid's detecting sensors, per point (B,G): sum e^2 / r', b = G^T R'^-1 e,
+    F = G^T R'^-1 G and sum log r', from which `loglik` averages their product over a cell."""
 
     def __init__(self, shape: tuple[int, ...]) -> None:
         self.sq, self.bx, self.by = np.zeros(shape), np.zeros(shape), np.zeros(shape)
@@ -492,7 +493,7 @@ class _CellAverage:
         weight: np.ndarray,
     ) -> None:
         """One sensor per row in `rows`: residuals (b,G), offsets from the sensor (b,G),
-        |grad h| / d (b,G) and 1 / r (b,G), zero where the sensor adds no amplitude."""
+        |grad h| / d (b,G) and 1 / r' (b,G), zero where the sensor adds no amplitude."""
         gx, gy = slope * ex, slope * ey
         gx *= weight  # G^T R^-1, one axis at a time
         self.bx[rows] += gx * resid
@@ -507,9 +508,9 @@ class _CellAverage:
         self.log_r[rows] -= np.log(weight, out=np.zeros_like(weight), where=weight > 0.0)
 
     def loglik(self, cell_cov: np.ndarray) -> np.ndarray:
-        """log N(e; 0, R + G C G^T) (B,G) for cell covariances C (B,2,2): by Woodbury and the
-        determinant lemma, -0.5 (sum e^2/r - b^T (C^-1 + F)^-1 b + log det(I + C F) + sum
-        log r), with (C^-1 + F)^-1 = C (I + F C)^-1, which needs no C^-1."""
+        """log N(e; 0, R' + G C G^T) (B,G) for cell covariances C (B,2,2): by Woodbury and
+        the determinant lemma, -0.5 (sum e^2/r' - b^T (C^-1 + F)^-1 b + log det(I + C F) +
+        sum log r'), with (C^-1 + F)^-1 = C (I + F C)^-1, which needs no C^-1."""
         c00, c01, c11 = (cell_cov[:, i, j, None] for i, j in ((0, 0), (0, 1), (1, 1)))
         n00 = 1.0 + self.fxx * c00 + self.fxy * c01  # N = I + F C
         n01 = self.fxx * c01 + self.fxy * c11

@@ -358,9 +358,10 @@ def main(args: list[str] | None = None) -> int:
 
 
 def close_executor(executor: Executor | None) -> None:
-    """Shut an executor down while its context is still valid. Left to the garbage
-    collector after rclpy's shutdown, the EventsExecutor once hung for 15 s in an event
-    handler's __exit__ while the process ended (CI, rclpy 7.1.6)."""
+    """Shut an executor down while its context is still valid, before the nodes go. Left
+    to the garbage collector after rclpy's shutdown, the EventsExecutor once hung for 15 s
+    in an event handler's __exit__ as the process ended (CI, rclpy 7.1.6); with this,
+    teardown has still hung, rarely, in destroy_publisher (README, "One node by hand")."""
     if executor is not None:
         executor.shutdown(timeout_sec=1.0)
 

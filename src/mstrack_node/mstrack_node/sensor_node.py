@@ -326,7 +326,6 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     with rclpy_stopped_by_signals(argv) as stop:
         nodes: list[SensorNode] = []
-        executor: Executor | None = None
         code = 0
         try:
             group = _group_from_argv(rclpy.utilities.remove_ros_args(argv)[1:])
@@ -350,20 +349,9 @@ def main(args: list[str] | None = None) -> int:
         finally:
             stop.interrupt = False
             faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
-            close_executor(executor)
-            executor = None  # its last reference: destroyed here, not after rclpy's shutdown
             for node in nodes:
                 node.destroy_node()
     return code
-
-
-def close_executor(executor: Executor | None) -> None:
-    """Shut an executor down while its context is still valid, before the nodes go. Left
-    to the garbage collector after rclpy's shutdown, the EventsExecutor once hung for 15 s
-    in an event handler's __exit__ as the process ended (CI, rclpy 7.1.6); with this,
-    teardown has still hung, rarely, in destroy_publisher (README, "One node by hand")."""
-    if executor is not None:
-        executor.shutdown(timeout_sec=1.0)
 
 
 def _group_from_argv(argv: list[str]) -> range | None:

@@ -34,7 +34,7 @@ from mstrack_msgs_py.records import validate_reports
 from mstrack_node.core.tracker import NodeState
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
-from mstrack_node.sensor_node import close_executor, make_executor, spin_until
+from mstrack_node.sensor_node import make_executor, spin_until
 from mstrack_node.stop_signal import rclpy_stopped_by_signals
 from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.scene import Scene
@@ -528,7 +528,6 @@ def main(args: list[str] | None = None) -> int:
     """Entry point of `ros2 run mstrack_world world_node`."""
     with rclpy_stopped_by_signals(args) as stop:
         node = None
-        executor = None
         code = 0
         try:
             node = WorldNode()
@@ -546,8 +545,6 @@ def main(args: list[str] | None = None) -> int:
             code = 130
         finally:
             stop.interrupt = False
-            close_executor(executor)
-            executor = None  # its last reference: destroyed here, not after rclpy's shutdown
             if node is not None:
                 node.destroy_node()
     return code

@@ -739,13 +739,15 @@ def test_cell_moments_are_those_of_the_second_order_expansion():
 
 
 def test_cell_averaged_gaussian_is_the_cell_integral_of_the_linearised_likelihoods():
-    """N(e; 0, R + G C G^T), the density `_loglik_one_point` takes over the cell, is the
-    integral over delta ~ N(0, C) of the product of N(e_i - g_i . delta; 0, r_i): checked by
-    Gauss-Hermite quadrature for four sensors, two of them at one place."""
+    """`_CellAverage`'s closed form (Woodbury, the determinant lemma) of N(e; 0, R + G C G^T)
+    against the integral over delta ~ N(0, C) of the product of N(e_i - g_i . delta; 0, r_i)
+    by Gauss-Hermite quadrature, for four sensors, two of them at one place."""
     rng = np.random.default_rng(3)
     angle, distance = rng.uniform(0.0, 2.0 * np.pi, 4), rng.uniform(5.0, 10.0, 4)
-    g = A * np.stack([np.cos(angle), np.sin(angle)], axis=1) / distance[:, None] ** 2
-    g[1] = g[0]
+    angle[1], distance[1] = angle[0], distance[0]
+    ex, ey = distance * np.cos(angle), distance * np.sin(angle)  # the point from each sensor
+    slope = A / distance**3  # |grad h| / d
+    g = slope[:, None] * np.stack([ex, ey], axis=1)
     var = rng.uniform(0.05, 0.5, 4)
     e = rng.normal(0.0, 2.0 * np.sqrt(var))
     cell = random_spd(rng, 1, 2, 0.001, 0.01)[0]
@@ -754,9 +756,11 @@ def test_cell_averaged_gaussian_is_the_cell_integral_of_the_linearised_likelihoo
     for gm, em, rm in zip(g, e, var, strict=True):
         lin = em - np.einsum("i,iab->ab", gm, offsets)
         density = density * np.exp(-0.5 * lin**2 / rm) / np.sqrt(2.0 * np.pi * rm)
-    joint = np.diag(var) + g @ cell @ g.T
-    quad, logdet = e @ np.linalg.solve(joint, e), np.linalg.slogdet(joint)[1]
-    want = -0.5 * (quad + logdet + 4 * np.log(2 * np.pi))
+    sums = estimation._CellAverage((1, 1))
+    for m in range(4):
+        one = (np.full((1, 1), v) for v in (e[m], ex[m], ey[m], slope[m], 1.0 / var[m]))
+        sums.add(slice(None), *one)
+    want = sums.loglik(cell[None])[0, 0] - 0.5 * 4 * np.log(2 * np.pi)
     np.testing.assert_allclose(np.log(density.sum()), want, rtol=1e-9)
 
 

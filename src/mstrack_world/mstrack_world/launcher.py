@@ -413,7 +413,7 @@ def launch(
 def exited_uncleanly(processes: list[subprocess.Popen]) -> list[subprocess.Popen]:
     """The ended processes whose exit code is not 0: they may have left Fast DDS shared
     memory behind (a sensor node whose teardown outlived TEARDOWN_LIMIT_S exits with 1
-    without destroying its participant; seen once in CI)."""
+    without destroying its participant; seen in CI, README "One node by hand")."""
     return [p for p in processes if p.poll() not in (0, None)]
 
 

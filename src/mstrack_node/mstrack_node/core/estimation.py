@@ -313,8 +313,9 @@ def cell_moments(
     C = `cell_cov` (b,2,2): the gradient's |grad h| / d = a / d^3 (zero inside the 0.5 m
     clamp, where h is flat), the mean shift E[h] - h = tr(H C) / 2 and the curvature's
     variance tr((H C)^2) / 2, H = a / d^3 (3 u u^T - I) the Hessian, u = e / d."""
-    slope = np.where(d > 0.5, a / np.maximum(d, 0.5) ** 3, 0.0)
-    ux, uy = ex / np.maximum(d, 0.5), ey / np.maximum(d, 0.5)
+    clamped = np.maximum(d, 0.5)
+    slope = np.where(d > 0.5, a / clamped**3, 0.0)
+    ux, uy = ex / clamped, ey / clamped
     c00, c01, c11 = (cell_cov[:, i, j, None] for i, j in ((0, 0), (0, 1), (1, 1)))
     s00, s01, s11 = c00 * c00 + c01 * c01, c01 * (c00 + c11), c01 * c01 + c11 * c11  # C^2
     u_c_u = c00 * ux * ux + 2.0 * c01 * ux * uy + c11 * uy * uy
@@ -455,6 +456,8 @@ def _grid_loglik_rows(
             if kind != "amplitudes":
                 weight = np.where(det, weight, 0.0)
             joint.add(rows, term, ex, ey, slope, weight)
+            if kind == "amplitudes":  # no range limit to add: the sums hold all of it
+                continue
             term = 0.0
         if kind == "strict":
             inside = d <= sensing_radius
@@ -495,13 +498,12 @@ class _CellAverage:
         """One sensor per row in `rows`: residuals (b,G), offsets from the sensor (b,G),
         |grad h| / d (b,G) and 1 / r' (b,G), zero where the sensor adds no amplitude."""
         gx, gy = slope * ex, slope * ey
-        gx *= weight  # G^T R^-1, one axis at a time
-        self.bx[rows] += gx * resid
-        self.fxx[rows] += gx * (slope * ex)
-        self.fxy[rows] += gx * gy
-        gy *= weight
-        self.by[rows] += gy * resid
-        self.fyy[rows] += gy * (slope * ey)
+        wx, wy = gx * weight, gy * weight  # G^T R'^-1
+        self.bx[rows] += wx * resid
+        self.fxx[rows] += wx * gx
+        self.fxy[rows] += wx * gy
+        self.by[rows] += wy * resid
+        self.fyy[rows] += wy * gy
         resid *= resid
         resid *= weight
         self.sq[rows] += resid

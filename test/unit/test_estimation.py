@@ -475,8 +475,9 @@ def test_joint_cell_average_keeps_both_crossings_of_sensors_at_one_place(seed):
     gathers them) and one more 1.6 m away; their rings cross twice, about 1.2 m apart, and
     the prior cannot tell the crossings apart. The posterior's moments span both, as a
     2401 x 2401 brute-force grid shows. Averaging each sensor over the cell on its own
-    (per_sensor, the default) weighs one crossing by the grid's alignment: on these seeds
-    its sd comes out 28-98 % too small."""
+    (per_sensor, the default) weighs one crossing by the grid's alignment: on seeds 1, 3
+    and 4 its sd along x comes out 45, 28 and 98 % too small, on seed 2 its mean 0.37 m
+    off along x."""
     rng = np.random.default_rng(seed)
     truth = np.array([60.0, 60.0])
     place = truth + 0.6 * np.array([np.cos(2.6), np.sin(2.6)])

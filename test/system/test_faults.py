@@ -5,6 +5,7 @@ of the run and no shared-memory segment of a dead process is left behind."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -12,7 +13,13 @@ import time
 
 import numpy as np
 import pytest
-from helpers_processes import VENV_BIN, kill_leftovers, mstrack, orphan_shm_segments
+from helpers_processes import (
+    VENV_BIN,
+    kill_leftovers,
+    mstrack,
+    orphan_shm_segments,
+    processes_mentioning,
+)
 
 from mstrack_world.launcher import FaultPlan
 
@@ -174,3 +181,38 @@ def test_a_stuck_teardown_ends_the_sensor_process_with_its_stacks(tmp_path):
     assert "<lambda>" in err and "Timeout" in err, err
     assert waited < 20.0
     assert not orphan_shm_segments(), "the test cleans the segments the exit leaves"
+
+
+def test_a_sensor_process_dead_before_the_start_is_told_with_the_wait_it_causes(run_dir):
+    """A sensor process that dies before the world has started: `mstrack run` says so at
+    once, and that the world waits startup_timeout_s for it before it starts without it;
+    the run then completes and its summary names the node as absent at the start."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
+         "--steps", "5", "--set", "startup_timeout_s=20", "--out", str(run_dir), "--quiet"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    victim = "node_id:=3"
+    deadline = time.monotonic() + 30
+    pids: list[int] = []
+    while not pids and time.monotonic() < deadline:
+        pids = [p for p in processes_mentioning(str(run_dir)) if _cmdline_has(p, victim)]
+        time.sleep(0.02)
+    assert pids, "the sensor process of node 3 never appeared"
+    os.kill(pids[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "the sensor process of node 3" in err and "killed by signal SIGKILL" in err, err
+    assert "before the first step" in err and "startup_timeout_s (20 s)" in err, err
+    summary, _ = _load(run_dir)
+    assert summary["absent_at_start"] == [3] and summary["failed_nodes"] == [], summary
+    assert summary["complete"] is True and summary["steps"] == 5
+
+
+def _cmdline_has(pid: int, text: str) -> bool:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return text in f.read().replace(b"\0", b" ").decode()
+    except OSError:
+        return False

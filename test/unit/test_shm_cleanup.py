@@ -44,3 +44,39 @@ def test_processes_that_exited_uncleanly_are_the_ended_ones_with_a_nonzero_code(
     finally:
         running.kill()
         running.wait()
+
+
+def test_the_run_tells_of_sensor_processes_that_ended_badly_after_it(tmp_path):
+    """After the run: a sensor process that exited with a code other than 0 (not already
+    told of) and any process `stop` had to SIGKILL are named, with their logs; a clean exit
+    and one told of during the run (a death reported then, or a fault-plan kill) are not."""
+    import subprocess
+    import sys
+
+    from mstrack_world.launcher import ProcessGroup, late_exits
+
+    def start(code: str) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-c", code])
+
+    deaf = (
+        "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+        "print('deaf', flush=True); time.sleep(60)"
+    )
+    group = ProcessGroup(world=start("pass"))
+    ended = [start("pass"), start("raise SystemExit(1)"), start("raise SystemExit(3)")]
+    stalled = subprocess.Popen([sys.executable, "-c", deaf], stdout=subprocess.PIPE, text=True)
+    assert stalled.stdout.readline() == "deaf\n"  # it ignores SIGINT from now on
+    group.sensors = ended + [stalled]
+    group.owners = [0, 1, 2, 3]
+    group.log_paths = {p.pid: tmp_path / f"sensor_{i}.log" for i, p in enumerate(group.sensors)}
+    group.reported.add(2)  # told of during the run
+    for p in ended + [group.world]:
+        p.wait()
+    group.stop(grace_s=0.5)
+    lines = late_exits(group, per=1, n=4)
+    assert len(lines) == 2, lines
+    assert "node 1 " in lines[0] and "exited with code 1" in lines[0]
+    assert str(tmp_path / "sensor_1.log") in lines[0]
+    assert "node 3 " in lines[1] and "was killed" in lines[1]
+    assert late_exits(group, per=1, n=4) == []  # each is told once
+    stalled.stdout.close()

@@ -168,7 +168,14 @@ class ProcessGroup:
     owners: list[int] = field(default_factory=list)  # first node id of each sensor process
     observers: list[subprocess.Popen] = field(default_factory=list)
     logs: list[IO] = field(default_factory=list)
-    killed: bool = False
+    # sensor processes whose end was already told (or that the fault plan killed)
+    reported: set[int] = field(default_factory=set)
+    forced: list[subprocess.Popen] = field(default_factory=list)  # SIGKILLed by stop()
+    log_paths: dict[int, Path] = field(default_factory=dict)  # by pid
+
+    @property
+    def killed(self) -> bool:
+        return bool(self.forced)
 
     def all(self) -> list[subprocess.Popen]:
         return ([self.world] if self.world else []) + self.sensors
@@ -192,7 +199,7 @@ class ProcessGroup:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-                self.killed = True
+                self.forced.append(p)
 
 
 def clean_shared_memory() -> None:
@@ -361,15 +368,18 @@ def launch(
     def start_sensor(first: int, count: int, attempt: int) -> subprocess.Popen:
         suffix = f".{attempt}" if attempt else ""
         name = f"sensor_{first}" if count == 1 else f"sensors_{first}-{first + count - 1}"
-        log = open(logs / f"{name}{suffix}.log", "w")  # noqa: SIM115
+        path = logs / f"{name}{suffix}.log"
+        log = open(path, "w")  # noqa: SIM115
         group.logs.append(log)
-        return subprocess.Popen(
+        proc = subprocess.Popen(
             sensor_command(first, params_file, n, count),
             env=env,
             stdout=log,
             stderr=subprocess.STDOUT,
             start_new_session=True,
         )
+        group.log_paths[proc.pid] = path
+        return proc
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
@@ -395,7 +405,8 @@ def launch(
                 f"domain {env['ROS_DOMAIN_ID']}, logs in {logs}",
                 file=sys.stderr,
             )
-        code = _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs)
+        startup_s = float(scenario.world["startup_timeout_s"])
+        code = _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs, startup_s)
         if group.observers:
             time.sleep(OBSERVER_LINGER_S)
     except InterruptedRunError:
@@ -405,8 +416,11 @@ def launch(
         for s, handler in old.items():
             signal.signal(s, handler)
         group.stop()
-        if group.killed or faults.kills or exited_uncleanly(group.all() + group.observers):
+        unclean = exited_uncleanly(group.all() + group.observers)
+        if group.killed or faults.kills or unclean:
             clean_shared_memory()
+        for line in late_exits(group, per, n):
+            print(f"mstrack run: {line}", file=sys.stderr)
     return code
 
 
@@ -415,6 +429,45 @@ def exited_uncleanly(processes: list[subprocess.Popen]) -> list[subprocess.Popen
     memory behind (a sensor node whose teardown outlived TEARDOWN_LIMIT_S exits with 1
     without destroying its participant; seen in CI, README "One node by hand")."""
     return [p for p in processes if p.poll() not in (0, None)]
+
+
+def late_exits(group: ProcessGroup, per: int, n: int) -> list[str]:
+    """What `mstrack run` says about the processes whose end went wrong after the run had
+    been followed (their run's record is complete): each sensor process not yet told of
+    that exited with a code other than 0, and every process `group.stop` had to SIGKILL."""
+    lines = []
+    for p, proc in enumerate(group.sensors):
+        rc = proc.poll()
+        if p in group.reported or rc in (0, None):
+            continue
+        group.reported.add(p)
+        if proc in group.forced:
+            how = f"did not stop within {STOP_GRACE_S:g} s of SIGINT and was killed"
+        else:
+            how = _describe_exit(rc)
+            if rc == 1:
+                how += " (as a node's teardown watchdog ends it; its log has the stacks then)"
+        lines.append(
+            f"after the run, the sensor process of {_node_ids(group.owners[p], per, n)} "
+            f"(pid {proc.pid}) {how}; shared memory cleaned; log: {_sensor_log(group, proc)}"
+        )
+    others = [("world", group.world)] if group.world else []
+    others += [(f"observer (pid {o.pid})", o) for o in group.observers]
+    for name, proc in others:
+        if proc in group.forced:
+            lines.append(
+                f"after the run, the {name} did not stop within {STOP_GRACE_S:g} s of SIGINT "
+                "and was killed; shared memory cleaned"
+            )
+    return lines
+
+
+def _node_ids(first: int, per: int, n: int) -> str:
+    return f"node {first}" if per == 1 else f"nodes {first}-{min(first + per, n) - 1}"
+
+
+def _sensor_log(group: ProcessGroup, proc: subprocess.Popen) -> str:
+    return str(group.log_paths.get(proc.pid, "the run's logs directory"))
 
 
 def _start_observers(
@@ -455,7 +508,7 @@ def _describe_exit(code: int) -> str:
     return f"exited with code {code}"
 
 
-def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
+def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs, startup_s) -> int:
     """Follow the world's progress, carry out the fault plan, report every death."""
     assert group.world is not None and group.world.stdout is not None
     lines: queue.Queue[str | None] = queue.Queue()
@@ -469,8 +522,7 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
     step, start, eof = 0, None, False
     done_kills: set[int] = set()
     done_rejoins: set[int] = set()
-    expected: set[int] = set()  # indices of sensor processes killed on purpose
-    reported: set[int] = set()
+    reported = group.reported
     attempts: dict[int, int] = {}
     while True:
         try:
@@ -498,7 +550,6 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                     say(f"mstrack run: killing sensor process of node {i} (SIGKILL) at step {step}")
                     group.sensors[p].kill()
                     group.sensors[p].wait()
-                    expected.add(p)
                     reported.add(p)
         for at in sorted(k for k in faults.rejoins if k <= step and k not in done_rejoins):
             done_rejoins.add(at)
@@ -514,12 +565,16 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
             rc = proc.poll()
             if rc is not None and rc != 0 and p not in reported:
                 reported.add(p)
-                first = group.owners[p]
-                ids = f"node {first}" if per == 1 else f"nodes {first}-{min(first + per, n) - 1}"
+                then = (
+                    f"at step {step}; the world goes on without it"
+                    if step
+                    else "before the first step; a world that has not started yet waits for "
+                    f"every node for at most startup_timeout_s ({startup_s:g} s)"
+                )
+                ids = _node_ids(group.owners[p], per, n)
                 print(
                     f"\rmstrack run: the sensor process of {ids} (pid {proc.pid}) "
-                    f"{_describe_exit(rc)} at step {step}; the world goes on without it "
-                    f"(log: {logs / (f'sensor_{first}.log' if per == 1 else 'sensors_*')})",
+                    f"{_describe_exit(rc)} {then} (log: {_sensor_log(group, proc)})",
                     file=sys.stderr,
                 )
         world_rc = group.world.poll()

@@ -111,6 +111,7 @@ class WorldNode(Node):
         self.ready = np.zeros(self.n, bool)  # said hello (or reported) since it last missed a step
         self.live = np.zeros(self.n, bool)
         self.failed: set[int] = set()
+        self.absent_at_start: list[int] = []  # not come up by startup_timeout_s
         self.rejoined: set[int] = set()
         self.sensor_drops: dict[int, dict[str, int]] = {}
         self.final_diagnostics: set[int] = set()
@@ -253,9 +254,8 @@ class WorldNode(Node):
                     self.get_logger().error("no sensor node came up before startup_timeout_s")
                     self._end()
                     return
-                self.get_logger().warn(
-                    f"starting without nodes {np.flatnonzero(~self.ready).tolist()}"
-                )
+                self.absent_at_start = np.flatnonzero(~self.ready).tolist()
+                self.get_logger().warn(f"starting without nodes {self.absent_at_start}")
                 self._start()
         elif self.phase in ("reports", "final") and now > self.phase_deadline:
             self._close_reports(timed_out=True)
@@ -470,9 +470,10 @@ class WorldNode(Node):
             return
         self.phase = "done"
         self.write_outputs()
-        if self.failed or self.dropped or self.sensor_invalid_total():
+        if self.failed or self.absent_at_start or self.dropped or self.sensor_invalid_total():
             self.get_logger().info(
-                f"failed nodes {sorted(self.failed)}, rejoined {sorted(self.rejoined)}; "
+                f"absent at the start {self.absent_at_start}, failed nodes "
+                f"{sorted(self.failed)}, rejoined {sorted(self.rejoined)}; "
                 f"the world dropped {dict(self.dropped)}; the sensor nodes dropped "
                 f"{self.sensor_drop_totals()}"
             )
@@ -502,6 +503,7 @@ class WorldNode(Node):
             "ros",
             wall,
             extra={
+                "absent_at_start": self.absent_at_start,
                 "failed_nodes": sorted(self.failed),
                 "rejoined_nodes": sorted(self.rejoined),
                 "dropped_messages": dict(self.dropped),

@@ -147,6 +147,15 @@ def test_bad_scenario_files_exit_2_with_one_message(command, text, named, tmp_pa
     assert not (out / "logs").exists()
 
 
+STUCK_WORLD_TEARDOWN = """
+import sys, time
+import mstrack_world.world_node as world
+world.TEARDOWN_LIMIT_S = 1.0
+world.WorldNode.destroy_node = lambda self: time.sleep(120)  # a teardown that never ends
+sys.exit(world.main(sys.argv))
+# {marker}
+"""
+
 STUCK_TEARDOWN = """
 import sys, time
 import mstrack_node.sensor_node as sensor
@@ -216,3 +225,29 @@ def _cmdline_has(pid: int, text: str) -> bool:
             return text in f.read().replace(b"\0", b" ").decode()
     except OSError:
         return False
+
+
+def test_a_stuck_world_teardown_ends_the_process_after_its_record_is_written(tmp_path):
+    """The world, stopped by SIGINT, writes what it has recorded and then, if its teardown
+    blocks, exits with code 1 and every thread's stack once TEARDOWN_LIMIT_S has passed."""
+    marker = f"stuck-world-{tmp_path.name}"
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", STUCK_WORLD_TEARDOWN.format(marker=marker), "--ros-args",
+         "--params-file", CONFIG, "-p", f"output_dir:={out}", "-p", "use_sim_time:=false"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        time.sleep(3.0)  # up, waiting for sensor nodes that never come
+        proc.send_signal(signal.SIGINT)
+        stopped = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+        waited = time.monotonic() - stopped
+    finally:
+        kill_leftovers(marker)
+        subprocess.run([str(VENV_BIN / "fastdds"), "shm", "clean"], capture_output=True)
+    assert proc.returncode == 1, err
+    assert "<lambda>" in err and "Timeout" in err, err
+    assert waited < 20.0
+    assert not orphan_shm_segments(), "the test cleans the segments the exit leaves"

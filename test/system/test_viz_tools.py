@@ -210,6 +210,43 @@ def test_record_sigterm_closes_and_sigkill_loses_at_most_a_second(tmp_path, talk
     assert values == sorted(values) and len(set(values)) == len(values)
 
 
+RECORDER_SCRIPT = """
+import sys, time
+import mstrack_world.recorder as recorder
+recorder.TEARDOWN_LIMIT_S = 1.0
+if sys.argv[1] == "stuck":
+    recorder.RecorderNode.destroy_node = lambda self: time.sleep(120)  # a teardown that never ends
+code = recorder.main(sys.argv[2:])
+time.sleep(2.0)  # a watchdog still armed would end the process here
+print("returned", code, flush=True)
+"""
+
+
+def test_record_teardown_is_bounded_and_the_watchdog_ends_with_record(tmp_path, talker):
+    """Once the bag is closed, a recorder teardown that blocks ends the process with code 1
+    and the stacks after TEARDOWN_LIMIT_S, and the bag is whole; a teardown that finishes
+    leaves no watchdog armed behind `record` (its caller lives on)."""
+    procs = {
+        how: _start([sys.executable, "-c", RECORDER_SCRIPT, how, "/systest/data", "-o",
+                     str(tmp_path / how)])
+        for how in ("stuck", "fine")
+    }  # fmt: skip
+    try:
+        for proc in procs.values():
+            _wait_line(proc, "recording")
+        time.sleep(1.0)
+        codes = {how: _stop(proc, signal.SIGTERM, timeout=30) for how, proc in procs.items()}
+    finally:
+        for proc in procs.values():
+            _stop(proc)
+        _clean_shm()
+    out = {how: (proc.stdout.read(), proc.stderr.read()) for how, proc in procs.items()}
+    assert codes["stuck"] == 1 and "Timeout" in out["stuck"][1], out["stuck"]
+    assert "returned" not in out["stuck"][0]
+    assert bag_info(tmp_path / "stuck").message_count > 0
+    assert codes["fine"] == 0 and "returned 0" in out["fine"][0], out["fine"]
+
+
 def test_record_sigterm_while_waiting_for_a_topic_exits_0_and_writes_nothing(tmp_path):
     out = tmp_path / "never"
     proc = _start(

@@ -80,3 +80,33 @@ def test_the_run_tells_of_sensor_processes_that_ended_badly_after_it(tmp_path):
     assert "node 3 " in lines[1] and "was killed" in lines[1]
     assert late_exits(group, per=1, n=4) == []  # each is told once
     stalled.stdout.close()
+
+
+def test_a_world_that_ends_badly_after_its_complete_record_is_told_after_the_run(tmp_path):
+    """A world that exits with code 1 once it has written a complete summary.json (its
+    teardown watchdog) does not fail the run; `mstrack run` tells of it afterwards. An
+    absent, unreadable or incomplete summary is no complete record."""
+    import json
+    import subprocess
+    import sys
+
+    from mstrack_world.launcher import ProcessGroup, late_exits, run_recorded
+
+    assert not run_recorded(tmp_path)
+    summary = tmp_path / "summary.json"
+    for text, recorded in (
+        ("{", False),
+        ("[1, 2]", False),
+        (json.dumps({"complete": False}), False),
+        (json.dumps({"complete": True}), True),
+    ):
+        summary.write_text(text)
+        assert run_recorded(tmp_path) is recorded, text
+    world = subprocess.Popen([sys.executable, "-c", "raise SystemExit(1)"])
+    world.wait()
+    group = ProcessGroup(world=world, log_paths={world.pid: tmp_path / "world.log"})
+    assert late_exits(group, per=1, n=0) == []  # a failure told during the run is not repeated
+    group.world_ended_late = True
+    (line,) = late_exits(group, per=1, n=0)
+    assert "complete record" in line and "exited with code 1" in line, line
+    assert str(tmp_path / "world.log") in line

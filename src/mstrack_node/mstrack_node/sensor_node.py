@@ -48,7 +48,8 @@ LINGER_S = 0.3  # a node keeps spinning this long after the end of the run
 # longest teardown (nodes destroyed, rclpy shut down, interpreter exit) once the process
 # stops; past it the process prints every thread's stack to stderr and exits with code 1
 # rather than hang (one CI run saw a group of sensor nodes in a network namespace not exit
-# within 30 s of the end of its run)
+# within 30 s of the end of its run; Fast DDS 2.14 can deadlock at teardown, README "One node
+# by hand"); the world node and the recorder use it too
 TEARDOWN_LIMIT_S = 15.0
 
 NODE_PARAMETERS: tuple[ParamSpec, ...] = (

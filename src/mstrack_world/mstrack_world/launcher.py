@@ -10,6 +10,7 @@ on SIGTERM.
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import signal
@@ -172,6 +173,7 @@ class ProcessGroup:
     reported: set[int] = field(default_factory=set)
     forced: list[subprocess.Popen] = field(default_factory=list)  # SIGKILLed by stop()
     log_paths: dict[int, Path] = field(default_factory=dict)  # by pid
+    world_ended_late: bool = False  # exited non-zero after writing its complete record
 
     @property
     def killed(self) -> bool:
@@ -395,6 +397,7 @@ def launch(
             text=True,
             start_new_session=True,
         )
+        group.log_paths[group.world.pid] = logs / "world.log"
         for first in range(0, n, per):
             group.owners.append(first)
             group.sensors.append(start_sensor(first, min(per, n - first), 0))
@@ -451,6 +454,13 @@ def late_exits(group: ProcessGroup, per: int, n: int) -> list[str]:
             f"after the run, the sensor process of {_node_ids(group.owners[p], per, n)} "
             f"(pid {proc.pid}) {how}; shared memory cleaned; log: {_sensor_log(group, proc)}"
         )
+    if group.world_ended_late and group.world is not None:
+        rc = group.world.returncode
+        how = _describe_exit(rc) + (" (as its teardown watchdog ends it)" if rc == 1 else "")
+        lines.append(
+            f"after writing its complete record, the world process (pid {group.world.pid}) "
+            f"{how}; shared memory cleaned; log: {group.log_paths.get(group.world.pid)}"
+        )
     others = [("world", group.world)] if group.world else []
     others += [(f"observer (pid {o.pid})", o) for o in group.observers]
     for name, proc in others:
@@ -459,7 +469,21 @@ def late_exits(group: ProcessGroup, per: int, n: int) -> list[str]:
                 f"after the run, the {name} did not stop within {STOP_GRACE_S:g} s of SIGINT "
                 "and was killed; shared memory cleaned"
             )
+        elif proc is not group.world and proc.poll() not in (0, None):
+            lines.append(
+                f"after the run, the {name} {_describe_exit(proc.returncode)}; shared memory "
+                f"cleaned; log: {group.log_paths.get(proc.pid)}"
+            )
     return lines
+
+
+def run_recorded(out_dir: Path) -> bool:
+    """The world wrote this run's complete record (`mstrack run` removes an old summary.json
+    before it starts the world)."""
+    try:
+        return json.loads((out_dir / "summary.json").read_text()).get("complete") is True
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def _node_ids(first: int, per: int, n: int) -> str:
@@ -486,11 +510,11 @@ def _start_observers(
     for name, command in commands:
         log = open(logs / f"{name}.log", "w")  # noqa: SIM115
         group.logs.append(log)
-        group.observers.append(
-            subprocess.Popen(
-                command, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
-            )
+        observer = subprocess.Popen(
+            command, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
         )
+        group.observers.append(observer)
+        group.log_paths[observer.pid] = logs / f"{name}.log"
     if options.foxglove_port is not None and not quiet:
         print(
             f"mstrack run: Foxglove server on ws://127.0.0.1:{options.foxglove_port} "
@@ -581,7 +605,9 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs, startup
         if world_rc is not None and (eof or world_rc != 0):
             if not quiet:
                 print(file=sys.stderr)
-            if world_rc != 0:
+            if world_rc != 0 and run_recorded(logs.parent):
+                group.world_ended_late = True  # told after the run, by late_exits
+            elif world_rc != 0:
                 print(
                     f"mstrack run: the world process (pid {group.world.pid}) "
                     f"{_describe_exit(world_rc)} at step {step} of {steps}; the sensor nodes "

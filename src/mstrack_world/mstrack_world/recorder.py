@@ -14,6 +14,7 @@ As a process: `python -m mstrack_world.recorder -o DIR [--all] [TOPIC ...]`; it 
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import sys
 import time
 from pathlib import Path
@@ -21,7 +22,7 @@ from pathlib import Path
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from mstrack_node.sensor_node import make_executor
+from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor
 from mstrack_node.stop_signal import rclpy_stopped_by_signals
 from mstrack_world.bag import BagError, BagWriter, TopicSpec, check_new_bag_dir, qos_from_rclpy
 from mstrack_world.graph import (
@@ -72,8 +73,19 @@ def record(
     """Record until SIGINT/SIGTERM (or the context shuts down); returns an exit code.
 
     Bad input (a bag folder that exists, an unwritable place, a topic without publishers)
-    is reported on stderr with exit code 2 before anything is written.
+    is reported on stderr with exit code 2 before anything is written. Once the bag is
+    closed, a teardown that outlives TEARDOWN_LIMIT_S ends the process with code 1 and
+    every thread's stack (Fast DDS's teardown deadlock, README "One node by hand").
     """
+    try:
+        return _record(out, topics, all_topics, discovery_timeout_s, announce)
+    finally:
+        faulthandler.cancel_dump_traceback_later()  # _record's executor is gone by now
+
+
+def _record(
+    out: Path, topics: list[str], all_topics: bool, discovery_timeout_s: float, announce: bool
+) -> int:
     if not topics and not all_topics:
         print("record: error: name one or more topics or give --all", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -122,6 +134,7 @@ def record(
                 if announce:
                     received = node.received if node else 0
                     print(f"recorded {received} messages into {out}", flush=True)
+            faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)  # bag closed
             for n in (node, probe):
                 if n is not None:
                     n.destroy_node()

@@ -11,6 +11,7 @@ longer waited for until it reports again, so a dead node never stalls the world.
 
 from __future__ import annotations
 
+import faulthandler
 import sys
 import time
 from collections import Counter, deque
@@ -34,7 +35,7 @@ from mstrack_msgs_py.records import validate_reports
 from mstrack_node.core.tracker import NodeState
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
-from mstrack_node.sensor_node import make_executor, spin_until
+from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor, spin_until
 from mstrack_node.stop_signal import rclpy_stopped_by_signals
 from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.scene import Scene
@@ -547,6 +548,9 @@ def main(args: list[str] | None = None) -> int:
             code = 130
         finally:
             stop.interrupt = False
+            # the record is written: a teardown caught in Fast DDS's deadlock (README "One
+            # node by hand") ends with the stacks and code 1 instead of holding the run up
+            faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
             if node is not None:
                 node.destroy_node()
     return code

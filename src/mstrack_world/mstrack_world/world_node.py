@@ -548,8 +548,8 @@ def main(args: list[str] | None = None) -> int:
             code = 130
         finally:
             stop.interrupt = False
-            # the record is written: a teardown caught in Fast DDS's deadlock (README "One
-            # node by hand") ends with the stacks and code 1 instead of holding the run up
+            # whatever there is to write is written: a teardown caught in Fast DDS's deadlock
+            # (README "One node by hand") ends with the stacks and code 1, not a held-up run
             faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
             if node is not None:
                 node.destroy_node()

@@ -147,37 +147,31 @@ def test_bad_scenario_files_exit_2_with_one_message(command, text, named, tmp_pa
     assert not (out / "logs").exists()
 
 
-STUCK_WORLD_TEARDOWN = """
-import sys, time
-import mstrack_world.world_node as world
-world.TEARDOWN_LIMIT_S = 1.0
-world.WorldNode.destroy_node = lambda self: time.sleep(120)  # a teardown that never ends
-sys.exit(world.main(sys.argv))
-# {marker}
-"""
-
 STUCK_TEARDOWN = """
 import sys, time
-import mstrack_node.sensor_node as sensor
-sensor.TEARDOWN_LIMIT_S = 1.0
-sensor.SensorNode.destroy_node = lambda self: time.sleep(120)  # a teardown that never ends
-sys.exit(sensor.main(sys.argv))
+import {module} as process
+process.TEARDOWN_LIMIT_S = 1.0
+process.{node_class}.destroy_node = lambda self: time.sleep(120)  # a teardown that never ends
+sys.exit(process.main(sys.argv))
 # {marker}
 """
 
 
-def test_a_stuck_teardown_ends_the_sensor_process_with_its_stacks(tmp_path):
-    """A sensor process whose teardown blocks exits with code 1 once TEARDOWN_LIMIT_S has
-    passed, printing where every thread stood, instead of hanging."""
+def _stop_a_stuck_teardown(
+    tmp_path, module: str, node_class: str, ros_args: list[str]
+) -> tuple[int, str, float]:
+    """Start `module`'s main with its node's destroy_node blocking and TEARDOWN_LIMIT_S 1 s,
+    SIGINT it 3 s later, once it is up (a stop before that is torn down the same way):
+    (exit code, stderr, seconds from the SIGINT to the exit)."""
     marker = f"stuck-teardown-{tmp_path.name}"
+    script = STUCK_TEARDOWN.format(module=module, node_class=node_class, marker=marker)
     proc = subprocess.Popen(
-        [sys.executable, "-c", STUCK_TEARDOWN.format(marker=marker), "--ros-args",
-         "--params-file", CONFIG, "-p", "node_id:=0"],
+        [sys.executable, "-c", script, "--ros-args", "--params-file", CONFIG, *ros_args],
         stderr=subprocess.PIPE,
         text=True,
-    )  # fmt: skip
+    )
     try:
-        time.sleep(3.0)  # up and spinning (a stop before that is torn down the same way)
+        time.sleep(3.0)
         proc.send_signal(signal.SIGINT)
         stopped = time.monotonic()
         _, err = proc.communicate(timeout=30)
@@ -186,7 +180,16 @@ def test_a_stuck_teardown_ends_the_sensor_process_with_its_stacks(tmp_path):
         kill_leftovers(marker)
         # the forced exit leaves the participant's shared memory, like a SIGKILL
         subprocess.run([str(VENV_BIN / "fastdds"), "shm", "clean"], capture_output=True)
-    assert proc.returncode == 1, err
+    return proc.returncode, err, waited
+
+
+def test_a_stuck_teardown_ends_the_sensor_process_with_its_stacks(tmp_path):
+    """A sensor process whose teardown blocks exits with code 1 once TEARDOWN_LIMIT_S has
+    passed, printing where every thread stood, instead of hanging."""
+    code, err, waited = _stop_a_stuck_teardown(
+        tmp_path, "mstrack_node.sensor_node", "SensorNode", ["-p", "node_id:=0"]
+    )
+    assert code == 1, err
     assert "<lambda>" in err and "Timeout" in err, err
     assert waited < 20.0
     assert not orphan_shm_segments(), "the test cleans the segments the exit leaves"
@@ -202,14 +205,13 @@ def test_a_sensor_process_dead_before_the_start_is_told_with_the_wait_it_causes(
         stderr=subprocess.PIPE,
         text=True,
     )  # fmt: skip
-    victim = "node_id:=3"
     deadline = time.monotonic() + 30
-    pids: list[int] = []
+    pids: set[int] = set()
     while not pids and time.monotonic() < deadline:
-        pids = [p for p in processes_mentioning(str(run_dir)) if _cmdline_has(p, victim)]
+        pids = set(processes_mentioning(str(run_dir))) & set(processes_mentioning("node_id:=3"))
         time.sleep(0.02)
     assert pids, "the sensor process of node 3 never appeared"
-    os.kill(pids[0], signal.SIGKILL)
+    os.kill(pids.pop(), signal.SIGKILL)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert "the sensor process of node 3" in err and "killed by signal SIGKILL" in err, err
@@ -219,35 +221,17 @@ def test_a_sensor_process_dead_before_the_start_is_told_with_the_wait_it_causes(
     assert summary["complete"] is True and summary["steps"] == 5
 
 
-def _cmdline_has(pid: int, text: str) -> bool:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return text in f.read().replace(b"\0", b" ").decode()
-    except OSError:
-        return False
-
-
 def test_a_stuck_world_teardown_ends_the_process_after_its_record_is_written(tmp_path):
-    """The world, stopped by SIGINT, writes what it has recorded and then, if its teardown
-    blocks, exits with code 1 and every thread's stack once TEARDOWN_LIMIT_S has passed."""
-    marker = f"stuck-world-{tmp_path.name}"
-    out = tmp_path / "out"
-    proc = subprocess.Popen(
-        [sys.executable, "-c", STUCK_WORLD_TEARDOWN.format(marker=marker), "--ros-args",
-         "--params-file", CONFIG, "-p", f"output_dir:={out}", "-p", "use_sim_time:=false"],
-        stderr=subprocess.PIPE,
-        text=True,
-    )  # fmt: skip
-    try:
-        time.sleep(3.0)  # up, waiting for sensor nodes that never come
-        proc.send_signal(signal.SIGINT)
-        stopped = time.monotonic()
-        _, err = proc.communicate(timeout=30)
-        waited = time.monotonic() - stopped
-    finally:
-        kill_leftovers(marker)
-        subprocess.run([str(VENV_BIN / "fastdds"), "shm", "clean"], capture_output=True)
-    assert proc.returncode == 1, err
+    """The world, stopped by SIGINT while it waits for sensor nodes that never come, exits
+    with code 1 and every thread's stack once TEARDOWN_LIMIT_S has passed if its teardown
+    blocks (it arms the watchdog after writing what there is to write)."""
+    code, err, waited = _stop_a_stuck_teardown(
+        tmp_path,
+        "mstrack_world.world_node",
+        "WorldNode",
+        ["-p", f"output_dir:={tmp_path / 'out'}", "-p", "use_sim_time:=false"],
+    )
+    assert code == 1, err
     assert "<lambda>" in err and "Timeout" in err, err
     assert waited < 20.0
     assert not orphan_shm_segments(), "the test cleans the segments the exit leaves"

@@ -172,7 +172,7 @@ class ProcessGroup:
     # sensor processes whose end was already told (or that the fault plan killed)
     reported: set[int] = field(default_factory=set)
     forced: list[subprocess.Popen] = field(default_factory=list)  # SIGKILLed by stop()
-    log_paths: dict[int, Path] = field(default_factory=dict)  # by pid
+    log_paths: dict[int, Path] = field(default_factory=dict)  # by pid, of every process
     world_ended_late: bool = False  # exited non-zero after writing its complete record
 
     @property
@@ -452,14 +452,14 @@ def late_exits(group: ProcessGroup, per: int, n: int) -> list[str]:
                 how += " (as a node's teardown watchdog ends it; its log has the stacks then)"
         lines.append(
             f"after the run, the sensor process of {_node_ids(group.owners[p], per, n)} "
-            f"(pid {proc.pid}) {how}; shared memory cleaned; log: {_sensor_log(group, proc)}"
+            f"(pid {proc.pid}) {how}; shared memory cleaned; log: {group.log_paths[proc.pid]}"
         )
     if group.world_ended_late and group.world is not None:
         rc = group.world.returncode
         how = _describe_exit(rc) + (" (as its teardown watchdog ends it)" if rc == 1 else "")
         lines.append(
             f"after writing its complete record, the world process (pid {group.world.pid}) "
-            f"{how}; shared memory cleaned; log: {group.log_paths.get(group.world.pid)}"
+            f"{how}; shared memory cleaned; log: {group.log_paths[group.world.pid]}"
         )
     others = [("world", group.world)] if group.world else []
     others += [(f"observer (pid {o.pid})", o) for o in group.observers]
@@ -472,7 +472,7 @@ def late_exits(group: ProcessGroup, per: int, n: int) -> list[str]:
         elif proc is not group.world and proc.poll() not in (0, None):
             lines.append(
                 f"after the run, the {name} {_describe_exit(proc.returncode)}; shared memory "
-                f"cleaned; log: {group.log_paths.get(proc.pid)}"
+                f"cleaned; log: {group.log_paths[proc.pid]}"
             )
     return lines
 
@@ -488,10 +488,6 @@ def run_recorded(out_dir: Path) -> bool:
 
 def _node_ids(first: int, per: int, n: int) -> str:
     return f"node {first}" if per == 1 else f"nodes {first}-{min(first + per, n) - 1}"
-
-
-def _sensor_log(group: ProcessGroup, proc: subprocess.Popen) -> str:
-    return str(group.log_paths.get(proc.pid, "the run's logs directory"))
 
 
 def _start_observers(
@@ -598,7 +594,7 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs, startup
                 ids = _node_ids(group.owners[p], per, n)
                 print(
                     f"\rmstrack run: the sensor process of {ids} (pid {proc.pid}) "
-                    f"{_describe_exit(rc)} {then} (log: {_sensor_log(group, proc)})",
+                    f"{_describe_exit(rc)} {then} (log: {group.log_paths[proc.pid]})",
                     file=sys.stderr,
                 )
         world_rc = group.world.poll()

@@ -5,18 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import rclpy
+from helpers_in_process import sensor_node, world_node
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
-from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
 from mstrack_msgs_py import wire
 from mstrack_msgs_py.records import ReportColumns
-from mstrack_node.sensor_node import SensorNode, spin_until
+from mstrack_node.sensor_node import spin_until
 from mstrack_world.reference_sim import simulate
 from mstrack_world.scenario import load_scenario
-from mstrack_world.world_node import WorldNode
 
 pytestmark = pytest.mark.integration
 
@@ -24,29 +23,13 @@ NODES = 9  # a 3 x 3 grid around the target's start
 STEPS = 40
 
 
-def _parameters(values: dict) -> list[Parameter]:
-    return [Parameter(k, value=v) for k, v in values.items() if v != []]
-
-
 def _run_in_process(executor_kind: str, rogue: bool = False):
     scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": STEPS})
     context = Context()
     rclpy.init(context=context)
     try:
-        world = WorldNode(
-            context=context,
-            parameter_overrides=_parameters(
-                {**scenario.world, **scenario.shared, "use_sim_time": False}
-            ),
-        )
-        sensors = [
-            SensorNode(
-                node_id=i,
-                context=context,
-                parameter_overrides=_parameters({**scenario.shared, "node_id": i}),
-            )
-            for i in range(NODES)
-        ]
+        world = world_node(scenario, context)
+        sensors = [sensor_node(scenario, context, i) for i in range(NODES)]
         executor = (
             EventsExecutor(context=context)
             if executor_kind == "events"

@@ -9,9 +9,9 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
+from helpers_in_process import sensor_node, world_node
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
-from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
@@ -19,10 +19,9 @@ from mstrack_msgs_py import wire
 from mstrack_msgs_py.records import ObservationColumns as Obs
 from mstrack_msgs_py.records import ReportColumns as Rep
 from mstrack_msgs_py.records import empty_reports
-from mstrack_node.sensor_node import SensorNode, spin_until
+from mstrack_node.sensor_node import spin_until
 from mstrack_world.reference_sim import simulate
 from mstrack_world.scenario import load_scenario
-from mstrack_world.world_node import WorldNode
 
 pytestmark = pytest.mark.integration
 
@@ -95,32 +94,14 @@ ROGUES = {
 }
 
 
-def _parameters(values: dict) -> list[Parameter]:
-    return [Parameter(k, value=v) for k, v in values.items() if v != []]
-
-
 def _run_with_rogue(kind: str):
     topic_kind, make, _, _ = ROGUES[kind]
     scenario = load_scenario("config/point_target.yaml", OVERRIDES)
     context = Context()
     rclpy.init(context=context)
     try:
-        world = WorldNode(
-            context=context,
-            parameter_overrides=_parameters(
-                {**scenario.world, **scenario.shared, "use_sim_time": False}
-            ),
-        )
-        sensors = [
-            SensorNode(
-                node_id=i,
-                context=context,
-                parameter_overrides=_parameters(
-                    {**scenario.shared, "node_id": i, "max_nodes": NODES}
-                ),
-            )
-            for i in range(NODES)
-        ]
+        world = world_node(scenario, context)
+        sensors = [sensor_node(scenario, context, i, max_nodes=NODES) for i in range(NODES)]
         rogue = rclpy.create_node("rogue", context=context)
         clock = {"k": -1}
         topic, msg_type = {

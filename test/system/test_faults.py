@@ -195,13 +195,15 @@ def test_a_stuck_teardown_ends_the_sensor_process_with_its_stacks(tmp_path):
     assert not orphan_shm_segments(), "the test cleans the segments the exit leaves"
 
 
-def test_a_sensor_process_dead_before_the_start_is_told_with_the_wait_it_causes(run_dir):
+def test_a_sensor_process_dead_before_the_start_is_not_waited_for_and_can_join_later(run_dir):
     """A sensor process that dies before the world has started: `mstrack run` says so at
-    once, and that the world waits startup_timeout_s for it before it starts without it;
-    the run then completes and its summary names the node as absent at the start."""
+    once and tells the world, which starts without it instead of waiting startup_timeout_s
+    (600 s here, beyond this test's time-out); the process started again at step 2 says
+    hello and joins, and the summary names the node as absent at the start and joined late."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
-         "--steps", "5", "--set", "startup_timeout_s=20", "--out", str(run_dir), "--quiet"],
+         "--steps", "600", "--set", "startup_timeout_s=600", "--rejoin", "3@2",
+         "--out", str(run_dir), "--quiet"],
         stderr=subprocess.PIPE,
         text=True,
     )  # fmt: skip
@@ -212,13 +214,17 @@ def test_a_sensor_process_dead_before_the_start_is_told_with_the_wait_it_causes(
         time.sleep(0.02)
     assert pids, "the sensor process of node 3 never appeared"
     os.kill(pids.pop(), signal.SIGKILL)
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=240)
     assert proc.returncode == 0, err
     assert "the sensor process of node 3" in err and "killed by signal SIGKILL" in err, err
-    assert "before the first step" in err and "startup_timeout_s (20 s)" in err, err
-    summary, _ = _load(run_dir)
+    assert "before the first step; the world is told to start without it" in err, err
+    world_log = (run_dir / "logs" / "world.log").read_text()
+    assert "node 3's process ended before the start: not waiting for it" in world_log
+    summary, arrays = _load(run_dir)
     assert summary["absent_at_start"] == [3] and summary["failed_nodes"] == [], summary
-    assert summary["complete"] is True and summary["steps"] == 5
+    assert summary["joined_late"] == [3] and summary["rejoined_nodes"] == [], summary
+    assert summary["complete"] is True and summary["steps"] == 600
+    assert not arrays["alive"][0, 3] and arrays["alive"][-1, 3]
 
 
 def test_a_stuck_world_teardown_ends_the_process_after_its_record_is_written(tmp_path):

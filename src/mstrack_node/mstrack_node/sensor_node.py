@@ -147,8 +147,11 @@ class SensorNode(Node):
         )
 
     def _say_hello(self) -> None:
-        """Announce readiness until the first observation arrives."""
-        if self.last_step >= 0:
+        """Announce readiness until a bundle has included this node's report: a node that
+        comes up while the run goes on can have its first observation before it has said
+        hello, and the world bundles the reports of the nodes it waits for as soon as they are
+        in; without a hello such a node's reports could come too late every step."""
+        if self.steps_done > 0:
             self._hello.cancel()
             return
         # Only once this side has matched the world: the world starts when every node said
@@ -222,6 +225,13 @@ class SensorNode(Node):
                 return
         elif step > self.last_step + 1 and step not in (self._clock_step(), self._clock_step() + 1):
             # a node in step takes k+1 after k; a later step only if the world's clock says so
+            if self.last_step < 0 and self.get_clock().now().nanoseconds == 0:
+                # a node that comes up mid-run, before its first /clock: not an invalid message
+                self.get_logger().info(
+                    f"observation of step {step:g} skipped: no /clock yet to check it against",
+                    throttle_duration_sec=5.0,
+                )
+                return
             self._drop("observation of a future step", f"step {step}, last {self.last_step}")
             return
         self.last_step = int(step)
@@ -272,7 +282,8 @@ class SensorNode(Node):
             self._drop("reports outside the field", f"{int(outside.sum())} rows")
             rows = rows[~outside]
         if self.pending is None:
-            if rows.shape[0]:
+            # before its first observation a node is in no bundle: they are the others'
+            if rows.shape[0] and self.last_step >= 0:
                 self._drop("bundle of a step this node is not in", f"step {rows[0, Rep.STEP]}")
             return
         step = self.pending[Obs.STEP]

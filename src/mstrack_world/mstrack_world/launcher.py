@@ -10,6 +10,7 @@ on SIGTERM.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -69,6 +70,7 @@ def write_parameter_file(
     world = doc["world"]["ros__parameters"]
     world.update(output_dir=str(out_dir.resolve()), scenario_name=scenario.path, progress=True)
     world.update(visualization=options.visualization, observers=options.observers)
+    world.update(absences_on_stdin=True)  # _watch tells it of sensor processes dead at start
     for section in doc.values():  # rcl's YAML parser rejects empty sequences
         params = section["ros__parameters"]
         for key in [k for k, v in params.items() if v == []]:
@@ -189,6 +191,20 @@ class ProcessGroup:
             self._stop(group, grace_s)
         for f in self.logs:
             f.close()
+        if self.world is not None and self.world.stdin is not None:
+            with contextlib.suppress(OSError):  # a world that has ended
+                self.world.stdin.close()
+
+    def tell_world_absent(self, node_ids: range) -> None:
+        """Tell a world that has not started yet that these nodes' process has ended, so
+        that it starts without them (world node parameter `absences_on_stdin`)."""
+        if self.world is None or self.world.stdin is None:
+            return
+        try:
+            self.world.stdin.write("".join(f"absent {i}\n" for i in node_ids))
+            self.world.stdin.flush()
+        except OSError:  # the world has ended: _watch reports that
+            pass
 
     def _stop(self, processes: list[subprocess.Popen], grace_s: float) -> None:
         for p in processes:
@@ -392,6 +408,7 @@ def launch(
         group.world = subprocess.Popen(
             world_command(params_file),
             env=env,
+            stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=world_log,
             text=True,
@@ -408,8 +425,7 @@ def launch(
                 f"domain {env['ROS_DOMAIN_ID']}, logs in {logs}",
                 file=sys.stderr,
             )
-        startup_s = float(scenario.world["startup_timeout_s"])
-        code = _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs, startup_s)
+        code = _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs)
         if group.observers:
             time.sleep(OBSERVER_LINGER_S)
     except InterruptedRunError:
@@ -528,7 +544,7 @@ def _describe_exit(code: int) -> str:
     return f"exited with code {code}"
 
 
-def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs, startup_s) -> int:
+def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
     """Follow the world's progress, carry out the fault plan, report every death."""
     assert group.world is not None and group.world.stdout is not None
     lines: queue.Queue[str | None] = queue.Queue()
@@ -585,13 +601,16 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs, startup
             rc = proc.poll()
             if rc is not None and rc != 0 and p not in reported:
                 reported.add(p)
-                then = (
-                    f"at step {step}; the world goes on without it"
-                    if step
-                    else "before the first step; a world that has not started yet waits for "
-                    f"every node for at most startup_timeout_s ({startup_s:g} s)"
-                )
-                ids = _node_ids(group.owners[p], per, n)
+                first = group.owners[p]
+                if step:
+                    then = f"at step {step}; the world goes on without it"
+                else:
+                    group.tell_world_absent(range(first, min(first + per, n)))
+                    then = (
+                        "before the first step; the world is told to start without it (one "
+                        "that has started already waits for it one deadline)"
+                    )
+                ids = _node_ids(first, per, n)
                 print(
                     f"\rmstrack run: the sensor process of {ids} (pid {proc.pid}) "
                     f"{_describe_exit(rc)} {then} (log: {group.log_paths[proc.pid]})",

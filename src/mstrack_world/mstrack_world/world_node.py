@@ -12,7 +12,9 @@ longer waited for until it reports again, so a dead node never stalls the world.
 from __future__ import annotations
 
 import faulthandler
+import queue
 import sys
+import threading
 import time
 from collections import Counter, deque
 
@@ -72,6 +74,14 @@ WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
         "passive subscribers (recorder, Foxglove bridge) that must subscribe to every topic "
         "of the run before step 0",
     ),
+    ParamSpec(
+        "absences_on_stdin",
+        bool,
+        False,
+        description="read 'absent ID' lines on stdin (mstrack run writes one for each node "
+        "whose process ended before the start): the world starts without that node instead "
+        "of waiting startup_timeout_s for it",
+    ),
 )
 
 
@@ -112,7 +122,12 @@ class WorldNode(Node):
         self.ready = np.zeros(self.n, bool)  # said hello (or reported) since it last missed a step
         self.live = np.zeros(self.n, bool)
         self.failed: set[int] = set()
-        self.absent_at_start: list[int] = []  # not come up by startup_timeout_s
+        self.absent_at_start: list[int] = []  # not come up when the world started
+        self.ended_before_start = np.zeros(self.n, bool)  # its process ended: not waited for
+        self.joined_late: set[int] = set()  # absent at the start, said hello afterwards
+        self.absences: queue.SimpleQueue[str] = queue.SimpleQueue()
+        if own["absences_on_stdin"]:
+            threading.Thread(target=self._read_absences, daemon=True).start()
         self.rejoined: set[int] = set()
         self.sensor_drops: dict[int, dict[str, int]] = {}
         self.final_diagnostics: set[int] = set()
@@ -187,7 +202,11 @@ class WorldNode(Node):
         if i >= self.n:
             self._drop(f"report from unknown node id {i}")
             return
+        if i in self.absent_at_start and i not in self.joined_late:
+            self.get_logger().info(f"node {i}, absent at the start, comes up at step {self.step}")
+            self.joined_late.add(i)
         if row[Rep.STEP] == wire.HELLO_STEP:
+            self.ended_before_start[i] = False
             if i in self.failed and not self.ready[i] and self.phase != "startup":
                 self.get_logger().info(
                     f"node {i} said hello again: it rejoins at step {self.step + 1}"
@@ -245,18 +264,46 @@ class WorldNode(Node):
         if all(j in self.controls for j in self.reports):
             self._finish_step()
 
+    def _read_absences(self) -> None:
+        for line in sys.stdin:
+            self.absences.put(line)
+
+    def _take_absences(self) -> None:
+        """Mark the nodes the launcher says ended before the start (a malformed line is
+        dropped and logged; once the run has started every node is waited for one deadline)."""
+        while True:
+            try:
+                line = self.absences.get_nowait()
+            except queue.Empty:
+                return
+            parts = line.split()
+            if len(parts) != 2 or parts[0] != "absent" or not parts[1].isdigit():
+                self._drop(f"malformed absence line {line.strip()!r} (want 'absent ID')")
+                continue
+            i = int(parts[1])
+            if i >= self.n:
+                self._drop(f"absence of unknown node id {i} (ids are 0-{self.n - 1})")
+            elif self.phase == "startup":
+                self.ended_before_start[i] = True
+                self.ready[i] = False
+                self.get_logger().warn(
+                    f"node {i}'s process ended before the start: not waiting for it"
+                )
+
     def _on_tick(self) -> None:
         now = time.monotonic()
         if self.phase == "startup":
-            if self._all_connected():
+            self._take_absences()
+            if self.ended_before_start.all():
+                self.get_logger().error("every sensor node's process ended before the start")
+                self._end()
+            elif self._all_connected():
                 self._start()
             elif now > self.phase_deadline:
                 if not self.ready.any():
                     self.get_logger().error("no sensor node came up before startup_timeout_s")
                     self._end()
                     return
-                self.absent_at_start = np.flatnonzero(~self.ready).tolist()
-                self.get_logger().warn(f"starting without nodes {self.absent_at_start}")
                 self._start()
         elif self.phase in ("reports", "final") and now > self.phase_deadline:
             self._close_reports(timed_out=True)
@@ -296,12 +343,16 @@ class WorldNode(Node):
             self.phase_times.append(time.monotonic() - self.phase_start)
 
     def _all_connected(self) -> bool:
-        if not self.ready.all() or self.downlink.get_subscription_count() < self.n:
+        """Every node whose process has not ended has said hello and is matched."""
+        waited = np.flatnonzero(~self.ended_before_start)
+        if not self.ready[waited].all() or self.downlink.get_subscription_count() < waited.size:
             return False
-        connected = (
-            all(p.get_subscription_count() > 0 for p in self.obs_pubs)
-            and all(p.get_subscription_count() > 0 for p in self.scan_pubs)
-            and all(s.get_publisher_count() > 0 for s in self.cmd_subs)
+        scan_pubs = self.scan_pubs or [None] * self.n
+        connected = all(
+            self.obs_pubs[i].get_subscription_count() > 0
+            and (scan_pubs[i] is None or scan_pubs[i].get_subscription_count() > 0)
+            and self.cmd_subs[i].get_publisher_count() > 0
+            for i in waited
         )
         return connected and self._observers_connected()
 
@@ -310,18 +361,29 @@ class WorldNode(Node):
         if not self.observers:
             return True
         o = self.observers
-        own = [(wire.UPLINK_TOPIC, 1), (wire.DOWNLINK_TOPIC, self.n), (wire.CLOCK_TOPIC, self.n)]
-        own += [(wire.observation_topic(i), 1) for i in range(self.n)]
+        waited = ~self.ended_before_start  # a node whose process ended subscribes to nothing
+        m = int(waited.sum())
+        own = [(wire.UPLINK_TOPIC, 1), (wire.DOWNLINK_TOPIC, m), (wire.CLOCK_TOPIC, m)]
+        own += [(wire.observation_topic(i), int(waited[i])) for i in range(self.n)]
         own += [(wire.cmd_topic(i), 1) for i in range(self.n)]
-        own += [(wire.scan_topic(i), 1) for i in range(len(self.scan_pubs))]
+        own += [(wire.scan_topic(i), int(waited[i])) for i in range(len(self.scan_pubs))]
         own += [(t, 0) for t in (self.viz.topics if self.viz else [])]
         return all(self.count_subscribers(t) >= base + o for t, base in own)
 
     # ----------------------------------------------------------------- lockstep
     def _start(self) -> None:
         self.wall_start = time.perf_counter()
+        self.absent_at_start = np.flatnonzero(~self.ready).tolist()
+        if self.absent_at_start:
+            ended = np.flatnonzero(self.ended_before_start).tolist()
+            late = [i for i in self.absent_at_start if i not in ended]
+            why = [f"processes ended: {ended}"] if ended else []
+            why += [f"not up within startup_timeout_s: {late}"] if late else []
+            self.get_logger().warn(
+                f"starting without nodes {self.absent_at_start} ({'; '.join(why)})"
+            )
         self.get_logger().info(
-            f"all {int(self.ready.sum())} of {self.n} nodes ready: starting {self.steps} steps"
+            f"{int(self.ready.sum())} of {self.n} nodes ready: starting {self.steps} steps"
         )
         self._begin_step()
 
@@ -507,6 +569,7 @@ class WorldNode(Node):
                 "absent_at_start": self.absent_at_start,
                 "failed_nodes": sorted(self.failed),
                 "rejoined_nodes": sorted(self.rejoined),
+                "joined_late": sorted(self.joined_late),
                 "dropped_messages": dict(self.dropped),
                 "sensor_dropped_messages": self.sensor_drop_totals(),
                 "sensor_dropped_by_node": {

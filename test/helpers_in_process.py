@@ -1,0 +1,28 @@
+"""Shared by the integration tests: the world node and sensor nodes of a scenario, made in
+this process on a given rclpy context."""
+
+from __future__ import annotations
+
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+
+from mstrack_node.sensor_node import SensorNode
+from mstrack_world.scenario import Scenario
+from mstrack_world.world_node import WorldNode
+
+
+def ros_parameters(values: dict) -> list[Parameter]:
+    """Parameter overrides of `values` (rcl takes no empty lists: they are left out)."""
+    return [Parameter(k, value=v) for k, v in values.items() if v != []]
+
+
+def world_node(scenario: Scenario, context: Context) -> WorldNode:
+    """The scenario's world node, on wall-clock time."""
+    values = {**scenario.world, **scenario.shared, "use_sim_time": False}
+    return WorldNode(context=context, parameter_overrides=ros_parameters(values))
+
+
+def sensor_node(scenario: Scenario, context: Context, node_id: int, **extra) -> SensorNode:
+    """Sensor node `node_id` of the scenario, with `extra` parameters."""
+    values = {**scenario.shared, "node_id": node_id, **extra}
+    return SensorNode(node_id=node_id, context=context, parameter_overrides=ros_parameters(values))

@@ -1,0 +1,69 @@
+"""Integration: the world starts without a node whose process the launcher says has ended
+(world node parameter `absences_on_stdin`; the lines are handed to its queue as its stdin
+thread would), drops malformed absence lines, and lets a node absent at the start join
+without counting what it skips while it comes up as invalid messages."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import rclpy
+from helpers_in_process import sensor_node, world_node
+from rclpy.context import Context
+from rclpy.experimental import EventsExecutor
+
+from mstrack_world.scenario import load_scenario
+
+pytestmark = pytest.mark.integration
+
+NODES = 4
+STEPS = 400  # long enough for a node added after the start to match and say hello
+STARTUP_TIMEOUT_S = 600.0  # far beyond the guard below: only the absence lets the world start
+GUARD_S = 60.0
+
+
+def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
+    scenario = load_scenario(
+        "config/point_target.yaml",
+        {"nodes": NODES, "steps": STEPS, "startup_timeout_s": STARTUP_TIMEOUT_S},
+    )
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        world = world_node(scenario, context)
+        executor = EventsExecutor(context=context)
+        # nodes 0-2; node 3 is not up when the world starts
+        sensors = [sensor_node(scenario, context, i, max_nodes=NODES) for i in range(3)]
+        for node in (world, *sensors):
+            executor.add_node(node)
+        for line in ("absent 3\n", "absent\n", "gone 2\n", "absent -1\n", f"absent {NODES}\n"):
+            world.absences.put(line)
+        guard = time.monotonic() + GUARD_S
+        while world.phase == "startup" and time.monotonic() < guard:
+            executor.spin_once(timeout_sec=0.05)
+        assert world.phase != "startup", "the world kept waiting for the absent node"
+        assert world.absent_at_start == [3]
+        malformed = [r for r in world.dropped if r.startswith("malformed absence line")]
+        assert len(malformed) == 3, dict(world.dropped)
+        assert sum(n for r, n in world.dropped.items() if "unknown node id 4" in r) == 1
+        late = sensor_node(
+            scenario, context, 3, max_nodes=NODES
+        )  # the node comes up after the start and joins
+        executor.add_node(late)
+        while not world.done.done() and time.monotonic() < guard:
+            executor.spin_once(timeout_sec=0.05)
+        assert world.done.done(), "the run did not finish"
+        arrays = world.recorder.arrays()
+        assert len(arrays["t"]) == STEPS
+        assert sorted(world.joined_late) == [3] and not world.failed
+        assert not arrays["alive"][0, 3] and arrays["alive"][-1, 3]
+        # what a node skips while it comes up (the others' bundles, observations it cannot
+        # check before its first /clock) is not counted as invalid
+        assert dict(late.dropped) == {} and world.sensor_drop_totals() == {}
+        nodes = list(executor.get_nodes())
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)

@@ -96,10 +96,32 @@ def test_unknown_key_is_reported(tmp_path, section, key, where):
         load_scenario(write(tmp_path, with_value(section, key, 1.0)))
 
 
-def test_unknown_override_is_reported():
-    """Overrides go through the same validation."""
-    with pytest.raises(ScenarioError, match="world.stepz: unknown parameter"):
+def test_unknown_override_is_reported_with_the_nearest_names_of_both_sections():
+    """An override (`--set`) may name a parameter of either section: an unknown one is an
+    error naming it, the nearest known names, and the known names of both sections."""
+    with pytest.raises(ScenarioError) as err:
         load_scenario(CONFIG, {"stepz": 3})
+    message = str(err.value)
+    assert message.startswith("--set stepz: unknown parameter (did you mean steps"), message
+    assert "comm_radius" in message and "startup_timeout_s" in message, message
+
+
+def test_a_parameter_in_the_wrong_section_is_named_with_its_section(tmp_path):
+    """A node parameter put under 'world' (or a world one under '/**') says where it goes."""
+    with pytest.raises(ScenarioError, match=re.escape(
+        "world.comm_radius: unknown parameter here; it is a parameter of section '/**'"
+    )):  # fmt: skip
+        load_scenario(write(tmp_path, with_value("world", "comm_radius", 30.0)))
+    with pytest.raises(ScenarioError, match=re.escape(
+        "/**.steps: unknown parameter here; it is a parameter of section 'world'"
+    )):  # fmt: skip
+        load_scenario(write(tmp_path, with_value("/**", "steps", 30)))
+
+
+def test_an_unknown_name_with_no_near_one_gets_no_guess(tmp_path):
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(write(tmp_path, with_value("world", "zzzzqqq", 1)))
+    assert "did you mean" not in str(err.value) and "known: " in str(err.value)
 
 
 def test_unknown_section_is_reported(tmp_path):

@@ -216,15 +216,25 @@ def _print_summary(out: Path) -> None:
     s = json.loads(path.read_text())
     keys = (
         "rmse_m",
+        "rmse_over_pcrlb",
+        "nees_mean",
         "mean_det_p",
         "coverage",
         "connected",
         "active_nodes_mean",
         "distance_m",
         "steps_per_s",
-        "failed_nodes",
+        "failed_nodes",  # mstrack run only, as the two below (shown when not empty)
+        "absent_at_start",
+        "joined_late",
     )
-    print("  ".join(f"{k}={s.get(k)}" for k in keys))
+
+    def shown(value: object) -> object:
+        return f"{value:.4g}" if isinstance(value, float) else value
+
+    present = [k for k in keys if s.get(k) is not None]
+    present = [k for k in present if s[k] or k not in ("absent_at_start", "joined_late")]
+    print("  ".join(f"{k}={shown(s[k])}" for k in present))
     print(f"wrote {path} and {out / 'run.npz'}")
 
 

@@ -6,6 +6,7 @@ raises `ScenarioError` with one message naming the key, the value and what is al
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -244,13 +245,29 @@ def _section(doc: dict[str, Any], key: str, path: str) -> dict[str, Any]:
     return params
 
 
+SECTION_PARAMETERS = {"/**": SHARED_PARAMETERS, "world": WORLD_PARAMETERS}
+
+
+def _unknown_parameter(key: str, where: str) -> ScenarioError:
+    """The error for `key`, unknown in section `where` ('/**', 'world', or --set for both):
+    the parameter of the other section it is, or the nearest names, and all known ones."""
+    sections = {w: specs for w, specs in SECTION_PARAMETERS.items() if where in (w, "--set")}
+    known = sorted(s.name for specs in sections.values() for s in specs)
+    other = [w for w, specs in SECTION_PARAMETERS.items() if key in {s.name for s in specs}]
+    if other:
+        hint = f" here; it is a parameter of section '{other[0]}'"
+    else:
+        near = difflib.get_close_matches(key, known, n=3)
+        hint = f" (did you mean {' or '.join(near)}?)" if near else ""
+    label = f"--set {key}" if where == "--set" else f"{where}.{key}"
+    return ScenarioError(f"{label}: unknown parameter{hint}; known: {', '.join(known)}")
+
+
 def _validated(specs: tuple[ParamSpec, ...], given: dict[str, Any], where: str) -> dict[str, Any]:
     known = {s.name: s for s in specs}
     for key in given:
         if key not in known:
-            raise ScenarioError(
-                f"{where}.{key}: unknown parameter; known: {', '.join(sorted(known))}"
-            )
+            raise _unknown_parameter(key, where)
     return {
         name: _coerce(spec, given.get(name, spec.default), where) for name, spec in known.items()
     }
@@ -284,7 +301,10 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
     shared_in = dict(_section(doc, "/**", path))
     world_in = dict(_section(doc, "world", path))
     shared_names = {s.name for s in SHARED_PARAMETERS}
+    world_names = {s.name for s in WORLD_PARAMETERS}
     for key, value in (overrides or {}).items():
+        if key not in shared_names | world_names:
+            raise _unknown_parameter(key, "--set")
         (shared_in if key in shared_names else world_in)[key] = value
     shared = _validated(SHARED_PARAMETERS, shared_in, "/**")
     world = _validated(WORLD_PARAMETERS, world_in, "world")

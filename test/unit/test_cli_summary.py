@@ -1,0 +1,28 @@
+"""The one-line summary `mstrack sim` and `mstrack run` print after a run."""
+
+from __future__ import annotations
+
+import json
+
+from mstrack_world.cli import _print_summary
+
+
+def _printed(tmp_path, capsys, summary: dict) -> str:
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    _print_summary(tmp_path)
+    return capsys.readouterr().out.splitlines()[0]
+
+
+def test_a_sim_summary_shows_its_measures_rounded_and_nothing_of_a_ros_run(tmp_path, capsys):
+    line = _printed(
+        tmp_path, capsys, {"rmse_m": 0.98213735, "rmse_over_pcrlb": 1.7912, "steps_per_s": 226.5}
+    )
+    assert line == "rmse_m=0.9821  rmse_over_pcrlb=1.791  steps_per_s=226.5"
+
+
+def test_a_run_summary_shows_failures_always_and_absences_when_there_are_any(tmp_path, capsys):
+    run = {"rmse_m": 1.0, "failed_nodes": [], "absent_at_start": [], "joined_late": []}
+    assert _printed(tmp_path, capsys, run) == "rmse_m=1  failed_nodes=[]"
+    run.update(failed_nodes=[4], absent_at_start=[3], joined_late=[3])
+    line = _printed(tmp_path, capsys, run)
+    assert line == "rmse_m=1  failed_nodes=[4]  absent_at_start=[3]  joined_late=[3]"

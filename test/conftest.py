@@ -10,6 +10,10 @@ installs the packages' ament index markers and share/ files) is put in front of 
 
 import os
 import sys
+from pathlib import Path
+
+# the tests' shared helpers (helpers_processes, helpers_in_process) live next to this file
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def pytest_configure(config):

@@ -1,11 +1,5 @@
-import sys
-from pathlib import Path
-
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from helpers_processes import kill_leftovers, orphan_shm_segments  # noqa: E402
+from helpers_processes import kill_leftovers, orphan_shm_segments
 
 
 @pytest.fixture

@@ -146,6 +146,18 @@ class SensorNode(Node):
             throttle_duration_sec=5.0,
         )
 
+    def _drop_unless_joining(self, reason: str, detail: str = "") -> None:
+        """`_drop`, or, before this node's first step in a bundle, skip uncounted: a node that
+        comes up mid-run lags the world by a few steps, and what it skips for that is not an
+        invalid message (an observation its clock cannot vouch for yet, the others' bundles)."""
+        if self.steps_done > 0:
+            self._drop(reason, detail)
+            return
+        self.get_logger().info(
+            f"skipped a message while joining ({reason}{': ' + detail if detail else ''})",
+            throttle_duration_sec=5.0,
+        )
+
     def _say_hello(self) -> None:
         """Announce readiness until a bundle has included this node's report: a node that
         comes up while the run goes on can have its first observation before it has said
@@ -225,14 +237,8 @@ class SensorNode(Node):
                 return
         elif step > self.last_step + 1 and step not in (self._clock_step(), self._clock_step() + 1):
             # a node in step takes k+1 after k; a later step only if the world's clock says so
-            if self.last_step < 0 and self.get_clock().now().nanoseconds == 0:
-                # a node that comes up mid-run, before its first /clock: not an invalid message
-                self.get_logger().info(
-                    f"observation of step {step:g} skipped: no /clock yet to check it against",
-                    throttle_duration_sec=5.0,
-                )
-                return
-            self._drop("observation of a future step", f"step {step}, last {self.last_step}")
+            detail = f"step {step}, last {self.last_step}"
+            self._drop_unless_joining("observation of a future step", detail)
             return
         self.last_step = int(step)
         self.last_xy = xy
@@ -282,14 +288,14 @@ class SensorNode(Node):
             self._drop("reports outside the field", f"{int(outside.sum())} rows")
             rows = rows[~outside]
         if self.pending is None:
-            # before its first observation a node is in no bundle: they are the others'
-            if rows.shape[0] and self.last_step >= 0:
-                self._drop("bundle of a step this node is not in", f"step {rows[0, Rep.STEP]}")
+            if rows.shape[0]:
+                detail = f"step {rows[0, Rep.STEP]}"
+                self._drop_unless_joining("bundle of a step this node is not in", detail)
             return
         step = self.pending[Obs.STEP]
         other = rows[:, Rep.STEP] != step
         if other.any():
-            self._drop("reports of another step", f"{int(other.sum())} rows")
+            self._drop_unless_joining("reports of another step", f"{int(other.sum())} rows")
             rows = rows[~other]
         ids, first = np.unique(rows[:, Rep.ID], return_index=True)
         if ids.size < rows.shape[0]:

@@ -124,7 +124,7 @@ class WorldNode(Node):
         self.failed: set[int] = set()
         self.absent_at_start: list[int] = []  # not come up when the world started
         self.ended_before_start = np.zeros(self.n, bool)  # its process ended: not waited for
-        self.joined_late: set[int] = set()  # absent at the start, said hello afterwards
+        self.joined_late: set[int] = set()  # absent at the start, heard from afterwards
         self.absences: queue.SimpleQueue[str] = queue.SimpleQueue()
         if own["absences_on_stdin"]:
             threading.Thread(target=self._read_absences, daemon=True).start()

@@ -16,8 +16,9 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers_bags import CLOCK, TRANSIENT_LOCAL, VOLATILE, clock_bytes, offered_qos
 
-from mstrack_world.bag import BagError, bag_info, read_messages
+from mstrack_world.bag import BagError, BagWriter, TopicSpec, bag_info, open_reader, read_messages
 
 pytestmark = pytest.mark.system
 
@@ -409,3 +410,90 @@ def test_foxglove_serves_the_run(run_dir):
     markers, _count = got["/mstrack/markers"]
     assert markers["encoding"] == "cdr" and markers["schemaEncoding"] == "ros2msg"
     assert markers["schemaName"] == "visualization_msgs/msg/MarkerArray"
+
+
+def _write_bag(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    """A bag of two topics: /systest/clock, 10 messages 0.1 s apart (volatile), and
+    /systest/latched, one message offered transient local; returns what it holds."""
+    bag = BagWriter(path)
+    content = {"/systest/clock": [], "/systest/latched": []}
+    for topic, durability in (("/systest/clock", VOLATILE), ("/systest/latched", TRANSIENT_LOCAL)):
+        bag.add_topic(TopicSpec(topic, CLOCK, "", (offered_qos(durability=durability, depth=1),)))
+    t0 = 1_000_000_000_000
+    content["/systest/latched"].append((t0, clock_bytes(99, 7)))
+    for k in range(10):
+        content["/systest/clock"].append((t0 + 100_000_000 * k, clock_bytes(k, 7)))
+    for topic, rows in content.items():
+        for stamp, data in rows:
+            bag.write(topic, stamp, data)
+    bag.close()
+    return content
+
+
+def test_bag_play_publishes_the_recorded_bytes_at_the_recorded_pace(tmp_path):
+    """`mstrack bag play --rate 2` of a bag written here, recorded again by `mstrack record`:
+    the same messages byte for byte and in order, a latched topic published transient
+    local, and no faster than the recorded pace allows (0.9 s recorded, 0.45 s at rate 2:
+    a lower bound only, a loaded machine is slower); --loop plays again until SIGINT."""
+    content = _write_bag(tmp_path / "bag")
+    replayed = tmp_path / "replayed"
+    recorder = _start([*MSTRACK, "record", "/systest/clock", "/systest/latched",
+                       "-o", str(replayed), "--discovery-timeout", "30"])  # fmt: skip
+    try:
+        player = subprocess.run(
+            [*MSTRACK, "bag", "play", str(tmp_path / "bag"), "--rate", "2", "--delay", "4"],
+            cwd=REPO, capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert player.returncode == 0, player.stderr
+        assert "played 11 messages of 2 topics" in player.stdout, player.stdout
+        time.sleep(1.0)
+        assert _stop(recorder) == 0, recorder.stderr.read()[-3000:]
+    finally:
+        _stop(recorder)
+        _clean_shm()
+    got = {t: [(s, bytes(m)) for tt, s, m in _raw_messages(replayed) if tt == t] for t in content}
+    for topic, rows in content.items():
+        assert [data for _, data in got[topic]] == [data for _, data in rows], topic
+    stamps = [s for s, _ in got["/systest/clock"]]
+    assert (stamps[-1] - stamps[0]) / 1e9 >= 0.9 * 0.45
+    qos = {t.name: t.offered_qos for t in bag_info(replayed).topics}
+    assert qos["/systest/latched"][0].durability.name == "TRANSIENT_LOCAL"
+    assert qos["/systest/clock"][0].durability.name == "VOLATILE"
+
+    looping = _start([*MSTRACK, "bag", "play", str(tmp_path / "bag"), "--rate", "10",
+                      "--loop", "--delay", "0"])  # fmt: skip
+    try:
+        time.sleep(3.0)
+        code = _stop(looping)
+        out = looping.stdout.read()
+    finally:
+        _stop(looping)
+        _clean_shm()
+    assert code == 130, out
+    passes = int(re.search(r"\((\d+) passes", out).group(1))
+    assert passes >= 2, out
+
+
+def _raw_messages(path: Path):
+    reader = open_reader(path)
+    try:
+        for conn, stamp, raw in reader.messages():
+            yield conn.topic, stamp, raw
+    finally:
+        reader.close()
+
+
+def test_bag_play_bad_input_exits_2_before_publishing(tmp_path):
+    _write_bag(tmp_path / "bag")
+    cases = [
+        (["--topics", "/nope"], "has no topic /nope; its topics: /systest/clock, /systest/latched"),
+        (["--rate", "0"], "--rate 0.0: allowed: a number > 0"),
+        (["--delay", "-1"], "--delay -1.0: allowed: a number >= 0"),
+    ]
+    for extra, message in cases:
+        r = subprocess.run([*MSTRACK, "bag", "play", str(tmp_path / "bag"), *extra],
+                           cwd=REPO, capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert r.returncode == 2 and message in r.stderr, (extra, r.stderr)
+    r = subprocess.run([*MSTRACK, "bag", "play", str(tmp_path)], cwd=REPO,
+                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 2 and "is not a bag: it has no metadata.yaml" in r.stderr, r.stderr

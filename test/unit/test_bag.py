@@ -5,15 +5,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from rosbags.interfaces import (
-    Qos,
-    QosDurability,
-    QosHistory,
-    QosLiveliness,
-    QosReliability,
-    QosTime,
-)
-from rosbags.typesys import Stores, get_typestore
+from helpers_bags import CLOCK, clock_bytes, offered_qos
 
 from mstrack_world.bag import (
     BagError,
@@ -26,33 +18,14 @@ from mstrack_world.bag import (
     type_hash,
 )
 
-STORE = get_typestore(Stores.ROS2_JAZZY)
-INF = QosTime(9223372036, 854775807)
-OFFERED = Qos(
-    QosHistory.UNKNOWN,
-    0,
-    QosReliability.RELIABLE,
-    QosDurability.VOLATILE,
-    INF,
-    INF,
-    QosLiveliness.AUTOMATIC,
-    INF,
-    False,
-)
-CLOCK = "rosgraph_msgs/msg/Clock"
-
-
-def _clock_bytes(sec: int) -> bytes:
-    cls = STORE.types[CLOCK]
-    time_cls = STORE.types["builtin_interfaces/msg/Time"]
-    return bytes(STORE.serialize_cdr(cls(clock=time_cls(sec=sec, nanosec=0)), CLOCK))
+OFFERED = offered_qos()
 
 
 def _write(path: Path, count: int, close: bool = True) -> BagWriter:
     bag = BagWriter(path, checkpoint_period_s=1e9)
     bag.add_topic(TopicSpec("/clock", CLOCK, type_hash(CLOCK), (OFFERED,)))
     for k in range(count):
-        bag.write("/clock", 1_000_000_000 * (k + 1), _clock_bytes(k))
+        bag.write("/clock", 1_000_000_000 * (k + 1), clock_bytes(k))
     if close:
         bag.close()
     return bag
@@ -112,7 +85,7 @@ def test_unknown_type_is_refused(tmp_path):
 def test_reindex_recovers_checkpointed_messages_of_a_killed_writer(tmp_path):
     bag = _write(tmp_path / "live", 10, close=False)
     bag.checkpoint()  # 10 messages are in the file now
-    bag.write("/clock", 99_000_000_000, _clock_bytes(99))  # still in memory: lost
+    bag.write("/clock", 99_000_000_000, clock_bytes(99))  # still in memory: lost
     crashed = tmp_path / "crashed"
     crashed.mkdir()
     data = (tmp_path / "live" / "live.mcap").read_bytes()

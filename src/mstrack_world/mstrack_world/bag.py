@@ -2,7 +2,7 @@
 
 Built on the `rosbags` library: `BagWriter` writes serialized (CDR) messages as they came,
 `bag_info` summarizes a bag, `reindex` makes a bag readable again after its recorder was
-killed, `read_messages` decodes messages for reports.
+killed, `read_messages` decodes messages for reports (`player` plays them back).
 
 Crash safety: MCAP keeps messages in chunks that rosbags holds in memory until they are full
 (1 MiB). `BagWriter.checkpoint` closes the pending chunk and flushes it to the file, so a
@@ -255,7 +255,8 @@ class BagInfo:
         return max(0, self.end_ns - self.start_ns) / 1e9
 
 
-def _open_reader(path: Path) -> Reader:
+def open_reader(path: Path) -> Reader:
+    """An open rosbags Reader of the bag at `path` (BagError if it is not a readable bag)."""
     path = Path(path)
     if not (path / "metadata.yaml").exists():
         hint = (
@@ -278,7 +279,7 @@ def _metadata(path: Path) -> dict[str, Any]:
 
 def bag_info(path: Path) -> BagInfo:
     """Topics, types, counts, start and end of a bag."""
-    reader = _open_reader(path)
+    reader = open_reader(path)
     meta = _metadata(Path(path))
     try:
         counts: dict[str, int] = {}
@@ -323,7 +324,7 @@ def format_info(info: BagInfo) -> str:
 
 def read_messages(path: Path, topics: list[str] | None = None) -> Iterator[tuple[str, int, Any]]:
     """(topic, timestamp ns, decoded message) of a bag, in time order."""
-    reader = _open_reader(path)
+    reader = open_reader(path)
     store = typestore()
     try:
         conns = [c for c in reader.connections if topics is None or c.topic in topics]

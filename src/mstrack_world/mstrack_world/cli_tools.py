@@ -52,6 +52,21 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     info.add_argument("bag_dir", type=Path, metavar="DIR")
     reindex = verbs.add_parser("reindex", help="make a bag readable after its recorder was killed")
     reindex.add_argument("bag_dir", type=Path, metavar="DIR")
+    play = verbs.add_parser(
+        "play", help="publish a bag's messages again at their recorded pace (ros2 bag play)"
+    )
+    play.add_argument("bag_dir", type=Path, metavar="DIR")
+    play.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these (default: all)")
+    play.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    play.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
+    play.add_argument(
+        "--delay",
+        type=float,
+        default=1.0,
+        help="seconds between making the publishers and the first message, for running "
+        "subscribers to match them (default 1)",
+    )
+    _domain_argument(play)
 
     topics = sub.add_parser("topics", help="topics with type and publisher/subscriber counts")
     topics.add_argument("--wait", type=float, default=3.0, help="discovery time (s)")
@@ -132,6 +147,13 @@ def dispatch(args: argparse.Namespace) -> int:
         except ReportError as exc:
             return _error("report", str(exc))
         return 0
+    if args.command == "bag" and args.bag_command == "play":
+        problem = apply_domain(args)
+        if problem:
+            return _error("bag play", problem)
+        from mstrack_world.player import play
+
+        return play(args.bag_dir, args.topics, args.rate, args.loop, args.delay)
     if args.command == "bag":
         from mstrack_world.bag import BagError, bag_info, format_info, reindex
 

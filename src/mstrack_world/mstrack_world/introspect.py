@@ -53,9 +53,9 @@ def message_to_yaml(msg: Any) -> str:
     return yaml.safe_dump(message_to_plain(msg), sort_keys=False, default_flow_style=False)
 
 
-class _Session:
-    """rclpy initialised, one node on an executor, Ctrl-C/SIGTERM as a stop request; closed
-    on exit."""
+class ToolSession:
+    """For a command-line tool (these, and `mstrack bag play`): rclpy initialised, one node
+    on an executor, Ctrl-C/SIGTERM as a stop request; closed on exit."""
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -66,7 +66,7 @@ class _Session:
         while self.stop.running() and time.monotonic() < end:
             self.executor.spin_once(timeout_sec=min(0.1, max(0.0, end - time.monotonic())))
 
-    def __enter__(self) -> _Session:
+    def __enter__(self) -> ToolSession:
         self.stop = self._rclpy.enter_context(rclpy_stopped_by_signals())
         self.executor = make_executor()
         self.node = Node(self.name, start_parameter_services=False)
@@ -80,7 +80,7 @@ class _Session:
 
 def topics(wait_s: float = GRAPH_SETTLE_S, show_types: bool = True) -> int:
     """Print every topic with its type and publisher/subscriber counts."""
-    with _Session("mstrack_topics") as s:
+    with ToolSession("mstrack_topics") as s:
         s.spin_for(wait_s)
         names = s.node.get_topic_names_and_types()
         width = max((len(n) for n, _ in names), default=0)
@@ -93,7 +93,7 @@ def topics(wait_s: float = GRAPH_SETTLE_S, show_types: bool = True) -> int:
 
 def nodes(wait_s: float = GRAPH_SETTLE_S) -> int:
     """Print every node of the graph (except this one)."""
-    with _Session("mstrack_nodes") as s:
+    with ToolSession("mstrack_nodes") as s:
         s.spin_for(wait_s)
         own = s.node.get_name()
         for name, ns in sorted(s.node.get_node_names_and_namespaces()):
@@ -106,7 +106,7 @@ def echo(
     topic: str, once: bool = False, count: int = 0, timeout_s: float = DISCOVERY_TIMEOUT_S
 ) -> int:
     """Print the messages of `topic` as YAML documents separated by `---`."""
-    with _Session("mstrack_echo") as s:
+    with ToolSession("mstrack_echo") as s:
         try:
             msgtype = wait_for_topics(s.node, s.executor, [topic], timeout_s)[topic]
             cls = message_class(msgtype)
@@ -148,7 +148,7 @@ def hz(
 ) -> int:
     """Print the receive rate of `topic` every second, like `ros2 topic hz`, until Ctrl-C
     or for `duration_s` seconds."""
-    with _Session("mstrack_hz") as s:
+    with ToolSession("mstrack_hz") as s:
         try:
             msgtype = wait_for_topics(s.node, s.executor, [topic], timeout_s)[topic]
             cls = message_class(msgtype)

@@ -1,0 +1,150 @@
+"""`mstrack bag play`: publish a bag's messages again as they were recorded, in the manner of
+`ros2 bag play`, so that RViz, Foxglove or `mstrack echo` can look at a recorded run.
+
+Each topic gets a publisher of its recorded type, reliable, and transient local where every
+recorded publisher offered that (`playback_qos`); the serialized messages go out unchanged,
+each at its recorded time offset from the bag's first message divided by `rate`. A
+recorded `/clock` is published like any topic, so that nodes with `use_sim_time` follow the
+run's simulated time.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import Qos, QosDurability
+
+from mstrack_world.bag import BagError, open_reader
+from mstrack_world.graph import GraphError, message_class
+from mstrack_world.introspect import EXIT_BAD_INPUT, ToolSession
+
+WAIT_SLICE_S = 0.05  # longest sleep between two checks for a stop signal
+
+
+def playback_qos(offered: Iterable[Qos]) -> QoSProfile:
+    """Publisher QoS for a recorded topic: reliable (a reliable publisher matches reliable
+    and best-effort subscribers alike), transient local only if every recorded publisher
+    offered it (a latched topic stays latched; one that was not is not made so), keep-last
+    as deep as the deepest recorded one, and at least 10."""
+    offered = list(offered)
+    latched = bool(offered) and all(q.durability == QosDurability.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max([q.depth for q in offered] + [10]),
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+def due_s(timestamp_ns: int, first_ns: int, rate: float) -> float:
+    """Seconds after the start of playback at which a message recorded at `timestamp_ns` is
+    published, the bag's first message being recorded at `first_ns`."""
+    return max(0, timestamp_ns - first_ns) / 1e9 / rate
+
+
+@dataclass
+class PlayResult:
+    """What one playback published."""
+
+    messages: int = 0
+    loops: int = 0
+    wall_s: float = 0.0
+
+
+def play(
+    bag_dir: Path,
+    topics: list[str] | None = None,
+    rate: float = 1.0,
+    loop: bool = False,
+    delay_s: float = 1.0,
+) -> int:
+    """Publish the bag's messages (of `topics`, or all) until the end, or forever with
+    `loop`, or until SIGINT/SIGTERM; returns the exit code. Bad input (no bag, a topic the
+    bag does not have, a type this environment lacks, a rate <= 0) is exit code 2 before
+    anything is published. `delay_s` is waited after the publishers are made, so that
+    subscribers that are already running match them before the first message."""
+    if not rate > 0:
+        return _bad(f"--rate {rate}: allowed: a number > 0")
+    if not delay_s >= 0:
+        return _bad(f"--delay {delay_s}: allowed: a number >= 0")
+    try:
+        reader = open_reader(bag_dir)
+    except BagError as exc:
+        return _bad(str(exc))
+    try:
+        connections = list(reader.connections)
+        recorded = sorted({c.topic for c in connections})
+        unknown = sorted(set(topics or ()) - set(recorded))
+        if unknown:
+            return _bad(
+                f"{bag_dir} has no topic {', '.join(unknown)}; its topics: {', '.join(recorded)}"
+            )
+        chosen = [c for c in connections if topics is None or c.topic in topics]
+        try:
+            classes = {c.topic: message_class(c.msgtype) for c in chosen}
+        except GraphError as exc:
+            return _bad(str(exc))
+        if not chosen or reader.message_count == 0:
+            print(f"mstrack bag play: {bag_dir} has no messages to play", file=sys.stderr)
+            return 0
+        with ToolSession("mstrack_player") as session:
+            offered: dict[str, list[Qos]] = {}
+            for c in chosen:
+                offered.setdefault(c.topic, []).extend(c.ext.offered_qos_profiles)
+            publishers = {
+                topic: session.node.create_publisher(cls, topic, playback_qos(offered[topic]))
+                for topic, cls in classes.items()
+            }
+            result = PlayResult()
+            start = time.monotonic()
+            try:
+                session.spin_for(delay_s)
+                while session.stop.running():
+                    result.loops += 1
+                    if not _play_once(session, reader, chosen, publishers, rate, result):
+                        break
+                    if not loop:
+                        break
+            except (KeyboardInterrupt, ExternalShutdownException):
+                pass
+            result.wall_s = time.monotonic() - start
+            print(
+                f"played {result.messages} messages of {len(publishers)} topics from {bag_dir} "
+                f"({result.loops} pass{'es' if result.loops != 1 else ''}, "
+                f"{result.wall_s:.1f} s)",
+                flush=True,
+            )
+            stopped = not session.stop.running()
+            for pub in publishers.values():
+                session.node.destroy_publisher(pub)
+        return 130 if stopped else 0
+    finally:
+        reader.close()
+
+
+def _play_once(session, reader, connections, publishers, rate: float, result: PlayResult) -> bool:
+    """One pass over the bag; False if a stop signal ended it."""
+    first = reader.start_time
+    start = time.monotonic()
+    for conn, timestamp, raw in reader.messages(connections=connections):
+        due = start + due_s(timestamp, first, rate)
+        while (wait := due - time.monotonic()) > 0:
+            if not session.stop.running():
+                return False
+            time.sleep(min(wait, WAIT_SLICE_S))
+        if not session.stop.running():
+            return False
+        publishers[conn.topic].publish(bytes(raw))
+        result.messages += 1
+    return True
+
+
+def _bad(message: str) -> int:
+    print(f"mstrack bag play: error: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT

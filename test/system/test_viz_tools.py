@@ -470,7 +470,7 @@ def test_bag_play_publishes_the_recorded_bytes_at_the_recorded_pace(tmp_path):
         _stop(looping)
         _clean_shm()
     assert code == 130, out
-    passes = int(re.search(r"\((\d+) passes", out).group(1))
+    passes = int(re.search(r"\((\d+) whole passes, then stopped", out).group(1))
     assert passes >= 2, out
 
 

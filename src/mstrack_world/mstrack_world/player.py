@@ -53,7 +53,7 @@ class PlayResult:
     """What one playback published."""
 
     messages: int = 0
-    loops: int = 0
+    passes: int = 0  # whole passes over the bag
     wall_s: float = 0.0
 
 
@@ -106,21 +106,22 @@ def play(
             try:
                 session.spin_for(delay_s)
                 while session.stop.running():
-                    result.loops += 1
                     if not _play_once(session, reader, chosen, publishers, rate, result):
                         break
+                    result.passes += 1
                     if not loop:
                         break
             except (KeyboardInterrupt, ExternalShutdownException):
                 pass
             result.wall_s = time.monotonic() - start
+            stopped = not session.stop.running()
+            n = result.passes
             print(
                 f"played {result.messages} messages of {len(publishers)} topics from {bag_dir} "
-                f"({result.loops} pass{'es' if result.loops != 1 else ''}, "
+                f"({n} whole pass{'es' if n != 1 else ''}{', then stopped' if stopped else ''}, "
                 f"{result.wall_s:.1f} s)",
                 flush=True,
             )
-            stopped = not session.stop.running()
             for pub in publishers.values():
                 session.node.destroy_publisher(pub)
         return 130 if stopped else 0

@@ -227,6 +227,22 @@ def test_a_sensor_process_dead_before_the_start_is_not_waited_for_and_can_join_l
     assert not arrays["alive"][0, 3] and arrays["alive"][-1, 3]
 
 
+def test_a_sensor_process_killed_by_the_fault_plan_at_step_0_is_not_waited_for(run_dir):
+    """`--kill 3@0` kills node 3's process as the run starts: the launcher tells the world,
+    which starts without it instead of waiting startup_timeout_s (600 s, beyond the test's
+    time-out)."""
+    r = subprocess.run(
+        [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
+         "--steps", "20", "--kill", "3@0", "--set", "startup_timeout_s=600",
+         "--out", str(run_dir), "--quiet"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    summary, _ = _load(run_dir)
+    assert summary["absent_at_start"] == [3] and summary["failed_nodes"] == [], summary
+    assert summary["complete"] is True
+
+
 def test_a_stuck_world_teardown_ends_the_process_after_its_record_is_written(tmp_path):
     """The world, stopped by SIGINT while it waits for sensor nodes that never come, exits
     with code 1 and every thread's stack once TEARDOWN_LIMIT_S has passed if its teardown

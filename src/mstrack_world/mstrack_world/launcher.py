@@ -587,6 +587,9 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                     group.sensors[p].kill()
                     group.sensors[p].wait()
                     reported.add(p)
+                    if not step:
+                        first = group.owners[p]
+                        group.tell_world_absent(range(first, min(first + per, n)))
         for at in sorted(k for k in faults.rejoins if k <= step and k not in done_rejoins):
             done_rejoins.add(at)
             for i in faults.rejoins[at]:

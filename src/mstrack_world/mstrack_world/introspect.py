@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import array
+import faulthandler
 import math
 import sys
 import time
@@ -17,7 +18,7 @@ import yaml
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from mstrack_node.sensor_node import make_executor
+from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor
 from mstrack_node.stop_signal import rclpy_stopped_by_signals
 from mstrack_world.graph import (
     DISCOVERY_TIMEOUT_S,
@@ -74,8 +75,14 @@ class ToolSession:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.node.destroy_node()
-        self._rclpy.close()
+        # a teardown caught in Fast DDS's deadlock (README "One node by hand") ends the
+        # process with code 1 and the stacks after TEARDOWN_LIMIT_S instead of hanging
+        faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
+        try:
+            self.node.destroy_node()
+            self._rclpy.close()
+        finally:
+            faulthandler.cancel_dump_traceback_later()
 
 
 def topics(wait_s: float = GRAPH_SETTLE_S, show_types: bool = True) -> int:

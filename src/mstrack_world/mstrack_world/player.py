@@ -66,9 +66,11 @@ def play(
 ) -> int:
     """Publish the bag's messages (of `topics`, or all) until the end, or forever with
     `loop`, or until SIGINT/SIGTERM; returns the exit code. Bad input (no bag, a topic the
-    bag does not have, a type this environment lacks, a rate <= 0) is exit code 2 before
-    anything is published. `delay_s` is waited after the publishers are made, so that
-    subscribers that are already running match them before the first message."""
+    bag does not have, a named topic of a type this environment lacks, a rate <= 0) is exit
+    code 2 before anything is published; without `topics`, a topic of a type this
+    environment lacks is left out with a warning. `delay_s` is waited after the publishers
+    are made, so that subscribers that are already running match them before the first
+    message."""
     if not rate > 0:
         return _bad(f"--rate {rate}: allowed: a number > 0")
     if not delay_s >= 0:
@@ -86,10 +88,15 @@ def play(
                 f"{bag_dir} has no topic {', '.join(unknown)}; its topics: {', '.join(recorded)}"
             )
         chosen = [c for c in connections if topics is None or c.topic in topics]
-        try:
-            classes = {c.topic: message_class(c.msgtype) for c in chosen}
-        except GraphError as exc:
-            return _bad(str(exc))
+        classes: dict[str, type] = {}
+        for c in chosen:
+            try:
+                classes[c.topic] = message_class(c.msgtype)
+            except GraphError as exc:
+                if topics is not None:  # asked for by name: an error
+                    return _bad(str(exc))
+                print(f"mstrack bag play: not playing {c.topic}: {exc}", file=sys.stderr)
+        chosen = [c for c in chosen if c.topic in classes]
         if not chosen or reader.message_count == 0:
             print(f"mstrack bag play: {bag_dir} has no messages to play", file=sys.stderr)
             return 0
@@ -117,7 +124,8 @@ def play(
             stopped = not session.stop.running()
             n = result.passes
             print(
-                f"played {result.messages} messages of {len(publishers)} topics from {bag_dir} "
+                f"played {result.messages} messages of {len(publishers)} "
+                f"topic{'s' if len(publishers) != 1 else ''} from {bag_dir} "
                 f"({n} whole pass{'es' if n != 1 else ''}{', then stopped' if stopped else ''}, "
                 f"{result.wall_s:.1f} s)",
                 flush=True,

@@ -67,3 +67,49 @@ def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
             node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
+
+
+def test_a_node_that_is_never_in_time_stops_saying_hello_after_late_hellos():
+    """Node 3 sends its hellos but none of its reports: each hello after its first
+    observation puts it back in the world's wait set and costs a deadline, so it stops after
+    LATE_HELLOS of them; the world then goes on without waiting for it."""
+    from mstrack_msgs_py import wire
+    from mstrack_msgs_py.records import ReportColumns as Rep
+    from mstrack_node.sensor_node import LATE_HELLOS
+
+    scenario = load_scenario(
+        "config/point_target.yaml", {"nodes": NODES, "steps": 300, "step_deadline_s": 0.05}
+    )
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        world = world_node(scenario, context)
+        misses: list[int] = []
+        mark_failed = world._mark_failed
+        world._mark_failed = lambda ids: (misses.extend(i for i in ids if i == 3), mark_failed(ids))
+        sensors = [sensor_node(scenario, context, i, max_nodes=NODES) for i in range(3)]
+        slow = sensor_node(scenario, context, 3, max_nodes=NODES, hello_period_s=0.02)
+        publish = slow.uplink.publish
+
+        def hellos_only(msg) -> None:
+            if wire.reports_from_msg(msg, 1)[0, Rep.STEP] == wire.HELLO_STEP:
+                publish(msg)
+
+        slow.uplink.publish = hellos_only
+        executor = EventsExecutor(context=context)
+        for node in (world, *sensors, slow):
+            executor.add_node(node)
+        guard = time.monotonic() + GUARD_S
+        while not world.done.done() and time.monotonic() < guard:
+            executor.spin_once(timeout_sec=0.05)
+        assert world.done.done(), "the run did not finish"
+        assert slow.late_hellos == LATE_HELLOS and slow.steps_done == 0
+        # the first miss is at step 0 (it said hello before the start), then one per late hello
+        # at most (hellos that land while it is already waited for change nothing)
+        assert 1 <= len(misses) <= 1 + LATE_HELLOS, misses
+        nodes = list(executor.get_nodes())
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)

@@ -45,6 +45,10 @@ from mstrack_node.stop_signal import StopRequest, rclpy_stopped_by_signals
 
 POSITION_TOLERANCE_M = 1e-6  # rounding allowed beyond the field box and the speed limit
 LINGER_S = 0.3  # a node keeps spinning this long after the end of the run
+# hellos a node sends after its first observation while no bundle has included it: each
+# puts it back in the world's wait set, so one too slow to ever be in time costs at most
+# this many deadlines
+LATE_HELLOS = 5
 # longest teardown (nodes destroyed, rclpy shut down, interpreter exit) once the process
 # stops; past it the process prints every thread's stack to stderr and exits with code 1
 # rather than hang (one CI run saw a group of sensor nodes in a network namespace not exit
@@ -101,6 +105,7 @@ class SensorNode(Node):
         self.state = NodeState.initial(1)
         self.pending: np.ndarray | None = None  # observation row waiting for its downlink
         self.last_step = -1
+        self.late_hellos = 0  # hellos sent after the first observation (LATE_HELLOS)
         self.done = Future()  # completed when the world announces the end of the run
         self.dropped: Counter[str] = Counter()
         self.steps_done = 0
@@ -162,8 +167,14 @@ class SensorNode(Node):
         """Announce readiness until a bundle has included this node's report: a node that
         comes up while the run goes on can have its first observation before it has said
         hello, and the world bundles the reports of the nodes it waits for as soon as they are
-        in; without a hello such a node's reports could come too late every step."""
-        if self.steps_done > 0:
+        in; without a hello such a node's reports could come too late every step. At most
+        LATE_HELLOS after the first observation."""
+        if self.steps_done > 0 or self.late_hellos >= LATE_HELLOS:
+            if self.steps_done == 0:
+                self.get_logger().warn(
+                    f"no bundle has included this node after {LATE_HELLOS} hellos since its "
+                    "first observation: it stops saying hello (too slow for the deadline?)"
+                )
             self._hello.cancel()
             return
         # Only once this side has matched the world: the world starts when every node said
@@ -174,6 +185,8 @@ class SensorNode(Node):
             or self.cmd.get_subscription_count() == 0
         ):
             return
+        if self.last_step >= 0:
+            self.late_hellos += 1
         row = compose_reports(self.ids, np.zeros((1, Obs.WIDTH)), self.state)
         row[0, Rep.STEP] = wire.HELLO_STEP
         row[0, Rep.NOISE_VAR] = 1.0

@@ -3,8 +3,12 @@ this process on a given rclpy context."""
 
 from __future__ import annotations
 
+import time
+
 from rclpy.context import Context
+from rclpy.executors import Executor
 from rclpy.parameter import Parameter
+from rclpy.task import Future
 
 from mstrack_node.sensor_node import SensorNode
 from mstrack_world.scenario import Scenario
@@ -26,3 +30,20 @@ def sensor_node(scenario: Scenario, context: Context, node_id: int, **extra) -> 
     """Sensor node `node_id` of the scenario, with `extra` parameters."""
     values = {**scenario.shared, "node_id": node_id, **extra}
     return SensorNode(node_id=node_id, context=context, parameter_overrides=ros_parameters(values))
+
+
+def spin_until_done(executor: Executor, future: Future, guard_s: float) -> bool:
+    """Spin until `future` is done or `guard_s` seconds have passed; whether it is done."""
+    guard = time.monotonic() + guard_s
+    while not future.done() and time.monotonic() < guard:
+        executor.spin_once(timeout_sec=0.05)
+    return future.done()
+
+
+def shut_down(executor: Executor) -> None:
+    """Shut the executor down and destroy its nodes: a node left in this process would keep
+    serving its latched (transient-local) viewer topics to later tests in the same domain."""
+    nodes = list(executor.get_nodes())
+    executor.shutdown()
+    for node in nodes:
+        node.destroy_node()

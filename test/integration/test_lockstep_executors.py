@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import rclpy
-from helpers_in_process import sensor_node, world_node
+from helpers_in_process import sensor_node, shut_down, world_node
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
@@ -57,12 +57,7 @@ def _run_in_process(executor_kind: str, rogue: bool = False):
         finished = [s.done.done() for s in sensors]
         dropped = sum(sum(s.dropped.values()) for s in sensors)
         arrays = world.recorder.arrays()
-        nodes = list(executor.get_nodes())
-        executor.shutdown()
-        # destroy the nodes: a node left in this process would keep serving its latched
-        # (transient-local) viewer topics to later tests in the same domain
-        for node in nodes:
-            node.destroy_node()
+        shut_down(executor)
         return arrays, finished, dropped
     finally:
         rclpy.shutdown(context=context)

@@ -9,7 +9,7 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
-from helpers_in_process import sensor_node, world_node
+from helpers_in_process import sensor_node, shut_down, world_node
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -138,12 +138,7 @@ def _run_with_rogue(kind: str):
         arrays = world.recorder.arrays()
         collected = world.sensor_drop_totals()
         world_drops = dict(world.dropped)
-        nodes = list(executor.get_nodes())
-        executor.shutdown()
-        # destroy the nodes: a node left in this process would keep serving its latched
-        # (transient-local) viewer topics to later tests in the same domain
-        for node in nodes:
-            node.destroy_node()
+        shut_down(executor)
         return arrays, finished, sensor_drops, collected, world_drops
     finally:
         rclpy.shutdown(context=context)

@@ -9,7 +9,7 @@ import time
 
 import pytest
 import rclpy
-from helpers_in_process import sensor_node, world_node
+from helpers_in_process import sensor_node, shut_down, spin_until_done, world_node
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 
@@ -51,9 +51,7 @@ def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
             scenario, context, 3, max_nodes=NODES
         )  # the node comes up after the start and joins
         executor.add_node(late)
-        while not world.done.done() and time.monotonic() < guard:
-            executor.spin_once(timeout_sec=0.05)
-        assert world.done.done(), "the run did not finish"
+        assert spin_until_done(executor, world.done, guard - time.monotonic()), "not finished"
         arrays = world.recorder.arrays()
         assert len(arrays["t"]) == STEPS
         assert sorted(world.joined_late) == [3] and not world.failed
@@ -61,10 +59,7 @@ def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
         # what a node skips while it comes up (the others' bundles, observations it cannot
         # check before its first /clock) is not counted as invalid
         assert dict(late.dropped) == {} and world.sensor_drop_totals() == {}
-        nodes = list(executor.get_nodes())
-        executor.shutdown()
-        for node in nodes:
-            node.destroy_node()
+        shut_down(executor)
     finally:
         rclpy.shutdown(context=context)
 
@@ -99,17 +94,11 @@ def test_a_node_that_is_never_in_time_stops_saying_hello_after_late_hellos():
         executor = EventsExecutor(context=context)
         for node in (world, *sensors, slow):
             executor.add_node(node)
-        guard = time.monotonic() + GUARD_S
-        while not world.done.done() and time.monotonic() < guard:
-            executor.spin_once(timeout_sec=0.05)
-        assert world.done.done(), "the run did not finish"
+        assert spin_until_done(executor, world.done, GUARD_S), "the run did not finish"
         assert slow.late_hellos == LATE_HELLOS and slow.steps_done == 0
         # the first miss is at step 0 (it said hello before the start), then one per late hello
         # at most (hellos that land while it is already waited for change nothing)
         assert 1 <= len(misses) <= 1 + LATE_HELLOS, misses
-        nodes = list(executor.get_nodes())
-        executor.shutdown()
-        for node in nodes:
-            node.destroy_node()
+        shut_down(executor)
     finally:
         rclpy.shutdown(context=context)

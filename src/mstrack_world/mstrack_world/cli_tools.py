@@ -55,8 +55,10 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     play = verbs.add_parser(
         "play", help="publish a bag's messages again at their recorded pace (ros2 bag play)"
     )
-    play.add_argument("bag_dir", type=Path, metavar="DIR")
-    play.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these (default: all)")
+    play.add_argument("bag_dir", type=Path, metavar="DIR", help="the bag folder (metadata.yaml)")
+    play.add_argument(
+        "--topics", nargs="+", metavar="TOPIC", help="only these (default: all); after DIR"
+    )
     play.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
     play.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
     play.add_argument(

@@ -231,12 +231,9 @@ def test_a_sensor_process_killed_by_the_fault_plan_at_step_0_is_not_waited_for(r
     """`--kill 3@0` kills node 3's process as the run starts: the launcher tells the world,
     which starts without it instead of waiting startup_timeout_s (600 s, beyond the test's
     time-out)."""
-    r = subprocess.run(
-        [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
-         "--steps", "20", "--kill", "3@0", "--set", "startup_timeout_s=600",
-         "--out", str(run_dir), "--quiet"],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+    r = mstrack("run", CONFIG, "--nodes", "4", "--steps", "20", "--kill", "3@0",
+                "--set", "startup_timeout_s=600", "--out", str(run_dir), "--quiet",
+                timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr
     summary, _ = _load(run_dir)
     assert summary["absent_at_start"] == [3] and summary["failed_nodes"] == [], summary

@@ -1,9 +1,18 @@
 """Fast DDS port files left by killed processes are found (and nothing else is)."""
 
+import json
 import os
+import subprocess
+import sys
 import time
 
-from mstrack_world.launcher import exited_uncleanly, orphan_port_files
+from mstrack_world.launcher import (
+    ProcessGroup,
+    exited_uncleanly,
+    late_exits,
+    orphan_port_files,
+    run_recorded,
+)
 
 
 def test_orphan_port_files_are_the_old_unmapped_port_files(tmp_path):
@@ -24,9 +33,6 @@ def test_orphan_port_files_are_the_old_unmapped_port_files(tmp_path):
 def test_processes_that_exited_uncleanly_are_the_ended_ones_with_a_nonzero_code():
     """`mstrack run` cleans shared memory after a run in which any of them exited with a
     code other than 0 (a teardown cut short by the watchdog, a crash, a signal)."""
-    import subprocess
-    import sys
-
     ok, failed, killed, running = (
         subprocess.Popen([sys.executable, "-c", code])
         for code in (
@@ -50,10 +56,6 @@ def test_the_run_tells_of_sensor_processes_that_ended_badly_after_it(tmp_path):
     """After the run: a sensor process that exited with a code other than 0 (not already
     told of) and any process `stop` had to SIGKILL are named, with their logs; a clean exit
     and one told of during the run (a death reported then, or a fault-plan kill) are not."""
-    import subprocess
-    import sys
-
-    from mstrack_world.launcher import ProcessGroup, late_exits
 
     def start(code: str) -> subprocess.Popen:
         return subprocess.Popen([sys.executable, "-c", code])
@@ -86,12 +88,6 @@ def test_a_world_that_ends_badly_after_its_complete_record_is_told_after_the_run
     """A world that exits with code 1 once it has written a complete summary.json (its
     teardown watchdog) does not fail the run; `mstrack run` tells of it afterwards. An
     absent, unreadable or incomplete summary is no complete record."""
-    import json
-    import subprocess
-    import sys
-
-    from mstrack_world.launcher import ProcessGroup, late_exits, run_recorded
-
     assert not run_recorded(tmp_path)
     summary = tmp_path / "summary.json"
     for text, recorded in (

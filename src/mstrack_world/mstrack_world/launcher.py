@@ -502,8 +502,13 @@ def run_recorded(out_dir: Path) -> bool:
         return False
 
 
+def _process_nodes(first: int, per: int, n: int) -> range:
+    """Node ids of the sensor process whose first node is `first`."""
+    return range(first, min(first + per, n))
+
+
 def _node_ids(first: int, per: int, n: int) -> str:
-    return f"node {first}" if per == 1 else f"nodes {first}-{min(first + per, n) - 1}"
+    return f"node {first}" if per == 1 else f"nodes {first}-{_process_nodes(first, per, n)[-1]}"
 
 
 def _start_observers(
@@ -589,7 +594,7 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                     reported.add(p)
                     if not step:
                         first = group.owners[p]
-                        group.tell_world_absent(range(first, min(first + per, n)))
+                        group.tell_world_absent(_process_nodes(first, per, n))
         for at in sorted(k for k in faults.rejoins if k <= step and k not in done_rejoins):
             done_rejoins.add(at)
             for i in faults.rejoins[at]:
@@ -608,7 +613,7 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                 if step:
                     then = f"at step {step}; the world goes on without it"
                 else:
-                    group.tell_world_absent(range(first, min(first + per, n)))
+                    group.tell_world_absent(_process_nodes(first, per, n))
                     then = (
                         "before the first step; the world is told to start without it (one "
                         "that has started already waits for it one deadline)"

@@ -1,7 +1,8 @@
 """Integration: the world starts without a node whose process the launcher says has ended
 (world node parameter `absences_on_stdin`; the lines are handed to its queue as its stdin
 thread would), drops malformed absence lines, and lets a node absent at the start join
-without counting what it skips while it comes up as invalid messages."""
+without counting what it skips while it comes up as invalid messages, nor the world its
+late reports."""
 
 from __future__ import annotations
 
@@ -12,7 +13,11 @@ import rclpy
 from helpers_in_process import sensor_node, shut_down, spin_until_done, world_node
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
+from std_msgs.msg import Float64MultiArray
 
+from mstrack_msgs_py import wire
+from mstrack_msgs_py.records import ReportColumns as Rep
+from mstrack_msgs_py.records import empty_reports
 from mstrack_world.scenario import load_scenario
 
 pytestmark = pytest.mark.integration
@@ -21,6 +26,13 @@ NODES = 4
 STEPS = 400  # long enough for a node added after the start to match and say hello
 STARTUP_TIMEOUT_S = 600.0  # far beyond the guard below: only the absence lets the world start
 GUARD_S = 60.0
+
+
+def _report(node_id: int, step: int, position) -> Float64MultiArray:
+    row = empty_reports(1)
+    row[0, [Rep.ID, Rep.STEP, Rep.NOISE_VAR]] = node_id, step, 0.1
+    row[0, [Rep.X, Rep.Y]] = position
+    return wire.reports_msg(row)
 
 
 def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
@@ -47,6 +59,13 @@ def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
         malformed = [r for r in world.dropped if r.startswith("malformed absence line")]
         assert len(malformed) == 3, dict(world.dropped)
         assert sum(n for r, n in world.dropped.items() if "unknown node id 4" in r) == 1
+        while world.step < 3 and time.monotonic() < guard:
+            executor.spin_once(timeout_sec=0.05)
+        # a late report from node 3, which has not yet been in a bundle, is lag: skipped
+        # uncounted; the same from node 0, which has, is counted
+        for i in (3, 0):
+            world._on_uplink(_report(i, world.step - 1, world.world.positions[i]))
+        assert world.dropped["report of another step"] == 1, dict(world.dropped)
         late = sensor_node(
             scenario, context, 3, max_nodes=NODES
         )  # the node comes up after the start and joins
@@ -59,6 +78,7 @@ def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
         # what a node skips while it comes up (the others' bundles, observations it cannot
         # check before its first /clock) is not counted as invalid
         assert dict(late.dropped) == {} and world.sensor_drop_totals() == {}
+        assert world.dropped["report of another step"] == 1, dict(world.dropped)
         shut_down(executor)
     finally:
         rclpy.shutdown(context=context)
@@ -68,8 +88,6 @@ def test_a_node_that_is_never_in_time_stops_saying_hello_after_late_hellos():
     """Node 3 sends its hellos but none of its reports: each hello after its first
     observation puts it back in the world's wait set and costs a deadline, so it stops after
     LATE_HELLOS of them; the world then goes on without waiting for it."""
-    from mstrack_msgs_py import wire
-    from mstrack_msgs_py.records import ReportColumns as Rep
     from mstrack_node.sensor_node import LATE_HELLOS
 
     scenario = load_scenario(

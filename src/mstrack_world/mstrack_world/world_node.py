@@ -125,6 +125,7 @@ class WorldNode(Node):
         self.absent_at_start: list[int] = []  # not come up when the world started
         self.ended_before_start = np.zeros(self.n, bool)  # its process ended: not waited for
         self.joined_late: set[int] = set()  # absent at the start, heard from afterwards
+        self.catching_up: set[int] = set()  # came up after the start, not yet in a bundle
         self.absences: queue.SimpleQueue[str] = queue.SimpleQueue()
         if own["absences_on_stdin"]:
             threading.Thread(target=self._read_absences, daemon=True).start()
@@ -207,6 +208,8 @@ class WorldNode(Node):
             self.joined_late.add(i)
         if row[Rep.STEP] == wire.HELLO_STEP:
             self.ended_before_start[i] = False
+            if self.phase != "startup":
+                self.catching_up.add(i)
             if i in self.failed and not self.ready[i] and self.phase != "startup":
                 self.get_logger().info(
                     f"node {i} said hello again: it rejoins at step {self.step + 1}"
@@ -228,6 +231,12 @@ class WorldNode(Node):
             self.ready[i] = True
             if all(j in self.reports for j in np.flatnonzero(self.live)):
                 self._close_reports()
+        elif row[Rep.STEP] < self.step and i in self.catching_up:
+            self.get_logger().info(
+                f"node {i} catches up: its report of step {int(row[Rep.STEP])} is late "
+                f"(step {self.step}); skipped",
+                throttle_duration_sec=5.0,
+            )
         elif row[Rep.STEP] != self.step:
             self._drop("report of another step")
 
@@ -374,6 +383,7 @@ class WorldNode(Node):
     def _start(self) -> None:
         self.wall_start = time.perf_counter()
         self.absent_at_start = np.flatnonzero(~self.ready).tolist()
+        self.catching_up = set(self.absent_at_start)
         if self.absent_at_start:
             ended = np.flatnonzero(self.ended_before_start).tolist()
             late = [i for i in self.absent_at_start if i not in ended]
@@ -419,6 +429,7 @@ class WorldNode(Node):
     def _close_reports(self, timed_out: bool = False) -> None:
         self._phase_done(timed_out)
         self.last_reporters = set(self.reports)
+        self.catching_up -= self.last_reporters
         missing = [int(j) for j in np.flatnonzero(self.live) if int(j) not in self.reports]
         self._mark_failed(missing)
         self._record_previous()

@@ -2,7 +2,13 @@
 
 import numpy as np
 
-from mstrack_msgs_py.records import NO_WAKE, ReportColumns, empty_reports, validate_reports
+from mstrack_msgs_py.records import (
+    NO_WAKE,
+    ReportColumns,
+    empty_reports,
+    valid_estimates,
+    validate_reports,
+)
 
 C = ReportColumns
 
@@ -50,3 +56,62 @@ def test_validate_reports_rejects_wrong_shape_or_too_many_rows():
     assert kept.shape == (0, C.WIDTH) and dropped == 4
     kept, dropped = validate_reports(np.zeros(5), max_rows=3)
     assert kept.shape == (0, C.WIDTH) and dropped == 1
+
+
+def _active_rows(covs: list[np.ndarray], means: list[np.ndarray] | None = None) -> np.ndarray:
+    rows = good_rows(len(covs))
+    rows[:, C.ACTIVE] = 1.0
+    for k, cov in enumerate(covs):
+        rows[k, C.COV] = np.asarray(cov, float).reshape(-1)
+        rows[k, C.MEAN] = [30.0, 40.0, 1.0, -1.0] if means is None else means[k]
+    return rows
+
+
+def test_validate_reports_drops_estimates_no_filter_can_take():
+    """An active row's covariance must be symmetric positive definite and of bounded
+    eigenvalues and condition, and its mean bounded: each forged case is dropped, while
+    the extremes a real filter reports (the source tracker's 1e-9 floor) are kept."""
+    good = np.diag([4.0, 3.0, 0.5, 0.25])
+    floor = np.diag([1e-9, 1e-9, 1e-9, 1e-9])
+    skew = good.copy()
+    skew[0, 1] = 1.0
+    indefinite = good.copy()
+    indefinite[0, 1] = indefinite[1, 0] = 10.0
+    covs = [
+        good,
+        floor,
+        np.zeros((4, 4)),
+        -good,
+        indefinite,
+        skew,
+        1e300 * np.eye(4),
+        1e-300 * np.eye(4),
+        np.diag([1e11, 1.0, 1.0, 1e-6]),  # condition 1e17
+        np.full((4, 4), 1.7e308),
+        good,
+    ]
+    means = [[30.0, 40.0, 1.0, -1.0]] * 10 + [[1e300, 0.0, 0.0, 0.0]]
+    with np.errstate(all="raise"):  # and no overflow on the way
+        kept, dropped = validate_reports(_active_rows(covs, means), max_rows=20)
+    np.testing.assert_array_equal(kept[:, C.ID], [0.0, 1.0])
+    assert dropped == 9
+    # an inactive row carries no estimate: its (zero) covariance is not checked
+    rows = _active_rows([np.zeros((4, 4))])
+    rows[0, C.ACTIVE] = 0.0
+    assert validate_reports(rows, max_rows=2)[1] == 0
+
+
+def test_valid_estimates_matches_a_row_by_row_check():
+    """The vectorized test agrees with numpy's Cholesky and eigenvalues row by row."""
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(200, 4, 4)) * rng.choice([1e-7, 1.0, 1e7], size=(200, 1, 1))
+    covs = a @ np.swapaxes(a, -1, -2) + rng.choice([-1.0, 0.0, 1e-3], size=(200, 1, 1)) * np.eye(4)
+    means = rng.normal(size=(200, 4)) * 10.0
+    ok = valid_estimates(means, covs)
+    for cov, flag in zip(covs, ok, strict=True):
+        e = np.linalg.eigvalsh(cov)
+        want = 1e-12 <= e[0] and e[-1] <= 1e12 and e[-1] / e[0] <= 1e12
+        assert flag == want
+        if flag:
+            np.linalg.cholesky(cov)
+    assert 20 < ok.sum() < 180

@@ -11,6 +11,11 @@ import numpy as np
 
 STATE_DIM = 4  # target state [x, y, vx, vy]
 MAX_WAKE = 8  # wake slots in one report; further wakes wait for the next step
+# what a reported estimate may hold (beyond these a filter's arithmetic overflows or loses
+# all precision): |mean| entries, covariance eigenvalues, and their ratio
+MAX_ABS_MEAN = 1e6
+MIN_COV_EIGENVALUE, MAX_COV_EIGENVALUE = 1e-12, 1e12
+MAX_COV_CONDITION = 1e12
 
 
 class ReportColumns:
@@ -52,8 +57,29 @@ def empty_reports(count: int) -> np.ndarray:
     return rows
 
 
+def valid_estimates(mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Which estimates (..., STATE_DIM) and (..., STATE_DIM, STATE_DIM) a filter can take: a
+    finite mean within MAX_ABS_MEAN and a symmetric positive definite covariance with
+    eigenvalues in [MIN_COV_EIGENVALUE, MAX_COV_EIGENVALUE] and condition <= MAX_COV_CONDITION."""
+    finite = np.isfinite(mean).all(axis=-1) & np.isfinite(cov).all(axis=(-2, -1))
+    ok = finite & (np.abs(np.where(finite[..., None], mean, 0.0)).max(axis=-1) <= MAX_ABS_MEAN)
+    c = np.where(finite[..., None, None], cov, 0.0)
+    scale = np.abs(c).max(axis=(-2, -1))
+    # a valid covariance's largest entry lies in the eigenvalue bounds: outside, no overflow
+    ok &= (scale >= MIN_COV_EIGENVALUE) & (scale <= MAX_COV_EIGENVALUE)
+    scale = np.where(ok, scale, 1.0)
+    unit = np.where(ok[..., None, None], c / scale[..., None, None], 0.0)
+    ok &= np.abs(unit - np.swapaxes(unit, -1, -2)).max(axis=(-2, -1)) <= 1e-9
+    e = np.linalg.eigvalsh(0.5 * (unit + np.swapaxes(unit, -1, -2)))
+    lo, hi = e[..., 0], e[..., -1]
+    ok &= (lo * scale >= MIN_COV_EIGENVALUE) & (hi * scale <= MAX_COV_EIGENVALUE)
+    return ok & (hi <= MAX_COV_CONDITION * np.maximum(lo, 0.0))
+
+
 def validate_reports(rows: np.ndarray, max_rows: int) -> tuple[np.ndarray, int]:
-    """Keep only well-formed report rows: finite, integral non-negative id, 0/1 flags.
+    """Keep only well-formed report rows: finite, integral non-negative id, 0/1 flags,
+    positive noise variance, and for an active row an estimate a filter can take
+    (`valid_estimates`).
 
     Returns the kept rows and the number of rows dropped.
     """
@@ -67,4 +93,9 @@ def validate_reports(rows: np.ndarray, max_rows: int) -> tuple[np.ndarray, int]:
     ok &= np.isin(rows[:, c.DETECTED], (0.0, 1.0))
     ok &= np.isin(rows[:, c.ACTIVE], (0.0, 1.0))
     ok &= rows[:, c.NOISE_VAR] > 0
+    active = ok & (rows[:, c.ACTIVE] == 1.0)
+    if active.any():
+        est = rows[active]
+        cov = est[:, c.COV].reshape(-1, STATE_DIM, STATE_DIM)
+        ok[active] = valid_estimates(est[:, c.MEAN], cov)
     return rows[ok], int(np.count_nonzero(~ok))

@@ -140,6 +140,7 @@ class WorldNode(Node):
         self.controls: dict[int, np.ndarray] = {}
         self.pending: tuple | None = None  # step k-1 waiting for the reports of step k
         self.wall_start = 0.0
+        self.wall_end = 0.0  # when the last step was done (the drain after it is not counted)
 
         self.clock_pub = self.create_publisher(ClockMsg, wire.CLOCK_TOPIC, 10)
         self.downlink = self.create_publisher(
@@ -514,6 +515,7 @@ class WorldNode(Node):
         """Announce the end of the run, then wait (at most DRAIN_S) for the last diagnostics of
         every node of the last round before writing the outputs."""
         self.phase = "draining"
+        self.wall_end = time.perf_counter()
         self.phase_deadline = time.monotonic() + DRAIN_S
         end = np.zeros(Obs.WIDTH)
         end[Obs.STEP] = wire.END_OF_RUN_STEP
@@ -526,12 +528,15 @@ class WorldNode(Node):
         the end of the run included. A node the world stopped waiting for (it missed a
         deadline: a slow or stalled process) may still be running; the world must not leave
         before the end reached it, or it never stops: the end is a volatile sample that
-        nobody resends once the world's writer is gone."""
+        nobody resends once the world's writer is gone. A node whose final diagnostics are
+        in has had the end; another reader of its topic (a recorder) is not waited for."""
         now = Duration(seconds=0)
         return [
             i
             for i, p in enumerate(self.obs_pubs)
-            if p.get_subscription_count() > 0 and not p.wait_for_all_acked(now)
+            if i not in self.final_diagnostics
+            and p.get_subscription_count() > 0
+            and not p.wait_for_all_acked(now)
         ]
 
     def _drained(self) -> bool:
@@ -570,7 +575,8 @@ class WorldNode(Node):
         if not self.output_dir or not self.recorder.rows:
             return
         arrays = self.recorder.arrays()
-        wall = time.perf_counter() - self.wall_start if self.wall_start else 0.0
+        end = self.wall_end or time.perf_counter()
+        wall = end - self.wall_start if self.wall_start else 0.0
         summary = summarize(
             arrays,
             self.scenario,

@@ -242,17 +242,20 @@ class SensorNode(Node):
             self._drop("stale observation", f"step {step}, last {self.last_step}")
             return
         xy = row[Obs.X : Obs.Y + 1].copy()
-        if self.last_step >= 0 and step == self.last_step + 1:
-            assert self.last_xy is not None
-            jump = float(np.hypot(*(xy - self.last_xy)))
-            if jump > self.params.max_speed * self.params.dt + POSITION_TOLERANCE_M:
-                self._drop("observation jumps beyond the speed limit", f"{jump:.3g} m")
-                return
-        elif step > self.last_step + 1 and step not in (self._clock_step(), self._clock_step() + 1):
+        if step > self.last_step + 1 and step not in (self._clock_step(), self._clock_step() + 1):
             # a node in step takes k+1 after k; a later step only if the world's clock says so
             detail = f"step {step}, last {self.last_step}"
             self._drop_unless_joining("observation of a future step", detail)
             return
+        if self.last_step >= 0:
+            # the world moves a node at most max_speed * dt a step (a node left behind by
+            # steps it missed was not moved in them: the bound only grows with the gap)
+            assert self.last_xy is not None
+            jump = float(np.hypot(*(xy - self.last_xy)))
+            reach = self.params.max_speed * self.params.dt * (step - self.last_step)
+            if jump > reach + POSITION_TOLERANCE_M:
+                self._drop("observation jumps beyond the speed limit", f"{jump:.3g} m")
+                return
         self.last_step = int(step)
         self.last_xy = xy
         self.pending = row

@@ -1,0 +1,84 @@
+"""Integration: one sensor node's callbacks fed forged messages directly (no DDS timing):
+an observation of a future step that the world's clock vouches for still has to respect the
+speed limit, and a neighbour's estimate that no filter can take is dropped and counted
+without touching the node's track."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rclpy
+from helpers_in_process import sensor_node
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+from rclpy.time import Time
+
+from mstrack_msgs_py import wire
+from mstrack_msgs_py.records import ObservationColumns as Obs
+from mstrack_msgs_py.records import ReportColumns as Rep
+from mstrack_node.core.tracker import compose_reports
+from mstrack_world.scenario import load_scenario
+
+pytestmark = pytest.mark.integration
+
+HOME = (10.0, 10.0)
+
+
+@pytest.fixture
+def node():
+    scenario = load_scenario("config/point_target.yaml")
+    context = Context()
+    rclpy.init(context=context)
+    n = sensor_node(scenario, context, 0, max_nodes=25)
+    n.set_parameters([Parameter("use_sim_time", value=True)])
+    n.uplink.publish = lambda msg: None
+    yield n
+    n.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+def _observation(step: int, xy=HOME, detected: float = 1.0) -> np.ndarray:
+    row = np.zeros(Obs.WIDTH)
+    columns = [Obs.STEP, Obs.X, Obs.Y, Obs.DETECTED, Obs.Z, Obs.NOISE_VAR]
+    row[columns] = (step, *xy, detected, 5.0, 0.1)
+    return row
+
+
+def _take_step(node, step: int, neighbours: list[np.ndarray] = ()) -> None:
+    """The world's clock and observation of `step`, then the bundle with the node's report."""
+    node.get_clock().set_ros_time_override(Time(seconds=step * node.params.dt))
+    node._on_observation(wire.observation_msg(_observation(step)))
+    own = compose_reports(node.ids, node.pending[None, :], node.state)
+    node._on_downlink(wire.reports_msg(np.vstack([own, *neighbours])))
+
+
+def test_a_clock_vouched_future_observation_must_respect_the_speed_limit(node):
+    _take_step(node, 0)
+    node.get_clock().set_ros_time_override(Time(seconds=1 * node.params.dt))
+    node._on_observation(wire.observation_msg(_observation(2, (60.0, 10.0))))  # 50 m away
+    assert node.dropped["observation jumps beyond the speed limit"] == 1
+    for k in (1, 2, 3):
+        _take_step(node, k)
+    assert node.steps_done == 4 and node.last_step == 3
+    # a step the node missed widens the reach: two steps of max_speed are fine
+    reach = 2 * node.params.max_speed * node.params.dt
+    node.get_clock().set_ros_time_override(Time(seconds=5 * node.params.dt))
+    node._on_observation(wire.observation_msg(_observation(5, (HOME[0] + 0.9 * reach, HOME[1]))))
+    assert node.last_step == 5 and sum(node.dropped.values()) == 1
+
+
+@pytest.mark.parametrize(
+    "cov",
+    [np.zeros((4, 4)), -np.eye(4), 1e300 * np.eye(4), 1e-300 * np.eye(4), np.diag([1, -1, 1, 1.0])],
+    ids=["zero", "negative", "huge", "tiny", "indefinite"],
+)
+def test_a_neighbour_estimate_no_filter_can_take_is_dropped(node, cov):
+    forged = compose_reports(np.array([1]), _observation(0, (35.0, 10.0))[None, :], node.state)[0]
+    forged[Rep.ACTIVE] = 1.0
+    forged[Rep.MEAN] = [20.0, 12.0, 0.0, 0.0]
+    forged[Rep.COV] = np.asarray(cov, float).reshape(-1)
+    _take_step(node, 0, [forged])
+    assert node.dropped["invalid report rows"] == 1
+    _take_step(node, 1)
+    assert node.steps_done == 2
+    assert np.isfinite(node.state.mean).all() and np.isfinite(node.state.cov).all()

@@ -56,9 +56,8 @@ def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
             executor.spin_once(timeout_sec=0.05)
         assert world.phase != "startup", "the world kept waiting for the absent node"
         assert world.absent_at_start == [3]
-        malformed = [r for r in world.dropped if r.startswith("malformed absence line")]
-        assert len(malformed) == 3, dict(world.dropped)
-        assert sum(n for r, n in world.dropped.items() if "unknown node id 4" in r) == 1
+        assert world.dropped["malformed absence line"] == 3, dict(world.dropped)
+        assert world.dropped["absence of an unknown node id"] == 1, dict(world.dropped)
         while world.step < 3 and time.monotonic() < guard:
             executor.spin_once(timeout_sec=0.05)
         # a late report from node 3, which has not yet been in a bundle, is lag: skipped

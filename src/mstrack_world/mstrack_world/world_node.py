@@ -183,17 +183,21 @@ class WorldNode(Node):
         self.create_timer(0.01, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # ----------------------------------------------------------------- inputs
-    def _drop(self, reason: str) -> None:
+    def _drop(self, reason: str, detail: str = "") -> None:
+        """Count a dropped message under `reason`, one of a fixed set (what a sender controls,
+        ids, sizes, names, goes in `detail`, which is only logged)."""
         self.dropped[reason] += 1
         self.get_logger().warn(
-            f"dropped a message ({reason}); so far: {dict(self.dropped)}", throttle_duration_sec=5.0
+            f"dropped a message ({reason}{': ' + detail if detail else ''}); "
+            f"so far: {dict(self.dropped)}",
+            throttle_duration_sec=5.0,
         )
 
     def _on_uplink(self, msg: Float64MultiArray) -> None:
         try:
             rows = wire.reports_from_msg(msg, 1)
         except wire.WireError as exc:
-            self._drop(f"malformed report: {exc}")
+            self._drop("malformed report", str(exc))
             return
         rows, bad = validate_reports(rows, 1)
         if bad or rows.shape[0] != 1:
@@ -202,7 +206,7 @@ class WorldNode(Node):
         row = rows[0]
         i = int(row[Rep.ID])
         if i >= self.n:
-            self._drop(f"report from unknown node id {i}")
+            self._drop("report from an unknown node id", f"id {i}, ids are 0-{self.n - 1}")
             return
         if i in self.absent_at_start and i not in self.joined_late:
             self.get_logger().info(f"node {i}, absent at the start, comes up at step {self.step}")
@@ -232,7 +236,11 @@ class WorldNode(Node):
             self.ready[i] = True
             if all(j in self.reports for j in np.flatnonzero(self.live)):
                 self._close_reports()
-        elif row[Rep.STEP] < self.step and i in self.catching_up:
+        elif row[Rep.STEP] == self.step and i in self.reports:
+            self._drop("duplicate report")
+        elif row[Rep.STEP] == self.step and i not in self.catching_up:
+            self._drop("report after its step's reports closed", f"node {i}, step {self.step}")
+        elif row[Rep.STEP] <= self.step and i in self.catching_up:
             self.get_logger().info(
                 f"node {i} catches up: its report of step {int(row[Rep.STEP])} is late "
                 f"(step {self.step}); skipped",
@@ -245,7 +253,7 @@ class WorldNode(Node):
         try:
             statuses = wire.diagnostics_from_msg(msg, self.n)
         except wire.WireError as exc:
-            self._drop(f"malformed diagnostics: {exc}")
+            self._drop("malformed diagnostics", str(exc))
             return
         for i, counts in statuses:
             final = counts.pop(wire.FINAL_KEY, 0) == 1
@@ -265,10 +273,13 @@ class WorldNode(Node):
         try:
             step, u = wire.cmd_from_msg(msg, self.dt)
         except wire.WireError as exc:
-            self._drop(f"control of node {i}: {exc}")
+            self._drop("invalid control", f"node {i}: {exc}")
             return
         if self.phase != "cmds" or step != self.step or i not in self.reports:
             self._drop("control of another step")
+            return
+        if i in self.controls:
+            self._drop("duplicate control", f"node {i}, step {step}")
             return
         self.controls[i] = u
         if all(j in self.controls for j in self.reports):
@@ -288,11 +299,11 @@ class WorldNode(Node):
                 return
             parts = line.split()
             if len(parts) != 2 or parts[0] != "absent" or not parts[1].isdigit():
-                self._drop(f"malformed absence line {line.strip()!r} (want 'absent ID')")
+                self._drop("malformed absence line", f"{line.strip()[:80]!r}, want 'absent ID'")
                 continue
             i = int(parts[1])
             if i >= self.n:
-                self._drop(f"absence of unknown node id {i} (ids are 0-{self.n - 1})")
+                self._drop("absence of an unknown node id", f"id {i}, ids are 0-{self.n - 1}")
             elif self.phase == "startup":
                 self.ended_before_start[i] = True
                 self.ready[i] = False

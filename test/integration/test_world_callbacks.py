@@ -1,0 +1,79 @@
+"""Integration: the world's uplink and control callbacks fed forged messages directly in a
+running lockstep (no DDS timing): every message it does not take is counted, a second
+control of a node in one step does not replace the first, and the counts stay a fixed set of
+reasons however many ids and lines a sender makes up."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rclpy
+from helpers_in_process import sensor_node, shut_down, spin_until_done, world_node
+from rclpy.context import Context
+from rclpy.experimental import EventsExecutor
+from std_msgs.msg import Float64MultiArray
+
+from mstrack_msgs_py import wire
+from mstrack_msgs_py.records import ReportColumns as Rep
+from mstrack_msgs_py.records import empty_reports
+from mstrack_world.scenario import load_scenario
+
+pytestmark = pytest.mark.integration
+
+NODES = 3
+
+
+def _report(node_id: int, step: int, position) -> Float64MultiArray:
+    row = empty_reports(1)
+    row[0, [Rep.ID, Rep.STEP, Rep.NOISE_VAR]] = node_id, step, 0.1
+    row[0, [Rep.X, Rep.Y]] = position
+    return wire.reports_msg(row)
+
+
+def test_the_world_counts_every_message_it_does_not_take_under_a_fixed_set_of_reasons():
+    scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": 60})
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        world = world_node(scenario, context)
+        executor = EventsExecutor(context=context)
+        sensors = [sensor_node(scenario, context, i, max_nodes=NODES) for i in range(NODES)]
+        for node in (world, *sensors):
+            executor.add_node(node)
+        guard = 60.0
+        while not (world.phase == "cmds" and world.step >= 3 and world.controls):
+            assert spin_until_done(executor, world.done, 0.0) is False
+            executor.spin_once(timeout_sec=0.01)
+            guard -= 0.01
+            assert guard > 0, "no step with a control in"
+        j = next(iter(world.controls))
+        first = world.controls[j].copy()
+        world._on_cmd(j, wire.cmd_msg(world.step, world.dt, first + 1.0))
+        np.testing.assert_array_equal(world.controls[j], first)
+        assert world.dropped["duplicate control"] == 1
+        # a report of this step after its reports closed, from a node already in
+        world._on_uplink(_report(j, world.step, world.world.positions[j]))
+        assert world.dropped["duplicate report"] == 1
+        # made-up ids and lines: counted, each under one reason
+        for i in range(NODES, NODES + 500):
+            world._on_uplink(_report(i, world.step, world.world.positions[0]))
+            world.absences.put(f"absent x{i}\n")
+        world._take_absences()
+        assert world.dropped["report from an unknown node id"] == 500
+        assert world.dropped["malformed absence line"] == 500
+        assert spin_until_done(executor, world.done, 60.0), "the run did not finish"
+        # after the end, a report of the last step from any node is counted too
+        before = sum(world.dropped.values())
+        for i in range(NODES):
+            world._on_uplink(_report(i, world.step, world.world.positions[i]))
+        assert sum(world.dropped.values()) == before + NODES, dict(world.dropped)
+        assert set(world.dropped) <= {
+            "duplicate control",
+            "duplicate report",
+            "report after its step's reports closed",
+            "report from an unknown node id",
+            "malformed absence line",
+        }, dict(world.dropped)
+        shut_down(executor)
+    finally:
+        rclpy.shutdown(context=context)

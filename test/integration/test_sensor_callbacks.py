@@ -82,3 +82,36 @@ def test_a_neighbour_estimate_no_filter_can_take_is_dropped(node, cov):
     _take_step(node, 1)
     assert node.steps_done == 2
     assert np.isfinite(node.state.mean).all() and np.isfinite(node.state.cov).all()
+
+
+def test_scans_of_far_future_steps_and_second_scans_are_dropped():
+    """A node with a range sensor keeps at most one scan a step, and none of a step beyond
+    the next one (a flood of future-stamped scans used to be held forever)."""
+    scenario = load_scenario("config/point_target.yaml")
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        n = sensor_node(scenario, context, 0, max_nodes=25, range_sensor=True)
+        n.set_parameters([Parameter("use_sim_time", value=True)])
+        n.uplink.publish = lambda msg: None
+        beams = 64
+        da = float(np.float32(2 * np.pi / beams))
+
+        def scan(step: int, r: float = 5.0):
+            return wire.scan_msg(0, step, n.params.dt, np.full(beams, r), -np.pi, da, 10.0)
+
+        n._on_scan(scan(0))
+        _take_step(n, 0)
+        assert n.steps_done == 1 and not n.scans
+        n.get_clock().set_ros_time_override(Time(seconds=1 * n.params.dt))
+        n._on_scan(scan(1))
+        n._on_scan(scan(1, 2.0))
+        for k in range(3, 2003):
+            n._on_scan(scan(k))
+        assert n.dropped["duplicate scan"] == 1 and n.dropped["scan of a future step"] == 2000
+        assert list(n.scans) == [1] and n.scans[1].ranges[0, 0] == 5.0
+        _take_step(n, 1)
+        assert n.steps_done == 2
+    finally:
+        n.destroy_node()
+        rclpy.shutdown(context=context)

@@ -23,6 +23,7 @@ DIAGNOSTICS_TOPIC = "/mstrack/diagnostics"
 RADIO_LOST_KEY = "radio_lost"  # diagnostics key: reports lost by the lossy radio (--drop)
 FINAL_KEY = "end_of_run"  # diagnostics key: "1" in a node's last diagnostics of the run
 MAX_DIAGNOSTIC_VALUES = 64  # a status with more key/value pairs is dropped
+MAX_SCAN_BEAMS = 100_000  # the most beams a range scan may have (scenario `scan_beams`)
 WORLD_NODE_NAME = "world"
 END_OF_RUN_STEP = -1.0  # an observation with this step tells the node the run is over
 HELLO_STEP = -1.0  # a report with this step announces a node that is ready
@@ -104,17 +105,19 @@ def scan_from_msg(
         if isinstance(raw, array.array)
         else np.asarray(raw, np.float32)
     ).astype(np.float64)
-    if ranges.size == 0 or not np.isfinite(msg.angle_increment) or msg.range_max <= 0:
-        raise WireError("an empty scan or a bad angle_increment / range_max")
+    a0, da, rmax = float(msg.angle_min), float(msg.angle_increment), float(msg.range_max)
+    if not 0 < ranges.size <= MAX_SCAN_BEAMS:
+        raise WireError(f"{ranges.size} ranges (want 1-{MAX_SCAN_BEAMS})")
+    if not (np.isfinite(a0) and abs(a0) <= 2.0 * np.pi):
+        raise WireError(f"angle_min {a0} (want a finite angle within [-2 pi, 2 pi])")
+    # float32(2 pi / n) may round up: a full turn of n beams is allowed a little slack
+    if not (np.isfinite(da) and 0 < da and ranges.size * da <= 2.0 * np.pi * (1.0 + 1e-6)):
+        raise WireError(f"angle_increment {da} (want > 0 and at most one turn over the beams)")
+    if not (np.isfinite(rmax) and rmax > 0):
+        raise WireError(f"range_max {rmax} (want finite and > 0)")
     if np.any(np.isnan(ranges)) or np.any(ranges < 0):
         raise WireError("NaN or negative ranges")
-    return (
-        time_to_step(msg.header.stamp, dt),
-        ranges,
-        float(msg.angle_min),
-        float(msg.angle_increment),
-        float(msg.range_max),
-    )
+    return time_to_step(msg.header.stamp, dt), ranges, a0, da, rmax
 
 
 def step_time(step: int, dt: float) -> Time:

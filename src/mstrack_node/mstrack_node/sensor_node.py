@@ -272,6 +272,12 @@ class SensorNode(Node):
         if step < self.last_step:
             self._drop("stale scan", f"step {step}, last {self.last_step}")
             return
+        if step > max(self.last_step, self._clock_step()) + 1:
+            self._drop_unless_joining("scan of a future step", f"step {step}")
+            return
+        if step in self.scans:
+            self._drop("duplicate scan", f"step {step}")
+            return
         self.scans[step] = Scans(ranges[None, :], a0, da, rmax)
         self._report_when_ready()
 

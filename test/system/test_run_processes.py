@@ -132,7 +132,7 @@ def test_sensor_node_by_hand_shuts_down_cleanly(sig, tmp_path):
             "-p",
             "node_id:=7",
             "-p",
-            f"hello_period_s:={0.5}",
+            f"hello_period_s:={0.01}",  # a busy timer: the signal often lands in its callback
             "-r",
             f"__node:=by_hand_{tmp_path.name}",
         ],
@@ -146,7 +146,7 @@ def test_sensor_node_by_hand_shuts_down_cleanly(sig, tmp_path):
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=20)
         assert proc.returncode == 0, out
-        assert "Traceback" not in out
+        assert "Traceback" not in out and "Exception in" not in out, out
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -175,6 +175,34 @@ def test_sensor_node_rejects_out_of_range_parameter():
     )
     assert res.returncode == 2, res.stderr
     assert "max_speed" in res.stderr and "allowed" in res.stderr
+
+
+@pytest.mark.parametrize(
+    "module, extra, complaint",
+    [
+        ("mstrack_node.sensor_node", [], "parameter 'node_id' is required"),
+        (
+            "mstrack_node.sensor_node",
+            ["-p", "node_id:=1", "-p", "field:=[0.0, 0.0, -5.0, 9.0]"],
+            "parameter 'field'",
+        ),
+        ("mstrack_world.world_node", ["-p", "field:=[0.0, 0.0, .nan, 9.0]"], "parameter 'field'"),
+        ("mstrack_world.world_node", ["-p", "wind:=[.inf, 0.0]"], "parameter 'wind'"),
+    ],
+    ids=["no_node_id", "empty_field", "nan_field", "infinite_wind"],
+)
+def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(module, extra, complaint):
+    """Exit code 2 before anything starts, and the message names the parameter and what is
+    allowed (the node id used to be reported as out of range, a field could be empty)."""
+    res = subprocess.run(
+        [sys.executable, "-m", module, "--ros-args", *extra],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 2, res.stderr
+    assert complaint in res.stderr and "allowed" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr
 
 
 @pytest.mark.parametrize("command", ["run", "sim"])

@@ -6,6 +6,7 @@ validation of `mstrack run` / `mstrack sim`, and the core's `TrackerParams`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,6 +26,7 @@ class ParamSpec:
     description: str = ""
     length: int | None = None  # for lists: exact length
     choices: tuple[str, ...] | None = None
+    box: bool = False  # a list [xmin, ymin, xmax, ymax] of finite numbers, xmin < xmax, ymin < ymax
 
     def allowed(self) -> str:
         """Human-readable statement of the allowed values."""
@@ -32,6 +34,8 @@ class ParamSpec:
             return "true or false"
         if self.kind is str:
             return "one of " + ", ".join(self.choices) if self.choices else "a string"
+        if self.box:
+            return "[xmin, ymin, xmax, ymax], finite, with xmin < xmax and ymin < ymax"
         if self.kind is list:
             return f"a list of {self.length} numbers" if self.length else "a list of numbers"
         kind = "an integer" if self.kind is int else "a number"
@@ -153,6 +157,7 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         [0.0, 0.0, 120.0, 120.0],
         description="field box [xmin, ymin, xmax, ymax] (m)",
         length=4,
+        box=True,
     ),
     ParamSpec(
         "mobile", bool, True, description="false: nodes never move (the --static comparison)"
@@ -284,6 +289,12 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
 )
 
 SHARED_BY_NAME = {s.name: s for s in SHARED_PARAMETERS}
+
+
+def is_box(values: list[float]) -> bool:
+    """Whether [xmin, ymin, xmax, ymax] is a finite, non-empty box."""
+    x0, y0, x1, y1 = values
+    return all(math.isfinite(v) for v in values) and x0 < x1 and y0 < y1
 
 
 def effective_policy(values: dict[str, Any]) -> str:

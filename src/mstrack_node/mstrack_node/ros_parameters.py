@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -14,7 +15,7 @@ from rclpy.exceptions import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from mstrack_node.parameters import ParamSpec
+from mstrack_node.parameters import ParamSpec, is_box
 
 _TYPES = {
     bool: ParameterType.PARAMETER_BOOL,
@@ -90,6 +91,8 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
                     f"parameter '{spec.name}': {value} has {len(value)} entries; "
                     f"allowed: {spec.allowed()}"
                 )
+            if not all(math.isfinite(v) for v in value) or (spec.box and not is_box(value)):
+                raise ParameterError(f"parameter '{spec.name}': {value}; allowed: {spec.allowed()}")
         if spec.kind is str and spec.choices and value not in spec.choices:
             raise ParameterError(f"parameter '{spec.name}': {value!r}; allowed: {spec.allowed()}")
         values[spec.name] = value

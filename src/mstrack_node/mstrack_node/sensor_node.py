@@ -58,7 +58,12 @@ TEARDOWN_LIMIT_S = 15.0
 
 NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
-        "node_id", int, -1, 0, 100_000, "this node's id; its topics are /mstrack/sensor_<id>/..."
+        "node_id",
+        int,
+        -1,
+        -1,
+        100_000,
+        "this node's id, required (-1: not given); its topics are /mstrack/sensor_<id>/...",
     ),
     ParamSpec(
         "max_nodes",
@@ -364,7 +369,9 @@ def main(args: list[str] | None = None) -> int:
     --nodes-per-process`); without it the process is one node named by `-p node_id:=N`.
     """
     argv = sys.argv if args is None else args
-    with rclpy_stopped_by_signals(argv) as stop:
+    # a stop signal only sets a flag that the spin loop checks twice a second: raised as
+    # KeyboardInterrupt it could land in a callback, which rclpy logs as a fatal exception
+    with rclpy_stopped_by_signals(argv, interrupt=False) as stop:
         nodes: list[SensorNode] = []
         code = 0
         try:
@@ -440,10 +447,10 @@ def spin_until(
 
     In slices of 0.5 s: rclpy 7.1.6's EventsExecutor.spin_until_future_complete without a
     timeout blocks without running any callback. With `stop` (the process's StopRequest), a
-    stop signal that lands while rclpy converts an event still ends the spin as the
-    KeyboardInterrupt it raised.
+    stop request ends the spin as a KeyboardInterrupt, also one that lands while rclpy
+    converts an event.
     """
-    while not future.done() and rclpy.ok(context=context):
+    while not future.done() and rclpy.ok(context=context) and not (stop and stop.requested):
         try:
             executor.spin_until_future_complete(future, timeout_sec=0.5)
         except RuntimeError:
@@ -456,6 +463,8 @@ def spin_until(
             if stop is not None and stop.requested:
                 raise KeyboardInterrupt from None
             raise
+    if stop is not None and stop.requested and not future.done():
+        raise KeyboardInterrupt  # a stop request that only set the flag ends the spin alike
 
 
 def make_executor() -> Executor:

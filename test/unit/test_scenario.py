@@ -136,7 +136,10 @@ def test_unknown_section_is_reported(tmp_path):
     ("section", "key", "value", "where"),
     [
         ("/**", "dt", "fast", "/**.dt"),  # string for a float
-        ("/**", "comm_radius", "30", "/**.comm_radius"),  # quoted number
+        ("/**", "comm_radius", "30 m", "/**.comm_radius"),  # a string, not a number
+        ("/**", "comm_radius", "nan", "/**.comm_radius"),  # strings of no finite number
+        ("/**", "noise_var", "-inf", "/**.noise_var"),
+        ("world", "nodes", "25", "world.nodes"),  # numeric strings only for floats
         ("world", "nodes", 25.0, "world.nodes"),  # float for an int
         ("world", "steps", 12.5, "world.steps"),
         ("/**", "alpha", True, "/**.alpha"),  # bool for a float
@@ -293,3 +296,119 @@ def test_an_unknown_measurement_update_names_the_known_ones():
     """measurement_update must be grid or iekf; anything else is refused with both named."""
     with pytest.raises(ScenarioError, match=r"measurement_update.*one of grid, iekf"):
         load_scenario(CONFIG, {"measurement_update": "ukf"})
+
+
+def run_sim(config, capsys, *extra):
+    """`mstrack sim CONFIG` for one step: (exit code, lines on stderr)."""
+    from mstrack_world.cli import main
+
+    code = main(["sim", str(config), "--steps", "1", "--out", "/tmp/mstrack-never-written", *extra])
+    return code, capsys.readouterr().err.strip().splitlines()
+
+
+@pytest.mark.parametrize(
+    ("content", "reason"),
+    [
+        (b"\xff\xfe\x00garbage", "not a text file (byte 0xff at offset 0 is not UTF-8)"),
+        (b"", "is empty"),
+        (b"/**:\n  ros__parameters:\n    dt: 1.0\x00\n", "at line 3: character #x0000"),
+        (b"world:\n  ros__parameters:\n    seed: 1" + b"0" * 5000, "not valid YAML: Exceeds"),
+        (b"world:\n  ros__parameters:\n    seed: 2024-13-01", "not valid YAML: month"),
+        (b"world: " + b"[" * 5000 + b"]" * 5000, "nested too deeply"),
+    ],
+    ids=["binary", "empty", "nul", "long-int", "bad-date", "deep"],
+)
+def test_an_unreadable_scenario_file_exits_2_naming_it(tmp_path, capsys, content, reason):
+    """Binary, empty, control characters, values PyYAML cannot build: one line, exit 2."""
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(content)
+    code, err = run_sim(path, capsys)
+    assert code == 2 and len(err) == 1, err
+    assert f"{path}: " in err[0] and reason in err[0], err[0]
+
+
+def test_a_folder_as_scenario_exits_2(tmp_path, capsys):
+    code, err = run_sim(tmp_path, capsys)
+    assert code == 2 and len(err) == 1, err
+    assert f"{tmp_path}: cannot read the scenario file (Is a directory)" in err[0], err[0]
+
+
+def test_an_alias_bomb_is_echoed_short(tmp_path):
+    """Nested aliases make a small file a huge value: the error shows a bounded part of it."""
+    lines = ['    dt: [&a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    for k in range(1, 6):
+        lines.append(f"      , &a{k} [{', '.join([f'*a{k - 1}'] * 9)}]")
+    text = "/**:\n  ros__parameters:\n" + "\n".join(lines) + "]\n"
+    with pytest.raises(ScenarioError, match=r"^/\*\*\.dt: \[\['lol', .* has the wrong type") as err:
+        load_scenario(write(tmp_path, text))
+    assert len(str(err.value)) < 500, len(str(err.value))
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "shown"),
+    [
+        ("amplitude", 1 << 20000, "<an integer of about 6021 digits> is out of range"),
+        ("nodes", 1 << 20000, "<an integer of about 6021 digits> is out of range"),
+        ("field", [1 << 20000, 0, 1, 1], "[<an integer of about 6021 digits>, 0, 1, 1] is not"),
+        ("obstacles", "disk(" + "1, " * 50_000, "expected disk(cx, cy, r) or polygon"),
+        ("layout", "x" * 100_000, "'xxxxxxxxxxxxxxxxxxxxxx...xxxxxxxxxxxxxxxxxxxxxxx' is not"),
+        ("target_start", [[[1.0]]], "[[[...]]] is not a list"),
+    ],
+    ids=["float", "int", "list", "obstacles", "string", "nested"],
+)
+def test_a_huge_value_is_echoed_short(key, value, shown):
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(CONFIG, {key: value})
+    assert shown in str(err.value) and len(str(err.value)) < 500, str(err.value)[:500]
+
+
+def test_a_long_or_odd_unknown_name_is_echoed_short(tmp_path):
+    with pytest.raises(ScenarioError, match=r"^world\.5: unknown parameter; known: "):
+        load_scenario(write(tmp_path, "world:\n  ros__parameters:\n    5: 1\n"))
+    with pytest.raises(ScenarioError, match=r"unknown section 'yyyyyy.*\.\.\.yyy") as err:
+        load_scenario(write(tmp_path, {"y" * 100_000: {}}))
+    assert len(str(err.value)) < 500
+
+
+def test_yaml_1_1_strings_of_finite_numbers_are_numbers_for_float_parameters(tmp_path):
+    """PyYAML reads `1e9` and `1.0e5` (no dot, no exponent sign) as strings; ROS 2 reads
+    them as numbers and so does the scenario loader, for float parameters and number lists."""
+    text = (
+        "/**:\n  ros__parameters:\n    amplitude: 1e9\n    noise_var: 1.0e-1\n"
+        "    field: [0, 0, 1.2e2, 12e1]\nworld:\n  ros__parameters:\n    target_speed: 5e0\n"
+    )
+    s = load_scenario(write(tmp_path, text))
+    assert s.shared["amplitude"] == 1e9 and isinstance(s.shared["amplitude"], float)
+    assert s.shared["noise_var"] == 0.1 and s.world["target_speed"] == 5.0
+    assert s.shared["field"] == [0.0, 0.0, 120.0, 120.0]
+    assert load_scenario(CONFIG, {"dt": "2e-1"}).shared["dt"] == 0.2  # as --set gives it
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "line", "first"),
+    [
+        ("/**:\n  ros__parameters:\n    dt: 1.0\n/**:\n  ros__parameters:\n    dt: 2.0\n",
+         "'/**'", 4, 1),
+        ("world:\n  ros__parameters:\n    nodes: 4\n    seed: 2\n    nodes: 5\n", "'nodes'", 5, 3),
+        ("world: {ros__parameters: {nodes: 4, nodes: 4}}\n", "'nodes'", 1, 1),
+    ],
+    ids=["section", "parameter", "flow"],
+)  # fmt: skip
+def test_a_duplicate_key_is_an_error_naming_it_and_its_lines(tmp_path, text, key, line, first):
+    """PyYAML keeps the last of two equal keys: a second section or parameter would be
+    merged or dropped silently. The loader refuses it."""
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(write(tmp_path, text, "dup.yaml"))
+    message = str(err.value)
+    assert message.startswith(f"{tmp_path / 'dup.yaml'}: line {line}, column "), message
+    assert f"duplicate key {key} (first at line {first})" in message, message
+
+
+def test_merge_keys_may_be_overridden(tmp_path):
+    """`<<:` merges a mapping whose keys the mapping may set again: not a duplicate."""
+    text = (
+        "/**:\n  ros__parameters: &shared\n    dt: 1.0\n"
+        "world:\n  ros__parameters:\n    nodes: 4\n    <<: {seed: 3, nodes: 9}\n"
+    )
+    s = load_scenario(write(tmp_path, text))
+    assert s.world["nodes"] == 4 and s.world["seed"] == 3

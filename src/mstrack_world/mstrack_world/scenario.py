@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import reprlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -134,6 +135,65 @@ class ScenarioError(ValueError):
     """A scenario file or override that cannot run; the message says what and why."""
 
 
+class _ShortRepr(reprlib.Repr):
+    """reprlib with limits that keep an echoed value short, however large or deeply nested
+    (an alias bomb's repr alone would take gigabytes)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.maxlevel = 2
+        self.maxlist = self.maxtuple = self.maxdict = self.maxset = self.maxfrozenset = 5
+        self.maxstring = self.maxother = 50
+        self.maxlong = 40
+
+    def repr_int(self, x: int, level: int) -> str:
+        if x.bit_length() > 128:  # repr() refuses ints beyond 4300 digits
+            return f"<an integer of about {int(x.bit_length() * math.log10(2)) + 1} digits>"
+        return super().repr_int(x, level)
+
+
+def shown(value: Any) -> str:
+    """`value` as a bounded repr for an error message."""
+    return _ShortRepr().repr(value)
+
+
+def _clipped(message: str, limit: int = 300) -> str:
+    """`message` with its middle cut out if longer than `limit` (its start names the part,
+    its end what is wrong)."""
+    if len(message) <= limit:
+        return message
+    return f"{message[: limit // 2]}...{message[-limit // 2 :]}"
+
+
+class _DuplicateKeyError(yaml.constructor.ConstructorError):
+    """A key given twice in one YAML mapping."""
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, except that a key repeated in one mapping is an error (PyYAML
+    keeps the last value, silently merging two sections or dropping a parameter)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        first_line: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue  # keys merged in with `<<:` may be overridden
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                seen = key in first_line
+            except TypeError:
+                continue  # an unhashable key: the base class reports it
+            if seen:
+                raise _DuplicateKeyError(
+                    None,
+                    None,
+                    f"duplicate key {shown(key)} (first at line {first_line[key]})",
+                    key_node.start_mark,
+                )
+            first_line[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A validated scenario."""
@@ -198,9 +258,33 @@ class Scenario:
         }
 
 
+def _number(value: Any) -> Any:
+    """`value`, or the float of a string such as '1e9' that YAML 1.1 (PyYAML) does not read
+    as a number (ROS 2 does); non-finite strings are kept as strings and refused."""
+    if isinstance(value, str):
+        try:
+            number = float(value)
+        except ValueError:
+            return value
+        return number if math.isfinite(number) else value
+    return value
+
+
+def _is_finite_number(value: Any) -> bool:
+    """True for an int or float (not a bool) that is a finite float."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int beyond the float range
+        return False
+
+
 def _coerce(spec: ParamSpec, value: Any, where: str) -> Any:
     def fail(reason: str) -> ScenarioError:
-        return ScenarioError(f"{where}.{spec.name}: {value!r} {reason}; allowed: {spec.allowed()}")
+        return ScenarioError(
+            f"{where}.{spec.name}: {shown(value)} {reason}; allowed: {spec.allowed()}"
+        )
 
     if spec.kind is bool:
         if not isinstance(value, bool):
@@ -211,21 +295,24 @@ def _coerce(spec: ParamSpec, value: Any, where: str) -> Any:
             raise fail("is not an allowed choice")
         return value
     if spec.kind is list:
-        if not isinstance(value, list) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            for v in value
-        ):
+        numbers = [_number(v) for v in value] if isinstance(value, list) else None
+        if numbers is None or not all(_is_finite_number(v) for v in numbers):
             raise fail("is not a list of finite numbers")
-        if spec.length is not None and len(value) != spec.length:
-            raise fail(f"has {len(value)} entries")
-        return [float(v) for v in value]
+        if spec.length is not None and len(numbers) != spec.length:
+            raise fail(f"has {len(numbers)} entries")
+        return [float(v) for v in numbers]
+    if spec.kind is float:
+        value = _number(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise fail("has the wrong type")
     if spec.kind is int:
         if isinstance(value, float):
             raise fail("is not an integer")
     else:
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            raise fail("is out of range") from None
         if not math.isfinite(value):
             raise fail("is not finite")
     if (spec.low is not None and value < spec.low) or (spec.high is not None and value > spec.high):
@@ -239,7 +326,9 @@ def _section(doc: dict[str, Any], key: str, path: str) -> dict[str, Any]:
         return {}
     if not isinstance(part, dict) or set(part) - {"ros__parameters"}:
         raise ScenarioError(f"{path}: section '{key}' must hold only 'ros__parameters'")
-    params = part.get("ros__parameters", {}) or {}
+    params = part.get("ros__parameters")
+    if params is None:
+        return {}
     if not isinstance(params, dict):
         raise ScenarioError(f"{path}: '{key}.ros__parameters' must be a mapping of parameter names")
     return params
@@ -257,9 +346,10 @@ def _unknown_parameter(key: str, where: str) -> ScenarioError:
     if other:
         hint = f" here; it is a parameter of section '{other[0]}'"
     else:
-        near = difflib.get_close_matches(key, known, n=3)
+        near = difflib.get_close_matches(str(key), known, n=3) if len(str(key)) < 100 else []
         hint = f" (did you mean {' or '.join(near)}?)" if near else ""
-    label = f"--set {key}" if where == "--set" else f"{where}.{key}"
+    name = key if isinstance(key, str) and len(key) <= 60 else shown(key)
+    label = f"--set {name}" if where == "--set" else f"{where}.{name}"
     return ScenarioError(f"{label}: unknown parameter{hint}; known: {', '.join(known)}")
 
 
@@ -273,30 +363,62 @@ def _validated(specs: tuple[ParamSpec, ...], given: dict[str, Any], where: str) 
     }
 
 
-def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
-    """Read, validate and return a scenario; `overrides` replace `world:` or `/**:` keys."""
-    path = str(path)
+def _read_yaml(path: str) -> Any:
+    """The YAML document of the scenario file at `path`; ScenarioError naming the file and
+    what is wrong if it cannot be read, is not UTF-8 text or is not valid YAML."""
     try:
-        text = Path(path).read_text()
+        data = Path(path).read_bytes()
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read the scenario file ({exc.strerror})") from None
     try:
-        doc = yaml.safe_load(text)
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"{path}: not a text file (byte {data[exc.start]:#04x} at offset {exc.start} is not "
+            "UTF-8); allowed: a ROS 2 parameter file (YAML, UTF-8)"
+        ) from None
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader
+    except _DuplicateKeyError as exc:
+        mark = exc.problem_mark
+        raise ScenarioError(
+            f"{path}: line {mark.line + 1}, column {mark.column + 1}: {exc.problem}; allowed: "
+            "each section and parameter once"
+        ) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or "syntax error"
+        if mark is None and isinstance(exc, yaml.reader.ReaderError):
+            line = text.count("\n", 0, exc.position) + 1
+            where, problem = f" at line {line}", f"character #x{exc.character:04x}: {exc.reason}"
+        else:
+            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+            problem = getattr(exc, "problem", None) or "syntax error"
         raise ScenarioError(
             f"{path}: not valid YAML{where}: {problem}; allowed: a ROS 2 parameter file"
         ) from None
+    except RecursionError:
+        raise ScenarioError(
+            f"{path}: nested too deeply to read; allowed: a ROS 2 parameter file"
+        ) from None
+    except ValueError as exc:  # a value PyYAML cannot build: a 5000-digit int, 2024-13-01
+        raise ScenarioError(
+            f"{path}: not valid YAML: {exc}; allowed: a ROS 2 parameter file"
+        ) from None
+
+
+def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Read, validate and return a scenario; `overrides` replace `world:` or `/**:` keys."""
+    path = str(path)
+    doc = _read_yaml(path)
     if not isinstance(doc, dict):
         raise ScenarioError(
-            f"{path}: expected a ROS 2 parameter file with '/**:' and 'world:' sections"
+            f"{path}: {'is empty' if doc is None else 'is not a mapping'}; expected a ROS 2 "
+            "parameter file with '/**:' and 'world:' sections"
         )
     for key in doc:
         if key not in ("/**", "world"):
             raise ScenarioError(
-                f"{path}: unknown section '{key}'; allowed sections: '/**', 'world'"
+                f"{path}: unknown section {shown(key)}; allowed sections: '/**', 'world'"
             )
     shared_in = dict(_section(doc, "/**", path))
     world_in = dict(_section(doc, "world", path))
@@ -350,7 +472,7 @@ def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
     try:
         obstacles = parse_obstacles(w["obstacles"])
     except ObstacleSyntaxError as exc:
-        raise ScenarioError(f"world.obstacles: {exc}") from None
+        raise ScenarioError(f"world.obstacles: {_clipped(str(exc))}") from None
     fastest = max((o.max_speed for o in obstacles), default=0.0)
     if fastest > sh["obstacle_max_speed"] + 1e-12:
         i = int(np.argmax([o.max_speed for o in obstacles]))

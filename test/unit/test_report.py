@@ -1,5 +1,8 @@
 """`mstrack report`: the figures are written and show something."""
 
+import json
+import shutil
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -49,3 +52,95 @@ def test_report_of_a_folder_without_run(tmp_path, capsys):
     assert "run.npz" in capsys.readouterr().err
     with pytest.raises(ReportError):
         load_run(tmp_path)
+
+
+def _truncate(run):
+    data = (run / "run.npz").read_bytes()
+    (run / "run.npz").write_bytes(data[: len(data) // 2])
+
+
+def _without_alive(run):
+    arrays = dict(np.load(run / "run.npz"))
+    del arrays["alive"]
+    np.savez(run / "run.npz", **arrays)
+
+
+def _short_moves(run):
+    arrays = dict(np.load(run / "run.npz"))
+    arrays["moves"] = arrays["moves"][:2]
+    np.savez(run / "run.npz", **arrays)
+
+
+def _npz_folder(run):
+    (run / "run.npz").unlink()
+    (run / "run.npz").mkdir()
+
+
+def _png_folder(run):
+    (run / "snapshot.png").unlink(missing_ok=True)
+    (run / "snapshot.png").mkdir()
+
+
+def _params(text):
+    return lambda run: (run / "params.yaml").write_text(text)
+
+
+@pytest.mark.parametrize(
+    ("damage", "file", "reason"),
+    [
+        (_truncate, "run.npz", "not a complete run record (truncated or corrupt: "),
+        (lambda run: (run / "run.npz").write_bytes(b""), "run.npz", "(truncated or corrupt: "),
+        (_npz_folder, "run.npz", "is a folder, not a run record"),
+        (_without_alive, "run.npz", "not a complete run record (no array alive)"),
+        (_short_moves, "run.npz", "array 'moves' is float64 of shape (2, "),
+        (lambda run: (run / "summary.json").write_text('{"a":'), "summary.json", "not a readable"),
+        (lambda run: (run / "summary.json").write_text("[1]"), "summary.json", "not a JSON object"),
+        (_params("/**: [\n"), "params.yaml", "not a readable parameter file"),
+        (_params("a: 1\n"), "params.yaml", "no '/**: ros__parameters:'"),
+        (_params("/**:\n  ros__parameters:\n    sensing_radius: 5\n"), "params.yaml", "field is"),
+        (
+            _params("/**:\n  ros__parameters:\n    field: [0, 0, 9, 9]\n    sensing_radius: x\n"),
+            "params.yaml",
+            "sensing_radius is 'x'; allowed: a number > 0",
+        ),
+        (_png_folder, "snapshot.png", "cannot write"),
+    ],
+    ids=[
+        "truncated",
+        "empty",
+        "folder",
+        "no-array",
+        "shape",
+        "bad-json",
+        "json-list",
+        "bad-yaml",
+        "no-section",
+        "no-field",
+        "bad-radius",
+        "unwritable",
+    ],
+)
+def test_a_damaged_run_folder_is_an_error_naming_the_file(
+    sim_run, tmp_path, capsys, damage, file, reason
+):
+    """Exit 2 and one line naming the file and what is wrong; the files are left as they are."""
+    run = tmp_path / "run"
+    shutil.copytree(sim_run, run)
+    damage(run)
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    assert main(["report", str(run), "--no-gif"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{run / file}" in err[0] and reason in err[0], err
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
+
+
+def test_a_scenario_that_no_longer_loads_is_named(sim_run, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(sim_run, run)
+    scenario = tmp_path / "gone.yaml"
+    scenario.write_text("world:\n  ros__parameters:\n    nodes: 0\n")
+    (run / "summary.json").write_text(json.dumps({"scenario": str(scenario), "mode": "sim"}))
+    assert main(["report", str(run), "--no-gif"]) == 2
+    err = capsys.readouterr().err
+    assert f"names the scenario {scenario}, which does not load now" in err
+    assert "world.nodes: 0 is out of range" in err

@@ -11,8 +11,12 @@
 from __future__ import annotations
 
 import json
+import math
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -26,6 +30,7 @@ from matplotlib.collections import LineCollection, PatchCollection  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from mstrack_world.core.scene import ellipse_points, rng_edges  # noqa: E402
+from mstrack_world.scenario import ScenarioError, load_scenario, shown  # noqa: E402
 
 IDLE_COLOR = "#3366e6"
 ACTIVE_COLOR = "#ff8c00"
@@ -34,6 +39,22 @@ TARGET_COLOR = "#e61a1a"
 ESTIMATE_COLOR = "#b31acc"
 RNG_COLOR = "#1aa640"
 MAX_FRAMES = 40
+RERUN = "rerun the scenario"
+
+# The arrays a report draws: shape after the step axis ("N": one per node).
+REQUIRED_ARRAYS: dict[str, tuple[str | int, ...]] = {
+    "t": (),
+    "target": (2,),
+    "estimate": (2,),
+    "det_p": (),
+    "best_node": (),
+    "nodes": ("N", 2),
+    "moves": ("N", 2),
+    "active": ("N",),
+    "alive": ("N",),
+    "node_estimate": ("N", 2),
+    "node_det_p": ("N",),
+}
 
 
 class ReportError(Exception):
@@ -53,43 +74,137 @@ class RunData:
 
 def load_run(run_dir: Path) -> RunData:
     """run.npz of `run_dir` and the geometry from its params.yaml (mstrack run) or from
-    the scenario named in summary.json (mstrack sim)."""
+    the scenario named in summary.json (mstrack sim); ReportError naming the file and what
+    is wrong if one cannot be used."""
     run_dir = Path(run_dir)
     npz = run_dir / "run.npz"
     if not npz.exists():
         raise ReportError(f"{npz} does not exist; allowed: the output folder of mstrack run/sim")
-    with np.load(npz) as data:
-        arrays = {k: data[k] for k in data.files}
-    if arrays["t"].size == 0:
-        raise ReportError(f"{npz} holds no step")
-    summary = {}
-    if (run_dir / "summary.json").exists():
-        summary = json.loads((run_dir / "summary.json").read_text())
+    arrays = _run_arrays(npz)
+    summary = _summary(run_dir / "summary.json")
     shared = _shared_parameters(run_dir, summary)
     title = f"{summary.get('scenario', run_dir.name)} ({summary.get('mode', '?')})"
     return RunData(
         arrays,
-        tuple(float(v) for v in shared["field"]),
-        float(shared["sensing_radius"]),
-        float(shared["comm_radius"]),
+        tuple(shared["field"]),
+        shared["sensing_radius"],
+        shared["comm_radius"],
         title,
     )
 
 
+def _run_arrays(npz: Path) -> dict[str, np.ndarray]:
+    """The arrays of run.npz, checked to be every array a report draws, one row per step."""
+    if npz.is_dir():
+        raise ReportError(f"{npz}: is a folder, not a run record; {RERUN}")
+    try:
+        with np.load(npz) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as exc:
+        raise ReportError(
+            f"{npz}: not a complete run record (truncated or corrupt: {_reason(exc)}); {RERUN}"
+        ) from None
+    missing = [k for k in REQUIRED_ARRAYS if k not in arrays]
+    if missing:
+        raise ReportError(
+            f"{npz}: not a complete run record (no array {', '.join(missing)}); {RERUN}"
+        )
+    if arrays["t"].size == 0:
+        raise ReportError(f"{npz} holds no step")
+    steps = arrays["t"].shape[0]
+    nodes = arrays["nodes"].shape[1] if arrays["nodes"].ndim == 3 else -1
+    for name, tail in REQUIRED_ARRAYS.items():
+        a = arrays[name]
+        expected = (steps, *(nodes if d == "N" else d for d in tail))
+        if a.shape != expected or a.dtype.kind not in "biuf":
+            shape = ", ".join(["steps", *("nodes" if d == "N" else str(d) for d in tail)])
+            raise ReportError(
+                f"{npz}: not a run record: array {name!r} is {a.dtype} of shape {a.shape}; "
+                f"allowed: numbers of shape ({shape}) with {steps} steps; {RERUN}"
+            )
+    return arrays
+
+
+def _reason(exc: BaseException) -> str:
+    """What an exception says, bounded."""
+    text = str(exc) or type(exc).__name__
+    return text if len(text) <= 200 else text[:200] + "..."
+
+
+def _summary(path: Path) -> dict[str, Any]:
+    """summary.json as a mapping, {} if there is none."""
+    if not path.exists():
+        return {}
+    try:
+        summary = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ReportError(f"{path}: not a readable run summary ({_reason(exc)}); {RERUN}") from None
+    if not isinstance(summary, dict):
+        raise ReportError(f"{path}: not a run summary (not a JSON object); {RERUN}")
+    return summary
+
+
 def _shared_parameters(run_dir: Path, summary: dict) -> dict:
+    """field, sensing_radius and comm_radius from params.yaml or the summary's scenario."""
     params = run_dir / "params.yaml"
     if params.exists():
-        doc = yaml.safe_load(params.read_text())
-        return doc["/**"]["ros__parameters"]
+        return _geometry(_params_file(params), str(params))
     scenario = summary.get("scenario")
-    if scenario and Path(scenario).exists():
-        from mstrack_world.scenario import load_scenario
-
-        return load_scenario(scenario, {}).shared
+    if isinstance(scenario, str) and Path(scenario).is_file():
+        try:
+            return load_scenario(scenario, {}).shared
+        except ScenarioError as exc:
+            raise ReportError(
+                f"{run_dir / 'summary.json'} names the scenario {scenario}, which does not load "
+                f"now: {exc}"
+            ) from None
     raise ReportError(
         f"{run_dir} has neither params.yaml nor a summary.json naming a readable scenario; "
         "the field and the radii are unknown"
     )
+
+
+def _params_file(path: Path) -> Any:
+    """The '/**' parameters of the parameter file `path` as written by mstrack run."""
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError, yaml.YAMLError) as exc:
+        problem = getattr(exc, "problem", None) or _reason(exc)
+        raise ReportError(f"{path}: not a readable parameter file ({problem}); {RERUN}") from None
+    try:
+        return doc["/**"]["ros__parameters"]
+    except (KeyError, TypeError):
+        raise ReportError(
+            f"{path}: not a parameter file of mstrack run (no '/**: ros__parameters:'); {RERUN}"
+        ) from None
+
+
+def _geometry(shared: Any, source: str) -> dict[str, Any]:
+    """`shared` reduced to a checked field (4 finite numbers, not empty) and radii (> 0)."""
+
+    def number(value: Any) -> float | None:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        return float(value) if ok and math.isfinite(value) else None
+
+    if not isinstance(shared, dict):
+        raise ReportError(f"{source}: '/**: ros__parameters' is not a mapping; {RERUN}")
+    field = shared.get("field")
+    box = [number(v) for v in field] if isinstance(field, list) and len(field) == 4 else None
+    if box is None or None in box or not (box[0] < box[2] and box[1] < box[3]):
+        given = shown(field) if "field" in shared else "missing"
+        raise ReportError(
+            f"{source}: field is {given}; allowed: [xmin, ymin, xmax, ymax] with xmin < xmax "
+            f"and ymin < ymax; {RERUN}"
+        )
+    out: dict[str, Any] = {"field": box}
+    for key in ("sensing_radius", "comm_radius"):
+        radius = number(shared.get(key))
+        if radius is None or radius <= 0:
+            raise ReportError(
+                f"{source}: {key} is {shown(shared.get(key))}; allowed: a number > 0; {RERUN}"
+            )
+        out[key] = radius
+    return out
 
 
 def _field_axes(ax: plt.Axes, run: RunData) -> None:
@@ -239,11 +354,15 @@ def write_report(run_dir: Path, out_dir: Path | None = None, gif: bool = True) -
     """snapshot.png, metrics.png and run.gif of a run; returns the files written."""
     run = load_run(run_dir)
     out = Path(out_dir or run_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = [out / "snapshot.png", out / "metrics.png"]
-    snapshot(run, written[0])
-    metrics(run, written[1])
-    if gif:
-        written.append(out / "run.gif")
-        animation(run, written[2])
+    written = [out / "snapshot.png", out / "metrics.png"] + ([out / "run.gif"] if gif else [])
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for path, draw in zip(written, (snapshot, metrics, animation), strict=False):
+            draw(run, path)
+    except OSError as exc:
+        plt.close("all")
+        raise ReportError(
+            f"cannot write {exc.filename or out} ({exc.strerror or exc}); allowed: a writable "
+            "folder"
+        ) from None
     return written

@@ -1,13 +1,17 @@
 """Bags without ROS: writing, metadata in rosbag2 Jazzy form, info, reindex after a crash."""
 
+import os
 import shutil
+import struct
 from pathlib import Path
 
 import pytest
 import yaml
 from helpers_bags import CLOCK, clock_bytes, offered_qos
+from rosbags.rosbag2 import Writer
 
 from mstrack_world.bag import (
+    MCAP_MAGIC,
     BagError,
     BagWriter,
     TopicSpec,
@@ -17,6 +21,7 @@ from mstrack_world.bag import (
     reindex,
     type_hash,
 )
+from mstrack_world.cli import main
 
 OFFERED = offered_qos()
 
@@ -104,3 +109,131 @@ def test_reindex_recovers_checkpointed_messages_of_a_killed_writer(tmp_path):
 def test_reindex_of_a_folder_without_mcap(tmp_path):
     with pytest.raises(BagError, match="no .mcap"):
         reindex(tmp_path)
+
+
+def _record(op: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", op, len(body)) + body
+
+
+def _text(data: bytes) -> bytes:
+    return struct.pack("<I", len(data)) + data
+
+
+SCHEMA = _record(
+    0x03, struct.pack("<H", 1) + _text(CLOCK.encode()) + _text(b"ros2msg") + _text(b"")
+)
+
+
+def _channel(schema_id: int, metadata: bytes = b"") -> bytes:
+    body = struct.pack("<HH", 1, schema_id) + _text(b"/clock") + _text(b"cdr")
+    return _record(0x04, body + struct.pack("<I", len(metadata)) + metadata)
+
+
+def _chunk(records: bytes) -> bytes:
+    return _record(0x06, bytes(28) + _text(b"") + struct.pack("<Q", len(records)) + records)
+
+
+def _message(channel_id: int) -> bytes:
+    return _record(0x05, struct.pack("<HIQQ", channel_id, 0, 1, 1) + clock_bytes(0))
+
+
+@pytest.mark.parametrize(
+    ("records", "reason"),
+    [
+        (_record(0x03, b"\x01"), "the schema record at byte 8 is malformed (shorter than"),
+        (
+            _record(0x03, struct.pack("<H", 1) + _text(b"\xff\xfe") + _text(b"") + _text(b"")),
+            "the schema record at byte 8 is malformed (a string is not UTF-8)",
+        ),
+        (
+            _record(0x03, struct.pack("<H", 1) + struct.pack("<I", 99)),
+            "(a string of 99 bytes runs past the end of the record)",
+        ),
+        (_channel(7) + _message(1), "channel 1 ('/clock') names schema 7, which no earlier"),
+        (
+            SCHEMA + _channel(1) + _message(9),
+            f"the message record at byte {8 + len(SCHEMA) + len(_channel(1))} is malformed "
+            "(its channel 9 is defined by no earlier record)",
+        ),
+        (SCHEMA + _channel(1) + _record(0x05, b"\x01\x00"), "message record at byte"),
+        (_record(0x06, bytes(28) + _text(b"") + struct.pack("<Q", 50)), "run past its end"),
+        (_chunk(_chunk(b"")), "the chunk record at byte 57 is malformed (a chunk inside a chunk)"),
+        (
+            SCHEMA + _channel(1, _text(b"offered_qos_profiles") + _text(b"[1, [2")),
+            f"the channel record at byte {8 + len(SCHEMA)} is malformed (channel 1: "
+            "offered_qos_profiles is not a list of QoS profiles",
+        ),
+    ],
+    ids=[
+        "short",
+        "not-utf8",
+        "long-string",
+        "no-schema",
+        "no-channel",
+        "short-msg",
+        "chunk",
+        "nested-chunk",
+        "bad-qos",
+    ],
+)
+def test_reindex_of_a_malformed_record_names_file_and_byte_and_changes_nothing(
+    tmp_path, capsys, records, reason
+):
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "bag.mcap").write_bytes(MCAP_MAGIC + records)
+    assert main(["bag", "reindex", str(bag)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{bag / 'bag.mcap'}: " in err[0] and reason in err[0], err
+    assert sorted(p.name for p in bag.iterdir()) == ["bag.mcap"]  # no .reindex/ left
+    assert (bag / "bag.mcap").read_bytes() == MCAP_MAGIC + records
+
+
+def _crashed_bag(tmp_path: Path) -> tuple[Path, bytes]:
+    bag = tmp_path / "crashed"
+    bag.mkdir()
+    data = MCAP_MAGIC + SCHEMA + _channel(1) + _message(1) + b"\x05\x00"  # a torn last record
+    (bag / "crashed.mcap").write_bytes(data)
+    return bag, data
+
+
+def test_reindex_failing_while_writing_leaves_the_bag_as_it_was(tmp_path, monkeypatch):
+    bag, data = _crashed_bag(tmp_path)
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Writer, "write", full_disk)
+    with pytest.raises(BagError, match=r"cannot write the reindexed bag .*No space left"):
+        reindex(bag)
+    assert sorted(p.name for p in bag.iterdir()) == ["crashed.mcap"]
+    assert (bag / "crashed.mcap").read_bytes() == data
+
+
+def test_reindex_failing_at_the_last_rename_puts_the_files_back(tmp_path, monkeypatch):
+    bag, data = _crashed_bag(tmp_path)
+
+    replace = os.replace
+
+    def refused_for_the_bag(src, dst):
+        if Path(dst) == bag / "metadata.yaml":
+            raise OSError(13, "Permission denied")
+        replace(src, dst)
+
+    monkeypatch.setattr("mstrack_world.bag.os.replace", refused_for_the_bag)
+    with pytest.raises(BagError, match="Permission denied"):
+        reindex(bag)
+    assert sorted(p.name for p in bag.iterdir()) == ["crashed.mcap"]
+    assert (bag / "crashed.mcap").read_bytes() == data
+    monkeypatch.undo()
+    assert reindex(bag).message_count == 1
+
+
+def test_reindex_does_not_overwrite_a_kept_original(tmp_path):
+    bag, data = _crashed_bag(tmp_path)
+    (bag / "crashed.mcap.truncated").write_bytes(b"an earlier original")
+    with pytest.raises(BagError, match=r"crashed\.mcap\.truncated exists already"):
+        reindex(bag)
+    assert (bag / "crashed.mcap.truncated").read_bytes() == b"an earlier original"
+    assert (bag / "crashed.mcap").read_bytes() == data
+    assert not (bag / ".reindex").exists()

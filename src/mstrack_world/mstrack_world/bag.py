@@ -15,6 +15,7 @@ and a new metadata.yaml.
 from __future__ import annotations
 
 import os
+import reprlib
 import shutil
 import struct
 import time
@@ -338,73 +339,126 @@ def read_messages(path: Path, topics: list[str] | None = None) -> Iterator[tuple
 @dataclass
 class _Recovered:
     schemas: dict[int, tuple[str, str]] = field(default_factory=dict)  # id -> (name, msgdef)
-    channels: dict[int, tuple[str, int, dict[str, str]]] = field(default_factory=dict)
+    # id -> (topic, schema id, offered QoS)
+    channels: dict[int, tuple[str, int, list[Qos]]] = field(default_factory=dict)
     messages: list[tuple[int, int, bytes]] = field(default_factory=list)
     complete: bool = False  # the file ends with a footer
 
 
+class _MalformedRecordError(Exception):
+    """A record whose content does not parse; the message says why."""
+
+
 def _string(buf: memoryview, pos: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", buf, pos)
+    if pos + 4 + n > len(buf):
+        raise _MalformedRecordError(f"a string of {n} bytes runs past the end of the record")
     return bytes(buf[pos + 4 : pos + 4 + n]).decode(), pos + 4 + n
 
 
-def _scan_records(buf: memoryview, out: _Recovered) -> None:
-    """Collect schemas, channels and messages of a sequence of MCAP records; stop at the
-    first incomplete record (the end of a file whose writer was killed)."""
+RECORD_NAMES = {0x02: "footer", 0x03: "schema", 0x04: "channel", 0x05: "message", 0x06: "chunk"}
+
+
+def _scan_records(
+    buf: memoryview, out: _Recovered, path: Path, offset: int, in_chunk: bool = False
+) -> None:
+    """Collect schemas, channels and messages of a sequence of MCAP records that starts at
+    byte `offset` of the file `path`; stop at the first incomplete record (the end of a file
+    whose writer was killed). BagError naming the file and the byte of a malformed record."""
     pos = 0
     while pos + 9 <= len(buf):
         op, length = struct.unpack_from("<BQ", buf, pos)
         start, end = pos + 9, pos + 9 + length
         if end > len(buf):
             return
-        body = buf[start:end]
-        if op == 0x03:  # schema
-            (sid,) = struct.unpack_from("<H", body, 0)
-            name, p = _string(body, 2)
-            _encoding, p = _string(body, p)
-            msgdef, _ = _string(body, p)
-            out.schemas[sid] = (name, msgdef)
-        elif op == 0x04:  # channel
-            cid, sid = struct.unpack_from("<HH", body, 0)
-            topic, p = _string(body, 4)
-            _encoding, p = _string(body, p)
-            (map_len,) = struct.unpack_from("<I", body, p)
-            p += 4
-            meta: dict[str, str] = {}
-            stop = p + map_len
-            while p < stop:
-                key, p = _string(body, p)
-                meta[key], p = _string(body, p)
-            out.channels[cid] = (topic, sid, meta)
-        elif op == 0x05:  # message
-            cid, _seq, log_time = struct.unpack_from("<HIQ", body, 0)
-            out.messages.append((cid, log_time, bytes(body[22:])))
-        elif op == 0x06:  # chunk
-            p = 8 + 8 + 8 + 4
-            compression, p = _string(body, p)
-            (size,) = struct.unpack_from("<Q", body, p)
-            if compression:
-                raise BagError(f"compressed chunks ({compression}) cannot be reindexed")
-            _scan_records(body[p + 8 : p + 8 + size], out)
-        elif op == 0x02:  # footer
-            out.complete = True
-            return
+        try:
+            if _scan_record(op, buf[start:end], out, path, offset + start, in_chunk):
+                return
+        except (struct.error, UnicodeDecodeError, _MalformedRecordError) as exc:
+            reason = "a string is not UTF-8" if isinstance(exc, UnicodeDecodeError) else exc
+            if isinstance(exc, struct.error):
+                reason = f"shorter than its fields: {length} bytes"
+            raise BagError(
+                f"{path}: the {RECORD_NAMES.get(op, 'MCAP')} record at byte {offset + pos} is "
+                f"malformed ({reason}); the file cannot be reindexed"
+            ) from None
         pos = end
 
 
+def _scan_record(
+    op: int, body: memoryview, out: _Recovered, path: Path, offset: int, in_chunk: bool
+) -> bool:
+    """Add one record (its content `body` starts at byte `offset`) to `out`; True at the
+    footer."""
+    if op == 0x03:  # schema
+        (sid,) = struct.unpack_from("<H", body, 0)
+        name, p = _string(body, 2)
+        _encoding, p = _string(body, p)
+        msgdef, _ = _string(body, p)
+        out.schemas[sid] = (name, msgdef)
+    elif op == 0x04:  # channel
+        cid, sid = struct.unpack_from("<HH", body, 0)
+        topic, p = _string(body, 4)
+        if sid not in out.schemas:
+            raise _MalformedRecordError(
+                f"channel {cid} ({reprlib.repr(topic)}) names schema {sid}, which no earlier "
+                "record defines; reindex needs each topic's message type"
+            )
+        _encoding, p = _string(body, p)
+        (map_len,) = struct.unpack_from("<I", body, p)
+        p += 4
+        meta: dict[str, str] = {}
+        stop = p + map_len
+        while p < stop:
+            key, p = _string(body, p)
+            meta[key], p = _string(body, p)
+        try:
+            qos = parse_qos(meta.get("offered_qos_profiles", ""))
+        except (ReaderError, LookupError, TypeError, ValueError, AttributeError) as exc:
+            raise _MalformedRecordError(
+                f"channel {cid}: offered_qos_profiles is not a list of QoS profiles: "
+                f"{' '.join(str(exc).split())[:200]}"
+            ) from None
+        out.channels[cid] = (topic, sid, qos)
+    elif op == 0x05:  # message
+        cid, _seq, log_time, _publish_time = struct.unpack_from("<HIQQ", body, 0)
+        if cid not in out.channels:
+            raise _MalformedRecordError(f"its channel {cid} is defined by no earlier record")
+        out.messages.append((cid, log_time, bytes(body[22:])))
+    elif op == 0x06:  # chunk
+        if in_chunk:
+            raise _MalformedRecordError("a chunk inside a chunk")
+        p = 8 + 8 + 8 + 4
+        compression, p = _string(body, p)
+        (size,) = struct.unpack_from("<Q", body, p)
+        if compression:
+            raise BagError(f"{path}: compressed chunks ({compression}) cannot be reindexed")
+        if p + 8 + size > len(body):
+            raise _MalformedRecordError(f"its {size} bytes of records run past its end")
+        _scan_records(body[p + 8 : p + 8 + size], out, path, offset + p + 8, in_chunk=True)
+    elif op == 0x02:  # footer
+        out.complete = True
+        return True
+    return False
+
+
 def _recover(path: Path) -> _Recovered:
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise BagError(f"{path}: cannot read it ({exc.strerror})") from None
     if not data.startswith(MCAP_MAGIC):
         raise BagError(f"{path} is not an MCAP file")
     out = _Recovered()
-    _scan_records(memoryview(data)[len(MCAP_MAGIC) :], out)
+    _scan_records(memoryview(data)[len(MCAP_MAGIC) :], out, path, len(MCAP_MAGIC))
     return out
 
 
 def reindex(path: Path) -> BagInfo:
     """Make a bag whose recorder died readable: recover every complete message of its MCAP
     files, write them into complete files and write metadata.yaml. A complete bag is left
-    as it is. Returns the bag's info."""
+    as it is. Returns the bag's info. On any failure the bag's files are as they were and
+    the temporary folder is removed."""
     path = Path(path)
     files = sorted(path.glob("*.mcap"))
     if not path.is_dir() or not files:
@@ -416,16 +470,36 @@ def reindex(path: Path) -> BagInfo:
             pass
     if not os.access(path, os.W_OK):
         raise BagError(f"{path} is not writable; reindex writes its files there")
+    kept = [f.with_name(f.name + ".truncated") for f in files]
+    for name in kept:
+        if name.exists():
+            raise BagError(
+                f"{name} exists already (an earlier reindex?); move it away, then reindex again "
+                "(nothing already recorded is overwritten)"
+            )
     recovered = [_recover(f) for f in files]
     tmp = path / ".reindex"
     shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        _write_recovered(tmp, recovered)
+        _jazzy_metadata(tmp / "metadata.yaml", {f"{tmp.name}.mcap": files[0].name})
+        _replace_files(path, files, kept, tmp)
+    except (OSError, WriterError) as exc:
+        raise BagError(f"{path}: cannot write the reindexed bag ({exc}); it is unchanged") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return bag_info(path)
+
+
+def _write_recovered(tmp: Path, recovered: list[_Recovered]) -> None:
+    """One complete bag in `tmp` with every recovered message, in time order per file."""
     writer = Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP)
     writer.set_custom_data("recorder", "mstrack")
     writer.open()
     conns: dict[str, Any] = {}
     for rec in recovered:
         by_channel = {}
-        for cid, (topic, sid, meta) in rec.channels.items():
+        for cid, (topic, sid, qos) in rec.channels.items():
             if topic not in conns:
                 msgtype, msgdef = rec.schemas[sid]
                 try:
@@ -433,25 +507,27 @@ def reindex(path: Path) -> BagInfo:
                 except BagError:
                     rihs01 = "RIHS01_" + "0" * 64  # unknown type: the hash cannot be computed
                 conns[topic] = writer.add_connection(
-                    topic,
-                    msgtype,
-                    msgdef=msgdef,
-                    rihs01=rihs01,
-                    offered_qos_profiles=parse_qos(meta.get("offered_qos_profiles", "")),
+                    topic, msgtype, msgdef=msgdef, rihs01=rihs01, offered_qos_profiles=qos
                 )
             by_channel[cid] = conns[topic]
         for cid, log_time, raw in sorted(rec.messages, key=lambda m: m[1]):
             writer.write(by_channel[cid], log_time, raw)
     writer.close()
-    # One complete file replaces the recovered ones, which are kept beside it.
-    target = files[0]
-    for f in files:
-        f.rename(f.with_name(f.name + ".truncated"))
-    (tmp / f"{tmp.name}.mcap").rename(target)
-    _jazzy_metadata(tmp / "metadata.yaml", {f"{tmp.name}.mcap": target.name})
-    (tmp / "metadata.yaml").rename(path / "metadata.yaml")
-    shutil.rmtree(tmp, ignore_errors=True)
-    return bag_info(path)
+
+
+def _replace_files(path: Path, files: list[Path], kept: list[Path], tmp: Path) -> None:
+    """Keep `files` as `kept` and put the complete file of `tmp` (named as the first) and its
+    metadata.yaml in `path`; undo every rename if one fails."""
+    done: list[tuple[Path, Path]] = []
+    try:
+        for old, new in [*zip(files, kept, strict=True), (tmp / f"{tmp.name}.mcap", files[0])]:
+            old.rename(new)
+            done.append((old, new))
+        os.replace(tmp / "metadata.yaml", path / "metadata.yaml")
+    except OSError:
+        for old, new in reversed(done):
+            new.rename(old)
+        raise
 
 
 def qos_yaml(qos: Qos) -> dict[str, Any]:

@@ -57,7 +57,14 @@ def _run_arguments(p: argparse.ArgumentParser) -> None:
         metavar="F",
         help="SIGKILL round(F * nodes) random sensor processes at random steps",
     )
-    p.add_argument("--kill-seed", type=int, default=0, metavar="S", help="seed of --kill-fraction")
+    p.add_argument(
+        "--kill-seed",
+        type=int,
+        action=cli_tools.InRange,
+        default=0,
+        metavar="S",
+        help="seed of --kill-fraction",
+    )
     p.add_argument(
         "--kill",
         action="append",

@@ -4,21 +4,63 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from mstrack_world.launcher import RunOptions, ros_environment
 
 EXIT_BAD_INPUT = 2
 MAX_DOMAIN_ID = 232
 TOOL_COMMANDS = ("record", "bag", "topics", "nodes", "echo", "hz", "report")
+MAX_WINDOW = 1_000_000
+
+
+class InRange(argparse.Action):
+    """A number option (type int or float) stored if finite and in [low, high] (low excluded
+    with `above`); otherwise an argparse error (exit 2) naming the option and the range."""
+
+    def __init__(
+        self,
+        option_strings: list[str],
+        dest: str,
+        low: float = 0,
+        high: float | None = None,
+        above: bool = False,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(option_strings, dest, **kwargs)
+        self.low, self.high, self.above = low, high, above
+
+    def allowed(self, finite: bool = True) -> str:
+        """The allowed values in words, e.g. 'a number >= 0'."""
+        kind = "an integer" if self.type is int else "a number" if finite else "a finite number"
+        if self.high is not None:
+            return f"{kind} in [{self.low}, {self.high}]"
+        return f"{kind} {'>' if self.above else '>='} {self.low}"
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        value: Any,
+        option_string: str | None = None,
+    ) -> None:
+        finite = isinstance(value, int) or math.isfinite(value)  # an int may exceed floats
+        above_low = value > self.low if self.above else value >= self.low
+        if not (finite and above_low and (self.high is None or value <= self.high)):
+            parser.error(f"{option_string} {value}: allowed: {self.allowed(finite)}")
+        setattr(namespace, self.dest, value)
 
 
 def _domain_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--domain-id",
         type=int,
+        action=InRange,
+        high=MAX_DOMAIN_ID,
         help="ROS_DOMAIN_ID of the system (default: $ROS_DOMAIN_ID; mstrack run prints its own)",
     )
 
@@ -33,7 +75,12 @@ def add_run_options(run: argparse.ArgumentParser) -> None:
         "--foxglove", action="store_true", help="serve the run live over Foxglove WebSocket"
     )
     run.add_argument(
-        "--foxglove-port", type=int, default=8765, help="port on 127.0.0.1 (default 8765)"
+        "--foxglove-port",
+        type=int,
+        action=InRange,
+        high=65535,
+        default=8765,
+        help="port on 127.0.0.1 (default 8765)",
     )
     _domain_argument(run)
 
@@ -59,11 +106,19 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     play.add_argument(
         "--topics", nargs="+", metavar="TOPIC", help="only these (default: all); after DIR"
     )
-    play.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    play.add_argument(
+        "--rate",
+        type=float,
+        action=InRange,
+        above=True,
+        default=1.0,
+        help="speed factor (default 1)",
+    )
     play.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
     play.add_argument(
         "--delay",
         type=float,
+        action=InRange,
         default=1.0,
         help="seconds between making the publishers and the first message, for running "
         "subscribers to match them (default 1)",
@@ -71,24 +126,42 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     _domain_argument(play)
 
     topics = sub.add_parser("topics", help="topics with type and publisher/subscriber counts")
-    topics.add_argument("--wait", type=float, default=3.0, help="discovery time (s)")
+    topics.add_argument(
+        "--wait", type=float, action=InRange, default=3.0, help="discovery time (s)"
+    )
     _domain_argument(topics)
     nodes = sub.add_parser("nodes", help="nodes of the running system")
-    nodes.add_argument("--wait", type=float, default=3.0, help="discovery time (s)")
+    nodes.add_argument("--wait", type=float, action=InRange, default=3.0, help="discovery time (s)")
     _domain_argument(nodes)
 
     echo = sub.add_parser("echo", help="print a topic's messages as YAML")
     echo.add_argument("topic")
     echo.add_argument("--once", action="store_true", help="print one message and exit")
-    echo.add_argument("--count", type=int, default=0, help="exit after this many messages")
-    echo.add_argument("--timeout", type=float, default=5.0, help="wait for the topic (s)")
+    echo.add_argument(
+        "--count", type=int, action=InRange, default=0, help="exit after this many messages"
+    )
+    echo.add_argument(
+        "--timeout", type=float, action=InRange, default=5.0, help="wait for the topic (s)"
+    )
     _domain_argument(echo)
 
     hz = sub.add_parser("hz", help="receive rate of a topic")
     hz.add_argument("topic")
-    hz.add_argument("--window", type=int, default=100, help="messages averaged over")
-    hz.add_argument("--duration", type=float, default=0.0, help="stop after (s); 0: Ctrl-C")
-    hz.add_argument("--timeout", type=float, default=5.0, help="wait for the topic (s)")
+    hz.add_argument(
+        "--window",
+        type=int,
+        action=InRange,
+        low=1,
+        high=MAX_WINDOW,
+        default=100,
+        help="messages averaged over",
+    )
+    hz.add_argument(
+        "--duration", type=float, action=InRange, default=0.0, help="stop after (s); 0: Ctrl-C"
+    )
+    hz.add_argument(
+        "--timeout", type=float, action=InRange, default=5.0, help="wait for the topic (s)"
+    )
     _domain_argument(hz)
 
     report = sub.add_parser(
@@ -105,11 +178,10 @@ def _error(command: str, message: str) -> int:
 
 def apply_domain(args: argparse.Namespace) -> str | None:
     """Put --domain-id and localhost discovery into this process's environment (as
-    `mstrack run` gives its processes); returns an error message for a bad id."""
+    `mstrack run` gives its processes); returns an error message if there is no domain (the
+    parser checks the range of --domain-id)."""
     domain = getattr(args, "domain_id", None)
     if domain is not None:
-        if not 0 <= domain <= MAX_DOMAIN_ID:
-            return f"--domain-id {domain}: allowed: an integer in [0, {MAX_DOMAIN_ID}]"
         os.environ["ROS_DOMAIN_ID"] = str(domain)
     elif args.command != "run" and not os.environ.get("ROS_DOMAIN_ID"):
         return (
@@ -122,8 +194,6 @@ def apply_domain(args: argparse.Namespace) -> str | None:
 
 def run_options(args: argparse.Namespace, out: Path) -> RunOptions | str:
     """RunOptions of `mstrack run`, or an error message naming what is wrong."""
-    if not 0 <= args.foxglove_port <= 65535:
-        return f"--foxglove-port {args.foxglove_port}: allowed: an integer in [0, 65535]"
     if args.bag:
         from mstrack_world.bag import BagError, check_new_bag_dir
 
@@ -181,9 +251,5 @@ def dispatch(args: argparse.Namespace) -> int:
     if args.command == "nodes":
         return introspect.nodes(args.wait)
     if args.command == "echo":
-        if args.count < 0:
-            return _error("echo", f"--count {args.count}: allowed: an integer >= 0")
         return introspect.echo(args.topic, args.once, args.count, args.timeout)
-    if args.window < 1:
-        return _error("hz", f"--window {args.window}: allowed: an integer >= 1")
     return introspect.hz(args.topic, args.window, args.duration, args.timeout)

@@ -5,6 +5,7 @@ QoS suits every publisher of a topic (as `ros2 bag record` adapts its QoS)."""
 from __future__ import annotations
 
 import importlib
+import math
 import time
 from typing import Any
 
@@ -70,7 +71,10 @@ def wait_for_topics(
     node: Node, executor: Any, topics: list[str], timeout_s: float = DISCOVERY_TIMEOUT_S
 ) -> dict[str, str]:
     """{topic: type} of `topics` once each has a publisher; GraphError naming those that
-    have none after `timeout_s` (and the topics that do exist)."""
+    have none after `timeout_s` (and the topics that do exist); GraphError for a timeout
+    that is not a finite number >= 0 (nan would wait forever)."""
+    if not (math.isfinite(timeout_s) and timeout_s >= 0):
+        raise GraphError(f"discovery timeout {timeout_s} s: allowed: a finite number >= 0")
     deadline = time.monotonic() + timeout_s
     while True:
         found = published_topics(node)

@@ -32,6 +32,10 @@ CONFIG = "config/point_target.yaml"
         (["bag", "play", "b", "--delay", "nan"], "--delay nan: allowed: a finite number >= 0"),
         (["run", CONFIG, "--kill-seed", "-1"], "--kill-seed -1: allowed: an integer >= 0"),
         (
+            ["record", "--discovery-timeout", "nan"],
+            "--discovery-timeout nan: allowed: a finite number >= 0",
+        ),
+        (
             ["run", CONFIG, "--foxglove-port", "70000"],
             "--foxglove-port 70000: allowed: an integer in",
         ),

@@ -412,3 +412,10 @@ def test_merge_keys_may_be_overridden(tmp_path):
     )
     s = load_scenario(write(tmp_path, text))
     assert s.world["nodes"] == 4 and s.world["seed"] == 3
+
+
+def test_an_integer_range_is_stated_in_full():
+    from mstrack_node.parameters import SHARED_BY_NAME
+
+    assert SHARED_BY_NAME["drop_seed"].allowed() == "an integer in [0, 2147483647]"
+    assert SHARED_BY_NAME["noise_var"].allowed() == "a number in [1e-09, 1e+06]"

@@ -39,8 +39,12 @@ class ParamSpec:
         if self.kind is list:
             return f"a list of {self.length} numbers" if self.length else "a list of numbers"
         kind = "an integer" if self.kind is int else "a number"
-        lo = "-inf" if self.low is None else f"{self.low:g}"
-        hi = "inf" if self.high is None else f"{self.high:g}"
+
+        def text(v: float) -> str:  # an integer bound in full: 2147483647, not 2.14748e+09
+            return str(int(v)) if self.kind is int else f"{v:g}"
+
+        lo = "-inf" if self.low is None else text(self.low)
+        hi = "inf" if self.high is None else text(self.high)
         return f"{kind} in [{lo}, {hi}]"
 
 

@@ -31,6 +31,7 @@ from mstrack_world.graph import (
     RawTopicFollower,
     wait_for_topics,
 )
+from mstrack_world.number_option import InRange
 
 EXIT_BAD_INPUT = 2
 
@@ -158,6 +159,7 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--discovery-timeout",
         type=float,
+        action=InRange,
         default=DISCOVERY_TIMEOUT_S,
         help="seconds to wait for the named topics to appear (default %(default)s)",
     )

@@ -188,8 +188,14 @@ def test_sensor_node_rejects_out_of_range_parameter():
         ),
         ("mstrack_world.world_node", ["-p", "field:=[0.0, 0.0, .nan, 9.0]"], "parameter 'field'"),
         ("mstrack_world.world_node", ["-p", "wind:=[.inf, 0.0]"], "parameter 'wind'"),
+        (
+            "mstrack_world.world_node",
+            ["--params-file", "no/such/params.yaml"],
+            "Couldn't parse params file: '--params-file no/such/params.yaml'",
+        ),
+        ("mstrack_node.sensor_node", ["-p", "node_id:=1", "-p", "dt:=[x"], "'-p dt:=[x'"),
     ],
-    ids=["no_node_id", "empty_field", "nan_field", "infinite_wind"],
+    ids=["no_node_id", "empty_field", "nan_field", "infinite_wind", "no_file", "bad_override"],
 )
 def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(module, extra, complaint):
     """Exit code 2 before anything starts, and the message names the parameter and what is

@@ -79,3 +79,18 @@ def test_a_conversion_error_without_a_stop_signal_is_an_error(live_context):
             spin_until(_ConversionFailure(), Future(), context=live_context, stop=stop)
         with pytest.raises(RuntimeError, match="Unable to convert"):
             spin_until(_ConversionFailure(), Future(), context=live_context)
+
+
+def test_refused_ros_arguments_are_named_without_rcl_source_locations():
+    from mstrack_node.stop_signal import ros_arguments_problem
+
+    rcl = (
+        "failed to initialize rcl: Couldn't parse params file: '--params-file x.yaml'. Error: "
+        "Error opening YAML file, at /project/src/parser.c:271, at /project/src/rcl/arguments.c:415"
+    )
+    text = ros_arguments_problem(rcl)
+    assert text.startswith(
+        "cannot read the ROS arguments: Couldn't parse params file: '--params-file x.yaml'. "
+        "Error: Error opening YAML file; allowed: --ros-args"
+    ), text
+    assert "/project" not in text

@@ -10,15 +10,30 @@ handlers, these instead, and rclpy shut down only by the main thread.
 
 from __future__ import annotations
 
+import re
 import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
 from types import FrameType
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.signals import SignalHandlerOptions
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class RosArgumentsError(ValueError):
+    """The ROS arguments (`--ros-args ...`) cannot be read: rcl refused them."""
+
+
+def ros_arguments_problem(rcl_message: str) -> str:
+    """rcl's message on arguments it refused, without its source locations, and what it takes."""
+    what = re.sub(r",? at /\S+:\d+", "", rcl_message).replace("failed to initialize rcl: ", "")
+    return (
+        f"cannot read the ROS arguments: {' '.join(what.split())}; allowed: --ros-args with "
+        "-p NAME:=VALUE (a YAML value) and --params-file FILE (a readable YAML parameter file)"
+    )
 
 
 class StopRequest:
@@ -58,7 +73,10 @@ def rclpy_stopped_by_signals(
     main, thread."""
     with StopRequest(interrupt) as stop:
         if not rclpy.ok():
-            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            try:
+                rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            except RCLError as exc:
+                raise RosArgumentsError(ros_arguments_problem(str(exc))) from None
         try:
             yield stop
         finally:

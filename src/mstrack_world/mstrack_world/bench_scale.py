@@ -84,7 +84,9 @@ def measure_many_nodes(
 
 def main(argv: list[str] | None = None) -> int:
     """Command line: print the figures of one configuration as JSON."""
-    p = argparse.ArgumentParser(prog="bench_scale", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="bench_scale", description=__doc__.split("\n\n")[0].replace("\n", " ")
+    )
     p.add_argument("--nodes", type=int, default=100)
     p.add_argument("--steps", type=int, default=300)
     p.add_argument("--nodes-per-process", type=int, default=None)

@@ -301,6 +301,8 @@ def test_topics_nodes_echo_hz(talker):
     assert "std_msgs/msg/Float64MultiArray" in line and "publishers: 1" in line
     r = run("nodes")
     assert "/test_talker" in r.stdout.split()
+    r = run("nodes", "--wait", "0.5", "--domain-id", "231")  # a domain nobody uses
+    assert r.returncode == 0 and not r.stdout and "no node found" in r.stderr, r.stderr
     r = run("hz", "/systest/data", "--duration", "3")
     rates = [float(ln.split()[-1]) for ln in r.stdout.splitlines() if "average rate" in ln]
     assert rates and 25.0 < rates[-1] < 75.0, r.stdout

@@ -80,6 +80,13 @@ def wait_for_topics(
         found = published_topics(node)
         missing = [t for t in topics if t not in found]
         if not missing:
+            types = dict(node.get_topic_names_and_types())
+            for t in topics:
+                if len(types.get(t, ())) > 1:
+                    raise GraphError(
+                        f"topic {t} has publishers of more than one type ({', '.join(types[t])}): "
+                        "allowed: a topic of one type"
+                    )
             return {t: found[t] for t in topics}
         if time.monotonic() > deadline:
             have = ", ".join(sorted(found)) or "none"
@@ -139,6 +146,11 @@ class RawTopicFollower(Node):
             publishers = self.get_publishers_info_by_topic(name)
             if not publishers:
                 continue
+            if len(types) > 1:
+                self.get_logger().warn(
+                    f"{name} has publishers of more than one type ({', '.join(types)}): "
+                    f"following {types[0]} only"
+                )
             try:
                 cls = message_class(types[0])
                 self.accept_topic(name, types[0], publishers)

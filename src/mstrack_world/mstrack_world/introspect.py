@@ -7,6 +7,7 @@ from __future__ import annotations
 import array
 import faulthandler
 import math
+import os
 import sys
 import time
 from collections import deque
@@ -103,9 +104,16 @@ def nodes(wait_s: float = GRAPH_SETTLE_S) -> int:
     with ToolSession("mstrack_nodes") as s:
         s.spin_for(wait_s)
         own = s.node.get_name()
-        for name, ns in sorted(s.node.get_node_names_and_namespaces()):
-            if name != own:
-                print(f"{ns.rstrip('/')}/{name}")
+        found = [(n, ns) for n, ns in sorted(s.node.get_node_names_and_namespaces()) if n != own]
+        for name, ns in found:
+            print(f"{ns.rstrip('/')}/{name}")
+        if not found:
+            domain = os.environ.get("ROS_DOMAIN_ID", "0")
+            print(
+                f"mstrack nodes: no node found within {wait_s:g} s on ROS_DOMAIN_ID {domain} "
+                "(a larger --wait, or the domain the run printed, may find them)",
+                file=sys.stderr,
+            )
     return 0
 
 

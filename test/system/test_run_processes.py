@@ -194,8 +194,21 @@ def test_sensor_node_rejects_out_of_range_parameter():
             "Couldn't parse params file: '--params-file no/such/params.yaml'",
         ),
         ("mstrack_node.sensor_node", ["-p", "node_id:=1", "-p", "dt:=[x"], "'-p dt:=[x'"),
+        (
+            "mstrack_node.sensor_node",
+            ["-p", "node_id:=1", "-p", "comm_radius:=30"],
+            "with a decimal point, e.g. 30.0",
+        ),
     ],
-    ids=["no_node_id", "empty_field", "nan_field", "infinite_wind", "no_file", "bad_override"],
+    ids=[
+        "no_node_id",
+        "empty_field",
+        "nan_field",
+        "infinite_wind",
+        "no_file",
+        "bad_override",
+        "integer_for_a_number",
+    ],
 )
 def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(module, extra, complaint):
     """Exit code 2 before anything starts, and the message names the parameter and what is

@@ -77,8 +77,14 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
             else:
                 value = node.declare_parameter(spec.name, default, descriptor(spec)).value
         except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
+            # ROS types 30 as an integer, which a double parameter refuses
+            hint = (
+                " (write a number with a decimal point, e.g. 30.0 for 30)"
+                if spec.kind in (float, list) and "of type 'INTEGER" in str(exc)
+                else ""
+            )
             raise ParameterError(
-                f"parameter '{spec.name}': {exc}; allowed: {spec.allowed()}"
+                f"parameter '{spec.name}': {exc}; allowed: {spec.allowed()}{hint}"
             ) from None
         except ParameterUninitializedException:
             raise ParameterError(

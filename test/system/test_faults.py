@@ -199,10 +199,11 @@ def test_a_sensor_process_dead_before_the_start_is_not_waited_for_and_can_join_l
     """A sensor process that dies before the world has started: `mstrack run` says so at
     once and tells the world, which starts without it instead of waiting startup_timeout_s
     (600 s here, beyond this test's time-out); the process started again at step 2 says
-    hello and joins, and the summary names the node as absent at the start and joined late."""
+    hello and joins, and the summary names the node as absent at the start and joined late.
+    (A --rejoin must follow a kill of its node: `--kill 3@1` finds the process dead already.)"""
     proc = subprocess.Popen(
         [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
-         "--steps", "600", "--set", "startup_timeout_s=600", "--rejoin", "3@2",
+         "--steps", "600", "--set", "startup_timeout_s=600", "--kill", "3@1", "--rejoin", "3@2",
          "--out", str(run_dir), "--quiet"],
         stderr=subprocess.PIPE,
         text=True,

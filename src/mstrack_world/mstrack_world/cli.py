@@ -70,7 +70,8 @@ def _run_arguments(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="ID@STEP",
-        help="start the process of sensor node ID again at step STEP (after --kill)",
+        help="start the process of sensor node ID again at step STEP, after a kill of it "
+        "(--kill ID@K or --kill-fraction, K < STEP)",
     )
     p.add_argument(
         "--nodes-per-process",
@@ -165,7 +166,8 @@ def _load(args: argparse.Namespace):
 
 
 def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
-    """The FaultPlan of --kill-fraction, --kill and --rejoin; ScenarioError if malformed."""
+    """The FaultPlan of --kill-fraction, --kill and --rejoin; ScenarioError if malformed or
+    if a --rejoin does not follow a kill of its node."""
     from mstrack_world.launcher import FaultPlan
 
     plan = FaultPlan()
@@ -175,6 +177,8 @@ def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
                 f"--kill-fraction {args.kill_fraction}; allowed: a number in [0, 1]"
             )
         plan = FaultPlan.random(nodes, steps, args.kill_fraction, args.kill_seed)
+    by_fraction = f"--kill-fraction {args.kill_fraction} --kill-seed {args.kill_seed}"
+    events = [(k, i, "kill", by_fraction) for k, ids in plan.kills.items() for i in ids]
     for option, items in (("--kill", args.kill), ("--rejoin", args.rejoin)):
         for item in items:
             who, sep, at = item.partition("@")
@@ -192,7 +196,37 @@ def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
             plan = plan.merged(
                 FaultPlan(kills=table) if option == "--kill" else FaultPlan(rejoins=table)
             )
+            events.append((step, node, option.lstrip("-"), f"{option} {item}"))
+    _check_rejoins(events)
     return plan
+
+
+def _check_rejoins(events: list[tuple[int, int, str, str]]) -> None:
+    """ScenarioError unless each rejoin comes at a step after a kill of its node that no
+    other rejoin has undone. `events`: (step, node id, "kill" or "rejoin", the option)."""
+    for node in sorted({i for _, i, what, _ in events if what == "rejoin"}):
+        # at one step a rejoin counts before a kill: it is not after that kill
+        timeline = sorted((k, what == "kill", by) for k, i, what, by in events if i == node)
+        killed, restarted_by = False, ""
+        for step, is_kill, by in timeline:
+            if is_kill:
+                killed = True
+            elif killed:
+                killed, restarted_by = False, by
+            else:
+                later_kills = [(k, b) for k, kill, b in timeline if kill]
+                if restarted_by:
+                    why = f"node {node} runs again since {restarted_by} and is not killed between"
+                elif later_kills:
+                    first, first_by = later_kills[0]
+                    why = f"node {node} is killed at step {first} ({first_by}), "
+                    why += f"not before step {step}"
+                else:
+                    why = f"no kill of node {node} is planned (--kill {node}@K or --kill-fraction)"
+                raise ScenarioError(
+                    f"{by}: {why}; allowed: a --rejoin of node {node} at a step after its "
+                    f"kill, e.g. --kill {node}@K --rejoin {node}@STEP with K < STEP"
+                )
 
 
 def _output_dir(args: argparse.Namespace, mode: str) -> Path:

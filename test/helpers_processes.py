@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from mstrack_world.launcher import mapped_shm_names, orphan_port_files
@@ -44,6 +45,16 @@ def kill_leftovers(text: str) -> list[int]:
     for path in orphan_port_files(min_age_s=2.0):  # the port files that tool keeps
         path.unlink(missing_ok=True)
     return pids
+
+
+def wait_for_text(path: Path, text: str, timeout_s: float) -> bool:
+    """Wait until the file at `path` exists and contains `text`; False after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return True
+        time.sleep(0.2)
+    return False
 
 
 def mstrack(*args: str, timeout: float = 300, **kwargs) -> subprocess.CompletedProcess:

@@ -19,6 +19,7 @@ from helpers_processes import (
     mstrack,
     orphan_shm_segments,
     processes_mentioning,
+    wait_for_text,
 )
 
 from mstrack_world.launcher import FaultPlan
@@ -226,6 +227,32 @@ def test_a_sensor_process_dead_before_the_start_is_not_waited_for_and_can_join_l
     assert summary["joined_late"] == [3] and summary["rejoined_nodes"] == [], summary
     assert summary["complete"] is True and summary["steps"] == 600
     assert not arrays["alive"][0, 3] and arrays["alive"][-1, 3]
+
+
+def test_a_sensor_process_that_exits_cleanly_mid_run_is_told_of(run_dir):
+    """SIGTERM from outside to node 3's process mid-run: it shuts down cleanly (exit code 0)
+    before the run's end, and `mstrack run` tells of it as of any other death."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
+         "--steps", "100000", "--out", str(run_dir), "--quiet"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        assert wait_for_text(run_dir / "logs" / "world.log", "starting", timeout_s=120)
+        time.sleep(2.0)  # well into the run
+        (pid,) = set(processes_mentioning(str(run_dir))) & set(processes_mentioning("node_id:=3"))
+        os.kill(pid, signal.SIGTERM)
+        deadline = time.monotonic() + 30
+        while pid in processes_mentioning(str(run_dir)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)  # the launcher looks every 0.1 s
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    told = f"the sensor process of node 3 (pid {pid}) exited with code 0 at step "
+    assert told in err and "the world goes on without it" in err, err
 
 
 def test_a_sensor_process_killed_by_the_fault_plan_at_step_0_is_not_waited_for(run_dir):

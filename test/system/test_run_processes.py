@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers_processes import mstrack, processes_mentioning
+from helpers_processes import mstrack, processes_mentioning, wait_for_text
 
 pytestmark = pytest.mark.system
 
@@ -98,14 +98,7 @@ def test_ctrl_c_stops_every_process_and_keeps_what_was_recorded(run_dir):
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not (run_dir / "logs" / "world.log").exists():
-        time.sleep(0.2)
-    while (
-        time.monotonic() < deadline
-        and "starting" not in (run_dir / "logs" / "world.log").read_text()
-    ):
-        time.sleep(0.2)
+    wait_for_text(run_dir / "logs" / "world.log", "starting", timeout_s=120)
     time.sleep(2.0)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)

@@ -353,6 +353,7 @@ def transport_environment(env: dict[str, str], transport: str, out_dir: Path) ->
 
 
 OBSERVER_LINGER_S = 0.5  # after the world ends, for its last messages to reach the observers
+CLEAN_EXIT_SETTLE_S = 0.2  # for the world's line of its last step, when a sensor exits with 0
 
 
 def launch(
@@ -361,8 +362,9 @@ def launch(
     """Run the scenario as separate processes; returns the exit code for `mstrack run`.
     With `options.bag`, DIR/bag must not exist yet (the caller checks).
 
-    The launcher watches every process: a sensor process that dies is reported (the world
-    goes on without it); a world that dies ends the run with exit code 1 and a message.
+    The launcher watches every process: a sensor process that ends before the last step,
+    whatever its exit code, is reported (the world goes on without it); a world that dies
+    ends the run with exit code 1 and a message.
     `options.faults` kills processes with SIGKILL, or starts them again, at given steps."""
     options = options or RunOptions()
     n = scenario.world["nodes"]
@@ -550,7 +552,8 @@ def _describe_exit(code: int) -> str:
 
 
 def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
-    """Follow the world's progress, carry out the fault plan, report every death."""
+    """Follow the world's progress, carry out the fault plan, report every process that
+    ends before the run does."""
     assert group.world is not None and group.world.stdout is not None
     lines: queue.Queue[str | None] = queue.Queue()
 
@@ -565,20 +568,26 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
     done_rejoins: set[int] = set()
     reported = group.reported
     attempts: dict[int, int] = {}
-    while True:
+
+    def take_lines(timeout_s: float) -> None:
+        """Every line the world has printed so far, waiting up to `timeout_s` for one."""
+        nonlocal step, start, eof
         try:
-            line = lines.get(timeout=0.1)
+            line = lines.get(timeout=timeout_s) if timeout_s > 0 else lines.get_nowait()
+            while True:
+                parts = [] if line is None else line.split()
+                eof = eof or line is None
+                if len(parts) == 3 and parts[0] == "progress":
+                    step = int(parts[1])
+                    if not quiet:
+                        start = start if start is not None else time.monotonic()
+                        _show_progress(step, steps, start)
+                line = lines.get_nowait()
         except queue.Empty:
-            line = ""
-        if line is None:
-            eof = True
-        elif line:
-            parts = line.split()
-            if len(parts) == 3 and parts[0] == "progress":
-                step = int(parts[1])
-                if not quiet:
-                    start = start if start is not None else time.monotonic()
-                    _show_progress(step, steps, start)
+            pass
+
+    while True:
+        take_lines(0.1)
         for at in sorted(k for k in faults.kills if k <= step and k not in done_kills):
             done_kills.add(at)
             for i in faults.kills[at]:
@@ -607,23 +616,31 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                     reported.discard(p)
         for p, proc in enumerate(group.sensors):
             rc = proc.poll()
-            if rc is not None and rc != 0 and p not in reported:
-                reported.add(p)
-                first = group.owners[p]
-                if step:
-                    then = f"at step {step}; the world goes on without it"
-                else:
-                    group.tell_world_absent(_process_nodes(first, per, n))
-                    then = (
-                        "before the first step; the world is told to start without it (one "
-                        "that has started already waits for it one deadline)"
-                    )
-                ids = _node_ids(first, per, n)
-                print(
-                    f"\rmstrack run: the sensor process of {ids} (pid {proc.pid}) "
-                    f"{_describe_exit(rc)} {then} (log: {group.log_paths[proc.pid]})",
-                    file=sys.stderr,
+            if rc is None or p in reported:
+                continue
+            if rc == 0 and step < steps:
+                # a clean exit is the normal end once the last step is done: give the
+                # world's line of that step the time to arrive before telling of it
+                time.sleep(CLEAN_EXIT_SETTLE_S)
+                take_lines(0)
+            if rc == 0 and step >= steps:
+                continue
+            reported.add(p)
+            first = group.owners[p]
+            if step:
+                then = f"at step {step}; the world goes on without it"
+            else:
+                group.tell_world_absent(_process_nodes(first, per, n))
+                then = (
+                    "before the first step; the world is told to start without it (one "
+                    "that has started already waits for it one deadline)"
                 )
+            ids = _node_ids(first, per, n)
+            print(
+                f"\rmstrack run: the sensor process of {ids} (pid {proc.pid}) "
+                f"{_describe_exit(rc)} {then} (log: {group.log_paths[proc.pid]})",
+                file=sys.stderr,
+            )
         world_rc = group.world.poll()
         if world_rc is not None and (eof or world_rc != 0):
             if not quiet:

@@ -5,8 +5,9 @@
 #                   and ament index markers land in .venv/share)
 #   make lint       ruff over src and test
 #   make test       lint, then the whole pytest suite
-#   make demo       run the point-target scenario into runs/demo, recording a bag (runs/demo/bag)
-#                   and drawing snapshot.png, metrics.png and run.gif
+#   make demo       run the point-target scenario into runs/demo (replacing the run there),
+#                   recording a bag (runs/demo/bag) and drawing snapshot.png, metrics.png
+#                   and run.gif
 #   make results    regenerate docs/RESULTS.md's figures and tables (sweeps, consistency)
 #   make bench      throughput and memory figures into bench/results.json, and a table
 #   make clean      remove build/ install/ log/ runs/ and the venv stamps (keeps .venv)
@@ -80,7 +81,7 @@ test: lint
 
 demo: $(STAMP)
 	rm -rf runs/demo/bag  # the demo's own previous bag: mstrack never overwrites a bag
-	$(VENV)/bin/mstrack run config/point_target.yaml --out runs/demo --bag
+	$(VENV)/bin/mstrack run config/point_target.yaml --out runs/demo --overwrite --bag
 	$(VENV)/bin/mstrack report runs/demo
 
 # ROS experiments of the bench use domains 141..160 unless the caller chose one.

@@ -135,10 +135,21 @@ def test_run_with_bag_records_every_topic_and_report_draws_it(run_dir):
     )
     assert r.returncode == 0, r.stderr
     assert (out / "snapshot.png").stat().st_size > 10_000
-    # A second run into the same folder must not overwrite the bag.
+    # A second run into the same folder must not overwrite the bag, even with --overwrite.
     before = (out / "bag" / "bag.mcap").read_bytes()
     r = subprocess.run(
-        [*MSTRACK, "run", SCENARIO, "--out", str(out), "--steps", "2", "--bag", "--quiet"],
+        [
+            *MSTRACK,
+            "run",
+            SCENARIO,
+            "--out",
+            str(out),
+            "--overwrite",
+            "--steps",
+            "2",
+            "--bag",
+            "--quiet",
+        ],
         cwd=REPO,
         capture_output=True,
         text=True,

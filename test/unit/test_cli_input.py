@@ -3,17 +3,22 @@ one line naming the bad item and what would be right."""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from mstrack_world.cli import _fault_plan, build_parser, main
-from mstrack_world.launcher import FaultPlan
+from mstrack_world.launcher import FaultPlan, RunOptions, launch
+from mstrack_world.run_record import ExistingRunError
+from mstrack_world.scenario import load_scenario
 
 CONFIG = "config/point_target.yaml"
 
 
 @pytest.fixture(autouse=True)
 def no_processes(monkeypatch):
-    """Input these tests expect refused never gets to start a run's processes."""
+    """Input these tests expect refused never gets to start a run's processes (`launch` as
+    `mstrack run` calls it; the one imported above is the real one)."""
 
     def launch(*args, **kwargs):
         raise AssertionError("mstrack run started processes; it should have refused the input")
@@ -57,3 +62,57 @@ def test_rejoins_after_the_kill_plan_are_accepted_whichever_option_kills():
     faults += ["--kill", "3@5", "--rejoin", "3@9", "--kill", "3@12", "--rejoin", "3@20"]
     plan = _fault_plan(build_parser().parse_args(["run", CONFIG, *faults]), 25, 200)
     assert plan.rejoins == {step + 1: [node], 9: [3], 20: [3]}
+
+
+def _a_recorded_run(out) -> dict[str, bytes]:
+    """Put a recorded run's files into `out`; returns their contents."""
+    out.mkdir(parents=True, exist_ok=True)
+    held = {"summary.json": b'{"rmse_m": 1.5}\n', "run.npz": b"an old run"}
+    for name, data in held.items():
+        (out / name).write_bytes(data)
+    return held
+
+
+@pytest.mark.parametrize("command", ["run", "sim"])
+def test_an_output_folder_holding_a_run_is_refused_without_overwrite(command, tmp_path, capsys):
+    """Nothing recorded is lost: exit 2 naming the folder, its files and the way out; the
+    old run's files are left as they were."""
+    out = tmp_path / "out"
+    held = _a_recorded_run(out)
+    code = main([command, CONFIG, "--nodes", "4", "--steps", "3", "--out", str(out), "--quiet"])
+    assert code == 2
+    assert _error_line(capsys) == (
+        f"mstrack {command}: error: {out} already holds a run (summary.json, run.npz); "
+        "choose another --out or pass --overwrite"
+    )
+    assert {name: (out / name).read_bytes() for name in held} == held
+    assert not (out / "logs").exists()
+
+
+def test_sim_with_overwrite_replaces_the_run(tmp_path, capsys):
+    out = tmp_path / "out"
+    _a_recorded_run(out)
+    assert main(["sim", CONFIG, "--steps", "3", "--out", str(out), "--overwrite", "--quiet"]) == 0
+    assert json.loads((out / "summary.json").read_text())["steps"] == 3
+
+
+def test_run_with_overwrite_hands_the_leave_to_the_launcher(tmp_path, monkeypatch):
+    """`mstrack run --overwrite` passes the check and tells `launch`, which removes the old
+    run's files before it starts; without the leave `launch` refuses before anything."""
+    out = tmp_path / "out"
+    _a_recorded_run(out)
+    given = []
+    monkeypatch.setattr(
+        "mstrack_world.launcher.launch",
+        lambda scenario, out_dir, quiet, options: given.append(options) or 0,
+    )
+    args = ["run", CONFIG, "--nodes", "4", "--out", str(out), "--overwrite", "--quiet"]
+    assert main(args) == 0 and given[0].overwrite is True
+
+    def no_process(*args, **kwargs):
+        raise AssertionError("launch started a process")
+
+    monkeypatch.setattr("mstrack_world.launcher.subprocess.Popen", no_process)
+    with pytest.raises(ExistingRunError, match="already holds a run"):
+        launch(load_scenario(CONFIG, {"nodes": 4}), out, quiet=True, options=RunOptions())
+    assert (out / "summary.json").exists() and not (out / "logs").exists()

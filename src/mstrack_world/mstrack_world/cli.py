@@ -14,6 +14,7 @@ import yaml
 
 from mstrack_node.core.tracker import POLICIES
 from mstrack_world import cli_tools
+from mstrack_world.run_record import ExistingRunError, check_run_dir
 from mstrack_world.scenario import ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
@@ -27,6 +28,12 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, help="number of steps (world.steps)")
     p.add_argument("--seed", type=int, help="random seed (world.seed)")
     p.add_argument("--out", type=Path, help="output folder (default runs/<scenario>-<mode>)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the run the output folder holds (summary.json, run.npz); without it "
+        "such a folder is refused",
+    )
     p.add_argument(
         "--policy",
         help="motion policy: " + ", ".join(POLICIES) + " (default: the scenario's, paper)",
@@ -230,7 +237,14 @@ def _check_rejoins(events: list[tuple[int, int, str, str]]) -> None:
 
 
 def _output_dir(args: argparse.Namespace, mode: str) -> Path:
+    """The writable output folder of the run; one holding a run (summary.json, run.npz) only
+    with --overwrite (`run` and `sim`)."""
     out = args.out if args.out is not None else Path("runs") / f"{Path(args.config).stem}-{mode}"
+    if mode in ("run", "sim"):
+        try:
+            check_run_dir(out, args.overwrite)
+        except ExistingRunError as exc:
+            raise ScenarioError(str(exc)) from None
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"
@@ -317,6 +331,7 @@ def main(argv: list[str] | None = None) -> int:
         faults=faults,
         nodes_per_process=args.nodes_per_process,
         transport=args.transport,
+        overwrite=args.overwrite,
     )
     code = launch(scenario, out, quiet=args.quiet, options=options)
     _print_summary(out)

@@ -28,6 +28,7 @@ import yaml
 
 from mstrack_msgs_py import wire
 from mstrack_world.domains import free_domain_id
+from mstrack_world.run_record import check_run_dir, recorded_run_files
 from mstrack_world.scenario import Scenario
 
 STOP_GRACE_S = 10.0
@@ -54,6 +55,7 @@ class RunOptions:
     faults: FaultPlan | None = None  # processes to kill or start again at given steps
     nodes_per_process: int | None = None  # None: one per node while that fits
     transport: str = "auto"  # auto, shm or udp (see plan_processes)
+    overwrite: bool = False  # replace a run the output folder holds (else ExistingRunError)
 
     @property
     def observers(self) -> int:
@@ -360,7 +362,8 @@ def launch(
     scenario: Scenario, out_dir: Path, quiet: bool = False, options: RunOptions | None = None
 ) -> int:
     """Run the scenario as separate processes; returns the exit code for `mstrack run`.
-    With `options.bag`, DIR/bag must not exist yet (the caller checks).
+    With `options.bag`, DIR/bag must not exist yet (the caller checks). A run DIR already
+    holds is replaced only with `options.overwrite` (else ExistingRunError, before anything).
 
     The launcher watches every process: a sensor process that ends before the last step,
     whatever its exit code, is reported (the world goes on without it); a world that dies
@@ -371,11 +374,12 @@ def launch(
     steps = scenario.world["steps"]
     per, transport = plan_processes(n, options.nodes_per_process, options.transport)
     faults = options.faults or FaultPlan()
+    check_run_dir(out_dir, options.overwrite)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = out_dir / "logs"
     logs.mkdir(exist_ok=True)
-    for stale in ("summary.json", "run.npz"):
-        (out_dir / stale).unlink(missing_ok=True)
+    for replaced in recorded_run_files(out_dir):  # with options.overwrite
+        (out_dir / replaced).unlink()
     params_file = out_dir / "params.yaml"
     write_parameter_file(scenario, params_file, out_dir, options)
     env = transport_environment(ros_environment(), transport, out_dir)
@@ -496,8 +500,8 @@ def late_exits(group: ProcessGroup, per: int, n: int) -> list[str]:
 
 
 def run_recorded(out_dir: Path) -> bool:
-    """The world wrote this run's complete record (`mstrack run` removes an old summary.json
-    before it starts the world)."""
+    """The world wrote this run's complete record (`mstrack run --overwrite` removes an old
+    summary.json before it starts the world; without it there is none)."""
     try:
         return json.loads((out_dir / "summary.json").read_text()).get("complete") is True
     except (OSError, ValueError, AttributeError):

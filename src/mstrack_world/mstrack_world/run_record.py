@@ -211,6 +211,29 @@ def obstacle_and_source_metrics(arrays: dict[str, np.ndarray], scenario: Scenari
     return out
 
 
+RUN_FILES = ("summary.json", "run.npz")  # what write_run writes: a recorded run
+
+
+class ExistingRunError(ValueError):
+    """An output folder that already holds a recorded run, and no leave to replace it."""
+
+
+def recorded_run_files(out_dir: str | Path) -> list[str]:
+    """The names of RUN_FILES that `out_dir` holds."""
+    return [name for name in RUN_FILES if (Path(out_dir) / name).exists()]
+
+
+def check_run_dir(out_dir: str | Path, overwrite: bool) -> None:
+    """ExistingRunError if `out_dir` holds a recorded run and `overwrite` is false: nothing
+    recorded is replaced unless asked for."""
+    held = recorded_run_files(out_dir)
+    if held and not overwrite:
+        raise ExistingRunError(
+            f"{out_dir} already holds a run ({', '.join(held)}); choose another --out "
+            "or pass --overwrite"
+        )
+
+
 def write_run(out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
     """Write summary.json and run.npz into out_dir, each atomically (temp file, rename)."""
     out = Path(out_dir)

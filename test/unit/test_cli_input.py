@@ -4,6 +4,7 @@ one line naming the bad item and what would be right."""
 from __future__ import annotations
 
 import json
+import socket
 
 import pytest
 
@@ -116,3 +117,19 @@ def test_run_with_overwrite_hands_the_leave_to_the_launcher(tmp_path, monkeypatc
     with pytest.raises(ExistingRunError, match="already holds a run"):
         launch(load_scenario(CONFIG, {"nodes": 4}), out, quiet=True, options=RunOptions())
     assert (out / "summary.json").exists() and not (out / "logs").exists()
+
+
+def test_a_foxglove_port_in_use_exits_2_before_anything_starts(tmp_path, capsys):
+    """--foxglove-port P with P taken: exit 2 naming the port and why, no process started."""
+    out = tmp_path / "out"
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        args = ["run", CONFIG, "--nodes", "4", "--steps", "5", "--foxglove"]
+        code = main([*args, "--foxglove-port", str(port), "--out", str(out), "--quiet"])
+    assert code == 2
+    line = _error_line(capsys)
+    assert f"--foxglove-port {port}: cannot listen on 127.0.0.1:{port}" in line, line
+    assert "in use" in line and "allowed" in line, line
+    assert not (out / "logs").exists()

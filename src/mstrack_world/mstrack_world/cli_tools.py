@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-from mstrack_world.launcher import RunOptions, ros_environment
+from mstrack_world.launcher import FOXGLOVE_HOST, RunOptions, port_problem, ros_environment
 
 EXIT_BAD_INPUT = 2
 MAX_DOMAIN_ID = 232
@@ -124,6 +124,13 @@ def run_options(args: argparse.Namespace, out: Path) -> RunOptions | str:
     """RunOptions of `mstrack run`, or an error message naming what is wrong."""
     if not 0 <= args.foxglove_port <= 65535:
         return f"--foxglove-port {args.foxglove_port}: allowed: an integer in [0, 65535]"
+    problem = port_problem(args.foxglove_port) if args.foxglove else None
+    if problem:
+        return (
+            f"--foxglove-port {args.foxglove_port}: cannot listen on "
+            f"{FOXGLOVE_HOST}:{args.foxglove_port} ({problem}); allowed: a port no other "
+            "program uses, or 0 for any free one"
+        )
     if args.bag:
         from mstrack_world.bag import BagError, check_new_bag_dir
 

@@ -22,8 +22,8 @@ from mstrack_node.sensor_node import make_executor
 from mstrack_node.stop_signal import rclpy_stopped_by_signals
 from mstrack_world.bag import message_definition
 from mstrack_world.graph import RawTopicFollower
+from mstrack_world.launcher import FOXGLOVE_HOST as HOST
 
-HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 
 

@@ -15,6 +15,7 @@ import json
 import os
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -114,9 +115,29 @@ def recorder_command(bag_dir: Path) -> list[str]:
     return [sys.executable, "-m", "mstrack_world.recorder", "--all", "-o", str(bag_dir)]
 
 
+FOXGLOVE_HOST = "127.0.0.1"  # where the Foxglove bridge listens
+BRIDGE_START_TIMEOUT_S = 60.0  # for the bridge to listen, before the other processes start
+
+
 def foxglove_command(port: int) -> list[str]:
     """Command line of the Foxglove bridge process of `mstrack run --foxglove`."""
     return [sys.executable, "-m", "mstrack_world.foxglove_bridge", "--port", str(port)]
+
+
+def port_problem(port: int, host: str = FOXGLOVE_HOST) -> str | None:
+    """Why a server could not listen on host:port now (e.g. "Address already in use"), or
+    None if it can: a socket is bound there and closed again."""
+    with socket.socket() as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the bridge's server
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            return exc.strerror or str(exc)
+    return None
+
+
+class BridgeStartError(RuntimeError):
+    """The Foxglove bridge ended, or did not listen in time, before the run started."""
 
 
 # Fast DDS gives each participant of a domain on one host its own unicast ports,
@@ -175,6 +196,7 @@ class ProcessGroup:
     logs: list[IO] = field(default_factory=list)
     # sensor processes whose end was already told (or that the fault plan killed)
     reported: set[int] = field(default_factory=set)
+    observers_told: set[int] = field(default_factory=set)  # pids of those told of already
     forced: list[subprocess.Popen] = field(default_factory=list)  # SIGKILLed by stop()
     log_paths: dict[int, Path] = field(default_factory=dict)  # by pid, of every process
     world_ended_late: bool = False  # exited non-zero after writing its complete record
@@ -437,6 +459,9 @@ def launch(
     except InterruptedRunError:
         print("\nmstrack run: interrupted, stopping all processes", file=sys.stderr)
         code = 130
+    except BridgeStartError as exc:
+        print(f"mstrack run: {exc}", file=sys.stderr)
+        code = 1
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
@@ -484,7 +509,9 @@ def late_exits(group: ProcessGroup, per: int, n: int) -> list[str]:
             f"{how}; shared memory cleaned; log: {group.log_paths[group.world.pid]}"
         )
     others = [("world", group.world)] if group.world else []
-    others += [(f"observer (pid {o.pid})", o) for o in group.observers]
+    others += [
+        (f"observer (pid {o.pid})", o) for o in group.observers if o.pid not in group.observers_told
+    ]
     for name, proc in others:
         if proc in group.forced:
             lines.append(
@@ -538,12 +565,41 @@ def _start_observers(
         )
         group.observers.append(observer)
         group.log_paths[observer.pid] = logs / f"{name}.log"
-    if options.foxglove_port is not None and not quiet:
-        print(
-            f"mstrack run: Foxglove server on ws://127.0.0.1:{options.foxglove_port} "
-            f"(log {logs / 'foxglove.log'})",
-            file=sys.stderr,
-        )
+    if options.foxglove_port is not None:
+        bridge = group.observers[-1]
+        try:
+            address = _bridge_address(bridge, logs / "foxglove.log")
+        except BridgeStartError:
+            group.observers_told.add(bridge.pid)
+            raise
+        if not quiet:
+            print(
+                f"mstrack run: Foxglove server on {address} (log {logs / 'foxglove.log'})",
+                file=sys.stderr,
+            )
+
+
+def _bridge_address(bridge: subprocess.Popen, log: Path) -> str:
+    """The ws:// address the Foxglove bridge serves, once its log says it listens;
+    BridgeStartError if it ends before, or has not listened within BRIDGE_START_TIMEOUT_S."""
+    deadline = time.monotonic() + BRIDGE_START_TIMEOUT_S
+    while True:
+        said = log.read_text(errors="replace").splitlines() if log.exists() else []
+        for line in said:
+            if line.startswith("foxglove ws://"):
+                return line.split()[1]
+        if bridge.poll() is not None:
+            last = f": {said[-1].strip()}" if said else ""
+            raise BridgeStartError(
+                f"the Foxglove bridge (pid {bridge.pid}) {_describe_exit(bridge.returncode)} "
+                f"before it listened{last}; no other process was started (log: {log})"
+            )
+        if time.monotonic() > deadline:
+            raise BridgeStartError(
+                f"the Foxglove bridge (pid {bridge.pid}) did not listen within "
+                f"{BRIDGE_START_TIMEOUT_S:g} s; no other process was started (log: {log})"
+            )
+        time.sleep(0.05)
 
 
 def _describe_exit(code: int) -> str:

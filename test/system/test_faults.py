@@ -22,7 +22,7 @@ from helpers_processes import (
     wait_for_text,
 )
 
-from mstrack_world.launcher import FaultPlan
+from mstrack_world.launcher import FaultPlan, orphan_port_files
 
 pytestmark = pytest.mark.system
 
@@ -84,7 +84,8 @@ def test_lossy_radio_keeps_connectivity_and_matches_sim(run_dir, tmp_path):
 
 def test_world_killed_mid_run_exits_non_zero_naming_the_world(run_dir):
     """SIGKILL of the world at step 10: the sensors get no more downlinks (they hold still),
-    `mstrack run` stops them and exits 1 with a message naming the world process."""
+    `mstrack run` stops them and exits 1 with a message naming the world process; once they
+    have all ended it removes the Fast DDS port files they left, young as they are."""
     res = mstrack(
         "run", CONFIG, "--nodes", "9", "--steps", "100000", "--kill", "world@10",
         "--out", str(run_dir),
@@ -94,6 +95,10 @@ def test_world_killed_mid_run_exits_non_zero_naming_the_world(run_dir):
     assert "at step 1" in res.stderr
     for log in (run_dir / "logs").glob("sensor_*.log"):
         assert "Traceback" not in log.read_text(), log
+    first_port = 7400 + 250 * int(os.environ["ROS_DOMAIN_ID"])
+    domain_ports = [f"fastrtps_port{port}" for port in range(first_port, first_port + 250)]
+    left = orphan_port_files(min_age_s=float("inf"), ended=domain_ports)  # unmapped, any age
+    assert not left, f"Fast DDS port files of the run's domain left: {sorted(left)}"
 
 
 @pytest.mark.parametrize(

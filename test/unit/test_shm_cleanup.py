@@ -11,6 +11,7 @@ from mstrack_world.launcher import (
     exited_uncleanly,
     late_exits,
     orphan_port_files,
+    port_file_base,
     run_recorded,
 )
 
@@ -28,6 +29,25 @@ def test_orphan_port_files_are_the_old_unmapped_port_files(tmp_path):
     found = orphan_port_files(tmp_path, min_age_s=10.0)
     assert sorted(found) == sorted(old)
     assert orphan_port_files(tmp_path / "none", min_age_s=0.0) == []
+
+
+def test_fresh_port_files_of_processes_that_have_all_ended_are_orphans_at_once(tmp_path):
+    """The port files a run's processes mapped (`ended`) are removed once they have all
+    ended, however young, with their `_el` and `sem.…_mutex`; other young ones are kept."""
+    ended = ["fastrtps_port24161", "fastrtps_port7000"]
+    theirs = [
+        tmp_path / "fastrtps_port24161",
+        tmp_path / "fastrtps_port24161_el",
+        tmp_path / "sem.fastrtps_port24161_mutex",
+        tmp_path / "fastrtps_port7000",
+    ]
+    another = tmp_path / "fastrtps_port24163"  # maybe a live process's, being opened
+    for path in [*theirs, another]:
+        path.write_bytes(b"x")
+    found = orphan_port_files(tmp_path, min_age_s=10.0, ended=ended)
+    assert sorted(found) == sorted(theirs)
+    assert port_file_base("sem.fastrtps_port7000_mutex") == "fastrtps_port7000"
+    assert port_file_base("fastrtps_0123456789abcdef") is None
 
 
 def test_processes_that_exited_uncleanly_are_the_ended_ones_with_a_nonzero_code():

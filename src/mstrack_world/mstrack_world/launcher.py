@@ -20,6 +20,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -200,6 +201,7 @@ class ProcessGroup:
     forced: list[subprocess.Popen] = field(default_factory=list)  # SIGKILLed by stop()
     log_paths: dict[int, Path] = field(default_factory=dict)  # by pid, of every process
     world_ended_late: bool = False  # exited non-zero after writing its complete record
+    port_files: set[str] = field(default_factory=set)  # /dev/shm names the processes mapped
 
     @property
     def killed(self) -> bool:
@@ -207,6 +209,13 @@ class ProcessGroup:
 
     def all(self) -> list[subprocess.Popen]:
         return ([self.world] if self.world else []) + self.sensors
+
+    def note_port_files(self) -> None:
+        """Add the Fast DDS port files the live processes of the run map to `port_files`
+        (before they are killed, for `clean_shared_memory` once they have all ended)."""
+        live = [p.pid for p in self.all() + self.observers if p.poll() is None]
+        mapped = mapped_shm_names(live)
+        self.port_files |= {name for name in mapped if port_file_base(name)}
 
     def stop(self, grace_s: float = STOP_GRACE_S) -> None:
         """SIGINT to every live process, SIGKILL to any still alive after `grace_s`;
@@ -244,20 +253,25 @@ class ProcessGroup:
                 self.forced.append(p)
 
 
-def clean_shared_memory() -> None:
+def clean_shared_memory(ended_port_files: Iterable[str] = ()) -> None:
     """Remove Fast DDS shared-memory segments left by killed processes: `fastdds shm clean`
-    for the data segments, then the port files it keeps (`orphan_port_files`)."""
+    for the data segments, then the port files it keeps (`orphan_port_files`), whatever
+    their age those of `ended_port_files` (ones that processes which have all ended used)."""
     tool = Path(sys.executable).parent / "fastdds"
     if tool.exists():
         subprocess.run([str(tool), "shm", "clean"], capture_output=True, timeout=60, check=False)
-    for path in orphan_port_files():
+    for path in orphan_port_files(ended=ended_port_files):
         path.unlink(missing_ok=True)
 
 
-def mapped_shm_names() -> set[str]:
-    """Names of the /dev/shm files some live process maps (from /proc/<pid>/maps)."""
+def mapped_shm_names(pids: Iterable[int] | None = None) -> set[str]:
+    """Names of the /dev/shm files the processes `pids` (default: every live process) map
+    (from /proc/<pid>/maps)."""
     mapped: set[str] = set()
-    for entry in Path("/proc").iterdir():
+    entries = (
+        [Path(f"/proc/{pid}") for pid in pids] if pids is not None else Path("/proc").iterdir()
+    )
+    for entry in entries:
         if not entry.name.isdigit():
             continue
         try:
@@ -270,14 +284,28 @@ def mapped_shm_names() -> set[str]:
     return mapped
 
 
-def orphan_port_files(shm: Path = Path("/dev/shm"), min_age_s: float = 10.0) -> list[Path]:
-    """Fast DDS port files (`fastrtps_port<N>` and its `sem.fastrtps_port<N>_mutex`) that
-    no live process maps and that are older than `min_age_s`. A SIGKILLed participant leaves
-    them behind and `fastdds shm clean` (2.14) does not count them as zombies; hundreds of
-    them slowed a 10-process run from about 60 to about 40 steps/s (measured)."""
+def port_file_base(name: str) -> str | None:
+    """`fastrtps_port<N>` of a Fast DDS port file's name (the port file itself, its `_el`
+    file or its `sem.…_mutex`); None for any other name."""
+    base = name.removeprefix("sem.").removesuffix("_mutex").removesuffix("_el")
+    digits = base.removeprefix("fastrtps_port")
+    return base if digits != base and digits.isdigit() else None
+
+
+def orphan_port_files(
+    shm: Path = Path("/dev/shm"), min_age_s: float = 10.0, ended: Iterable[str] = ()
+) -> list[Path]:
+    """Fast DDS port files (`fastrtps_port<N>`, its `_el` and `sem.fastrtps_port<N>_mutex`)
+    that no live process maps and that are older than `min_age_s` or belong to a port of
+    `ended` (port files that processes which have all ended mapped: a run's, after it; a
+    younger unmapped one may be another process's that is just being opened). A SIGKILLed
+    participant leaves them behind and `fastdds shm clean` (2.14) does not count them as
+    zombies; hundreds of them slowed a 10-process run from about 60 to about 40 steps/s
+    (measured)."""
     files = [*shm.glob("fastrtps_port*"), *shm.glob("sem.fastrtps_port*")]
     if not files:
         return []
+    ended_bases = {port_file_base(name) for name in ended} - {None}
     mapped = mapped_shm_names()
     now = time.time()
     orphans = []
@@ -286,7 +314,7 @@ def orphan_port_files(shm: Path = Path("/dev/shm"), min_age_s: float = 10.0) -> 
             old = now - path.stat().st_mtime > min_age_s
         except OSError:
             continue
-        if old and path.name not in mapped:
+        if (old or port_file_base(path.name) in ended_bases) and path.name not in mapped:
             orphans.append(path)
     return orphans
 
@@ -465,10 +493,11 @@ def launch(
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
-        group.stop()
+        group.note_port_files()
+        group.stop()  # every process of the run has ended after it
         unclean = exited_uncleanly(group.all() + group.observers)
         if group.killed or faults.kills or unclean:
-            clean_shared_memory()
+            clean_shared_memory(group.port_files)
         for line in late_exits(group, per, n):
             print(f"mstrack run: {line}", file=sys.stderr)
     return code
@@ -651,6 +680,7 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
         for at in sorted(k for k in faults.kills if k <= step and k not in done_kills):
             done_kills.add(at)
             for i in faults.kills[at]:
+                group.note_port_files()
                 if i < 0:
                     say(f"mstrack run: killing the world (SIGKILL) at step {step}")
                     group.world.kill()

@@ -133,3 +133,31 @@ def test_a_foxglove_port_in_use_exits_2_before_anything_starts(tmp_path, capsys)
     assert f"--foxglove-port {port}: cannot listen on 127.0.0.1:{port}" in line, line
     assert "in use" in line and "allowed" in line, line
     assert not (out / "logs").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "usage", "error"),
+    [
+        (
+            ["sim", CONFIG, "--nodse", "5"],
+            "usage: mstrack sim ",
+            "mstrack sim: error: unrecognized arguments: --nodse 5; --nodse: did you mean --nodes?",
+        ),
+        (
+            ["bag", "play", "runs/demo/bag", "--lopp"],
+            "usage: mstrack bag play ",
+            "mstrack bag play: error: unrecognized arguments: --lopp; --lopp: did you mean --loop?",
+        ),
+    ],
+)
+def test_a_misspelt_option_shows_the_subcommands_usage_and_its_nearest_option(
+    argv, usage, error, capsys
+):
+    """The usage of the subcommand given the option (not the top-level one) and the
+    subcommand's option nearest to it; exit code 2."""
+    with pytest.raises(SystemExit) as ended:
+        main(argv)
+    assert ended.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith(usage), err
+    assert err.strip().splitlines()[-1] == error

@@ -5,6 +5,7 @@ the tools around a run (`record`, `bag`, `topics`, `nodes`, `echo`, `hz`, `repor
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import sys
 from dataclasses import replace
@@ -286,9 +287,38 @@ def _print_summary(out: Path) -> None:
     print(f"wrote {path} and {out / 'run.npz'}")
 
 
+def _subcommand_parser(parser: argparse.ArgumentParser, args: argparse.Namespace):
+    """The parser of the (innermost) subcommand `args` were parsed for, e.g. `mstrack sim`'s
+    or `mstrack bag play`'s; `parser` itself when there is none."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            chosen = action.choices.get(getattr(args, action.dest, None))
+            if chosen is not None:
+                return _subcommand_parser(chosen, args)
+    return parser
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    """The arguments; an unknown one ends the program (exit 2) with the usage of the
+    subcommand it was given to and the nearest of that subcommand's options."""
+    parser = build_parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        sub = _subcommand_parser(parser, args)
+        options = [o for a in sub._actions for o in a.option_strings if o.startswith("--")]
+        hints = []
+        for item in unknown:
+            name = item.partition("=")[0]
+            near = difflib.get_close_matches(name, options, n=2, cutoff=0.75)
+            if name.startswith("-") and near:
+                hints.append(f"{name}: did you mean {' or '.join(near)}?")
+        sub.error(f"unrecognized arguments: {' '.join(unknown)}" + "".join(f"; {h}" for h in hints))
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `mstrack` console script."""
-    args = build_parser().parse_args(argv)
+    args = _parse(argv)
     if args.command == "sweep":
         return _sweep(args)
     if args.command in cli_tools.TOOL_COMMANDS:

@@ -82,6 +82,31 @@ def test_plan_rejects_a_bad_kind_and_a_bad_policy():
 
 
 @pytest.mark.parametrize(
+    ("kind", "setting", "swept"),
+    [
+        ("noise", "noise_var=0.5", "sets noise_var itself"),
+        ("speed", "target_speed=6", "sets target_speed itself"),
+        ("density", "nodes=9", "sets layout, layout_columns, layout_origin, layout_spacing, nodes"),
+        ("density", "layout_spacing=20", "sets layout, layout_columns"),
+        ("noise", "seed=4", "--seeds N"),
+        ("noise", "policy=static", "--policy P"),
+    ],
+)
+def test_a_set_of_what_the_sweep_sets_itself_exits_2_naming_it(
+    kind, setting, swept, tmp_path, capsys
+):
+    """--set of the swept parameter (or the seed, the policy) would be overridden by the
+    sweep's own values without a word: refused before anything runs, naming it."""
+    args = ["--seeds", "1", "--set", setting, "--out", str(tmp_path / "sw"), "--quiet"]
+    assert main(["sweep", kind, CONFIG, *args]) == 2
+    assert not (tmp_path / "sw").exists()
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    key = setting.partition("=")[0]
+    assert line.startswith(f"mstrack sweep: error: --set {key}: ") and swept in line, line
+    assert "allowed" in line, line
+
+
+@pytest.mark.parametrize(
     "args",
     [
         ["sweep", "wind", CONFIG],

@@ -177,14 +177,27 @@ def plan_tasks(
     policies: list[str],
     overrides: dict[str, Any] | None = None,
 ) -> tuple[list[SweepValue], list[Task]]:
-    """The values and tasks of a sweep; ScenarioError on a bad kind or a scenario any value
-    makes invalid (checked before anything runs)."""
+    """The values and tasks of a sweep; ScenarioError on a bad kind, an override of what the
+    sweep sets itself (the swept parameters, seed, policy) or a scenario any value makes
+    invalid (checked before anything runs)."""
     if kind not in SWEEPS:
         raise ScenarioError(f"sweep kind {kind!r}: unknown; allowed: {', '.join(SWEEPS)}")
     if seeds < 1:
         raise ScenarioError(f"--seeds {seeds}: allowed: an integer >= 1")
     base = load_scenario(config, overrides)
     values = SWEEPS[kind][1](base)
+    swept = sorted({key for value in values for key in value.overrides})
+    for key in overrides or {}:
+        if key in swept:
+            raise ScenarioError(
+                f"--set {key}: the {kind} sweep varies the {SWEEPS[kind][0]} and sets "
+                f"{', '.join(swept)} itself; allowed: --set of any other parameter"
+            )
+        if key in ("seed", "policy"):
+            own = "--seeds N (seeds 1..N)" if key == "seed" else "--policy P ..."
+            raise ScenarioError(
+                f"--set {key}: a sweep sets the {key} of each run itself; allowed: {own}"
+            )
     tasks = []
     for vi, value in enumerate(values):
         merged = {**(overrides or {}), **value.overrides}

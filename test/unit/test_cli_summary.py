@@ -1,4 +1,5 @@
-"""The one-line summary `mstrack sim` and `mstrack run` print after a run."""
+"""The one-line summary `mstrack sim` and `mstrack run` print after a run: the figures of its
+target kind."""
 
 from __future__ import annotations
 
@@ -26,3 +27,33 @@ def test_a_run_summary_shows_failures_always_and_absences_when_there_are_any(tmp
     run.update(failed_nodes=[4], absent_at_start=[3], joined_late=[3])
     line = _printed(tmp_path, capsys, run)
     assert line == "rmse_m=1  failed_nodes=[4]  absent_at_start=[3]  joined_late=[3]"
+    run.update(rejoined_nodes=[4])
+    line = _printed(tmp_path, capsys, run)
+    assert line.endswith("joined_late=[3]  rejoined_nodes=[4]"), line
+
+
+def test_a_source_run_shows_the_source_figures_and_not_the_point_targets(tmp_path, capsys):
+    """A source run (summary with source_error_m): source_error_m and visible, not the
+    point-target PCRLB, NEES and coverage; collisions with obstacles; rejoined nodes."""
+    run = {
+        "rmse_m": 2.8,
+        "rmse_over_pcrlb": 7.13,
+        "nees_mean": 2.45,
+        "mean_det_p": 26.1,
+        "coverage": 0.79,
+        "connected": 1.0,
+        "source_error_m": 0.8597,
+        "visible": 0.7857,
+        "min_clearance_m": 10.3,
+        "collisions": 0,
+        "failed_nodes": [2],
+        "rejoined_nodes": [2],
+        "joined_late": [],
+    }
+    assert _printed(tmp_path, capsys, run) == (
+        "source_error_m=0.8597  visible=0.7857  mean_det_p=26.1  connected=1  collisions=0  "
+        "failed_nodes=[2]  rejoined_nodes=[2]"
+    )
+    run.update(source_error_m=None, rejoined_nodes=[])  # never tracked after the burn-in
+    line = _printed(tmp_path, capsys, run)
+    assert line == "visible=0.7857  mean_det_p=26.1  connected=1  collisions=0  failed_nodes=[2]"

@@ -258,31 +258,31 @@ def _output_dir(args: argparse.Namespace, mode: str) -> Path:
     return out
 
 
+# The figures of the one-line summary by target kind (README, "Metrics"): a source run's
+# PCRLB and NEES are those of a point target's motion model, and visible is its coverage.
+POINT_FIGURES = ("rmse_m", "rmse_over_pcrlb", "nees_mean", "mean_det_p", "coverage")
+SOURCE_FIGURES = ("source_error_m", "visible", "mean_det_p")
+RUN_FIGURES = ("connected", "active_nodes_mean", "distance_m", "steps_per_s")
+# mstrack run only: failed_nodes always, the others when not empty
+NODE_LISTS = ("failed_nodes", "absent_at_start", "joined_late", "rejoined_nodes")
+
+
 def _print_summary(out: Path) -> None:
+    """One line of the run's main figures (those of its target kind), and where it is."""
     path = out / "summary.json"
     if not path.exists():
         return
     s = json.loads(path.read_text())
-    keys = (
-        "rmse_m",
-        "rmse_over_pcrlb",
-        "nees_mean",
-        "mean_det_p",
-        "coverage",
-        "connected",
-        "active_nodes_mean",
-        "distance_m",
-        "steps_per_s",
-        "failed_nodes",  # mstrack run only, as the two below (shown when not empty)
-        "absent_at_start",
-        "joined_late",
-    )
+    keys = [*(SOURCE_FIGURES if "source_error_m" in s else POINT_FIGURES), *RUN_FIGURES]
+    if s.get("min_clearance_m") is not None:  # obstacles: the hard constraint's count
+        keys.append("collisions")
+    keys += NODE_LISTS
 
     def shown(value: object) -> object:
         return f"{value:.4g}" if isinstance(value, float) else value
 
     present = [k for k in keys if s.get(k) is not None]
-    present = [k for k in present if s[k] or k not in ("absent_at_start", "joined_late")]
+    present = [k for k in present if s[k] or k not in NODE_LISTS[1:]]
     print("  ".join(f"{k}={shown(s[k])}" for k in present))
     print(f"wrote {path} and {out / 'run.npz'}")
 

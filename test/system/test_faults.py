@@ -19,9 +19,10 @@ from helpers_processes import (
     mstrack,
     orphan_shm_segments,
     processes_mentioning,
+    wait_for_text,
 )
 
-from mstrack_world.launcher import FaultPlan
+from mstrack_world.launcher import FaultPlan, orphan_port_files
 
 pytestmark = pytest.mark.system
 
@@ -83,7 +84,8 @@ def test_lossy_radio_keeps_connectivity_and_matches_sim(run_dir, tmp_path):
 
 def test_world_killed_mid_run_exits_non_zero_naming_the_world(run_dir):
     """SIGKILL of the world at step 10: the sensors get no more downlinks (they hold still),
-    `mstrack run` stops them and exits 1 with a message naming the world process."""
+    `mstrack run` stops them and exits 1 with a message naming the world process; once they
+    have all ended it removes the Fast DDS port files they left, young as they are."""
     res = mstrack(
         "run", CONFIG, "--nodes", "9", "--steps", "100000", "--kill", "world@10",
         "--out", str(run_dir),
@@ -93,6 +95,10 @@ def test_world_killed_mid_run_exits_non_zero_naming_the_world(run_dir):
     assert "at step 1" in res.stderr
     for log in (run_dir / "logs").glob("sensor_*.log"):
         assert "Traceback" not in log.read_text(), log
+    first_port = 7400 + 250 * int(os.environ["ROS_DOMAIN_ID"])
+    domain_ports = [f"fastrtps_port{port}" for port in range(first_port, first_port + 250)]
+    left = orphan_port_files(min_age_s=float("inf"), ended=domain_ports)  # unmapped, any age
+    assert not left, f"Fast DDS port files of the run's domain left: {sorted(left)}"
 
 
 @pytest.mark.parametrize(
@@ -199,10 +205,11 @@ def test_a_sensor_process_dead_before_the_start_is_not_waited_for_and_can_join_l
     """A sensor process that dies before the world has started: `mstrack run` says so at
     once and tells the world, which starts without it instead of waiting startup_timeout_s
     (600 s here, beyond this test's time-out); the process started again at step 2 says
-    hello and joins, and the summary names the node as absent at the start and joined late."""
+    hello and joins, and the summary names the node as absent at the start and joined late.
+    (A --rejoin must follow a kill of its node: `--kill 3@1` finds the process dead already.)"""
     proc = subprocess.Popen(
         [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
-         "--steps", "600", "--set", "startup_timeout_s=600", "--rejoin", "3@2",
+         "--steps", "600", "--set", "startup_timeout_s=600", "--kill", "3@1", "--rejoin", "3@2",
          "--out", str(run_dir), "--quiet"],
         stderr=subprocess.PIPE,
         text=True,
@@ -225,6 +232,32 @@ def test_a_sensor_process_dead_before_the_start_is_not_waited_for_and_can_join_l
     assert summary["joined_late"] == [3] and summary["rejoined_nodes"] == [], summary
     assert summary["complete"] is True and summary["steps"] == 600
     assert not arrays["alive"][0, 3] and arrays["alive"][-1, 3]
+
+
+def test_a_sensor_process_that_exits_cleanly_mid_run_is_told_of(run_dir):
+    """SIGTERM from outside to node 3's process mid-run: it shuts down cleanly (exit code 0)
+    before the run's end, and `mstrack run` tells of it as of any other death."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
+         "--steps", "100000", "--out", str(run_dir), "--quiet"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        assert wait_for_text(run_dir / "logs" / "world.log", "starting", timeout_s=120)
+        time.sleep(2.0)  # well into the run
+        (pid,) = set(processes_mentioning(str(run_dir))) & set(processes_mentioning("node_id:=3"))
+        os.kill(pid, signal.SIGTERM)
+        deadline = time.monotonic() + 30
+        while pid in processes_mentioning(str(run_dir)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)  # the launcher looks every 0.1 s
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    told = f"the sensor process of node 3 (pid {pid}) exited with code 0 at step "
+    assert told in err and "the world goes on without it" in err, err
 
 
 def test_a_sensor_process_killed_by_the_fault_plan_at_step_0_is_not_waited_for(run_dir):

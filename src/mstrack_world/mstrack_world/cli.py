@@ -5,6 +5,7 @@ the tools around a run (`record`, `bag`, `topics`, `nodes`, `echo`, `hz`, `repor
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import sys
 from dataclasses import replace
@@ -14,6 +15,7 @@ import yaml
 
 from mstrack_node.core.tracker import POLICIES
 from mstrack_world import cli_tools
+from mstrack_world.run_record import ExistingRunError, check_run_dir
 from mstrack_world.scenario import ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
@@ -27,6 +29,12 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, help="number of steps (world.steps)")
     p.add_argument("--seed", type=int, help="random seed (world.seed)")
     p.add_argument("--out", type=Path, help="output folder (default runs/<scenario>-<mode>)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the run the output folder holds (summary.json, run.npz); without it "
+        "such a folder is refused",
+    )
     p.add_argument(
         "--policy",
         help="motion policy: " + ", ".join(POLICIES) + " (default: the scenario's, paper)",
@@ -77,7 +85,8 @@ def _run_arguments(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="ID@STEP",
-        help="start the process of sensor node ID again at step STEP (after --kill)",
+        help="start the process of sensor node ID again at step STEP, after a kill of it "
+        "(--kill ID@K or --kill-fraction, K < STEP)",
     )
     p.add_argument(
         "--nodes-per-process",
@@ -172,7 +181,8 @@ def _load(args: argparse.Namespace):
 
 
 def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
-    """The FaultPlan of --kill-fraction, --kill and --rejoin; ScenarioError if malformed."""
+    """The FaultPlan of --kill-fraction, --kill and --rejoin; ScenarioError if malformed or
+    if a --rejoin does not follow a kill of its node."""
     from mstrack_world.launcher import FaultPlan
 
     plan = FaultPlan()
@@ -182,6 +192,8 @@ def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
                 f"--kill-fraction {args.kill_fraction}; allowed: a number in [0, 1]"
             )
         plan = FaultPlan.random(nodes, steps, args.kill_fraction, args.kill_seed)
+    by_fraction = f"--kill-fraction {args.kill_fraction} --kill-seed {args.kill_seed}"
+    events = [(k, i, "kill", by_fraction) for k, ids in plan.kills.items() for i in ids]
     for option, items in (("--kill", args.kill), ("--rejoin", args.rejoin)):
         for item in items:
             who, sep, at = item.partition("@")
@@ -199,11 +211,48 @@ def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
             plan = plan.merged(
                 FaultPlan(kills=table) if option == "--kill" else FaultPlan(rejoins=table)
             )
+            events.append((step, node, option.lstrip("-"), f"{option} {item}"))
+    _check_rejoins(events)
     return plan
 
 
+def _check_rejoins(events: list[tuple[int, int, str, str]]) -> None:
+    """ScenarioError unless each rejoin comes at a step after a kill of its node that no
+    other rejoin has undone. `events`: (step, node id, "kill" or "rejoin", the option)."""
+    for node in sorted({i for _, i, what, _ in events if what == "rejoin"}):
+        # at one step a rejoin counts before a kill: it is not after that kill
+        timeline = sorted((k, what == "kill", by) for k, i, what, by in events if i == node)
+        killed, restarted_by = False, ""
+        for step, is_kill, by in timeline:
+            if is_kill:
+                killed = True
+            elif killed:
+                killed, restarted_by = False, by
+            else:
+                later_kills = [(k, b) for k, kill, b in timeline if kill]
+                if restarted_by:
+                    why = f"node {node} runs again since {restarted_by} and is not killed between"
+                elif later_kills:
+                    first, first_by = later_kills[0]
+                    why = f"node {node} is killed at step {first} ({first_by}), "
+                    why += f"not before step {step}"
+                else:
+                    why = f"no kill of node {node} is planned (--kill {node}@K or --kill-fraction)"
+                raise ScenarioError(
+                    f"{by}: {why}; allowed: a --rejoin of node {node} at a step after its "
+                    f"kill, e.g. --kill {node}@K --rejoin {node}@STEP with K < STEP"
+                )
+
+
 def _output_dir(args: argparse.Namespace, mode: str) -> Path:
+    """The writable output folder of the run; one holding a run (summary.json, run.npz) only
+    with --overwrite (`run` and `sim`)."""
     out = args.out if args.out is not None else Path("runs") / f"{Path(args.config).stem}-{mode}"
+    if mode in ("run", "sim"):
+        try:
+            check_run_dir(out, args.overwrite)
+        except ExistingRunError as exc:
+            raise ScenarioError(str(exc)) from None
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"
@@ -216,38 +265,67 @@ def _output_dir(args: argparse.Namespace, mode: str) -> Path:
     return out
 
 
+# The figures of the one-line summary by target kind (README, "Metrics"): a source run's
+# PCRLB and NEES are those of a point target's motion model, and visible is its coverage.
+POINT_FIGURES = ("rmse_m", "rmse_over_pcrlb", "nees_mean", "mean_det_p", "coverage")
+SOURCE_FIGURES = ("source_error_m", "visible", "mean_det_p")
+RUN_FIGURES = ("connected", "active_nodes_mean", "distance_m", "steps_per_s")
+# mstrack run only: failed_nodes always, the others when not empty
+NODE_LISTS = ("failed_nodes", "absent_at_start", "joined_late", "rejoined_nodes")
+
+
 def _print_summary(out: Path) -> None:
+    """One line of the run's main figures (those of its target kind), and where it is."""
     path = out / "summary.json"
     if not path.exists():
         return
     s = json.loads(path.read_text())
-    keys = (
-        "rmse_m",
-        "rmse_over_pcrlb",
-        "nees_mean",
-        "mean_det_p",
-        "coverage",
-        "connected",
-        "active_nodes_mean",
-        "distance_m",
-        "steps_per_s",
-        "failed_nodes",  # mstrack run only, as the two below (shown when not empty)
-        "absent_at_start",
-        "joined_late",
-    )
+    keys = [*(SOURCE_FIGURES if "source_error_m" in s else POINT_FIGURES), *RUN_FIGURES]
+    if s.get("min_clearance_m") is not None:  # obstacles: the hard constraint's count
+        keys.append("collisions")
+    keys += NODE_LISTS
 
     def shown(value: object) -> object:
         return f"{value:.4g}" if isinstance(value, float) else value
 
     present = [k for k in keys if s.get(k) is not None]
-    present = [k for k in present if s[k] or k not in ("absent_at_start", "joined_late")]
+    present = [k for k in present if s[k] or k not in NODE_LISTS[1:]]
     print("  ".join(f"{k}={shown(s[k])}" for k in present))
     print(f"wrote {path} and {out / 'run.npz'}")
 
 
+def _subcommand_parser(parser: argparse.ArgumentParser, args: argparse.Namespace):
+    """The parser of the (innermost) subcommand `args` were parsed for, e.g. `mstrack sim`'s
+    or `mstrack bag play`'s; `parser` itself when there is none."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            chosen = action.choices.get(getattr(args, action.dest, None))
+            if chosen is not None:
+                return _subcommand_parser(chosen, args)
+    return parser
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    """The arguments; an unknown one ends the program (exit 2) with the usage of the
+    subcommand it was given to and the nearest of that subcommand's options."""
+    parser = build_parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        sub = _subcommand_parser(parser, args)
+        options = [o for a in sub._actions for o in a.option_strings if o.startswith("--")]
+        hints = []
+        for item in unknown:
+            name = item.partition("=")[0]
+            near = difflib.get_close_matches(name, options, n=2, cutoff=0.75)
+            if name.startswith("-") and near:
+                hints.append(f"{name}: did you mean {' or '.join(near)}?")
+        sub.error(f"unrecognized arguments: {' '.join(unknown)}" + "".join(f"; {h}" for h in hints))
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `mstrack` console script."""
-    args = build_parser().parse_args(argv)
+    args = _parse(argv)
     if args.command == "sweep":
         return _sweep(args)
     if args.command in cli_tools.TOOL_COMMANDS:
@@ -290,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
         faults=faults,
         nodes_per_process=args.nodes_per_process,
         transport=args.transport,
+        overwrite=args.overwrite,
     )
     code = launch(scenario, out, quiet=args.quiet, options=options)
     _print_summary(out)

@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-from mstrack_world.launcher import RunOptions, ros_environment
+from mstrack_world.launcher import FOXGLOVE_HOST, RunOptions, port_problem, ros_environment
 from mstrack_world.number_option import InRange
 
 EXIT_BAD_INPUT = 2
@@ -156,6 +156,13 @@ def apply_domain(args: argparse.Namespace) -> str | None:
 
 def run_options(args: argparse.Namespace, out: Path) -> RunOptions | str:
     """RunOptions of `mstrack run`, or an error message naming what is wrong."""
+    problem = port_problem(args.foxglove_port) if args.foxglove else None
+    if problem:
+        return (
+            f"--foxglove-port {args.foxglove_port}: cannot listen on "
+            f"{FOXGLOVE_HOST}:{args.foxglove_port} ({problem}); allowed: a port no other "
+            "program uses, or 0 for any free one"
+        )
     if args.bag:
         from mstrack_world.bag import BagError, check_new_bag_dir
 

@@ -15,10 +15,12 @@ import json
 import os
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -28,6 +30,7 @@ import yaml
 
 from mstrack_msgs_py import wire
 from mstrack_world.domains import free_domain_id
+from mstrack_world.run_record import check_run_dir, recorded_run_files
 from mstrack_world.scenario import Scenario
 
 STOP_GRACE_S = 10.0
@@ -54,6 +57,7 @@ class RunOptions:
     faults: FaultPlan | None = None  # processes to kill or start again at given steps
     nodes_per_process: int | None = None  # None: one per node while that fits
     transport: str = "auto"  # auto, shm or udp (see plan_processes)
+    overwrite: bool = False  # replace a run the output folder holds (else ExistingRunError)
 
     @property
     def observers(self) -> int:
@@ -112,9 +116,29 @@ def recorder_command(bag_dir: Path) -> list[str]:
     return [sys.executable, "-m", "mstrack_world.recorder", "--all", "-o", str(bag_dir)]
 
 
+FOXGLOVE_HOST = "127.0.0.1"  # where the Foxglove bridge listens
+BRIDGE_START_TIMEOUT_S = 60.0  # for the bridge to listen, before the other processes start
+
+
 def foxglove_command(port: int) -> list[str]:
     """Command line of the Foxglove bridge process of `mstrack run --foxglove`."""
     return [sys.executable, "-m", "mstrack_world.foxglove_bridge", "--port", str(port)]
+
+
+def port_problem(port: int, host: str = FOXGLOVE_HOST) -> str | None:
+    """Why a server could not listen on host:port now (e.g. "Address already in use"), or
+    None if it can: a socket is bound there and closed again."""
+    with socket.socket() as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the bridge's server
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            return exc.strerror or str(exc)
+    return None
+
+
+class BridgeStartError(RuntimeError):
+    """The Foxglove bridge ended, or did not listen in time, before the run started."""
 
 
 # Fast DDS gives each participant of a domain on one host its own unicast ports,
@@ -173,9 +197,11 @@ class ProcessGroup:
     logs: list[IO] = field(default_factory=list)
     # sensor processes whose end was already told (or that the fault plan killed)
     reported: set[int] = field(default_factory=set)
+    observers_told: set[int] = field(default_factory=set)  # pids of those told of already
     forced: list[subprocess.Popen] = field(default_factory=list)  # SIGKILLed by stop()
     log_paths: dict[int, Path] = field(default_factory=dict)  # by pid, of every process
     world_ended_late: bool = False  # exited non-zero after writing its complete record
+    port_files: set[str] = field(default_factory=set)  # /dev/shm names the processes mapped
 
     @property
     def killed(self) -> bool:
@@ -183,6 +209,13 @@ class ProcessGroup:
 
     def all(self) -> list[subprocess.Popen]:
         return ([self.world] if self.world else []) + self.sensors
+
+    def note_port_files(self) -> None:
+        """Add the Fast DDS port files the live processes of the run map to `port_files`
+        (before they are killed, for `clean_shared_memory` once they have all ended)."""
+        live = [p.pid for p in self.all() + self.observers if p.poll() is None]
+        mapped = mapped_shm_names(live)
+        self.port_files |= {name for name in mapped if port_file_base(name)}
 
     def stop(self, grace_s: float = STOP_GRACE_S) -> None:
         """SIGINT to every live process, SIGKILL to any still alive after `grace_s`;
@@ -220,20 +253,25 @@ class ProcessGroup:
                 self.forced.append(p)
 
 
-def clean_shared_memory() -> None:
+def clean_shared_memory(ended_port_files: Iterable[str] = ()) -> None:
     """Remove Fast DDS shared-memory segments left by killed processes: `fastdds shm clean`
-    for the data segments, then the port files it keeps (`orphan_port_files`)."""
+    for the data segments, then the port files it keeps (`orphan_port_files`), whatever
+    their age those of `ended_port_files` (ones that processes which have all ended used)."""
     tool = Path(sys.executable).parent / "fastdds"
     if tool.exists():
         subprocess.run([str(tool), "shm", "clean"], capture_output=True, timeout=60, check=False)
-    for path in orphan_port_files():
+    for path in orphan_port_files(ended=ended_port_files):
         path.unlink(missing_ok=True)
 
 
-def mapped_shm_names() -> set[str]:
-    """Names of the /dev/shm files some live process maps (from /proc/<pid>/maps)."""
+def mapped_shm_names(pids: Iterable[int] | None = None) -> set[str]:
+    """Names of the /dev/shm files the processes `pids` (default: every live process) map
+    (from /proc/<pid>/maps)."""
     mapped: set[str] = set()
-    for entry in Path("/proc").iterdir():
+    entries = (
+        [Path(f"/proc/{pid}") for pid in pids] if pids is not None else Path("/proc").iterdir()
+    )
+    for entry in entries:
         if not entry.name.isdigit():
             continue
         try:
@@ -246,14 +284,28 @@ def mapped_shm_names() -> set[str]:
     return mapped
 
 
-def orphan_port_files(shm: Path = Path("/dev/shm"), min_age_s: float = 10.0) -> list[Path]:
-    """Fast DDS port files (`fastrtps_port<N>` and its `sem.fastrtps_port<N>_mutex`) that
-    no live process maps and that are older than `min_age_s`. A SIGKILLed participant leaves
-    them behind and `fastdds shm clean` (2.14) does not count them as zombies; hundreds of
-    them slowed a 10-process run from about 60 to about 40 steps/s (measured)."""
+def port_file_base(name: str) -> str | None:
+    """`fastrtps_port<N>` of a Fast DDS port file's name (the port file itself, its `_el`
+    file or its `sem.…_mutex`); None for any other name."""
+    base = name.removeprefix("sem.").removesuffix("_mutex").removesuffix("_el")
+    digits = base.removeprefix("fastrtps_port")
+    return base if digits != base and digits.isdigit() else None
+
+
+def orphan_port_files(
+    shm: Path = Path("/dev/shm"), min_age_s: float = 10.0, ended: Iterable[str] = ()
+) -> list[Path]:
+    """Fast DDS port files (`fastrtps_port<N>`, its `_el` and `sem.fastrtps_port<N>_mutex`)
+    that no live process maps and that are older than `min_age_s` or belong to a port of
+    `ended` (port files that processes which have all ended mapped: a run's, after it; a
+    younger unmapped one may be another process's that is just being opened). A SIGKILLed
+    participant leaves them behind and `fastdds shm clean` (2.14) does not count them as
+    zombies; hundreds of them slowed a 10-process run from about 60 to about 40 steps/s
+    (measured)."""
     files = [*shm.glob("fastrtps_port*"), *shm.glob("sem.fastrtps_port*")]
     if not files:
         return []
+    ended_bases = {port_file_base(name) for name in ended} - {None}
     mapped = mapped_shm_names()
     now = time.time()
     orphans = []
@@ -262,7 +314,7 @@ def orphan_port_files(shm: Path = Path("/dev/shm"), min_age_s: float = 10.0) -> 
             old = now - path.stat().st_mtime > min_age_s
         except OSError:
             continue
-        if old and path.name not in mapped:
+        if (old or port_file_base(path.name) in ended_bases) and path.name not in mapped:
             orphans.append(path)
     return orphans
 
@@ -353,27 +405,31 @@ def transport_environment(env: dict[str, str], transport: str, out_dir: Path) ->
 
 
 OBSERVER_LINGER_S = 0.5  # after the world ends, for its last messages to reach the observers
+CLEAN_EXIT_SETTLE_S = 0.2  # for the world's line of its last step, when a sensor exits with 0
 
 
 def launch(
     scenario: Scenario, out_dir: Path, quiet: bool = False, options: RunOptions | None = None
 ) -> int:
     """Run the scenario as separate processes; returns the exit code for `mstrack run`.
-    With `options.bag`, DIR/bag must not exist yet (the caller checks).
+    With `options.bag`, DIR/bag must not exist yet (the caller checks). A run DIR already
+    holds is replaced only with `options.overwrite` (else ExistingRunError, before anything).
 
-    The launcher watches every process: a sensor process that dies is reported (the world
-    goes on without it); a world that dies ends the run with exit code 1 and a message.
+    The launcher watches every process: a sensor process that ends before the last step,
+    whatever its exit code, is reported (the world goes on without it); a world that dies
+    ends the run with exit code 1 and a message.
     `options.faults` kills processes with SIGKILL, or starts them again, at given steps."""
     options = options or RunOptions()
     n = scenario.world["nodes"]
     steps = scenario.world["steps"]
     per, transport = plan_processes(n, options.nodes_per_process, options.transport)
     faults = options.faults or FaultPlan()
+    check_run_dir(out_dir, options.overwrite)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = out_dir / "logs"
     logs.mkdir(exist_ok=True)
-    for stale in ("summary.json", "run.npz"):
-        (out_dir / stale).unlink(missing_ok=True)
+    for replaced in recorded_run_files(out_dir):  # with options.overwrite
+        (out_dir / replaced).unlink()
     params_file = out_dir / "params.yaml"
     write_parameter_file(scenario, params_file, out_dir, options)
     env = transport_environment(ros_environment(), transport, out_dir)
@@ -431,13 +487,17 @@ def launch(
     except InterruptedRunError:
         print("\nmstrack run: interrupted, stopping all processes", file=sys.stderr)
         code = 130
+    except BridgeStartError as exc:
+        print(f"mstrack run: {exc}", file=sys.stderr)
+        code = 1
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
-        group.stop()
+        group.note_port_files()
+        group.stop()  # every process of the run has ended after it
         unclean = exited_uncleanly(group.all() + group.observers)
         if group.killed or faults.kills or unclean:
-            clean_shared_memory()
+            clean_shared_memory(group.port_files)
         for line in late_exits(group, per, n):
             print(f"mstrack run: {line}", file=sys.stderr)
     return code
@@ -478,7 +538,9 @@ def late_exits(group: ProcessGroup, per: int, n: int) -> list[str]:
             f"{how}; shared memory cleaned; log: {group.log_paths[group.world.pid]}"
         )
     others = [("world", group.world)] if group.world else []
-    others += [(f"observer (pid {o.pid})", o) for o in group.observers]
+    others += [
+        (f"observer (pid {o.pid})", o) for o in group.observers if o.pid not in group.observers_told
+    ]
     for name, proc in others:
         if proc in group.forced:
             lines.append(
@@ -494,8 +556,8 @@ def late_exits(group: ProcessGroup, per: int, n: int) -> list[str]:
 
 
 def run_recorded(out_dir: Path) -> bool:
-    """The world wrote this run's complete record (`mstrack run` removes an old summary.json
-    before it starts the world)."""
+    """The world wrote this run's complete record (`mstrack run --overwrite` removes an old
+    summary.json before it starts the world; without it there is none)."""
     try:
         return json.loads((out_dir / "summary.json").read_text()).get("complete") is True
     except (OSError, ValueError, AttributeError):
@@ -532,12 +594,41 @@ def _start_observers(
         )
         group.observers.append(observer)
         group.log_paths[observer.pid] = logs / f"{name}.log"
-    if options.foxglove_port is not None and not quiet:
-        print(
-            f"mstrack run: Foxglove server on ws://127.0.0.1:{options.foxglove_port} "
-            f"(log {logs / 'foxglove.log'})",
-            file=sys.stderr,
-        )
+    if options.foxglove_port is not None:
+        bridge = group.observers[-1]
+        try:
+            address = _bridge_address(bridge, logs / "foxglove.log")
+        except BridgeStartError:
+            group.observers_told.add(bridge.pid)
+            raise
+        if not quiet:
+            print(
+                f"mstrack run: Foxglove server on {address} (log {logs / 'foxglove.log'})",
+                file=sys.stderr,
+            )
+
+
+def _bridge_address(bridge: subprocess.Popen, log: Path) -> str:
+    """The ws:// address the Foxglove bridge serves, once its log says it listens;
+    BridgeStartError if it ends before, or has not listened within BRIDGE_START_TIMEOUT_S."""
+    deadline = time.monotonic() + BRIDGE_START_TIMEOUT_S
+    while True:
+        said = log.read_text(errors="replace").splitlines() if log.exists() else []
+        for line in said:
+            if line.startswith("foxglove ws://"):
+                return line.split()[1]
+        if bridge.poll() is not None:
+            last = f": {said[-1].strip()}" if said else ""
+            raise BridgeStartError(
+                f"the Foxglove bridge (pid {bridge.pid}) {_describe_exit(bridge.returncode)} "
+                f"before it listened{last}; no other process was started (log: {log})"
+            )
+        if time.monotonic() > deadline:
+            raise BridgeStartError(
+                f"the Foxglove bridge (pid {bridge.pid}) did not listen within "
+                f"{BRIDGE_START_TIMEOUT_S:g} s; no other process was started (log: {log})"
+            )
+        time.sleep(0.05)
 
 
 def _describe_exit(code: int) -> str:
@@ -550,7 +641,8 @@ def _describe_exit(code: int) -> str:
 
 
 def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
-    """Follow the world's progress, carry out the fault plan, report every death."""
+    """Follow the world's progress, carry out the fault plan, report every process that
+    ends before the run does."""
     assert group.world is not None and group.world.stdout is not None
     lines: queue.Queue[str | None] = queue.Queue()
 
@@ -565,23 +657,30 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
     done_rejoins: set[int] = set()
     reported = group.reported
     attempts: dict[int, int] = {}
-    while True:
+
+    def take_lines(timeout_s: float) -> None:
+        """Every line the world has printed so far, waiting up to `timeout_s` for one."""
+        nonlocal step, start, eof
         try:
-            line = lines.get(timeout=0.1)
+            line = lines.get(timeout=timeout_s) if timeout_s > 0 else lines.get_nowait()
+            while True:
+                parts = [] if line is None else line.split()
+                eof = eof or line is None
+                if len(parts) == 3 and parts[0] == "progress":
+                    step = int(parts[1])
+                    if not quiet:
+                        start = start if start is not None else time.monotonic()
+                        _show_progress(step, steps, start)
+                line = lines.get_nowait()
         except queue.Empty:
-            line = ""
-        if line is None:
-            eof = True
-        elif line:
-            parts = line.split()
-            if len(parts) == 3 and parts[0] == "progress":
-                step = int(parts[1])
-                if not quiet:
-                    start = start if start is not None else time.monotonic()
-                    _show_progress(step, steps, start)
+            pass
+
+    while True:
+        take_lines(0.1)
         for at in sorted(k for k in faults.kills if k <= step and k not in done_kills):
             done_kills.add(at)
             for i in faults.kills[at]:
+                group.note_port_files()
                 if i < 0:
                     say(f"mstrack run: killing the world (SIGKILL) at step {step}")
                     group.world.kill()
@@ -607,23 +706,31 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                     reported.discard(p)
         for p, proc in enumerate(group.sensors):
             rc = proc.poll()
-            if rc is not None and rc != 0 and p not in reported:
-                reported.add(p)
-                first = group.owners[p]
-                if step:
-                    then = f"at step {step}; the world goes on without it"
-                else:
-                    group.tell_world_absent(_process_nodes(first, per, n))
-                    then = (
-                        "before the first step; the world is told to start without it (one "
-                        "that has started already waits for it one deadline)"
-                    )
-                ids = _node_ids(first, per, n)
-                print(
-                    f"\rmstrack run: the sensor process of {ids} (pid {proc.pid}) "
-                    f"{_describe_exit(rc)} {then} (log: {group.log_paths[proc.pid]})",
-                    file=sys.stderr,
+            if rc is None or p in reported:
+                continue
+            if rc == 0 and step < steps:
+                # a clean exit is the normal end once the last step is done: give the
+                # world's line of that step the time to arrive before telling of it
+                time.sleep(CLEAN_EXIT_SETTLE_S)
+                take_lines(0)
+            if rc == 0 and step >= steps:
+                continue
+            reported.add(p)
+            first = group.owners[p]
+            if step:
+                then = f"at step {step}; the world goes on without it"
+            else:
+                group.tell_world_absent(_process_nodes(first, per, n))
+                then = (
+                    "before the first step; the world is told to start without it (one "
+                    "that has started already waits for it one deadline)"
                 )
+            ids = _node_ids(first, per, n)
+            print(
+                f"\rmstrack run: the sensor process of {ids} (pid {proc.pid}) "
+                f"{_describe_exit(rc)} {then} (log: {group.log_paths[proc.pid]})",
+                file=sys.stderr,
+            )
         world_rc = group.world.poll()
         if world_rc is not None and (eof or world_rc != 0):
             if not quiet:

@@ -1,0 +1,163 @@
+"""Bad `mstrack run`, `sim` and `sweep` input found before anything starts: exit code 2 and
+one line naming the bad item and what would be right."""
+
+from __future__ import annotations
+
+import json
+import socket
+
+import pytest
+
+from mstrack_world.cli import _fault_plan, build_parser, main
+from mstrack_world.launcher import FaultPlan, RunOptions, launch
+from mstrack_world.run_record import ExistingRunError
+from mstrack_world.scenario import load_scenario
+
+CONFIG = "config/point_target.yaml"
+
+
+@pytest.fixture(autouse=True)
+def no_processes(monkeypatch):
+    """Input these tests expect refused never gets to start a run's processes (`launch` as
+    `mstrack run` calls it; the one imported above is the real one)."""
+
+    def launch(*args, **kwargs):
+        raise AssertionError("mstrack run started processes; it should have refused the input")
+
+    monkeypatch.setattr("mstrack_world.launcher.launch", launch)
+
+
+def _error_line(capsys) -> str:
+    lines = [line for line in capsys.readouterr().err.splitlines() if line]
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    ("faults", "named"),
+    [
+        (["--rejoin", "3@5"], "no kill of node 3 is planned"),
+        (["--kill", "3@10", "--rejoin", "3@5"], "killed at step 10 (--kill 3@10)"),
+        (["--kill", "3@5", "--rejoin", "3@5"], "not before step 5"),
+        (["--kill", "3@5", "--rejoin", "3@9", "--rejoin", "3@12"], "runs again since"),
+        (["--kill-fraction", "0.1", "--rejoin", "4@100"], "no kill of node 4"),
+    ],
+)
+def test_a_rejoin_that_does_not_follow_a_kill_of_its_node_exits_2(faults, named, tmp_path, capsys):
+    """--rejoin without a kill of the node, at or before its kill, or twice after one kill:
+    refused before any process starts, naming the --rejoin and what is allowed."""
+    out = tmp_path / "out"
+    assert main(["run", CONFIG, "--nodes", "25", *faults, "--out", str(out), "--quiet"]) == 2
+    line = _error_line(capsys)
+    rejoin = f"--rejoin {faults[-1]}"
+    assert line.startswith(f"mstrack run: error: {rejoin}: ") and named in line, line
+    assert "allowed: a --rejoin of node" in line, line
+    assert not (out / "logs").exists()
+
+
+def test_rejoins_after_the_kill_plan_are_accepted_whichever_option_kills():
+    """A rejoin after a --kill, after a --kill-fraction kill, and a second kill and rejoin."""
+    random_kills = FaultPlan.random(25, 200, 0.1, 0).kills
+    step, (node,) = min(random_kills.items())
+    faults = ["--kill-fraction", "0.1", "--rejoin", f"{node}@{step + 1}"]
+    faults += ["--kill", "3@5", "--rejoin", "3@9", "--kill", "3@12", "--rejoin", "3@20"]
+    plan = _fault_plan(build_parser().parse_args(["run", CONFIG, *faults]), 25, 200)
+    assert plan.rejoins == {step + 1: [node], 9: [3], 20: [3]}
+
+
+def _a_recorded_run(out) -> dict[str, bytes]:
+    """Put a recorded run's files into `out`; returns their contents."""
+    out.mkdir(parents=True, exist_ok=True)
+    held = {"summary.json": b'{"rmse_m": 1.5}\n', "run.npz": b"an old run"}
+    for name, data in held.items():
+        (out / name).write_bytes(data)
+    return held
+
+
+@pytest.mark.parametrize("command", ["run", "sim"])
+def test_an_output_folder_holding_a_run_is_refused_without_overwrite(command, tmp_path, capsys):
+    """Nothing recorded is lost: exit 2 naming the folder, its files and the way out; the
+    old run's files are left as they were."""
+    out = tmp_path / "out"
+    held = _a_recorded_run(out)
+    code = main([command, CONFIG, "--nodes", "4", "--steps", "3", "--out", str(out), "--quiet"])
+    assert code == 2
+    assert _error_line(capsys) == (
+        f"mstrack {command}: error: {out} already holds a run (summary.json, run.npz); "
+        "choose another --out or pass --overwrite"
+    )
+    assert {name: (out / name).read_bytes() for name in held} == held
+    assert not (out / "logs").exists()
+
+
+def test_sim_with_overwrite_replaces_the_run(tmp_path, capsys):
+    out = tmp_path / "out"
+    _a_recorded_run(out)
+    assert main(["sim", CONFIG, "--steps", "3", "--out", str(out), "--overwrite", "--quiet"]) == 0
+    assert json.loads((out / "summary.json").read_text())["steps"] == 3
+
+
+def test_run_with_overwrite_hands_the_leave_to_the_launcher(tmp_path, monkeypatch):
+    """`mstrack run --overwrite` passes the check and tells `launch`, which removes the old
+    run's files before it starts; without the leave `launch` refuses before anything."""
+    out = tmp_path / "out"
+    _a_recorded_run(out)
+    given = []
+    monkeypatch.setattr(
+        "mstrack_world.launcher.launch",
+        lambda scenario, out_dir, quiet, options: given.append(options) or 0,
+    )
+    args = ["run", CONFIG, "--nodes", "4", "--out", str(out), "--overwrite", "--quiet"]
+    assert main(args) == 0 and given[0].overwrite is True
+
+    def no_process(*args, **kwargs):
+        raise AssertionError("launch started a process")
+
+    monkeypatch.setattr("mstrack_world.launcher.subprocess.Popen", no_process)
+    with pytest.raises(ExistingRunError, match="already holds a run"):
+        launch(load_scenario(CONFIG, {"nodes": 4}), out, quiet=True, options=RunOptions())
+    assert (out / "summary.json").exists() and not (out / "logs").exists()
+
+
+def test_a_foxglove_port_in_use_exits_2_before_anything_starts(tmp_path, capsys):
+    """--foxglove-port P with P taken: exit 2 naming the port and why, no process started."""
+    out = tmp_path / "out"
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        args = ["run", CONFIG, "--nodes", "4", "--steps", "5", "--foxglove"]
+        code = main([*args, "--foxglove-port", str(port), "--out", str(out), "--quiet"])
+    assert code == 2
+    line = _error_line(capsys)
+    assert f"--foxglove-port {port}: cannot listen on 127.0.0.1:{port}" in line, line
+    assert "in use" in line and "allowed" in line, line
+    assert not (out / "logs").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "usage", "error"),
+    [
+        (
+            ["sim", CONFIG, "--nodse", "5"],
+            "usage: mstrack sim ",
+            "mstrack sim: error: unrecognized arguments: --nodse 5; --nodse: did you mean --nodes?",
+        ),
+        (
+            ["bag", "play", "runs/demo/bag", "--lopp"],
+            "usage: mstrack bag play ",
+            "mstrack bag play: error: unrecognized arguments: --lopp; --lopp: did you mean --loop?",
+        ),
+    ],
+)
+def test_a_misspelt_option_shows_the_subcommands_usage_and_its_nearest_option(
+    argv, usage, error, capsys
+):
+    """The usage of the subcommand given the option (not the top-level one) and the
+    subcommand's option nearest to it; exit code 2."""
+    with pytest.raises(SystemExit) as ended:
+        main(argv)
+    assert ended.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith(usage), err
+    assert err.strip().splitlines()[-1] == error

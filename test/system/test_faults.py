@@ -205,11 +205,10 @@ def test_a_sensor_process_dead_before_the_start_is_not_waited_for_and_can_join_l
     """A sensor process that dies before the world has started: `mstrack run` says so at
     once and tells the world, which starts without it instead of waiting startup_timeout_s
     (600 s here, beyond this test's time-out); the process started again at step 2 says
-    hello and joins, and the summary names the node as absent at the start and joined late.
-    (A --rejoin must follow a kill of its node: `--kill 3@1` finds the process dead already.)"""
+    hello and joins, and the summary names the node as absent at the start and joined late."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
-         "--steps", "600", "--set", "startup_timeout_s=600", "--kill", "3@1", "--rejoin", "3@2",
+         "--steps", "600", "--set", "startup_timeout_s=600", "--rejoin", "3@2",
          "--out", str(run_dir), "--quiet"],
         stderr=subprocess.PIPE,
         text=True,
@@ -263,11 +262,12 @@ def test_a_sensor_process_that_exits_cleanly_mid_run_is_told_of(run_dir):
 def test_a_sensor_process_killed_by_the_fault_plan_at_step_0_is_not_waited_for(run_dir):
     """`--kill 3@0` kills node 3's process as the run starts: the launcher tells the world,
     which starts without it instead of waiting startup_timeout_s (600 s, beyond the test's
-    time-out)."""
+    time-out). A --rejoin of node 1, which runs, is reported as having nothing to start."""
     r = mstrack("run", CONFIG, "--nodes", "4", "--steps", "20", "--kill", "3@0",
-                "--set", "startup_timeout_s=600", "--out", str(run_dir), "--quiet",
-                timeout=120)  # fmt: skip
+                "--rejoin", "1@5", "--set", "startup_timeout_s=600", "--out", str(run_dir),
+                "--quiet", timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr
+    assert "--rejoin 1@5: the process of node 1 is running" in r.stderr, r.stderr
     summary, _ = _load(run_dir)
     assert summary["absent_at_start"] == [3] and summary["failed_nodes"] == [], summary
     assert summary["complete"] is True

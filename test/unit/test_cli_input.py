@@ -36,15 +36,13 @@ def _error_line(capsys) -> str:
 @pytest.mark.parametrize(
     ("faults", "named"),
     [
-        (["--rejoin", "3@5"], "no kill of node 3 is planned"),
         (["--kill", "3@10", "--rejoin", "3@5"], "killed at step 10 (--kill 3@10)"),
         (["--kill", "3@5", "--rejoin", "3@5"], "not before step 5"),
         (["--kill", "3@5", "--rejoin", "3@9", "--rejoin", "3@12"], "runs again since"),
-        (["--kill-fraction", "0.1", "--rejoin", "4@100"], "no kill of node 4"),
     ],
 )
 def test_a_rejoin_that_does_not_follow_a_kill_of_its_node_exits_2(faults, named, tmp_path, capsys):
-    """--rejoin without a kill of the node, at or before its kill, or twice after one kill:
+    """--rejoin of a node the plan kills at or before its kill, or twice after one kill:
     refused before any process starts, naming the --rejoin and what is allowed."""
     out = tmp_path / "out"
     assert main(["run", CONFIG, "--nodes", "25", *faults, "--out", str(out), "--quiet"]) == 2
@@ -63,6 +61,13 @@ def test_rejoins_after_the_kill_plan_are_accepted_whichever_option_kills():
     faults += ["--kill", "3@5", "--rejoin", "3@9", "--kill", "3@12", "--rejoin", "3@20"]
     plan = _fault_plan(build_parser().parse_args(["run", CONFIG, *faults]), 25, 200)
     assert plan.rejoins == {step + 1: [node], 9: [3], 20: [3]}
+
+
+def test_a_rejoin_of_a_node_the_plan_never_kills_is_accepted():
+    """It starts the node's process again if that has died by itself (the launcher says so
+    when the process is still running at that step)."""
+    plan = _fault_plan(build_parser().parse_args(["run", CONFIG, "--rejoin", "3@5"]), 25, 200)
+    assert plan.rejoins == {5: [3]} and not plan.kills
 
 
 def _a_recorded_run(out) -> dict[str, bytes]:

@@ -85,8 +85,9 @@ def _run_arguments(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="ID@STEP",
-        help="start the process of sensor node ID again at step STEP, after a kill of it "
-        "(--kill ID@K or --kill-fraction, K < STEP)",
+        help="start the process of sensor node ID again at step STEP if it has ended: after "
+        "a kill of it (--kill ID@K or --kill-fraction, K < STEP), or, with no kill of it "
+        "planned, if it died by itself",
     )
     p.add_argument(
         "--nodes-per-process",
@@ -217,11 +218,15 @@ def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
 
 
 def _check_rejoins(events: list[tuple[int, int, str, str]]) -> None:
-    """ScenarioError unless each rejoin comes at a step after a kill of its node that no
-    other rejoin has undone. `events`: (step, node id, "kill" or "rejoin", the option)."""
+    """ScenarioError unless each rejoin of a node the plan kills comes at a step after a
+    kill of it that no other rejoin has undone (a node the plan never kills may be rejoined:
+    its process is started again if it has died by itself). `events`: (step, node id, "kill"
+    or "rejoin", the option)."""
     for node in sorted({i for _, i, what, _ in events if what == "rejoin"}):
         # at one step a rejoin counts before a kill: it is not after that kill
         timeline = sorted((k, what == "kill", by) for k, i, what, by in events if i == node)
+        if not any(is_kill for _, is_kill, _ in timeline):
+            continue
         killed, restarted_by = False, ""
         for step, is_kill, by in timeline:
             if is_kill:
@@ -232,12 +237,10 @@ def _check_rejoins(events: list[tuple[int, int, str, str]]) -> None:
                 later_kills = [(k, b) for k, kill, b in timeline if kill]
                 if restarted_by:
                     why = f"node {node} runs again since {restarted_by} and is not killed between"
-                elif later_kills:
+                else:  # the node's kills all come later
                     first, first_by = later_kills[0]
                     why = f"node {node} is killed at step {first} ({first_by}), "
                     why += f"not before step {step}"
-                else:
-                    why = f"no kill of node {node} is planned (--kill {node}@K or --kill-fraction)"
                 raise ScenarioError(
                     f"{by}: {why}; allowed: a --rejoin of node {node} at a step after its "
                     f"kill, e.g. --kill {node}@K --rejoin {node}@STEP with K < STEP"

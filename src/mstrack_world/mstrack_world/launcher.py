@@ -704,6 +704,12 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                     say(f"mstrack run: starting the process of node {i} again at step {step}")
                     group.sensors[p] = start_sensor(first, min(per, n - first), attempts[p])
                     reported.discard(p)
+                else:  # the plan did not do what it says: told even with --quiet
+                    print(
+                        f"\rmstrack run: --rejoin {i}@{at}: the process of node {i} is running "
+                        f"at step {step}; nothing to start again",
+                        file=sys.stderr,
+                    )
         for p, proc in enumerate(group.sensors):
             rc = proc.poll()
             if rc is None or p in reported:

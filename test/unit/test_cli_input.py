@@ -166,3 +166,40 @@ def test_a_misspelt_option_shows_the_subcommands_usage_and_its_nearest_option(
     err = capsys.readouterr().err
     assert err.startswith(usage), err
     assert err.strip().splitlines()[-1] == error
+
+
+def test_output_into_a_closed_pipe_ends_quietly_with_141(tmp_path):
+    """`mstrack bag info B | head` closing early: no BrokenPipeError traceback, the SIGPIPE
+    code."""
+    import subprocess
+    import sys
+
+    from helpers_bags import CLOCK, clock_bytes, offered_qos
+
+    from mstrack_world.bag import BagWriter, TopicSpec, type_hash
+
+    bag = BagWriter(tmp_path / "bag")
+    bag.add_topic(TopicSpec("/clock", CLOCK, type_hash(CLOCK), (offered_qos(),)))
+    bag.write("/clock", 1, clock_bytes(0))
+    bag.close()
+    child = (
+        "import os, sys\n"
+        "r, w = os.pipe(); os.close(r); os.dup2(w, 1)\n"
+        "from mstrack_world.cli import main\n"
+        f"sys.exit(main(['bag', 'info', {str(tmp_path / 'bag')!r}]))\n"
+    )
+    res = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 141, res.stderr
+    assert "Traceback" not in res.stderr and "BrokenPipe" not in res.stderr, res.stderr
+    assert "Exception ignored" not in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize(
+    ("value", "why"), [("9" * 5000, "digits"), ("[" * 5000, "nested too deep")]
+)
+def test_a_set_value_yaml_cannot_build_exits_2_naming_it_briefly(value, why, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["sim", CONFIG, "--set", f"seed={value}", "--out", str(out), "--quiet"]) == 2
+    line = _error_line(capsys)
+    assert line.startswith("mstrack sim: error: --set 'seed=") and why in line, line
+    assert len(line) < 400 and not out.exists()

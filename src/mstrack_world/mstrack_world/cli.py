@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import difflib
 import json
+import os
+import signal
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -146,10 +148,14 @@ def _overrides(args: argparse.Namespace) -> dict:
         key, sep, text = item.partition("=")
         if not sep or not key:
             raise ScenarioError(f"--set {item!r}: expected KEY=VALUE, e.g. --set noise_var=0.5")
+        shown = item if len(item) <= 80 else f"{item[:60]}...({len(item)} characters)"
         try:
             out[key.strip()] = yaml.safe_load(text)
         except yaml.YAMLError:
-            raise ScenarioError(f"--set {item!r}: the value is not valid YAML") from None
+            raise ScenarioError(f"--set {shown!r}: the value is not valid YAML") from None
+        except (ValueError, RecursionError) as exc:  # a 5000-digit int, nesting too deep
+            why = "nested too deep" if isinstance(exc, RecursionError) else str(exc)[:120]
+            raise ScenarioError(f"--set {shown!r}: the value cannot be read ({why})") from None
     for key in ("nodes", "steps", "seed"):
         value = getattr(args, key, None)
         if value is not None:
@@ -327,7 +333,19 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the `mstrack` console script."""
+    """Entry point of the `mstrack` console script. Output into a pipe that closes early
+    (`mstrack bag info B | head`) ends the command quietly with 141, as SIGPIPE would."""
+    try:
+        code = _main(argv)
+        sys.stdout.flush()  # here, not at the interpreter's exit, where it cannot be caught
+        return code
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # the interpreter's final flush must not fail
+        return 128 + signal.SIGPIPE
+
+
+def _main(argv: list[str] | None) -> int:
     args = _parse(argv)
     if args.command == "sweep":
         return _sweep(args)

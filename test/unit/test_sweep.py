@@ -148,6 +148,13 @@ def test_cli_sweep_writes_csv_and_png(tmp_path):
     assert len(rows) == 10 and {r["policy"] for r in rows} == {"paper", "static"}
     assert all(float(r["distance_m_mean"]) == 0.0 for r in rows if r["policy"] == "static")
     assert (out / "sweep.png").stat().st_size > 10_000
+    # the same folder again: refused, the sweep it holds kept, unless --overwrite
+    held = (out / "sweep.csv").read_bytes()
+    again = ["sweep", "speed", CONFIG, "--seeds", "1", "--steps", "3", "--out", str(out)]
+    assert main([*again, "--jobs", "1", "--quiet"]) == 2
+    assert (out / "sweep.csv").read_bytes() == held
+    assert main([*again, "--jobs", "1", "--quiet", "--overwrite"]) == 0
+    assert (out / "sweep.csv").read_bytes() != held
 
 
 def test_progress_off_a_terminal_prints_a_line_per_tenth_crossed(capsys):

@@ -17,7 +17,7 @@ import yaml
 
 from mstrack_node.core.tracker import POLICIES
 from mstrack_world import cli_tools
-from mstrack_world.run_record import ExistingRunError, check_run_dir
+from mstrack_world.run_record import SWEEP_FILES, ExistingRunError, check_run_dir
 from mstrack_world.scenario import ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
@@ -132,6 +132,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="policies to compare (default: paper); any of " + ", ".join(POLICIES),
     )
     sw.add_argument("--out", type=Path, help="output folder (default runs/sweep-<kind>)")
+    sw.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the sweep the output folder holds (" + ", ".join(SWEEP_FILES) + ")",
+    )
     sw.add_argument("--jobs", type=int, help="worker processes (default: os.cpu_count())")
     sw.add_argument("--steps", type=int, help="steps per run (world.steps)")
     sw.add_argument(
@@ -254,14 +259,20 @@ def _check_rejoins(events: list[tuple[int, int, str, str]]) -> None:
 
 
 def _output_dir(args: argparse.Namespace, mode: str) -> Path:
-    """The writable output folder of the run; one holding a run (summary.json, run.npz) only
-    with --overwrite (`run` and `sim`)."""
+    """The writable output folder of the run; one holding a run (summary.json, run.npz) or a
+    sweep (SWEEP_FILES) only with --overwrite."""
     out = args.out if args.out is not None else Path("runs") / f"{Path(args.config).stem}-{mode}"
     if mode in ("run", "sim"):
         try:
             check_run_dir(out, args.overwrite)
         except ExistingRunError as exc:
             raise ScenarioError(str(exc)) from None
+    held = [name for name in SWEEP_FILES if (out / name).exists()] if mode == "sweep" else []
+    if held and not args.overwrite:
+        raise ScenarioError(
+            f"{out} already holds a sweep ({', '.join(held)}); choose another --out or pass "
+            "--overwrite"
+        )
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"

@@ -212,6 +212,7 @@ def obstacle_and_source_metrics(arrays: dict[str, np.ndarray], scenario: Scenari
 
 
 RUN_FILES = ("summary.json", "run.npz")  # what write_run writes: a recorded run
+SWEEP_FILES = ("sweep.csv", "runs.csv", "sweep.png")  # what `mstrack sweep` writes
 
 
 class ExistingRunError(ValueError):

@@ -259,6 +259,36 @@ def test_a_sensor_process_that_exits_cleanly_mid_run_is_told_of(run_dir):
     assert told in err and "the world goes on without it" in err, err
 
 
+def test_a_bag_recorder_that_ends_before_the_first_step_stops_the_run_at_once(run_dir):
+    """The recorder killed as soon as it is up: the world would wait for its subscriptions
+    for startup_timeout_s (600 s, beyond the test's time-out); `mstrack run` instead names
+    it and stops the run with code 1."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
+         "--steps", "50", "--bag", "--set", "startup_timeout_s=600", "--out", str(run_dir),
+         "--quiet"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        pids: list[int] = []
+        while not pids and time.monotonic() < deadline:
+            pids = processes_mentioning(str(run_dir / "bag"))
+            time.sleep(0.02)
+        assert pids, "the recorder never started"
+        os.kill(pids[0], signal.SIGKILL)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1, err
+    told = f"the recorder process (pid {pids[0]}) killed by signal SIGKILL before the first step"
+    assert told in err, err
+    assert not processes_mentioning(str(run_dir)), "processes of the run survived"
+
+
 def test_a_sensor_process_killed_by_the_fault_plan_at_step_0_is_not_waited_for(run_dir):
     """`--kill 3@0` kills node 3's process as the run starts: the launcher tells the world,
     which starts without it instead of waiting startup_timeout_s (600 s, beyond the test's

@@ -137,8 +137,9 @@ def port_problem(port: int, host: str = FOXGLOVE_HOST) -> str | None:
     return None
 
 
-class BridgeStartError(RuntimeError):
-    """The Foxglove bridge ended, or did not listen in time, before the run started."""
+class ObserverStartError(RuntimeError):
+    """An observer process (the bag recorder, the Foxglove bridge) ended, or the bridge did
+    not listen in time, before the run started: the world would wait for it in vain."""
 
 
 # Fast DDS gives each participant of a domain on one host its own unicast ports,
@@ -487,7 +488,7 @@ def launch(
     except InterruptedRunError:
         print("\nmstrack run: interrupted, stopping all processes", file=sys.stderr)
         code = 130
-    except BridgeStartError as exc:
+    except ObserverStartError as exc:
         print(f"mstrack run: {exc}", file=sys.stderr)
         code = 1
     finally:
@@ -598,7 +599,7 @@ def _start_observers(
         bridge = group.observers[-1]
         try:
             address = _bridge_address(bridge, logs / "foxglove.log")
-        except BridgeStartError:
+        except ObserverStartError:
             group.observers_told.add(bridge.pid)
             raise
         if not quiet:
@@ -608,9 +609,28 @@ def _start_observers(
             )
 
 
+def _check_observers(group: ProcessGroup, step: int) -> None:
+    """Tell of an observer process that has ended: before the first step (the world waits
+    for its subscriptions until startup_timeout_s) as ObserverStartError, which ends the
+    launch; later once, as the run goes on without it."""
+    for observer in group.observers:
+        if observer.poll() is None or observer.pid in group.observers_told:
+            continue
+        group.observers_told.add(observer.pid)
+        log = group.log_paths[observer.pid]
+        what = f"the {log.stem} process (pid {observer.pid}) {_describe_exit(observer.returncode)}"
+        if step == 0:
+            raise ObserverStartError(
+                f"{what} before the first step; the run is stopped (log: {log})"
+            )
+        print(
+            f"\rmstrack run: {what} at step {step}; the run goes on (log: {log})", file=sys.stderr
+        )
+
+
 def _bridge_address(bridge: subprocess.Popen, log: Path) -> str:
     """The ws:// address the Foxglove bridge serves, once its log says it listens;
-    BridgeStartError if it ends before, or has not listened within BRIDGE_START_TIMEOUT_S."""
+    ObserverStartError if it ends before, or has not listened within BRIDGE_START_TIMEOUT_S."""
     deadline = time.monotonic() + BRIDGE_START_TIMEOUT_S
     while True:
         said = log.read_text(errors="replace").splitlines() if log.exists() else []
@@ -619,12 +639,12 @@ def _bridge_address(bridge: subprocess.Popen, log: Path) -> str:
                 return line.split()[1]
         if bridge.poll() is not None:
             last = f": {said[-1].strip()}" if said else ""
-            raise BridgeStartError(
+            raise ObserverStartError(
                 f"the Foxglove bridge (pid {bridge.pid}) {_describe_exit(bridge.returncode)} "
                 f"before it listened{last}; no other process was started (log: {log})"
             )
         if time.monotonic() > deadline:
-            raise BridgeStartError(
+            raise ObserverStartError(
                 f"the Foxglove bridge (pid {bridge.pid}) did not listen within "
                 f"{BRIDGE_START_TIMEOUT_S:g} s; no other process was started (log: {log})"
             )
@@ -677,6 +697,7 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
 
     while True:
         take_lines(0.1)
+        _check_observers(group, step)
         for at in sorted(k for k in faults.kills if k <= step and k not in done_kills):
             done_kills.add(at)
             for i in faults.kills[at]:

@@ -188,6 +188,11 @@ def test_sensor_node_rejects_out_of_range_parameter():
         ),
         ("mstrack_node.sensor_node", ["-p", "node_id:=1", "-p", "dt:=[x"], "'-p dt:=[x'"),
         (
+            "mstrack_world.world_node",
+            ["-p", "output_dir:={held}"],
+            "already holds a run (summary.json)",
+        ),
+        (
             "mstrack_node.sensor_node",
             ["-p", "node_id:=1", "-p", "comm_radius:=30"],
             "with a decimal point, e.g. 30.0",
@@ -200,12 +205,19 @@ def test_sensor_node_rejects_out_of_range_parameter():
         "infinite_wind",
         "no_file",
         "bad_override",
+        "output_dir_holding_a_run",
         "integer_for_a_number",
     ],
 )
-def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(module, extra, complaint):
+def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(
+    module, extra, complaint, tmp_path
+):
     """Exit code 2 before anything starts, and the message names the parameter and what is
     allowed (the node id used to be reported as out of range, a field could be empty)."""
+    held = tmp_path / "held"  # a folder holding a run, for {held}
+    held.mkdir()
+    (held / "summary.json").write_text("{}\n")
+    extra = [a.replace("{held}", str(held)) for a in extra]
     res = subprocess.run(
         [sys.executable, "-m", module, "--ros-args", *extra],
         capture_output=True,
@@ -215,6 +227,7 @@ def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(module, ex
     assert res.returncode == 2, res.stderr
     assert complaint in res.stderr and "allowed" in res.stderr, res.stderr
     assert "Traceback" not in res.stderr
+    assert (held / "summary.json").read_text() == "{}\n"
 
 
 @pytest.mark.parametrize("command", ["run", "sim"])

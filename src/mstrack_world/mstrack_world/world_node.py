@@ -43,13 +43,25 @@ from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.scene import Scene
 from mstrack_world.core.world import World
 from mstrack_world.reference_sim import world_scans
-from mstrack_world.run_record import RunRecorder, summarize, virtual_record, write_run
+from mstrack_world.run_record import (
+    RunRecorder,
+    recorded_run_files,
+    summarize,
+    virtual_record,
+    write_run,
+)
 from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency
 from mstrack_world.visualization import WorldVisualization
 
 WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "output_dir", str, "", description="where summary.json and run.npz go; empty: nowhere"
+    ),
+    ParamSpec(
+        "overwrite",
+        bool,
+        False,
+        description="replace the run output_dir holds; false: such an output_dir is refused",
     ),
     ParamSpec("scenario_name", str, "", description="scenario path recorded in summary.json"),
     ParamSpec("progress", bool, False, description="print 'progress k K' lines on stdout"),
@@ -104,6 +116,12 @@ class WorldNode(Node):
             raise ParameterError(str(exc)) from None
         self.tracker = self.scenario.tracker
         self.output_dir = own["output_dir"]
+        held = recorded_run_files(self.output_dir) if self.output_dir else []
+        if held and not own["overwrite"]:  # nothing recorded is replaced unless asked for
+            raise ParameterError(
+                f"parameter 'output_dir': {self.output_dir} already holds a run "
+                f"({', '.join(held)}); allowed: a folder without one, or -p overwrite:=true"
+            )
         self.progress = own["progress"]
         self.observers = int(own["observers"])
         self.dt = float(shared["dt"])

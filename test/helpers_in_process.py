@@ -5,11 +5,16 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 from rclpy.context import Context
 from rclpy.executors import Executor
 from rclpy.parameter import Parameter
 from rclpy.task import Future
+from std_msgs.msg import Float64MultiArray
 
+from mstrack_msgs_py import wire
+from mstrack_msgs_py.records import ReportColumns as Rep
+from mstrack_msgs_py.records import empty_reports
 from mstrack_node.sensor_node import SensorNode
 from mstrack_world.scenario import Scenario
 from mstrack_world.world_node import WorldNode
@@ -47,3 +52,11 @@ def shut_down(executor: Executor) -> None:
     executor.shutdown()
     for node in nodes:
         node.destroy_node()
+
+
+def report_msg(node_id: int, step: int, position: np.ndarray) -> Float64MultiArray:
+    """A well-formed uplink report of `node_id` at `step` and `position`, without estimate."""
+    row = empty_reports(1)
+    row[0, [Rep.ID, Rep.STEP, Rep.NOISE_VAR]] = node_id, step, 0.1
+    row[0, [Rep.X, Rep.Y]] = position
+    return wire.reports_msg(row)

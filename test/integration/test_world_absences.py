@@ -10,14 +10,12 @@ import time
 
 import pytest
 import rclpy
-from helpers_in_process import sensor_node, shut_down, spin_until_done, world_node
+from helpers_in_process import report_msg, sensor_node, shut_down, spin_until_done, world_node
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
-from std_msgs.msg import Float64MultiArray
 
 from mstrack_msgs_py import wire
 from mstrack_msgs_py.records import ReportColumns as Rep
-from mstrack_msgs_py.records import empty_reports
 from mstrack_world.scenario import load_scenario
 
 pytestmark = pytest.mark.integration
@@ -26,13 +24,6 @@ NODES = 4
 STEPS = 400  # long enough for a node added after the start to match and say hello
 STARTUP_TIMEOUT_S = 600.0  # far beyond the guard below: only the absence lets the world start
 GUARD_S = 60.0
-
-
-def _report(node_id: int, step: int, position) -> Float64MultiArray:
-    row = empty_reports(1)
-    row[0, [Rep.ID, Rep.STEP, Rep.NOISE_VAR]] = node_id, step, 0.1
-    row[0, [Rep.X, Rep.Y]] = position
-    return wire.reports_msg(row)
 
 
 def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
@@ -63,7 +54,7 @@ def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
         # a late report from node 3, which has not yet been in a bundle, is lag: skipped
         # uncounted; the same from node 0, which has, is counted
         for i in (3, 0):
-            world._on_uplink(_report(i, world.step - 1, world.world.positions[i]))
+            world._on_uplink(report_msg(i, world.step - 1, world.world.positions[i]))
         assert world.dropped["report of another step"] == 1, dict(world.dropped)
         late = sensor_node(
             scenario, context, 3, max_nodes=NODES

@@ -8,26 +8,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import rclpy
-from helpers_in_process import sensor_node, shut_down, spin_until_done, world_node
+from helpers_in_process import report_msg, sensor_node, shut_down, spin_until_done, world_node
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
-from std_msgs.msg import Float64MultiArray
 
 from mstrack_msgs_py import wire
-from mstrack_msgs_py.records import ReportColumns as Rep
-from mstrack_msgs_py.records import empty_reports
 from mstrack_world.scenario import load_scenario
 
 pytestmark = pytest.mark.integration
 
 NODES = 3
-
-
-def _report(node_id: int, step: int, position) -> Float64MultiArray:
-    row = empty_reports(1)
-    row[0, [Rep.ID, Rep.STEP, Rep.NOISE_VAR]] = node_id, step, 0.1
-    row[0, [Rep.X, Rep.Y]] = position
-    return wire.reports_msg(row)
 
 
 def test_the_world_counts_every_message_it_does_not_take_under_a_fixed_set_of_reasons():
@@ -52,11 +42,11 @@ def test_the_world_counts_every_message_it_does_not_take_under_a_fixed_set_of_re
         np.testing.assert_array_equal(world.controls[j], first)
         assert world.dropped["duplicate control"] == 1
         # a report of this step after its reports closed, from a node already in
-        world._on_uplink(_report(j, world.step, world.world.positions[j]))
+        world._on_uplink(report_msg(j, world.step, world.world.positions[j]))
         assert world.dropped["duplicate report"] == 1
         # made-up ids and lines: counted, each under one reason
         for i in range(NODES, NODES + 500):
-            world._on_uplink(_report(i, world.step, world.world.positions[0]))
+            world._on_uplink(report_msg(i, world.step, world.world.positions[0]))
             world.absences.put(f"absent x{i}\n")
         world._take_absences()
         assert world.dropped["report from an unknown node id"] == 500
@@ -65,7 +55,7 @@ def test_the_world_counts_every_message_it_does_not_take_under_a_fixed_set_of_re
         # after the end, a report of the last step from any node is counted too
         before = sum(world.dropped.values())
         for i in range(NODES):
-            world._on_uplink(_report(i, world.step, world.world.positions[i]))
+            world._on_uplink(report_msg(i, world.step, world.world.positions[i]))
         assert sum(world.dropped.values()) == before + NODES, dict(world.dropped)
         assert set(world.dropped) <= {
             "duplicate control",

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from mstrack_node.parameters import SHARED_PARAMETERS
-from mstrack_world.scenario import WORLD_PARAMETERS, ScenarioError, load_scenario
+from mstrack_world.scenario import WORLD_PARAMETERS, ScenarioError, load_scenario, yaml_value
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "point_target.yaml"
 
@@ -137,9 +137,10 @@ def test_unknown_section_is_reported(tmp_path):
     [
         ("/**", "dt", "fast", "/**.dt"),  # string for a float
         ("/**", "comm_radius", "30 m", "/**.comm_radius"),  # a string, not a number
-        ("/**", "comm_radius", "nan", "/**.comm_radius"),  # strings of no finite number
+        ("/**", "comm_radius", "30", "/**.comm_radius"),  # quoted: a string, as ROS reads it
+        ("/**", "comm_radius", "nan", "/**.comm_radius"),
         ("/**", "noise_var", "-inf", "/**.noise_var"),
-        ("world", "nodes", "25", "world.nodes"),  # numeric strings only for floats
+        ("world", "nodes", "25", "world.nodes"),
         ("world", "nodes", 25.0, "world.nodes"),  # float for an int
         ("world", "steps", 12.5, "world.steps"),
         ("/**", "alpha", True, "/**.alpha"),  # bool for a float
@@ -370,9 +371,9 @@ def test_a_long_or_odd_unknown_name_is_echoed_short(tmp_path):
     assert len(str(err.value)) < 500
 
 
-def test_yaml_1_1_strings_of_finite_numbers_are_numbers_for_float_parameters(tmp_path):
-    """PyYAML reads `1e9` and `1.0e5` (no dot, no exponent sign) as strings; ROS 2 reads
-    them as numbers and so does the scenario loader, for float parameters and number lists."""
+def test_plain_numbers_with_an_exponent_are_floats_as_ros_reads_them(tmp_path):
+    """PyYAML (YAML 1.1) reads `1e9` and `1.0e5` (no dot, no exponent sign) as strings; ROS 2
+    reads them as numbers and so does the scenario loader, in a file and in --set."""
     text = (
         "/**:\n  ros__parameters:\n    amplitude: 1e9\n    noise_var: 1.0e-1\n"
         "    field: [0, 0, 1.2e2, 12e1]\nworld:\n  ros__parameters:\n    target_speed: 5e0\n"
@@ -381,7 +382,9 @@ def test_yaml_1_1_strings_of_finite_numbers_are_numbers_for_float_parameters(tmp
     assert s.shared["amplitude"] == 1e9 and isinstance(s.shared["amplitude"], float)
     assert s.shared["noise_var"] == 0.1 and s.world["target_speed"] == 5.0
     assert s.shared["field"] == [0.0, 0.0, 120.0, 120.0]
-    assert load_scenario(CONFIG, {"dt": "2e-1"}).shared["dt"] == 0.2  # as --set gives it
+    assert yaml_value("2e-1") == 0.2 and yaml_value("-3E+2") == -300.0  # as --set reads it
+    assert yaml_value("30") == 30 and isinstance(yaml_value("30"), int)  # an int stays one
+    assert yaml_value("'1e9'") == "1e9"  # quoted: a string
 
 
 @pytest.mark.parametrize(

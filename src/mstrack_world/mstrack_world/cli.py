@@ -18,7 +18,7 @@ import yaml
 from mstrack_node.core.tracker import POLICIES
 from mstrack_world import cli_tools
 from mstrack_world.run_record import SWEEP_FILES, ExistingRunError, check_run_dir
-from mstrack_world.scenario import ScenarioError, load_scenario
+from mstrack_world.scenario import ScenarioError, load_scenario, yaml_value
 
 EXIT_BAD_INPUT = 2
 
@@ -155,7 +155,7 @@ def _overrides(args: argparse.Namespace) -> dict:
             raise ScenarioError(f"--set {item!r}: expected KEY=VALUE, e.g. --set noise_var=0.5")
         shown = item if len(item) <= 80 else f"{item[:60]}...({len(item)} characters)"
         try:
-            out[key.strip()] = yaml.safe_load(text)
+            out[key.strip()] = yaml_value(text)
         except yaml.YAMLError:
             raise ScenarioError(f"--set {shown!r}: the value is not valid YAML") from None
         except (ValueError, RecursionError) as exc:  # a 5000-digit int, nesting too deep

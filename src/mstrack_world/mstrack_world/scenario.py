@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import reprlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -171,7 +172,9 @@ class _DuplicateKeyError(yaml.constructor.ConstructorError):
 
 class _UniqueKeyLoader(yaml.SafeLoader):
     """PyYAML's safe loader, except that a key repeated in one mapping is an error (PyYAML
-    keeps the last value, silently merging two sections or dropping a parameter)."""
+    keeps the last value, silently merging two sections or dropping a parameter), and that
+    a plain number with an exponent but no dot or no exponent sign (`1e9`, `1.0e5`) is a
+    float, as ROS 2 and YAML 1.2 read it (YAML 1.1, which PyYAML follows, reads a string)."""
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
         first_line: dict[Any, int] = {}
@@ -192,6 +195,18 @@ class _UniqueKeyLoader(yaml.SafeLoader):
                 )
             first_line[key] = key_node.start_mark.line + 1
         return super().construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
+def yaml_value(text: str) -> Any:
+    """`text` read as the scenario loader reads YAML (as `--set KEY=VALUE` gives a value)."""
+    return yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader
 
 
 @dataclass(frozen=True)
@@ -258,18 +273,6 @@ class Scenario:
         }
 
 
-def _number(value: Any) -> Any:
-    """`value`, or the float of a string such as '1e9' that YAML 1.1 (PyYAML) does not read
-    as a number (ROS 2 does); non-finite strings are kept as strings and refused."""
-    if isinstance(value, str):
-        try:
-            number = float(value)
-        except ValueError:
-            return value
-        return number if math.isfinite(number) else value
-    return value
-
-
 def _is_finite_number(value: Any) -> bool:
     """True for an int or float (not a bool) that is a finite float."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -295,14 +298,12 @@ def _coerce(spec: ParamSpec, value: Any, where: str) -> Any:
             raise fail("is not an allowed choice")
         return value
     if spec.kind is list:
-        numbers = [_number(v) for v in value] if isinstance(value, list) else None
+        numbers = value if isinstance(value, list) else None
         if numbers is None or not all(_is_finite_number(v) for v in numbers):
             raise fail("is not a list of finite numbers")
         if spec.length is not None and len(numbers) != spec.length:
             raise fail(f"has {len(numbers)} entries")
         return [float(v) for v in numbers]
-    if spec.kind is float:
-        value = _number(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise fail("has the wrong type")
     if spec.kind is int:
@@ -378,7 +379,7 @@ def _read_yaml(path: str) -> Any:
             "UTF-8); allowed: a ROS 2 parameter file (YAML, UTF-8)"
         ) from None
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader
+        return yaml_value(text)
     except _DuplicateKeyError as exc:
         mark = exc.problem_mark
         raise ScenarioError(

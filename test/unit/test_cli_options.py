@@ -30,6 +30,7 @@ CONFIG = "config/point_target.yaml"
         (["bag", "play", "b", "--rate", "inf"], "--rate inf: allowed: a finite number > 0"),
         (["bag", "play", "b", "--delay", "-1"], "--delay -1.0: allowed: a number >= 0"),
         (["bag", "play", "b", "--delay", "nan"], "--delay nan: allowed: a finite number >= 0"),
+        (["bag", "play", "b", "--clock", "0"], "--clock 0.0: allowed: a number in (0, 1000]"),
         (["run", CONFIG, "--kill-seed", "-1"], "--kill-seed -1: allowed: an integer >= 0"),
         (
             ["record", "--discovery-timeout", "nan"],

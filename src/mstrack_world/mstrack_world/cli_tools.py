@@ -78,6 +78,18 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     )
     play.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
     play.add_argument(
+        "--clock",
+        type=float,
+        nargs="?",
+        const=40.0,
+        action=InRange,
+        above=True,
+        high=1000,
+        metavar="HZ",
+        help="publish /clock from the bag's timeline, HZ times a second (default 40), for a "
+        "bag that has no /clock of its own",
+    )
+    play.add_argument(
         "--delay",
         type=float,
         action=InRange,
@@ -194,7 +206,7 @@ def dispatch(args: argparse.Namespace) -> int:
             return _error("bag play", problem)
         from mstrack_world.player import play
 
-        return play(args.bag_dir, args.topics, args.rate, args.loop, args.delay)
+        return play(args.bag_dir, args.topics, args.rate, args.loop, args.delay, args.clock)
     if args.command == "bag":
         from mstrack_world.bag import BagError, bag_info, format_info, reindex
 

@@ -28,7 +28,8 @@ class InRange(argparse.Action):
         """The allowed values in words, e.g. 'a number >= 0'."""
         kind = "an integer" if self.type is int else "a number" if finite else "a finite number"
         if self.high is not None:
-            return f"{kind} in [{self.low}, {self.high}]"
+            lo, hi = (str(v) if isinstance(v, int) else f"{v:g}" for v in (self.low, self.high))
+            return f"{kind} in {'(' if self.above else '['}{lo}, {hi}]"
         return f"{kind} {'>' if self.above else '>='} {self.low}"
 
     def __call__(

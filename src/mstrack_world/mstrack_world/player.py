@@ -5,7 +5,8 @@ Each topic gets a publisher of its recorded type, reliable, and transient local 
 recorded publisher offered that (`playback_qos`); the serialized messages go out unchanged,
 each at its recorded time offset from the bag's first message divided by `rate`. A
 recorded `/clock` is published like any topic, so that nodes with `use_sim_time` follow the
-run's simulated time.
+run's simulated time. For a bag without one, `clock_hz` publishes `/clock` at that rate
+from the playback position in the bag's own timeline, as `ros2 bag play --clock` does.
 """
 
 from __future__ import annotations
@@ -16,15 +17,19 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from builtin_interfaces.msg import Time
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability
+from rosgraph_msgs.msg import Clock
 
 from mstrack_world.bag import BagError, open_reader
 from mstrack_world.graph import GraphError, message_class
 from mstrack_world.introspect import EXIT_BAD_INPUT, ToolSession
 
 WAIT_SLICE_S = 0.05  # longest sleep between two checks for a stop signal
+CLOCK_TOPIC = "/clock"
+MAX_CLOCK_HZ = 1000.0
 
 
 def playback_qos(offered: Iterable[Qos]) -> QoSProfile:
@@ -40,6 +45,12 @@ def playback_qos(offered: Iterable[Qos]) -> QoSProfile:
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
+
+
+def bag_time(first_ns: int, elapsed_s: float, rate: float) -> Time:
+    """The bag's timeline at `elapsed_s` of playback: first message's time + elapsed x rate."""
+    ns = first_ns + int(round(elapsed_s * rate * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def due_s(timestamp_ns: int, first_ns: int, rate: float) -> float:
@@ -63,6 +74,7 @@ def play(
     rate: float = 1.0,
     loop: bool = False,
     delay_s: float = 1.0,
+    clock_hz: float | None = None,
 ) -> int:
     """Publish the bag's messages (of `topics`, or all) until the end, or forever with
     `loop`, or until SIGINT/SIGTERM; returns the exit code. Bad input (no bag, a topic the
@@ -70,9 +82,12 @@ def play(
     code 2 before anything is published; without `topics`, a topic of a type this
     environment lacks is left out with a warning. `delay_s` is waited after the publishers
     are made, so that subscribers that are already running match them before the first
-    message."""
+    message. With `clock_hz`, `/clock` is published that often from the bag's timeline; a
+    bag whose played topics include `/clock` already is then exit code 2."""
     if not rate > 0:
         return _bad(f"--rate {rate}: allowed: a number > 0")
+    if clock_hz is not None and not 0 < clock_hz <= MAX_CLOCK_HZ:
+        return _bad(f"--clock {clock_hz}: allowed: a number in (0, {MAX_CLOCK_HZ:g}] (Hz)")
     if not delay_s >= 0:
         return _bad(f"--delay {delay_s}: allowed: a number >= 0")
     try:
@@ -97,6 +112,11 @@ def play(
                     return _bad(str(exc))
                 print(f"mstrack bag play: not playing {c.topic}: {exc}", file=sys.stderr)
         chosen = [c for c in chosen if c.topic in classes]
+        if clock_hz is not None and CLOCK_TOPIC in classes:
+            return _bad(
+                f"--clock: {bag_dir} records {CLOCK_TOPIC} itself, which is played as it is; "
+                f"allowed: no --clock, or --topics without {CLOCK_TOPIC}"
+            )
         if not chosen or reader.message_count == 0:
             print(f"mstrack bag play: {bag_dir} has no messages to play", file=sys.stderr)
             return 0
@@ -108,12 +128,16 @@ def play(
                 topic: session.node.create_publisher(cls, topic, playback_qos(offered[topic]))
                 for topic, cls in classes.items()
             }
+            clock = None
+            if clock_hz is not None:
+                clock_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+                clock = (session.node.create_publisher(Clock, CLOCK_TOPIC, clock_qos), clock_hz)
             result = PlayResult()
             start = time.monotonic()
             try:
                 session.spin_for(delay_s)
                 while session.stop.running():
-                    if not _play_once(session, reader, chosen, publishers, rate, result):
+                    if not _play_once(session, reader, chosen, publishers, rate, result, clock):
                         break
                     result.passes += 1
                     if not loop:
@@ -137,18 +161,36 @@ def play(
         reader.close()
 
 
-def _play_once(session, reader, connections, publishers, rate: float, result: PlayResult) -> bool:
-    """One pass over the bag; False if a stop signal ended it."""
+def _play_once(
+    session, reader, connections, publishers, rate: float, result: PlayResult, clock=None
+) -> bool:
+    """One pass over the bag, ticking `clock` (publisher, Hz) if given; False if a stop
+    signal ended it."""
     first = reader.start_time
     start = time.monotonic()
+    next_tick = start
+
+    def tick(now: float) -> float:
+        """Publish /clock if a tick is due; the time of the next one (inf without a clock)."""
+        nonlocal next_tick
+        if clock is None:
+            return float("inf")
+        if now >= next_tick:
+            clock[0].publish(Clock(clock=bag_time(first, now - start, rate)))
+            period = 1.0 / clock[1]
+            # on schedule, or one period from now after a stall (no burst to catch up)
+            next_tick = next_tick + period if next_tick + period > now else now + period
+        return next_tick
+
     for conn, timestamp, raw in reader.messages(connections=connections):
         due = start + due_s(timestamp, first, rate)
-        while (wait := due - time.monotonic()) > 0:
+        while (wait := due - (now := time.monotonic())) > 0:
             if not session.stop.running():
                 return False
-            time.sleep(min(wait, WAIT_SLICE_S))
+            time.sleep(max(0.0, min(wait, WAIT_SLICE_S, tick(now) - now)))
         if not session.stop.running():
             return False
+        tick(time.monotonic())
         publishers[conn.topic].publish(bytes(raw))
         result.messages += 1
     return True

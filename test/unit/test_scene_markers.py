@@ -1,6 +1,7 @@
 """Viewer geometry and markers: RNG edges, ellipses, layers, fixed frame."""
 
 import numpy as np
+import pytest
 from visualization_msgs.msg import Marker
 
 from mstrack_msgs_py import viz
@@ -89,3 +90,16 @@ def test_pose_with_covariance_holds_the_position_block():
     cov = np.array(msg.pose.covariance).reshape(6, 6)
     assert cov[0, 0] == 2.0 and cov[0, 1] == 0.5 and cov[1, 1] == 3.0 and cov[2, 2] == 0.0
     assert msg.header.frame_id == FIXED_FRAME
+
+
+def test_a_scene_refuses_a_target_state_for_a_position():
+    """The world's target state is [x, y, vx, vy]; passed as the target it drew a second,
+    phantom target sphere at (vx, vy)."""
+    from dataclasses import replace
+
+    s = _scene()
+    with pytest.raises(ValueError, match=r"target \(2,\)"):
+        replace(s, target=np.array([5.0, 5.0, 3.0, 4.0]))
+    arr = scene_markers(s, viz.header(step_time(3, 1.0)))
+    (target,) = [m for m in arr.markers if m.ns == "target"]
+    assert len(target.points) == 1

@@ -531,7 +531,7 @@ class WorldNode(Node):
                     active=state.has_estimate,
                     node_mean=state.mean[:, :2],
                     node_cov=state.cov[:, :2, :2],
-                    target=target,
+                    target=target[:2],  # the world's target state is [x, y, vx, vy]
                     target_path=np.array(self.recorder.rows["target"]),
                     best=self.recorder.rows["best_node"][-1].item(),
                     comm_radius=self.scenario.shared["comm_radius"],

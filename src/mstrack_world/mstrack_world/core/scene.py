@@ -32,6 +32,14 @@ class Scene:
     comm_radius: float
     sensing_radius: float
 
+    def __post_init__(self) -> None:
+        n = self.nodes.shape[0]
+        if self.nodes.shape != (n, 2) or np.shape(self.target) != (2,):
+            raise ValueError(
+                f"a Scene takes nodes (N, 2) and target (2,) positions; got nodes "
+                f"{self.nodes.shape} and target {np.shape(self.target)}"
+            )
+
     @property
     def roles(self) -> np.ndarray:
         """ROLE_IDLE, ROLE_ACTIVE or ROLE_DEAD per node."""

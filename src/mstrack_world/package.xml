@@ -12,12 +12,21 @@
 
   <depend>mstrack_msgs_py</depend>
   <depend>mstrack_node</depend>
+
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- rosbags (bags) and foxglove-sdk (the Foxglove bridge) have no rosdep keys: pip install them
+       (requirements.txt pins both) -->
 
   <test_depend>python3-pytest</test_depend>
 

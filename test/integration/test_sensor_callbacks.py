@@ -115,3 +115,13 @@ def test_scans_of_far_future_steps_and_second_scans_are_dropped():
     finally:
         n.destroy_node()
         rclpy.shutdown(context=context)
+
+
+def test_diagnostics_are_stamped_with_the_nodes_clock(node):
+    """Tools that list diagnostics (rqt_robot_monitor, Foxglove) order them by stamp."""
+    sent = []
+    node.diagnostics.publish = sent.append
+    node.get_clock().set_ros_time_override(Time(seconds=7.0))
+    node._publish_diagnostics(final=True)
+    (msg,) = sent
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (7, 0)

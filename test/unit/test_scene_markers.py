@@ -103,3 +103,16 @@ def test_a_scene_refuses_a_target_state_for_a_position():
     arr = scene_markers(s, viz.header(step_time(3, 1.0)))
     (target,) = [m for m in arr.markers if m.ns == "target"]
     assert len(target.points) == 1
+
+
+def test_a_long_target_path_is_thinned_to_max_path_points_keeping_its_ends():
+    from dataclasses import replace
+
+    from mstrack_world.visualization import MAX_PATH_POINTS
+
+    path = np.column_stack([np.arange(5000.0), np.zeros(5000)])
+    arr = scene_markers(replace(_scene(), target_path=path), viz.header(step_time(3, 1.0)))
+    (strip,) = [m for m in arr.markers if m.ns == "target_path"]
+    xs = [p.x for p in strip.points]
+    assert len(xs) == MAX_PATH_POINTS and xs[0] == 0.0 and xs[-1] == 4999.0
+    assert xs == sorted(xs)

@@ -212,11 +212,17 @@ def cmd_from_msg(msg: TwistStamped, dt: float) -> tuple[int, np.ndarray]:
 
 
 def diagnostics_msg(
-    node_id: int, dropped: dict[str, int], radio_lost: int, name: str, final: bool = False
+    node_id: int,
+    dropped: dict[str, int],
+    radio_lost: int,
+    name: str,
+    final: bool = False,
+    stamp: Time | None = None,
 ) -> DiagnosticArray:
     """A sensor node's drop counts: one DiagnosticStatus, hardware_id = the node id, one
     KeyValue per drop reason (value: the count), `radio_lost` (reports the lossy radio
-    dropped) and, in the node's last diagnostics of the run, `end_of_run` = 1."""
+    dropped) and, in the node's last diagnostics of the run, `end_of_run` = 1; the header
+    stamped `stamp` (the node's clock: simulated time in a run)."""
     total = sum(dropped.values())
     status = DiagnosticStatus(
         level=DiagnosticStatus.WARN if total else DiagnosticStatus.OK,
@@ -227,7 +233,10 @@ def diagnostics_msg(
         + [KeyValue(key=RADIO_LOST_KEY, value=str(radio_lost))]
         + ([KeyValue(key=FINAL_KEY, value="1")] if final else []),
     )
-    return DiagnosticArray(status=[status])
+    msg = DiagnosticArray(status=[status])
+    if stamp is not None:
+        msg.header.stamp = stamp
+    return msg
 
 
 def diagnostics_from_msg(msg: DiagnosticArray, max_id: int) -> list[tuple[int, dict[str, int]]]:

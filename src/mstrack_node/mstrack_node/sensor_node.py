@@ -206,7 +206,12 @@ class SensorNode(Node):
         self._diag_sent = now
         self.diagnostics.publish(
             wire.diagnostics_msg(
-                self.node_id, dict(self.dropped), self.radio.dropped, self.get_name(), final
+                self.node_id,
+                dict(self.dropped),
+                self.radio.dropped,
+                self.get_name(),
+                final,
+                self.get_clock().now().to_msg(),
             )
         )
 

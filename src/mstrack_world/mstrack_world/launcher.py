@@ -479,7 +479,8 @@ def launch(
             print(
                 f"mstrack run: world and {len(group.sensors)} sensor processes "
                 f"({per} node{'s' if per > 1 else ''} each), transport {transport}, "
-                f"domain {env['ROS_DOMAIN_ID']}, logs in {logs}",
+                f"domain {env['ROS_DOMAIN_ID']} (to look at it from another shell: export "
+                f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}), logs in {logs}",
                 file=sys.stderr,
             )
         code = _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs)

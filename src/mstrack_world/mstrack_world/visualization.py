@@ -48,6 +48,7 @@ BEST_COLOR: RGBA = (0.0, 0.0, 0.0, 1.0)
 NODE_DIAMETER_M = 3.0
 TARGET_DIAMETER_M = 3.0
 ESTIMATE_DIAMETER_M = 1.5
+MAX_PATH_POINTS = 500  # the target's path marker shows at most this many points
 
 Layer = Callable[[Scene, Header], list[Marker]]
 
@@ -76,11 +77,19 @@ def rng_layer(scene: Scene, hdr: Header) -> list[Marker]:
     return [segments_marker(hdr, "rng", segs, RNG_COLOR, 0.5)]
 
 
+def path_points(path: np.ndarray, most: int = MAX_PATH_POINTS) -> np.ndarray:
+    """At most `most` points of a path, evenly spaced along its steps, first and last kept
+    (the strip is sent again every step: a whole path of K steps would cost O(K^2))."""
+    if path.shape[0] <= most:
+        return path
+    return path[np.unique(np.linspace(0, path.shape[0] - 1, most).round().astype(int))]
+
+
 def target_layer(scene: Scene, hdr: Header) -> list[Marker]:
     """The true target and its path so far."""
     return [
         spheres_marker(hdr, "target", scene.target[None, :], TARGET_COLOR, TARGET_DIAMETER_M),
-        strip_marker(hdr, "target_path", scene.target_path, TARGET_COLOR, 0.4),
+        strip_marker(hdr, "target_path", path_points(scene.target_path), TARGET_COLOR, 0.4),
     ]
 
 

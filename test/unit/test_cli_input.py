@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import socket
+from pathlib import Path
 
 import pytest
 
@@ -203,3 +204,21 @@ def test_a_set_value_yaml_cannot_build_exits_2_naming_it_briefly(value, why, tmp
     line = _error_line(capsys)
     assert line.startswith("mstrack sim: error: --set 'seed=") and why in line, line
     assert len(line) < 400 and not out.exists()
+
+
+def test_without_out_a_second_run_goes_to_the_next_free_default_folder(tmp_path, monkeypatch):
+    """The README's commands one after the other (`sim`, then `sim --static`, into the same
+    default folder): the second goes to runs/<scenario>-sim-2, the first is kept; with
+    --overwrite the default folder itself is replaced."""
+    config = str(Path(CONFIG).resolve())
+    monkeypatch.chdir(tmp_path)
+    first = tmp_path / "runs" / "point_target-sim"
+    assert main(["sim", config, "--steps", "3", "--quiet"]) == 0
+    held = (first / "summary.json").read_bytes()
+    assert main(["sim", config, "--steps", "4", "--static", "--quiet"]) == 0
+    assert (first / "summary.json").read_bytes() == held
+    second = json.loads((tmp_path / "runs" / "point_target-sim-2" / "summary.json").read_text())
+    assert second["steps"] == 4 and second["policy"] == "static"
+    assert main(["sim", config, "--steps", "5", "--quiet", "--overwrite"]) == 0
+    assert json.loads((first / "summary.json").read_text())["steps"] == 5
+    assert not (tmp_path / "runs" / "point_target-sim-3").exists()

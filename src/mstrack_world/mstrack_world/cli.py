@@ -17,7 +17,7 @@ import yaml
 
 from mstrack_node.core.tracker import POLICIES
 from mstrack_world import cli_tools
-from mstrack_world.run_record import SWEEP_FILES, ExistingRunError, check_run_dir
+from mstrack_world.run_record import SWEEP_FILES, recorded_run_files
 from mstrack_world.scenario import ScenarioError, load_scenario, yaml_value
 
 EXIT_BAD_INPUT = 2
@@ -258,21 +258,33 @@ def _check_rejoins(events: list[tuple[int, int, str, str]]) -> None:
                 )
 
 
+def _held_results(out: Path, mode: str) -> list[str]:
+    """The result files of `mode` (a run's, or a sweep's) that the folder `out` holds."""
+    if mode == "sweep":
+        return [name for name in SWEEP_FILES if (out / name).exists()]
+    return recorded_run_files(out)
+
+
 def _output_dir(args: argparse.Namespace, mode: str) -> Path:
-    """The writable output folder of the run; one holding a run (summary.json, run.npz) or a
-    sweep (SWEEP_FILES) only with --overwrite."""
-    out = args.out if args.out is not None else Path("runs") / f"{Path(args.config).stem}-{mode}"
-    if mode in ("run", "sim"):
-        try:
-            check_run_dir(out, args.overwrite)
-        except ExistingRunError as exc:
-            raise ScenarioError(str(exc)) from None
-    held = [name for name in SWEEP_FILES if (out / name).exists()] if mode == "sweep" else []
-    if held and not args.overwrite:
-        raise ScenarioError(
-            f"{out} already holds a sweep ({', '.join(held)}); choose another --out or pass "
-            "--overwrite"
-        )
+    """The writable output folder: --out, refused if it holds results of `mode` (a run:
+    summary.json, run.npz; a sweep: SWEEP_FILES) unless --overwrite; without --out,
+    runs/<scenario>-<mode> (runs/sweep-<kind>), or the first of ...-2, -3, ... that holds
+    none, so that nothing recorded is replaced unless asked for."""
+    name = f"sweep-{args.kind}" if mode == "sweep" else f"{Path(args.config).stem}-{mode}"
+    if args.out is None:
+        default = out = Path("runs") / name
+        k = 2
+        while _held_results(out, mode) and not args.overwrite:
+            out, k = default.with_name(f"{name}-{k}"), k + 1
+    else:
+        out = args.out
+        held = _held_results(out, mode)
+        if held and not args.overwrite:
+            what = "a sweep" if mode == "sweep" else "a run"
+            raise ScenarioError(
+                f"{out} already holds {what} ({', '.join(held)}); choose another --out or "
+                "pass --overwrite"
+            )
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"
@@ -425,7 +437,6 @@ def _sweep(args: argparse.Namespace) -> int:
             raise ScenarioError(f"--jobs {args.jobs}: allowed: an integer >= 1")
         overrides = _overrides(args)
         plan_tasks(args.kind, args.config, args.seeds, policies, overrides)
-        args.out = args.out if args.out is not None else Path("runs") / f"sweep-{args.kind}"
         out = _output_dir(args, "sweep")
     except ScenarioError as exc:
         print(f"mstrack sweep: error: {exc}", file=sys.stderr)

@@ -5,6 +5,8 @@ reasons however many ids and lines a sender makes up."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import rclpy
@@ -30,12 +32,10 @@ def test_the_world_counts_every_message_it_does_not_take_under_a_fixed_set_of_re
         sensors = [sensor_node(scenario, context, i, max_nodes=NODES) for i in range(NODES)]
         for node in (world, *sensors):
             executor.add_node(node)
-        guard = 60.0
+        guard = time.monotonic() + 60.0
         while not (world.phase == "cmds" and world.step >= 3 and world.controls):
-            assert spin_until_done(executor, world.done, 0.0) is False
+            assert not world.done.done() and time.monotonic() < guard, "no step with a control"
             executor.spin_once(timeout_sec=0.01)
-            guard -= 0.01
-            assert guard > 0, "no step with a control in"
         j = next(iter(world.controls))
         first = world.controls[j].copy()
         world._on_cmd(j, wire.cmd_msg(world.step, world.dt, first + 1.0))

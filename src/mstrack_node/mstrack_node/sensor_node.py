@@ -41,7 +41,7 @@ from mstrack_node.core.tracker import (
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
 from mstrack_node.radio import LossyReceiver, capped_params
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
-from mstrack_node.stop_signal import RosArgumentsError, StopRequest, rclpy_stopped_by_signals
+from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
 
 POSITION_TOLERANCE_M = 1e-6  # rounding allowed beyond the field box and the speed limit
 LINGER_S = 0.3  # a node keeps spinning this long after the end of the run
@@ -376,38 +376,40 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     # a stop signal only sets a flag that the spin loop checks twice a second: raised as
     # KeyboardInterrupt it could land in a callback, which rclpy logs as a fatal exception
+    return run_stopped_by_signals(
+        "sensor_node", argv, lambda stop: _serve(argv, stop), interrupt=False
+    )
+
+
+def _serve(argv: list[str], stop: StopRequest) -> int:
+    """Run the sensor node(s) of `argv` until the end of the run or a stop; the exit code."""
+    nodes: list[SensorNode] = []
+    code = 0
     try:
-        with rclpy_stopped_by_signals(argv, interrupt=False) as stop:
-            nodes: list[SensorNode] = []
-            code = 0
-            try:
-                group = _group_from_argv(rclpy.utilities.remove_ros_args(argv)[1:])
-                if group is None:
-                    nodes.append(SensorNode())
-                else:
-                    nodes.extend(
-                        SensorNode(node_id=i, parameter_overrides=[Parameter("node_id", value=i)])
-                        for i in group
-                    )
-                executor = make_executor()
-                for node in nodes:
-                    executor.add_node(node)
-                spin_until_all(executor, [n.done for n in nodes], stop)
-                linger(executor, LINGER_S)  # the last diagnostics reach the world before we go
-            except ParameterError as exc:
-                print(f"sensor_node: {exc}", file=sys.stderr)
-                code = 2
-            except (KeyboardInterrupt, ExternalShutdownException):
-                pass
-            finally:
-                stop.interrupt = False
-                faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
-                for node in nodes:
-                    node.destroy_node()
-        return code
-    except RosArgumentsError as exc:
+        group = _group_from_argv(rclpy.utilities.remove_ros_args(argv)[1:])
+        if group is None:
+            nodes.append(SensorNode())
+        else:
+            nodes.extend(
+                SensorNode(node_id=i, parameter_overrides=[Parameter("node_id", value=i)])
+                for i in group
+            )
+        executor = make_executor()
+        for node in nodes:
+            executor.add_node(node)
+        spin_until_all(executor, [n.done for n in nodes], stop)
+        linger(executor, LINGER_S)  # the last diagnostics reach the world before we go
+    except ParameterError as exc:
         print(f"sensor_node: {exc}", file=sys.stderr)
-        return 2
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        stop.interrupt = False
+        faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
+        for node in nodes:
+            node.destroy_node()
+    return code
 
 
 def _group_from_argv(argv: list[str]) -> range | None:

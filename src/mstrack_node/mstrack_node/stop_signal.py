@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import re
 import signal
-from collections.abc import Iterator
+import sys
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from types import FrameType
 
@@ -82,3 +83,19 @@ def rclpy_stopped_by_signals(
         finally:
             if rclpy.ok():
                 rclpy.shutdown()
+
+
+def run_stopped_by_signals(
+    prog: str,
+    args: list[str] | None,
+    serve: Callable[[StopRequest], int],
+    interrupt: bool = True,
+) -> int:
+    """The exit code of `serve` run inside `rclpy_stopped_by_signals(args, interrupt)`, or
+    2 with `prog: <what is wrong>` on stderr if rcl refuses the ROS arguments."""
+    try:
+        with rclpy_stopped_by_signals(args, interrupt) as stop:
+            return serve(stop)
+    except RosArgumentsError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2

@@ -17,7 +17,13 @@ import yaml
 
 from mstrack_node.core.tracker import POLICIES
 from mstrack_world import cli_tools
-from mstrack_world.run_record import SWEEP_FILES, recorded_run_files
+from mstrack_world.run_record import (
+    RUN_FILES,
+    SWEEP_FILES,
+    ExistingRunError,
+    check_run_dir,
+    recorded_run_files,
+)
 from mstrack_world.scenario import ScenarioError, load_scenario, yaml_value
 
 EXIT_BAD_INPUT = 2
@@ -258,33 +264,25 @@ def _check_rejoins(events: list[tuple[int, int, str, str]]) -> None:
                 )
 
 
-def _held_results(out: Path, mode: str) -> list[str]:
-    """The result files of `mode` (a run's, or a sweep's) that the folder `out` holds."""
-    if mode == "sweep":
-        return [name for name in SWEEP_FILES if (out / name).exists()]
-    return recorded_run_files(out)
-
-
 def _output_dir(args: argparse.Namespace, mode: str) -> Path:
     """The writable output folder: --out, refused if it holds results of `mode` (a run:
     summary.json, run.npz; a sweep: SWEEP_FILES) unless --overwrite; without --out,
     runs/<scenario>-<mode> (runs/sweep-<kind>), or the first of ...-2, -3, ... that holds
     none, so that nothing recorded is replaced unless asked for."""
-    name = f"sweep-{args.kind}" if mode == "sweep" else f"{Path(args.config).stem}-{mode}"
+    sweep = mode == "sweep"
+    name = f"sweep-{args.kind}" if sweep else f"{Path(args.config).stem}-{mode}"
+    names, what = (SWEEP_FILES, "a sweep") if sweep else (RUN_FILES, "a run")
     if args.out is None:
         default = out = Path("runs") / name
         k = 2
-        while _held_results(out, mode) and not args.overwrite:
+        while recorded_run_files(out, names) and not args.overwrite:
             out, k = default.with_name(f"{name}-{k}"), k + 1
     else:
         out = args.out
-        held = _held_results(out, mode)
-        if held and not args.overwrite:
-            what = "a sweep" if mode == "sweep" else "a run"
-            raise ScenarioError(
-                f"{out} already holds {what} ({', '.join(held)}); choose another --out or "
-                "pass --overwrite"
-            )
+        try:
+            check_run_dir(out, args.overwrite, names, what)
+        except ExistingRunError as exc:
+            raise ScenarioError(str(exc)) from None
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"

@@ -219,18 +219,20 @@ class ExistingRunError(ValueError):
     """An output folder that already holds a recorded run, and no leave to replace it."""
 
 
-def recorded_run_files(out_dir: str | Path) -> list[str]:
-    """The names of RUN_FILES that `out_dir` holds."""
-    return [name for name in RUN_FILES if (Path(out_dir) / name).exists()]
+def recorded_run_files(out_dir: str | Path, names: tuple[str, ...] = RUN_FILES) -> list[str]:
+    """The `names` (RUN_FILES: a run's; SWEEP_FILES: a sweep's) that `out_dir` holds."""
+    return [name for name in names if (Path(out_dir) / name).exists()]
 
 
-def check_run_dir(out_dir: str | Path, overwrite: bool) -> None:
-    """ExistingRunError if `out_dir` holds a recorded run and `overwrite` is false: nothing
-    recorded is replaced unless asked for."""
-    held = recorded_run_files(out_dir)
+def check_run_dir(
+    out_dir: str | Path, overwrite: bool, names: tuple[str, ...] = RUN_FILES, what: str = "a run"
+) -> None:
+    """ExistingRunError if `out_dir` holds any of `names` (`what` they are) and `overwrite`
+    is false: nothing recorded is replaced unless asked for."""
+    held = recorded_run_files(out_dir, names)
     if held and not overwrite:
         raise ExistingRunError(
-            f"{out_dir} already holds a run ({', '.join(held)}); choose another --out "
+            f"{out_dir} already holds {what} ({', '.join(held)}); choose another --out "
             "or pass --overwrite"
         )
 

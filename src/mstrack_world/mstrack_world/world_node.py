@@ -38,7 +38,7 @@ from mstrack_node.core.tracker import NodeState
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
 from mstrack_node.ros_parameters import ParameterError, declare_parameters
 from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor, spin_until
-from mstrack_node.stop_signal import RosArgumentsError, rclpy_stopped_by_signals
+from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
 from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.scene import Scene
 from mstrack_world.core.world import World
@@ -256,15 +256,15 @@ class WorldNode(Node):
                 self._close_reports()
         elif row[Rep.STEP] == self.step and i in self.reports:
             self._drop("duplicate report")
-        elif row[Rep.STEP] == self.step and i not in self.catching_up:
-            self._drop("report after its step's reports closed", f"node {i}, step {self.step}")
         elif row[Rep.STEP] <= self.step and i in self.catching_up:
             self.get_logger().info(
                 f"node {i} catches up: its report of step {int(row[Rep.STEP])} is late "
                 f"(step {self.step}); skipped",
                 throttle_duration_sec=5.0,
             )
-        elif row[Rep.STEP] != self.step:
+        elif row[Rep.STEP] == self.step:
+            self._drop("report after its step's reports closed", f"node {i}, step {self.step}")
+        else:
             self._drop("report of another step")
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
@@ -638,35 +638,35 @@ def _invalid(counts: dict[str, int]) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of `ros2 run mstrack_world world_node`."""
+    return run_stopped_by_signals("world_node", args, _serve)
+
+
+def _serve(stop: StopRequest) -> int:
+    """Run the world until the end of the run or a stop; the exit code."""
+    node = None
+    code = 0
     try:
-        with rclpy_stopped_by_signals(args) as stop:
-            node = None
-            code = 0
-            try:
-                node = WorldNode()
-                executor = make_executor()
-                executor.add_node(node)
-                spin_until(executor, node.done, stop=stop)
-            except ParameterError as exc:
-                print(f"world_node: {exc}", file=sys.stderr)
-                code = 2
-            except (KeyboardInterrupt, ExternalShutdownException):
-                stop.interrupt = False  # a second Ctrl-C does not cut the writing
-                if node is not None:
-                    node.get_logger().info("interrupted: writing what has been recorded")
-                    node.write_outputs()
-                code = 130
-            finally:
-                stop.interrupt = False
-                # whatever there is to write is written: a teardown caught in Fast DDS's deadlock
-                # (README "One node by hand") ends with the stacks and code 1, not a held-up run
-                faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
-                if node is not None:
-                    node.destroy_node()
-        return code
-    except RosArgumentsError as exc:
+        node = WorldNode()
+        executor = make_executor()
+        executor.add_node(node)
+        spin_until(executor, node.done, stop=stop)
+    except ParameterError as exc:
         print(f"world_node: {exc}", file=sys.stderr)
-        return 2
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        stop.interrupt = False  # a second Ctrl-C does not cut the writing
+        if node is not None:
+            node.get_logger().info("interrupted: writing what has been recorded")
+            node.write_outputs()
+        code = 130
+    finally:
+        stop.interrupt = False
+        # whatever there is to write is written: a teardown caught in Fast DDS's deadlock
+        # (README "One node by hand") ends with the stacks and code 1, not a held-up run
+        faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
+        if node is not None:
+            node.destroy_node()
+    return code
 
 
 if __name__ == "__main__":

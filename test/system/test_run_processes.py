@@ -270,3 +270,25 @@ def test_run_with_a_baseline_policy_matches_sim(policy, run_dir, tmp_path):
     np.testing.assert_array_equal(a_ros["active"], a_sim["active"])
     assert np.nanmax(np.abs(a_ros["nodes"] - a_sim["nodes"])) <= 1e-6
     assert s_ros["distance_m"] == pytest.approx(s_sim["distance_m"], abs=1e-9)
+
+
+def test_real_time_run_keeps_its_period_and_matches_sim(run_dir, tmp_path):
+    """With `step_period_s` the world paces the steps, so the run cannot go faster than a
+    step a period (the last round starts at its slot, K periods in), and with every node in
+    time the numbers are the lockstep's, so the reference simulator's."""
+    period = 0.25
+    args = ("--nodes", "9", "--steps", "16", "--seed", "2", "--quiet")
+    paced = ("--set", f"step_period_s={period}")
+    ros = mstrack("run", CONFIG, *args, *paced, "--out", str(run_dir))
+    assert ros.returncode == 0, ros.stderr
+    sim = mstrack("sim", CONFIG, *args, "--out", str(tmp_path / "sim"))
+    assert sim.returncode == 0, sim.stderr
+    s_ros, a_ros = _load(run_dir)
+    _, a_sim = _load(tmp_path / "sim")
+    assert s_ros["step_period_s"] == period
+    assert s_ros["steps_per_s"] <= 1.0 / period, "a step began before its slot"
+    assert s_ros["behind_real_time_s"] >= 0.0
+    assert s_ros["failed_nodes"] == [] and s_ros["complete"] is True
+    assert a_ros["moves"].any()
+    np.testing.assert_array_equal(a_ros["active"], a_sim["active"])
+    assert np.nanmax(np.abs(a_ros["nodes"] - a_sim["nodes"])) <= 1e-6

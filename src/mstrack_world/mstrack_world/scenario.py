@@ -122,6 +122,16 @@ WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
         "shortest step deadline of the adaptive deadline (s)",
     ),
     ParamSpec(
+        "step_period_s",
+        float,
+        0.0,
+        0.0,
+        3600.0,
+        "wall-clock period of a step (s): 0, lockstep (the next step as soon as every live "
+        "node has answered); > 0, real time (a step every step_period_s, reports closed "
+        "half a period after its start, controls at its end, whoever is late)",
+    ),
+    ParamSpec(
         "startup_timeout_s",
         float,
         120.0,
@@ -436,6 +446,9 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
     return scenario
 
 
+MIN_STEP_PERIOD_S = 0.01  # a real-time step holds two rounds of messages between processes
+
+
 def check_consistency(s: Scenario) -> None:
     """ScenarioError unless the layout, field and target start make a runnable scenario."""
     f = s.shared["field"]
@@ -460,6 +473,11 @@ def check_consistency(s: Scenario) -> None:
     if np.any(t < lo) or np.any(t > hi):
         raise ScenarioError(f"world.target_start: {w['target_start']} is outside the field {f}")
     check_obstacles_and_plume(s, pos)
+    if 0.0 < w["step_period_s"] < MIN_STEP_PERIOD_S:
+        raise ScenarioError(
+            f"world.step_period_s: {w['step_period_s']:g} s is shorter than one round of "
+            f"messages can be; allowed: 0 (lockstep) or at least {MIN_STEP_PERIOD_S:g} s"
+        )
     if not disc_graph_connected(pos, s.shared["comm_radius"]):
         raise ScenarioError(
             f"world.layout: the {len(pos)} nodes do not start connected within comm_radius "

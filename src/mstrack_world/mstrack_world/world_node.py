@@ -7,6 +7,12 @@ inputs (or the deadline); with policy `fisher`, replace the active nodes' contro
 centralized plan computed from the step's reports (core/planner.py); integrate and step
 again. A node that misses a deadline is no
 longer waited for until it reports again, so a dead node never stalls the world.
+
+With `step_period_s` > 0 the world runs in real time instead: step k is due k periods
+after step 0 (a steady-clock timer). Its reports close half a period after it began and its
+controls one period after, or earlier once every live node has answered; the next step
+then waits for its slot, or starts at once if that has passed. The nodes are the same;
+only the world's pacing differs.
 """
 
 from __future__ import annotations
@@ -129,6 +135,11 @@ class WorldNode(Node):
         self.deadline_s = float(world["step_deadline_s"])
         self.min_deadline_s = min(float(world["min_step_deadline_s"]), self.deadline_s)
         self.adaptive = bool(world["adaptive_deadline"])
+        self.period = float(world["step_period_s"])  # 0: lockstep
+        self.pace_timer = None  # real time: fires at each step's slot
+        self.pace_origin = 0.0  # real time: steady-clock time of step 0's slot
+        self.step_began = 0.0  # steady-clock time the current step began
+        self.behind_real_time_s = 0.0  # real time: the latest start after a step's slot
         self.phase_times: deque[float] = deque(maxlen=50)
         self.phase_start = 0.0
         self.startup_timeout_s = float(world["startup_timeout_s"])
@@ -252,7 +263,7 @@ class WorldNode(Node):
                 self.rejoined.add(i)
             self.reports[i] = row
             self.ready[i] = True
-            if all(j in self.reports for j in np.flatnonzero(self.live)):
+            if self._reports_all_in():
                 self._close_reports()
         elif row[Rep.STEP] == self.step and i in self.reports:
             self._drop("duplicate report")
@@ -348,6 +359,8 @@ class WorldNode(Node):
             self._close_reports(timed_out=True)
         elif self.phase == "cmds" and now > self.phase_deadline:
             self._finish_step(timed_out=True)
+        elif self.phase == "paced" and now >= self._slot(self.step):
+            self._begin_step()  # the slot timer's own call is late
         elif self.phase == "draining" and self._drained():
             self._finish_end()
         elif self.phase == "draining" and now > self.phase_deadline:
@@ -375,7 +388,22 @@ class WorldNode(Node):
 
     def _open_phase(self) -> None:
         self.phase_start = time.monotonic()
-        self.phase_deadline = self.phase_start + self._deadline()
+        if self.period:  # real time: reports by half the step's period, controls by its end
+            share = 1.0 if self.phase == "cmds" else 0.5
+            self.phase_deadline = self.step_began + share * self.period
+        else:
+            self.phase_deadline = self.phase_start + self._deadline()
+
+    def _slot(self, step: int) -> float:
+        """Real time: the steady-clock time at which `step` is due to start."""
+        return self.pace_origin + step * self.period
+
+    def _on_slot(self) -> None:
+        """Real time: a slot has come; start the step waiting for it. A step still under way
+        keeps its deadlines and the next starts as it ends (_finish_step); a call that comes
+        late, after its step has begun, is for a slot already served."""
+        if self.phase == "paced" and time.monotonic() >= self._slot(self.step) - 0.25 * self.period:
+            self._begin_step()
 
     def _phase_done(self, timed_out: bool) -> None:
         if not timed_out:
@@ -425,9 +453,18 @@ class WorldNode(Node):
         self.get_logger().info(
             f"{int(self.ready.sum())} of {self.n} nodes ready: starting {self.steps} steps"
         )
+        if self.period:
+            self.pace_origin = time.monotonic()
+            self.pace_timer = self.create_timer(
+                self.period, self._on_slot, clock=Clock(clock_type=ClockType.STEADY_TIME)
+            )
         self._begin_step()
 
     def _begin_step(self) -> None:
+        self.step_began = time.monotonic()
+        if self.period:
+            late = self.step_began - self._slot(self.step)
+            self.behind_real_time_s = max(self.behind_real_time_s, late)
         self.live = self.ready.copy()
         self.reports, self.controls = {}, {}
         self.clock_pub.publish(ClockMsg(clock=wire.step_time(self.step, self.dt)))
@@ -455,6 +492,15 @@ class WorldNode(Node):
             self.obs_pubs[i].publish(wire.observation_msg(obs[i]))
         self.phase = "final" if self.step >= self.steps else "reports"
         self._open_phase()
+
+    def _reports_all_in(self) -> bool:
+        """Whether the reports phase can close before its deadline: in lockstep once every
+        live node has reported; in real time only once every node has, so that a node that
+        was late (a stalled process) is heard again when it answers within the half period,
+        however the others' reports race it."""
+        if self.period:
+            return len(self.reports) == self.n
+        return all(j in self.reports for j in np.flatnonzero(self.live))
 
     def _close_reports(self, timed_out: bool = False) -> None:
         self._phase_done(timed_out)
@@ -497,6 +543,9 @@ class WorldNode(Node):
         self.step += 1
         if self.progress:
             print(f"progress {self.step} {self.steps}", flush=True)
+        if self.period and time.monotonic() < self._slot(self.step):
+            self.phase = "paced"  # the next step waits for its slot (_on_slot)
+            return
         self._begin_step()
 
     def _mark_failed(self, ids: list[int]) -> None:
@@ -545,6 +594,8 @@ class WorldNode(Node):
         every node of the last round before writing the outputs."""
         self.phase = "draining"
         self.wall_end = time.perf_counter()
+        if self.pace_timer is not None:
+            self.pace_timer.cancel()
         self.phase_deadline = time.monotonic() + DRAIN_S
         end = np.zeros(Obs.WIDTH)
         end[Obs.STEP] = wire.END_OF_RUN_STEP
@@ -625,6 +676,10 @@ class WorldNode(Node):
                     c.get(wire.RADIO_LOST_KEY, 0) for c in self.sensor_drops.values()
                 ),
                 "step_deadline_s": round(self._deadline(), 4),
+                "step_period_s": self.period,
+                **(
+                    {"behind_real_time_s": round(self.behind_real_time_s, 4)} if self.period else {}
+                ),
                 "complete": self.phase == "done" and len(arrays["t"]) == self.steps,
             },
         )

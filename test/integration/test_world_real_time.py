@@ -1,0 +1,119 @@
+"""Integration: the world in real time (`step_period_s` > 0) with sensor nodes in one
+process: no step starts before its slot, the numbers are the lockstep's when every node
+answers in time, and a node that stops answering is not waited for beyond the period."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from helpers_in_process import sensor_node, shut_down, spin_until_done, world_node
+from rclpy.context import Context
+from rclpy.experimental import EventsExecutor
+
+from mstrack_world.reference_sim import simulate
+from mstrack_world.scenario import ScenarioError, check_consistency, load_scenario
+
+pytestmark = pytest.mark.integration
+
+CONFIG = "config/point_target.yaml"
+# in lockstep a silent node would hold every step up for this long: only the period ends it
+LOCKSTEP_DEADLINE_S = 600.0
+
+
+def _scenario(nodes: int, steps: int, period: float):
+    return load_scenario(
+        CONFIG,
+        {
+            "nodes": nodes,
+            "steps": steps,
+            "step_period_s": period,
+            "step_deadline_s": LOCKSTEP_DEADLINE_S,
+        },
+    )
+
+
+def _started_steps(world) -> list[tuple[int, float]]:
+    """Wrap the world's step start to note (step, steady time) of every start."""
+    starts: list[tuple[int, float]] = []
+    begin = world._begin_step
+
+    def noting() -> None:
+        starts.append((world.step, time.monotonic()))
+        begin()
+
+    world._begin_step = noting
+    return starts
+
+
+def test_real_time_steps_never_start_early_and_match_the_reference_simulator():
+    nodes, steps, period = 9, 16, 0.5
+    scenario = _scenario(nodes, steps, period)
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        world = world_node(scenario, context)
+        starts = _started_steps(world)
+        sensors = [sensor_node(scenario, context, i) for i in range(nodes)]
+        executor = EventsExecutor(context=context)
+        for node in (world, *sensors):
+            executor.add_node(node)
+        assert spin_until_done(executor, world.done, guard_s=120.0), "the world did not finish"
+        arrays = world.recorder.arrays()
+        failed, origin = sorted(world.failed), world.pace_origin
+        shut_down(executor)
+    finally:
+        rclpy.shutdown(context=context)
+    assert failed == [], "every node answers a 9-node step well within 0.25 s (half the period)"
+    assert [k for k, _ in starts] == list(range(steps + 1))  # the steps and the final round
+    # each step k starts at or after its slot, origin + k periods (1 ms for the clocks' grain)
+    early = [
+        (k, round(origin + k * period - t, 4)) for k, t in starts if t < origin + k * period - 1e-3
+    ]
+    assert early == [], f"steps started before their slots (step, seconds early): {early}"
+    _, reference = simulate(_scenario(nodes, steps, period))
+    assert arrays["active"].any(), "the target must be tracked for the comparison to mean something"
+    np.testing.assert_array_equal(arrays["active"], reference["active"])
+    for key in ("nodes", "moves", "node_estimate", "estimate", "det_p"):
+        np.testing.assert_allclose(arrays[key], reference[key], rtol=0, atol=1e-9, err_msg=key)
+
+
+def test_a_node_that_stops_answering_is_left_behind_after_half_a_period():
+    nodes, steps, period = 4, 20, 0.3
+    scenario = _scenario(nodes, steps, period)
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        world = world_node(scenario, context)
+        sensors = [sensor_node(scenario, context, i, max_nodes=nodes) for i in range(nodes)]
+        executor = EventsExecutor(context=context)
+        for node in (world, *sensors):
+            executor.add_node(node)
+        guard = time.monotonic() + 120.0
+        while world.step < 4 and time.monotonic() < guard:
+            executor.spin_once(timeout_sec=0.05)
+        executor.remove_node(sensors[3])  # node 3 stops answering for 6 steps
+        while world.step < 10 and time.monotonic() < guard:
+            executor.spin_once(timeout_sec=0.05)
+        paused_until = world.step
+        executor.add_node(sensors[3])
+        assert spin_until_done(executor, world.done, guard_s=120.0), "the world did not finish"
+        arrays = world.recorder.arrays()
+        failed, rejoined = sorted(world.failed), sorted(world.rejoined)
+        shut_down(executor)
+    finally:
+        rclpy.shutdown(context=context)
+    assert paused_until >= 10, "the world waited for the silent node"
+    assert failed == [3] and rejoined == [3]
+    alive = arrays["alive"]
+    assert alive.shape == (steps, nodes)
+    assert alive[:, :3].all(), "the nodes that answered were never left out"
+    assert not alive[5:10, 3].any(), "node 3 is left out while it is silent"
+    assert alive[-5:, 3].all(), "node 3 takes part again once it answers"
+
+
+def test_a_period_too_short_for_a_round_of_messages_is_refused():
+    with pytest.raises(ScenarioError, match=r"step_period_s: 0\.001 s .* at least 0\.01 s"):
+        check_consistency(load_scenario(CONFIG, {"step_period_s": 0.001}))

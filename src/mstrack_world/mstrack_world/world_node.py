@@ -103,6 +103,9 @@ WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
 )
 
 
+# times in a row a node no longer waited for is waited for again after a late report
+# (_readmit_late): one too slow to ever be in time costs at most this many deadlines
+LATE_READMISSIONS = 5
 DRAIN_S = 5.0  # longest wait for the sensor nodes' final diagnostics (and for every node's
 # acknowledgement of the end of the run) at the end of a run
 
@@ -159,6 +162,7 @@ class WorldNode(Node):
         if own["absences_on_stdin"]:
             threading.Thread(target=self._read_absences, daemon=True).start()
         self.rejoined: set[int] = set()
+        self.late_readmissions: Counter[int] = Counter()  # in a row, see _readmit_late
         self.sensor_drops: dict[int, dict[str, int]] = {}
         self.final_diagnostics: set[int] = set()
         self.last_reporters: set[int] = set()
@@ -263,7 +267,8 @@ class WorldNode(Node):
                 self.rejoined.add(i)
             self.reports[i] = row
             self.ready[i] = True
-            if self._reports_all_in():
+            self.late_readmissions[i] = 0
+            if all(j in self.reports for j in np.flatnonzero(self.live)):
                 self._close_reports()
         elif row[Rep.STEP] == self.step and i in self.reports:
             self._drop("duplicate report")
@@ -275,8 +280,27 @@ class WorldNode(Node):
             )
         elif row[Rep.STEP] == self.step:
             self._drop("report after its step's reports closed", f"node {i}, step {self.step}")
+            self._readmit_late(i, row)
         else:
             self._drop("report of another step")
+
+    def _readmit_late(self, i: int, row: np.ndarray) -> None:
+        """Wait again, from the next step, for a node no longer waited for whose report of
+        this step came after the reports closed: it is alive (a stalled process that goes
+        on, a link that is back), and the reports close once the nodes waited for are in,
+        so without this its report could come too late every step. A node late this way
+        LATE_READMISSIONS times in a row is not taken back so until it is in time."""
+        if i not in self.failed or self.ready[i] or self.late_readmissions[i] >= LATE_READMISSIONS:
+            return
+        if not np.array_equal(row[Rep.X : Rep.Y + 1], self.world.positions[i]):
+            return
+        self.late_readmissions[i] += 1
+        self.get_logger().info(
+            f"node {i} answers again (late for step {self.step}): waited for from step "
+            f"{self.step + 1}"
+        )
+        self.rejoined.add(i)
+        self.ready[i] = True
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         try:
@@ -492,15 +516,6 @@ class WorldNode(Node):
             self.obs_pubs[i].publish(wire.observation_msg(obs[i]))
         self.phase = "final" if self.step >= self.steps else "reports"
         self._open_phase()
-
-    def _reports_all_in(self) -> bool:
-        """Whether the reports phase can close before its deadline: in lockstep once every
-        live node has reported; in real time only once every node has, so that a node that
-        was late (a stalled process) is heard again when it answers within the half period,
-        however the others' reports race it."""
-        if self.period:
-            return len(self.reports) == self.n
-        return all(j in self.reports for j in np.flatnonzero(self.live))
 
     def _close_reports(self, timed_out: bool = False) -> None:
         self._phase_done(timed_out)

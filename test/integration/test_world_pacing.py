@@ -1,6 +1,8 @@
-"""Integration: the world in real time (`step_period_s` > 0) with sensor nodes in one
-process: no step starts before its slot, the numbers are the lockstep's when every node
-answers in time, and a node that stops answering is not waited for beyond the period."""
+"""Integration: the world's pacing with sensor nodes in one process. In real time
+(`step_period_s` > 0) no step starts before its slot and the numbers are the lockstep's
+when every node answers in time. In both modes a node that stops answering is left out and
+one that answers again, however late, is waited for again, at most LATE_READMISSIONS
+times in a row."""
 
 from __future__ import annotations
 
@@ -9,12 +11,13 @@ import time
 import numpy as np
 import pytest
 import rclpy
-from helpers_in_process import sensor_node, shut_down, spin_until_done, world_node
+from helpers_in_process import report_msg, sensor_node, shut_down, spin_until_done, world_node
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 
 from mstrack_world.reference_sim import simulate
 from mstrack_world.scenario import ScenarioError, check_consistency, load_scenario
+from mstrack_world.world_node import LATE_READMISSIONS
 
 pytestmark = pytest.mark.integration
 
@@ -23,15 +26,10 @@ CONFIG = "config/point_target.yaml"
 LOCKSTEP_DEADLINE_S = 600.0
 
 
-def _scenario(nodes: int, steps: int, period: float):
+def _scenario(nodes: int, steps: int, period: float, deadline: float = LOCKSTEP_DEADLINE_S):
     return load_scenario(
         CONFIG,
-        {
-            "nodes": nodes,
-            "steps": steps,
-            "step_period_s": period,
-            "step_deadline_s": LOCKSTEP_DEADLINE_S,
-        },
+        {"nodes": nodes, "steps": steps, "step_period_s": period, "step_deadline_s": deadline},
     )
 
 
@@ -80,9 +78,14 @@ def test_real_time_steps_never_start_early_and_match_the_reference_simulator():
         np.testing.assert_allclose(arrays[key], reference[key], rtol=0, atol=1e-9, err_msg=key)
 
 
-def test_a_node_that_stops_answering_is_left_behind_after_half_a_period():
-    nodes, steps, period = 4, 20, 0.3
-    scenario = _scenario(nodes, steps, period)
+@pytest.mark.parametrize(
+    ("period", "deadline"),
+    [(0.3, LOCKSTEP_DEADLINE_S), (0.0, 0.3)],
+    ids=["real time, half a period", "lockstep, the deadline"],
+)
+def test_a_node_that_stops_answering_is_left_behind_and_taken_back(period, deadline):
+    nodes, steps = 4, 20
+    scenario = _scenario(nodes, steps, period, deadline)
     context = Context()
     rclpy.init(context=context)
     try:
@@ -106,6 +109,8 @@ def test_a_node_that_stops_answering_is_left_behind_after_half_a_period():
     finally:
         rclpy.shutdown(context=context)
     assert paused_until >= 10, "the world waited for the silent node"
+    # the resumed node's first reports are late (its backlog first) and never win the race
+    # with the others' on this executor: only the late report takes it back
     assert failed == [3] and rejoined == [3]
     alive = arrays["alive"]
     assert alive.shape == (steps, nodes)
@@ -117,3 +122,35 @@ def test_a_node_that_stops_answering_is_left_behind_after_half_a_period():
 def test_a_period_too_short_for_a_round_of_messages_is_refused():
     with pytest.raises(ScenarioError, match=r"step_period_s: 0\.001 s .* at least 0\.01 s"):
         check_consistency(load_scenario(CONFIG, {"step_period_s": 0.001}))
+
+
+def test_a_node_late_every_step_is_taken_back_only_late_readmissions_times_in_a_row():
+    nodes = 2
+    scenario = _scenario(nodes, 40, 0.0, deadline=0.2)
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        world = world_node(scenario, context)
+        sensors = [sensor_node(scenario, context, i, max_nodes=nodes) for i in range(nodes)]
+        executor = EventsExecutor(context=context)
+        for node in (world, *sensors):
+            executor.add_node(node)
+        guard = time.monotonic() + 120.0
+        while world.step < 3 and time.monotonic() < guard:
+            executor.spin_once(timeout_sec=0.05)
+        executor.remove_node(sensors[1])  # silent from now on, but for the late reports below
+        taken_back = []
+        for _ in range(LATE_READMISSIONS + 2):
+            # the next step that closes without node 1: its report of it comes after the close
+            step = world.step
+            while not (world.step > step and world.phase == "cmds") and time.monotonic() < guard:
+                executor.spin_once(timeout_sec=0.05)
+            assert 1 in world.failed and 1 not in world.reports
+            world._on_uplink(report_msg(1, world.step, world.world.positions[1]))
+            taken_back.append(bool(world.ready[1]))
+        late = world.dropped["report after its step's reports closed"]
+        shut_down(executor)
+    finally:
+        rclpy.shutdown(context=context)
+    assert taken_back == [True] * LATE_READMISSIONS + [False, False]
+    assert late == LATE_READMISSIONS + 2, "every late report is still counted"

@@ -317,3 +317,38 @@ def test_a_stuck_world_teardown_ends_the_process_after_its_record_is_written(tmp
     assert "<lambda>" in err and "Timeout" in err, err
     assert waited < 20.0
     assert not orphan_shm_segments(), "the test cleans the segments the exit leaves"
+
+
+def test_a_stalled_sensor_process_is_left_out_and_waited_for_again_once_it_goes_on(run_dir):
+    """SIGSTOP to node 3's process for 2 s mid-run, then SIGCONT: the world goes on without
+    it after one deadline and takes it back once it answers again. Across processes its
+    report often wins the race with the others' anyway; test_world_pacing holds the case
+    where it never does."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
+         "--steps", "100000", "--set", "step_deadline_s=0.5", "--out", str(run_dir),
+         "--quiet"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    pid = None
+    try:
+        assert wait_for_text(run_dir / "logs" / "world.log", "starting", timeout_s=120)
+        time.sleep(1.5)  # well into the run
+        (pid,) = set(processes_mentioning(str(run_dir))) & set(processes_mentioning("node_id:=3"))
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(2.0)
+        os.kill(pid, signal.SIGCONT)
+        time.sleep(4.0)  # hundreds of steps with node 3 back
+    finally:
+        if pid is not None:
+            os.kill(pid, signal.SIGCONT)  # whatever failed above, it must be able to stop
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    summary, arrays = _load(run_dir)
+    assert 3 in summary["failed_nodes"] and 3 in summary["rejoined_nodes"], summary
+    alive = arrays["alive"][:, 3]
+    assert not alive.all(), "node 3 was left out while it was stopped"
+    last_out = int(np.flatnonzero(~alive)[-1])
+    assert alive.size - last_out > 50, f"node 3 out until step {last_out} of {alive.size}"

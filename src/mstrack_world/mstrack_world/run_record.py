@@ -154,6 +154,11 @@ def summarize(
         return float(np.sqrt(np.mean(b[has, 0, 0] + b[has, 1, 1]))) if has.any() else float("nan")
 
     rmse_bound, rmse_bound_cv = bound_rmse(bounds), bound_rmse(bounds_cv)
+    if sh["target_kind"] == "source":
+        # the bound is of amplitude sensors (eq. 9); a source's nodes read the density
+        arrays["pcrlb"] = np.full_like(bounds, np.nan)
+        arrays["pcrlb_cv"] = np.full_like(bounds_cv, np.nan)
+        rmse_bound = rmse_bound_cv = None
     ess = effective_sample_size(step_nees[has]) if has.any() else 0.0
     band = nees_band(ess)
     lo_step, hi_step = step_interval()
@@ -169,7 +174,13 @@ def summarize(
         "policy": effective_policy(sh),
         **metrics,
         "pcrlb_rmse_m": rmse_bound,
-        "rmse_over_pcrlb": metrics["rmse_m"] / rmse_bound if rmse_bound > 0 else float("nan"),
+        "rmse_over_pcrlb": (
+            None
+            if rmse_bound is None
+            else metrics["rmse_m"] / rmse_bound
+            if rmse_bound > 0
+            else float("nan")
+        ),
         "pcrlb_cv_rmse_m": rmse_bound_cv,
         "nees_mean": nees_mean,
         "nees_ess": ess,

@@ -1,0 +1,22 @@
+"""The summary of a gas-source run: the PCRLB of `core/evaluation.py` is a bound for
+amplitude sensors (eq. 9) and a point target; a source's nodes read the gas density, so
+the summary must not report that bound (nor a ratio to it) for them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mstrack_world.reference_sim import simulate
+from mstrack_world.scenario import load_scenario
+
+CONFIG = Path(__file__).resolve().parents[2] / "config" / "source_obstacles.yaml"
+
+
+def test_a_source_run_reports_no_amplitude_sensor_bound():
+    scenario = load_scenario(CONFIG, {"steps": 6, "source_particles": 200})
+    summary, arrays = simulate(scenario)
+    for key in ("pcrlb_rmse_m", "rmse_over_pcrlb", "pcrlb_cv_rmse_m"):
+        assert summary[key] is None, key
+    assert np.isnan(arrays["pcrlb"]).all() and np.isnan(arrays["pcrlb_cv"]).all()

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mstrack_world.core.obstacles import ObstacleField, parse_obstacles
-from mstrack_world.core.plume import Plume, PlumeParams, substeps
+from mstrack_world.core.plume import Plume, PlumeParams, substeps, wind_problem
 
 FIELD = (0.0, 0.0, 100.0, 60.0)
 
@@ -47,23 +47,67 @@ def test_mass_is_conserved_without_a_source_with_closed_borders_and_obstacles(wi
         assert p.rho.max() < 0.5 * peak  # it has spread out
 
 
-def test_instantaneous_release_matches_the_analytic_gaussian():
+def _moments(p: Plume) -> tuple[np.ndarray, np.ndarray]:
+    """Centre of mass (2,) and covariance (2,2) of the density."""
+    c, w = p.centres().reshape(-1, 2), p.rho.ravel() / p.rho.sum()
+    mean = w @ c
+    d = c - mean
+    return mean, (w[:, None] * d).T @ d
+
+
+@pytest.mark.parametrize("cell", [1.0, 2.0])
+def test_instantaneous_release_matches_the_analytic_gaussian(cell):
     """A mass M released in one cell spreads as M exp(-r^2 / (4 sigma t)) / (4 pi sigma t)
-    (the solution of eq. 22) with t shifted by dq^2 / (12 sigma), the variance of the
-    initial cell: after 40 s with sigma = 1 and dq = 1 the error is below 1 % of the peak."""
-    p = plume(diffusion=1.0, cell=1.0, field=(0.0, 0.0, 101.0, 101.0))
+    (the solution of eq. 22): the scheme's spread is exactly 2 sigma t per axis (a
+    one-cell release has none of its own), and after 40 s with sigma = 1 the density is
+    within 0.5 % of the peak of the analytic one, on the grid of config/source_obstacles.yaml
+    (dq = 2) too."""
+    p = plume(diffusion=1.0, cell=cell, field=(0.0, 0.0, 101.0 * cell, 101.0 * cell))
     mass = 1000.0
     p.rho[50, 50] = mass / p.params.cell**2
     t = 40.0
     for _ in range(int(t)):
         p.diffuse()
-    c = p.centres() - 50.5
+    _, cov = _moments(p)
+    np.testing.assert_allclose(cov, 2.0 * t * np.eye(2), atol=1e-6)
+    c = p.centres() - 50.5 * cell
     r2 = (c**2).sum(axis=-1)
-    t_eff = t + p.params.cell**2 / (12.0 * 1.0)
-    exact = mass * np.exp(-r2 / (4.0 * t_eff)) / (4.0 * np.pi * t_eff)
+    exact = mass * np.exp(-r2 / (4.0 * t)) / (4.0 * np.pi * t)
     err = np.abs(p.rho - exact).max()
-    assert err <= 0.01 * exact.max()
+    assert err <= 0.005 * exact.max()
     assert p.mass == pytest.approx(mass, rel=1e-12)
+
+
+@pytest.mark.parametrize("wind", [(1.0, 0.0), (-0.8, 0.5), (1.0, 1.0)])
+def test_a_puff_in_wind_spreads_by_the_diffusion_alone_and_drifts_with_the_wind(wind):
+    """The solution of eq. (22) with advection: a puff drifts by w t and spreads by
+    2 sigma t per axis, uncorrelated, whatever the wind (the upwind scheme's own diffusion
+    taken off, core/plume.py); sigma = 1, dq = 2 as in config/source_obstacles.yaml.
+    Uncorrected, a wind of 1 m/s spread it along x as with sigma = 1.83."""
+    p = plume(diffusion=1.0, cell=2.0, wind=wind, field=(0.0, 0.0, 200.0, 200.0))
+    mass = 1000.0
+    p.rho[40, 40] = mass / p.params.cell**2
+    start = p.centres()[40, 40]
+    t = 30.0
+    for _ in range(int(t)):
+        p.diffuse()
+    mean, cov = _moments(p)
+    np.testing.assert_allclose(mean - start, np.array(wind) * t, atol=1e-6)
+    np.testing.assert_allclose(cov, 2.0 * t * np.eye(2), atol=1e-6)
+    r2 = ((p.centres() - start - np.array(wind) * t) ** 2).sum(axis=-1)
+    exact = mass * np.exp(-r2 / (4.0 * t)) / (4.0 * np.pi * t)
+    # upwind skews it (third cumulant ~ w t dq^2): 6 % of the peak at wind (1, 1), where the
+    # scheme's own diffusion is 7/8 of sigma; uncorrected the error was 20-50 %
+    assert np.abs(p.rho - exact).max() <= 0.07 * exact.max()
+
+
+def test_a_wind_the_grid_diffuses_more_than_sigma_is_refused():
+    """The upwind scheme alone diffuses by |w| dq / 2 (1 - |c|): more than sigma cannot be
+    taken off, and `wind_problem` says so, naming the largest plume_cell that would do."""
+    assert wind_problem(1.0, (1.0, 0.0), 2.0, 1.0) == ""
+    assert wind_problem(1.0, (0.0, 0.0), 2.0, 1.0) == ""
+    problem = wind_problem(1.0, (0.0, -2.0), 2.0, 1.0)
+    assert "along y" in problem and "plume_cell at most 2 sigma / |w| = 1 m" in problem
 
 
 def test_field_stays_non_negative_from_a_spiky_start_and_with_wind():

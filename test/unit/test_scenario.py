@@ -255,6 +255,7 @@ def test_obstacle_and_source_scenarios_load():
         (SOURCE, "diffusion", -1.0, "/**.diffusion", "out of range"),
         (SOURCE, "plume_cell", 0.0, "/**.plume_cell", "out of range"),
         (SOURCE, "diffusion", 5000.0, "/**.diffusion", "sub-steps"),
+        (SOURCE, "wind", [3.0, 0.0], "/**.wind", "allowed: plume_cell at most"),
         (SOURCE, "target_start", [250.0, 50.0], "world.target_start", "outside the field"),
         (SOURCE, "obstacles", "polygon(1, 1, 5, 5)", "world.obstacles", "at least 3 vertices"),
         (SOURCE, "obstacles", "polygon(0,0,4,4,4,0,0,4)", "world.obstacles", "self-intersecting"),

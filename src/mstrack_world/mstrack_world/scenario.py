@@ -20,7 +20,7 @@ import yaml
 from mstrack_node.core.tracker import TrackerParams
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
 from mstrack_world.core.obstacles import ObstacleField, ObstacleSyntaxError, parse_obstacles
-from mstrack_world.core.plume import PlumeParams, substeps
+from mstrack_world.core.plume import PlumeParams, substeps, wind_problem
 from mstrack_world.core.world import WorldParams, disc_graph_connected, grid_layout
 
 MAX_PLUME_SUBSTEPS = 1000  # more sub-steps per step than this: the scenario is refused
@@ -544,3 +544,6 @@ def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
             f"(sigma dt_s / dq^2 <= 1/8); allowed: at most {MAX_PLUME_SUBSTEPS} "
             "(raise plume_cell or lower diffusion)"
         )
+    problem = wind_problem(sh["diffusion"], tuple(sh["wind"]), cell, sh["dt"])
+    if problem:
+        raise ScenarioError(f"/**.wind: {problem}")

@@ -12,7 +12,15 @@ of dt_s = dt / n per step.
 Beyond the paper, an optional uniform wind w adds first-order upwind advection across the
 same open faces; the sub-steps then satisfy 4 lambda + (|wx| + |wy|) dt_s / dq <= 1/2,
 which keeps every cell's update a convex combination of its and its neighbours' values
-(with at least half its own): stable and non-negative.
+(with at least half its own): stable and non-negative. Upwind advection diffuses by itself:
+a sub-step of Courant number c = w dt_s / dq spreads a puff by (|c| - c^2) dq^2 along w, a
+numerical diffusion |w| dq / 2 (1 - |c|) on top of sigma (with sigma = 1, dq = 2 and a wind
+of 1 m/s the plume spread along the wind as with sigma = 1.83). With wind the diffusion
+of each axis is therefore lowered by that amount, and the sub-step is split, first x then
+y, so that the two axes spread independently (unsplit, the wind would skew the puff by
+-wx wy dt_s per second): a puff then spreads by exactly 2 sigma t per axis and drifts by
+w t, as eq. (22) with advection, and as the nodes' model (mstrack_node/core/source.py)
+assumes. `wind_problem` refuses a wind whose numerical diffusion alone exceeds sigma.
 
 The source emits `rate` (mass per second) at its current position each step: rate * dt
 deposited bilinearly on the four nearest open cell centres (the weights of closed cells
@@ -42,7 +50,34 @@ class PlumeParams:
 def substeps(diffusion: float, wind: tuple[float, float], cell: float, dt: float) -> int:
     """Sub-steps per step that keep the scheme stable and non-negative (module docstring)."""
     rate = 8.0 * diffusion / cell**2 + 2.0 * (abs(wind[0]) + abs(wind[1])) / cell
-    return max(1, math.ceil(rate * dt - 1e-9))  # exactly 1/4 is allowed
+    return max(1, math.ceil(rate * dt - 1e-9))  # exactly 1/8 (4 lambda + CFL = 1/2) is allowed
+
+
+def axis_lambdas(
+    diffusion: float, wind: tuple[float, float], cell: float, dt_s: float
+) -> tuple[float, float]:
+    """Per-axis diffusion numbers sigma dt_s / dq^2 less the upwind scheme's own diffusion
+    (|c| - c^2) / 2 per sub-step, c the axis's Courant number (module docstring)."""
+    lam = diffusion * dt_s / cell**2
+    c = [w * dt_s / cell for w in wind]
+    return lam - 0.5 * (abs(c[0]) - c[0] ** 2), lam - 0.5 * (abs(c[1]) - c[1] ** 2)
+
+
+def wind_problem(diffusion: float, wind: tuple[float, float], cell: float, dt: float) -> str:
+    """Why the grid cannot carry this wind at this diffusion, or "" when it can: the upwind
+    scheme's numerical diffusion |w| dq / 2 (1 - |c|) must not exceed sigma."""
+    dt_s = dt / substeps(diffusion, wind, cell, dt)
+    lams = axis_lambdas(diffusion, wind, cell, dt_s)
+    for axis, lam in enumerate(lams):
+        if lam < -1e-12:
+            w = abs(wind[axis])
+            return (
+                f"a wind of {w:g} m/s along {'xy'[axis]} diffuses the plume on a grid of "
+                f"{cell:g} m by {w * cell / 2 * (1 - w * dt_s / cell):.3g} m^2/s by itself, "
+                f"more than sigma = {diffusion:g} m^2/s; allowed: plume_cell at most "
+                f"2 sigma / |w| = {2 * diffusion / w:.3g} m (or a larger diffusion)"
+            )
+    return ""
 
 
 class Plume:
@@ -85,16 +120,13 @@ class Plume:
         face_x = self.open[1:, :] & self.open[:-1, :]
         face_y = self.open[:, 1:] & self.open[:, :-1]
         rho = self.rho
+        if cx or cy:
+            self.rho = self._advect_diffuse(rho, dts, cx, cy, face_x, face_y)
+            return
         for _ in range(self.n_sub):
-            # eq. (23): flux lam * (rho_j - rho_i) across each open face; + upwind advection
-            fx = lam * (rho[1:, :] - rho[:-1, :])
-            fy = lam * (rho[:, 1:] - rho[:, :-1])
-            if cx:
-                fx = fx - (cx * rho[:-1, :] if cx > 0 else cx * rho[1:, :])
-            if cy:
-                fy = fy - (cy * rho[:, :-1] if cy > 0 else cy * rho[:, 1:])
-            fx = np.where(face_x, fx, 0.0)
-            fy = np.where(face_y, fy, 0.0)
+            # eq. (23): flux lam * (rho_j - rho_i) across each open face
+            fx = np.where(face_x, lam * (rho[1:, :] - rho[:-1, :]), 0.0)
+            fy = np.where(face_y, lam * (rho[:, 1:] - rho[:, :-1]), 0.0)
             new = rho.copy()
             new[:-1, :] += fx
             new[1:, :] -= fx
@@ -102,6 +134,39 @@ class Plume:
             new[:, 1:] -= fy
             rho = np.maximum(new, 0.0)  # only rounding can go below zero
         self.rho = rho
+
+    def _advect_diffuse(
+        self,
+        rho: np.ndarray,
+        dts: float,
+        cx: float,
+        cy: float,
+        face_x: np.ndarray,
+        face_y: np.ndarray,
+    ) -> np.ndarray:
+        """n_sub sub-steps with wind, split x then y, each axis's diffusion lowered by the
+        upwind scheme's own (module docstring)."""
+        p = self.params
+        lam_x, lam_y = axis_lambdas(p.diffusion, p.wind, p.cell, dts)
+        lam_x, lam_y = max(lam_x, 0.0), max(lam_y, 0.0)  # wind_problem refuses the rest
+        for _ in range(self.n_sub):
+            fx = lam_x * (rho[1:, :] - rho[:-1, :])  # flux from cell i+1 into cell i
+            if cx:
+                fx = fx - (cx * rho[:-1, :] if cx > 0 else cx * rho[1:, :])
+            fx = np.where(face_x, fx, 0.0)
+            new = rho.copy()
+            new[:-1, :] += fx
+            new[1:, :] -= fx
+            rho = np.maximum(new, 0.0)
+            fy = lam_y * (rho[:, 1:] - rho[:, :-1])
+            if cy:
+                fy = fy - (cy * rho[:, :-1] if cy > 0 else cy * rho[:, 1:])
+            fy = np.where(face_y, fy, 0.0)
+            new = rho.copy()
+            new[:, :-1] += fy
+            new[:, 1:] -= fy
+            rho = np.maximum(new, 0.0)  # only rounding can go below zero
+        return rho
 
     def _bilinear(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Corner cell indices (P,4,2) and weights (P,4) of bilinear interpolation between

@@ -528,14 +528,43 @@ def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
         raise ScenarioError(
             f"world.target_path: {len(w['target_path'])} numbers; allowed: x, y pairs"
         )
+    f = sh["field"]
+    for k, point in enumerate(np.array(w["target_path"], float).reshape(-1, 2)):
+        # the target pursues a waypoint until within 2 steps of it: one it cannot reach
+        # would pull it against a border or an obstacle for the rest of the run
+        if np.any(point < f[:2]) or np.any(point > f[2:]):
+            raise ScenarioError(
+                f"world.target_path: waypoint {k} {point.tolist()} is outside the field {f}; "
+                "allowed: waypoints inside the field"
+            )
+        if obstacles and field.clearance(point[None])[0] < w["target_clearance"]:
+            raise ScenarioError(
+                f"world.target_path: waypoint {k} {point.tolist()} is inside or within "
+                f"target_clearance {w['target_clearance']:g} m of an obstacle; allowed: "
+                "waypoints the target can reach"
+            )
+    for k, o in enumerate(obstacles):
+        lo, hi = o.bounds(np.zeros(2))
+        if np.any(hi <= f[:2]) or np.any(lo >= f[2:]):
+            raise ScenarioError(
+                f"world.obstacles: obstacle {k} lies wholly outside the field {f}; allowed: "
+                "obstacles that reach into the field"
+            )
     if sh["target_kind"] != "source":
         return
-    f = sh["field"]
     cell = sh["plume_cell"]
     if cell > min(f[2] - f[0], f[3] - f[1]) / 4.0:
         raise ScenarioError(
             f"/**.plume_cell: {cell:g} m; allowed: at most a quarter of the field's smaller side"
         )
+    for axis, side in enumerate((f[2] - f[0], f[3] - f[1])):
+        cells = side / cell
+        if abs(cells - round(cells)) > 1e-6 * max(1.0, cells):
+            raise ScenarioError(
+                f"/**.plume_cell: {cell:g} m does not divide the field's {'xy'[axis]} side "
+                f"{side:g} m ({cells:.4g} cells): the density grid would not cover the field; "
+                f"allowed: a plume_cell of {side:g} / n m, e.g. {side / max(1, round(cells)):g}"
+            )
     n_sub = substeps(sh["diffusion"], tuple(sh["wind"]), cell, sh["dt"])
     if n_sub > MAX_PLUME_SUBSTEPS:
         raise ScenarioError(

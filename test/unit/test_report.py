@@ -144,3 +144,30 @@ def test_a_scenario_that_no_longer_loads_is_named(sim_run, tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"names the scenario {scenario}, which does not load now" in err
     assert "world.nodes: 0 is out of range" in err
+
+
+def test_the_snapshot_of_an_obstacle_run_shows_its_obstacles_and_virtual_nodes(tmp_path):
+    """As the paper's Fig. 2: the obstacles in gray where they stand at the end (the moving
+    disk of config/point_obstacles.yaml 20 m north after 40 steps at 0.5 m/s) and the
+    virtual nodes as red circles."""
+    from mstrack_world.report import OBSTACLE_COLOR, obstacle_patches
+
+    out = tmp_path / "run"
+    args = ["sim", "config/point_obstacles.yaml", "--steps", "40", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    run = load_run(out)
+    patches = obstacle_patches(run, len(run.arrays["t"]))
+    circles = sorted(tuple(np.round(p.center, 6)) for p in patches if hasattr(p, "center"))
+    assert circles == [(47.0, 47.0), (97.0, 92.0)]
+    assert len(patches) == 4
+    assert main(["report", str(out), "--no-gif"]) == 0
+    img = np.asarray(Image.open(out / "snapshot.png").convert("RGB"))
+    gray = np.round(np.array(matplotlib_rgb(OBSTACLE_COLOR)) * 255)
+    assert np.all(img == gray, axis=-1).sum() > 1000  # the obstacles' fill
+    assert np.isfinite(run.arrays["virtual"]).any()
+
+
+def matplotlib_rgb(color):
+    import matplotlib.colors
+
+    return matplotlib.colors.to_rgb(color)

@@ -2,10 +2,13 @@
 
 - snapshot.png in the manner of the paper's Fig. 2: the field, every node as a circle of its
   sensing radius at its final position, the RNG edges at the end, the target's path, the
-  active nodes' trajectories and the network's estimates;
+  active nodes' trajectories and the network's estimates; with obstacles also the obstacles
+  (gray, where they stand at the end) and every virtual node of the run (red circles), and
+  with a gas source the last recorded density (gray shading);
 - metrics.png: estimation error, det P (log scale), number of active nodes and cumulative
   distance travelled over time;
-- run.gif: an animation of the run, subsampled to at most `max_frames` frames.
+- run.gif: an animation of the run (with its obstacles), subsampled to at most `max_frames`
+  frames.
 """
 
 from __future__ import annotations
@@ -27,14 +30,21 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.collections import LineCollection, PatchCollection  # noqa: E402
-from matplotlib.patches import Circle, Rectangle  # noqa: E402
+from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
 
+from mstrack_world.core.obstacles import (  # noqa: E402
+    ObstacleField,
+    ObstacleSyntaxError,
+    parse_obstacles,
+)
 from mstrack_world.core.scene import ellipse_points, rng_edges  # noqa: E402
 from mstrack_world.scenario import ScenarioError, load_scenario, shown  # noqa: E402
 
 IDLE_COLOR = "#3366e6"
 ACTIVE_COLOR = "#ff8c00"
 DEAD_COLOR = "#808080"
+OBSTACLE_COLOR = "#a6a6a6"
+VIRTUAL_COLOR = "#e61a1a"
 TARGET_COLOR = "#e61a1a"
 ESTIMATE_COLOR = "#b31acc"
 RNG_COLOR = "#1aa640"
@@ -70,6 +80,8 @@ class RunData:
     sensing_radius: float
     comm_radius: float
     title: str
+    obstacles: str = ""  # world.obstacles of the run (README, "Obstacles")
+    dt: float = 1.0
 
 
 def load_run(run_dir: Path) -> RunData:
@@ -90,6 +102,8 @@ def load_run(run_dir: Path) -> RunData:
         shared["sensing_radius"],
         shared["comm_radius"],
         title,
+        shared.get("obstacles", ""),
+        shared.get("dt", 1.0),
     )
 
 
@@ -148,11 +162,14 @@ def _shared_parameters(run_dir: Path, summary: dict) -> dict:
     """field, sensing_radius and comm_radius from params.yaml or the summary's scenario."""
     params = run_dir / "params.yaml"
     if params.exists():
-        return _geometry(_params_file(params), str(params))
+        out = _geometry(_params_file(params), str(params))
+        out.update(_run_obstacles(params, out["field"]))
+        return out
     scenario = summary.get("scenario")
     if isinstance(scenario, str) and Path(scenario).is_file():
         try:
-            return load_scenario(scenario, {}).shared
+            s = load_scenario(scenario, {})
+            return {**s.shared, "obstacles": s.world["obstacles"]}
         except ScenarioError as exc:
             raise ReportError(
                 f"{run_dir / 'summary.json'} names the scenario {scenario}, which does not load "
@@ -162,6 +179,72 @@ def _shared_parameters(run_dir: Path, summary: dict) -> dict:
         f"{run_dir} has neither params.yaml nor a summary.json naming a readable scenario; "
         "the field and the radii are unknown"
     )
+
+
+def _run_obstacles(path: Path, field: list[float]) -> dict[str, Any]:
+    """world.obstacles and dt of the parameter file `path` ({} without obstacles); a
+    ReportError if the obstacles there do not parse."""
+    doc = yaml.safe_load(path.read_text())
+    try:
+        text = doc["world"]["ros__parameters"].get("obstacles", "")
+        dt = doc["/**"]["ros__parameters"].get("dt", 1.0)
+    except (KeyError, TypeError, AttributeError):
+        return {}
+    if not isinstance(text, str) or not text.strip():
+        return {}
+    try:
+        parse_obstacles(text)
+    except ObstacleSyntaxError as exc:
+        raise ReportError(f"{path}: world.obstacles: {exc}; {RERUN}") from None
+    return {"obstacles": text, "dt": float(dt)}
+
+
+def obstacle_patches(run: RunData, steps: int) -> list[Any]:
+    """Gray patches of the run's obstacles where they stand after `steps` steps."""
+    if not run.obstacles.strip():
+        return []
+    field = ObstacleField(parse_obstacles(run.obstacles), run.field, run.dt)
+    for _ in range(steps):
+        if field.moving:
+            field.advance()
+    out: list[Any] = []
+    for cx, cy, r, _ in field.disks:
+        out.append(Circle((cx, cy), r, facecolor=OBSTACLE_COLOR, edgecolor="#666666", zorder=1))
+    for _, vertices in field.polygons:
+        out.append(Polygon(vertices, facecolor=OBSTACLE_COLOR, edgecolor="#666666", zorder=1))
+    return out
+
+
+def _density_and_obstacles(ax: plt.Axes, run: RunData) -> None:
+    """The last recorded gas density (gray shading), the obstacles at the end of the run
+    and every virtual node of the run (red circles, as in the paper's Fig. 2)."""
+    a = run.arrays
+    if "density" in a and len(a["density"]):
+        x0, y0, x1, y1 = run.field
+        ax.imshow(
+            np.asarray(a["density"][-1], float).T,
+            origin="lower",
+            extent=(x0, x1, y0, y1),
+            cmap="Greys",
+            alpha=0.6,
+            zorder=0,
+            interpolation="nearest",
+        )
+    for patch in obstacle_patches(run, len(a["t"])):
+        ax.add_patch(patch)
+    if "virtual" in a and a["virtual"].size:
+        v = a["virtual"].reshape(-1, 2)
+        v = v[np.isfinite(v).all(axis=1)]
+        ax.scatter(
+            v[:, 0],
+            v[:, 1],
+            s=16,
+            facecolors="none",
+            edgecolors=VIRTUAL_COLOR,
+            linewidths=0.8,
+            zorder=4,
+            label="virtual nodes" if len(v) else None,
+        )
 
 
 def _params_file(path: Path) -> Any:
@@ -235,6 +318,7 @@ def snapshot(run: RunData, path: Path) -> None:
     moved = np.linalg.norm(a["moves"], axis=2).sum(axis=0) > 1e-9
     fig, ax = plt.subplots(figsize=(9.5, 7.0), dpi=110)
     _field_axes(ax, run)
+    _density_and_obstacles(ax, run)
     colors = [
         ACTIVE_COLOR if active[-1, i] else (IDLE_COLOR if alive[-1, i] else DEAD_COLOR)
         for i in range(final.shape[0])
@@ -324,6 +408,8 @@ def animation(run: RunData, path: Path, max_frames: int = MAX_FRAMES, fps: int =
     def draw(f: int) -> None:
         ax.clear()
         _field_axes(ax, run)
+        for patch in obstacle_patches(run, f):  # where they stand at the start of step f
+            ax.add_patch(patch)
         nodes, act, alive = a["nodes"][f], a["active"][f], a["alive"][f]
         colors = [
             ACTIVE_COLOR if act[i] else (IDLE_COLOR if alive[i] else DEAD_COLOR)

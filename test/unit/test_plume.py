@@ -148,3 +148,23 @@ def test_emission_next_to_an_obstacle_goes_to_open_cells_only():
     p.emit(np.array([25.2, 20.0]))
     assert p.mass == pytest.approx(50.0)
     assert np.all(p.rho[~p.open] == 0.0)
+
+
+def test_a_release_next_to_the_border_matches_the_method_of_images():
+    """Zero flux across the field border is a mirror at the border face: a puff released
+    in the fourth cell from x = 0 is the free Gaussian plus its image about x = 0 (within
+    0.5 % of the peak after 30 s; an absorbing or a leaky border would miss by far more)."""
+    p = plume(diffusion=1.0, cell=2.0, field=(0.0, 0.0, 200.0, 200.0))
+    p.rho[3, 50] = 1000.0 / p.params.cell**2
+    x0, y0 = p.centres()[3, 50]
+    t = 30.0
+    for _ in range(int(t)):
+        p.diffuse()
+    c = p.centres()
+
+    def gauss(cx):
+        r2 = (c[..., 0] - cx) ** 2 + (c[..., 1] - y0) ** 2
+        return 1000.0 * np.exp(-r2 / (4.0 * t)) / (4.0 * np.pi * t)
+
+    exact = gauss(x0) + gauss(-x0)
+    assert np.abs(p.rho - exact).max() <= 0.005 * exact.max()

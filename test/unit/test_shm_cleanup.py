@@ -15,16 +15,16 @@ from mstrack_world.launcher import (
     run_recorded,
 )
 
-# the port numbers here are below 7400, the first of domain 0, so that no live participant
-# on this machine maps a file of the same name (the test would then see it as mapped)
+# the port numbers here are above 65535, so that no live participant on this machine maps
+# a file of the same name (the test would then see it as mapped)
 
 
 def test_orphan_port_files_are_the_old_unmapped_port_files(tmp_path):
-    old = [tmp_path / "fastrtps_port7011", tmp_path / "sem.fastrtps_port7011_mutex"]
+    old = [tmp_path / "fastrtps_port99011", tmp_path / "sem.fastrtps_port99011_mutex"]
     for path in old:
         path.write_bytes(b"x")
         os.utime(path, (time.time() - 60, time.time() - 60))
-    fresh = tmp_path / "fastrtps_port7013"
+    fresh = tmp_path / "fastrtps_port99013"
     fresh.write_bytes(b"x")
     other = tmp_path / "fastrtps_0123456789abcdef"  # a data segment: `fastdds shm clean`'s
     other.write_bytes(b"x")
@@ -37,19 +37,19 @@ def test_orphan_port_files_are_the_old_unmapped_port_files(tmp_path):
 def test_fresh_port_files_of_processes_that_have_all_ended_are_orphans_at_once(tmp_path):
     """The port files a run's processes mapped (`ended`) are removed once they have all
     ended, however young, with their `_el` and `sem.…_mutex`; other young ones are kept."""
-    ended = ["fastrtps_port7021", "fastrtps_port7000"]
+    ended = ["fastrtps_port99021", "fastrtps_port99000"]
     theirs = [
-        tmp_path / "fastrtps_port7021",
-        tmp_path / "fastrtps_port7021_el",
-        tmp_path / "sem.fastrtps_port7021_mutex",
-        tmp_path / "fastrtps_port7000",
+        tmp_path / "fastrtps_port99021",
+        tmp_path / "fastrtps_port99021_el",
+        tmp_path / "sem.fastrtps_port99021_mutex",
+        tmp_path / "fastrtps_port99000",
     ]
-    another = tmp_path / "fastrtps_port7023"  # maybe a live process's, being opened
+    another = tmp_path / "fastrtps_port99023"  # maybe a live process's, being opened
     for path in [*theirs, another]:
         path.write_bytes(b"x")
     found = orphan_port_files(tmp_path, min_age_s=10.0, ended=ended)
     assert sorted(found) == sorted(theirs)
-    assert port_file_base("sem.fastrtps_port7000_mutex") == "fastrtps_port7000"
+    assert port_file_base("sem.fastrtps_port99000_mutex") == "fastrtps_port99000"
     assert port_file_base("fastrtps_0123456789abcdef") is None
 
 

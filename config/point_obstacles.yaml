@@ -50,4 +50,5 @@ world:
     scan_beams: 360
     scan_range: 9.0         # m: 3 safe distances
     step_deadline_s: 2.0
+    step_period_s: 0.0      # s: 0 lockstep; > 0 real time, a step every step_period_s
     startup_timeout_s: 120.0

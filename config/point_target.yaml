@@ -53,4 +53,5 @@ world:
     target_heading_deg: 30.0
     target_turn_sd: 0.3     # rad per step
     step_deadline_s: 2.0
+    step_period_s: 0.0      # s: 0 lockstep; > 0 real time, a step every step_period_s
     startup_timeout_s: 120.0

@@ -71,4 +71,5 @@ world:
     source_burn_in_steps: 10
     density_every: 10
     step_deadline_s: 30.0   # s: generous; an active node step takes 76 ms of CPU (median, seed 2)
+    step_period_s: 0.0      # s: 0 lockstep; > 0 real time, a step every step_period_s
     startup_timeout_s: 120.0

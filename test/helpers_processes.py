@@ -57,6 +57,34 @@ def wait_for_text(path: Path, text: str, timeout_s: float) -> bool:
     return False
 
 
+def catches_stop_signals(pid: int) -> bool:
+    """Whether process `pid` has handlers of its own for both SIGINT and SIGTERM (the
+    SigCgt mask of /proc/PID/status). Python leaves SIGTERM to the system (death by the
+    signal), so a caught SIGTERM means the process's StopRequest (stop_signal.py) is in
+    place."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    caught = next(
+        (int(line.split()[1], 16) for line in status.splitlines() if line.startswith("SigCgt:")),
+        0,
+    )
+    return all(caught >> (sig - 1) & 1 for sig in (signal.SIGINT, signal.SIGTERM))
+
+
+def wait_for_stop_handlers(proc: subprocess.Popen, timeout_s: float) -> bool:
+    """Wait until `proc` catches SIGINT and SIGTERM itself; False if it ends first or after
+    `timeout_s`. A stop signal sent before that meets Python's or the system's default
+    handler (a traceback, or death by the signal), however long the test slept."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if catches_stop_signals(proc.pid):
+            return True
+        time.sleep(0.05)
+    return False
+
+
 def mstrack(*args: str, timeout: float = 300, **kwargs) -> subprocess.CompletedProcess:
     """Run the `mstrack` command line with this interpreter."""
     return subprocess.run(

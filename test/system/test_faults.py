@@ -19,6 +19,7 @@ from helpers_processes import (
     mstrack,
     orphan_shm_segments,
     processes_mentioning,
+    wait_for_stop_handlers,
     wait_for_text,
 )
 
@@ -167,8 +168,8 @@ def _stop_a_stuck_teardown(
     tmp_path, module: str, node_class: str, ros_args: list[str]
 ) -> tuple[int, str, float]:
     """Start `module`'s main with its node's destroy_node blocking and TEARDOWN_LIMIT_S 1 s,
-    SIGINT it 3 s later, once it is up (a stop before that is torn down the same way):
-    (exit code, stderr, seconds from the SIGINT to the exit)."""
+    SIGINT it once it catches the stop signals and 2 s later, once it is up (a stop before
+    that is torn down the same way): (exit code, stderr, seconds from the SIGINT to the exit)."""
     marker = f"stuck-teardown-{tmp_path.name}"
     script = STUCK_TEARDOWN.format(module=module, node_class=node_class, marker=marker)
     proc = subprocess.Popen(
@@ -177,7 +178,8 @@ def _stop_a_stuck_teardown(
         text=True,
     )
     try:
-        time.sleep(3.0)
+        assert wait_for_stop_handlers(proc, timeout_s=60), "it never caught SIGINT and SIGTERM"
+        time.sleep(2.0)
         proc.send_signal(signal.SIGINT)
         stopped = time.monotonic()
         _, err = proc.communicate(timeout=30)

@@ -10,7 +10,13 @@ import time
 
 import numpy as np
 import pytest
-from helpers_processes import mstrack, processes_mentioning, wait_for_text
+from helpers_processes import (
+    kill_leftovers,
+    mstrack,
+    processes_mentioning,
+    wait_for_stop_handlers,
+    wait_for_text,
+)
 
 pytestmark = pytest.mark.system
 
@@ -98,7 +104,7 @@ def test_ctrl_c_stops_every_process_and_keeps_what_was_recorded(run_dir):
         stderr=subprocess.PIPE,
         text=True,
     )
-    wait_for_text(run_dir / "logs" / "world.log", "starting", timeout_s=120)
+    assert wait_for_text(run_dir / "logs" / "world.log", "starting", timeout_s=120), "no start"
     time.sleep(2.0)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
@@ -113,7 +119,7 @@ def test_ctrl_c_stops_every_process_and_keeps_what_was_recorded(run_dir):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_sensor_node_by_hand_shuts_down_cleanly(sig, tmp_path):
     """A sensor node started by hand (as with `ros2 run`) ends with code 0 on SIGINT/SIGTERM."""
-    marker = str(tmp_path)
+    marker = f"by_hand_{tmp_path.name}"  # in its command line: the node's name
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -127,24 +133,25 @@ def test_sensor_node_by_hand_shuts_down_cleanly(sig, tmp_path):
             "-p",
             f"hello_period_s:={0.01}",  # a busy timer: the signal often lands in its callback
             "-r",
-            f"__node:=by_hand_{tmp_path.name}",
+            f"__node:={marker}",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
     )
     try:
-        time.sleep(3.0)
+        assert wait_for_stop_handlers(proc, timeout_s=60), proc.stdout.read()
+        time.sleep(1.0)  # into the spin, where the busy timer is
         assert proc.poll() is None, proc.stdout.read()
+        assert processes_mentioning(marker) == [proc.pid]  # what the check below looks for
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=20)
         assert proc.returncode == 0, out
         assert "Traceback" not in out and "Exception in" not in out, out
+        assert not processes_mentioning(marker)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert not processes_mentioning(marker)
+        kill_leftovers(marker)  # SIGKILLed on a failure: cleans its shared memory too
+        proc.wait(timeout=30)
 
 
 def test_sensor_node_rejects_out_of_range_parameter():

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from helpers_bags import CLOCK, TRANSIENT_LOCAL, VOLATILE, clock_bytes, offered_qos
+from helpers_processes import wait_for_stop_handlers
 
 from mstrack_world.bag import BagError, BagWriter, TopicSpec, bag_info, open_reader, read_messages
 from mstrack_world.launcher import RunOptions, launch
@@ -267,7 +268,8 @@ def test_record_sigterm_while_waiting_for_a_topic_exits_0_and_writes_nothing(tmp
         [*MSTRACK, "record", "/systest/absent", "-o", str(out), "--discovery-timeout", "60"]
     )
     try:
-        time.sleep(3.0)  # inside the 60 s wait for the topic
+        assert wait_for_stop_handlers(proc, timeout_s=60), "it never caught SIGINT and SIGTERM"
+        time.sleep(2.0)  # inside the 60 s wait for the topic
         code = _stop(proc, signal.SIGTERM)  # killed (-9) if the wait ignored it for 15 s
     finally:
         _stop(proc)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -93,7 +94,11 @@ def test_world_killed_mid_run_exits_non_zero_naming_the_world(run_dir):
     )  # fmt: skip
     assert res.returncode == 1, res.stderr
     assert "the world process" in res.stderr and "SIGKILL" in res.stderr, res.stderr
-    assert "at step 1" in res.stderr
+    killed = re.search(r"killing the world \(SIGKILL\) at step (\d+)\n", res.stderr)
+    ended = re.search(r"the world process \(pid \d+\) killed by signal SIGKILL at step (\d+) of "
+                      r"100000;", res.stderr)  # fmt: skip
+    assert killed and ended, res.stderr
+    assert 10 <= int(killed.group(1)) <= int(ended.group(1)), res.stderr  # not before step 10
     for log in (run_dir / "logs").glob("sensor_*.log"):
         assert "Traceback" not in log.read_text(), log
     first_port = 7400 + 250 * int(os.environ["ROS_DOMAIN_ID"])

@@ -402,22 +402,21 @@ async def _foxglove_messages(port, wanted, timeout_s):
 
 def test_a_foxglove_bridge_that_cannot_listen_ends_the_launch_at_once(run_dir, capsys):
     """A bridge that fails at start (its port taken after `mstrack run` checked it, here
-    taken all along and `launch` called without the check) ends the launch promptly with
-    exit code 1 and the bridge's own reason, before any other process starts, instead of
-    leaving the world waiting startup_timeout_s for it."""
+    taken all along and `launch` called without the check) ends the launch with exit code 1
+    and the bridge's own reason, before any other process starts, instead of leaving the
+    world waiting startup_timeout_s for it. (Without a look at the bridge's exit the launch
+    would give up after BRIDGE_START_TIMEOUT_S with "did not listen", not the reason: the
+    message tells promptness without a clock.)"""
     scenario = load_scenario(SCENARIO, {"nodes": 4, "steps": 5, "startup_timeout_s": 30.0})
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        start = time.monotonic()
         code = launch(scenario, run_dir, quiet=True, options=RunOptions(foxglove_port=port))
-        took = time.monotonic() - start
     err = capsys.readouterr().err
     assert code == 1, err
     assert "the Foxglove bridge" in err and f"cannot listen on 127.0.0.1:{port}" in err, err
     assert "after the run" not in err, err  # told once
-    assert took < 25.0
     assert not (run_dir / "logs" / "world.log").exists()
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from mstrack_world.cli import _fault_plan, build_parser, main
-from mstrack_world.launcher import FaultPlan, RunOptions, launch
+from mstrack_world.launcher import FaultPlan, RunOptions, launch, ros_environment
 from mstrack_world.run_record import ExistingRunError
 from mstrack_world.scenario import load_scenario
 
@@ -101,6 +101,30 @@ def test_sim_with_overwrite_replaces_the_run(tmp_path, capsys):
     _a_recorded_run(out)
     assert main(["sim", CONFIG, "--steps", "3", "--out", str(out), "--overwrite", "--quiet"]) == 0
     assert json.loads((out / "summary.json").read_text())["steps"] == 3
+
+
+def test_run_puts_its_processes_on_the_domain_given_else_the_callers_else_a_free_one(
+    tmp_path, monkeypatch
+):
+    """`mstrack run --domain-id N`: every process of the run gets ROS_DOMAIN_ID=N; without
+    it the caller's ROS_DOMAIN_ID, and without that one chosen; discovery stays local."""
+    seen = []
+    monkeypatch.setattr(
+        "mstrack_world.launcher.launch",
+        lambda scenario, out_dir, quiet, options: seen.append(ros_environment()) or 0,
+    )
+    args = ["run", CONFIG, "--nodes", "4", "--quiet"]
+    monkeypatch.setenv("ROS_DOMAIN_ID", "17")  # restored after the test, as are the others
+    monkeypatch.delenv("ROS_AUTOMATIC_DISCOVERY_RANGE")
+    assert main([*args, "--domain-id", "123", "--out", str(tmp_path / "given")]) == 0
+    monkeypatch.setenv("ROS_DOMAIN_ID", "17")
+    assert main([*args, "--out", str(tmp_path / "callers")]) == 0
+    monkeypatch.delenv("ROS_DOMAIN_ID")
+    assert main([*args, "--out", str(tmp_path / "chosen")]) == 0
+    domains = [env["ROS_DOMAIN_ID"] for env in seen]
+    assert domains[:2] == ["123", "17"], domains
+    assert 0 <= int(domains[2]) <= 232, domains
+    assert {env["ROS_AUTOMATIC_DISCOVERY_RANGE"] for env in seen} == {"LOCALHOST"}
 
 
 def test_run_with_overwrite_hands_the_leave_to_the_launcher(tmp_path, monkeypatch):

@@ -192,8 +192,10 @@ def test_two_hosts_give_one_hosts_figures_and_survive_a_cut_link(two_hosts, tmp_
     # being read) and keep it down until the world has finished `steps_down` more steps
     # without host b: counted in steps, not seconds, since each missed step costs the world
     # its deadlines and the machine's load decides how many of them fit into a given time.
-    # Stop the run 3 s after every cut-off node is back in the lockstep.
-    cut_at, steps_down, longest_cut_s = 20, 6, 120.0
+    # Stop the run once the world has done `steps_back` steps after every cut-off node is
+    # back in the lockstep (steps again: in 3 s a loaded machine may do fewer than the 20
+    # checked at the end).
+    cut_at, steps_down, steps_back, longest_cut_s = 20, 6, 30, 120.0
     window: dict[str, float] = {}
     steps_seen: list[int] = []
     enough = threading.Event()
@@ -220,8 +222,8 @@ def test_two_hosts_give_one_hosts_figures_and_survive_a_cut_link(two_hosts, tmp_
         if "back" not in window:
             text = world_log.read_text()
             if all(f"node {i} reports again" in text for i in cut_off):
-                window["back"] = time.monotonic()
-        return "back" in window and time.monotonic() > window["back"] + 3.0
+                window["back"] = step
+        return "back" in window and step >= window["back"] + steps_back
 
     long = {**overrides, "steps": 1_000_000, "seed": 5}
     summary, arrays, timeline = _run_split(ns, tmp_path / "cut", long, watch=watch)

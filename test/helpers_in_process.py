@@ -45,9 +45,22 @@ def spin_until_done(executor: Executor, future: Future, guard_s: float) -> bool:
     return future.done()
 
 
-def shut_down(executor: Executor) -> None:
-    """Shut the executor down and destroy its nodes: a node left in this process would keep
-    serving its latched (transient-local) viewer topics to later tests in the same domain."""
+def spin_until_all_done(executor: Executor, futures: list[Future], guard_s: float) -> bool:
+    """Spin until every one of `futures` is done or `guard_s` seconds have passed; whether
+    they all are (a number of spins instead would race with a loaded machine)."""
+    guard = time.monotonic() + guard_s
+    while not all(f.done() for f in futures) and time.monotonic() < guard:
+        executor.spin_once(timeout_sec=0.05)
+    return all(f.done() for f in futures)
+
+
+def shut_down(executor: Executor | None) -> None:
+    """Shut the executor down (if made) and destroy its nodes: a node left in this process
+    would keep serving its latched (transient-local) viewer topics to later tests in the same
+    domain. Shutting the context down is not enough: the nodes of a failed test live on in
+    its traceback, which pytest keeps, and stay in the graph. Call it in a `finally`."""
+    if executor is None:
+        return
     nodes = list(executor.get_nodes())
     executor.shutdown()
     for node in nodes:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import rclpy
-from helpers_in_process import sensor_node, shut_down, world_node
+from helpers_in_process import sensor_node, shut_down, spin_until_all_done, world_node
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
@@ -27,6 +27,7 @@ def _run_in_process(executor_kind: str, rogue: bool = False):
     scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": STEPS})
     context = Context()
     rclpy.init(context=context)
+    executor = None
     try:
         world = world_node(scenario, context)
         sensors = [sensor_node(scenario, context, i) for i in range(NODES)]
@@ -52,14 +53,14 @@ def _run_in_process(executor_kind: str, rogue: bool = False):
             executor.add_node(intruder)
         spin_until(executor, world.done, context=context)
         assert world.done.done(), "the world did not finish"
-        for _ in range(20):  # let the end-of-run message reach every sensor
-            executor.spin_once(timeout_sec=0.05)
+        # until the end-of-run message has reached every sensor (asserted below)
+        spin_until_all_done(executor, [s.done for s in sensors], 30.0)
         finished = [s.done.done() for s in sensors]
         dropped = sum(sum(s.dropped.values()) for s in sensors)
         arrays = world.recorder.arrays()
-        shut_down(executor)
         return arrays, finished, dropped
     finally:
+        shut_down(executor)  # a failed test's nodes too: see shut_down
         rclpy.shutdown(context=context)
 
 

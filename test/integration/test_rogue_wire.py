@@ -9,7 +9,7 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
-from helpers_in_process import sensor_node, shut_down, world_node
+from helpers_in_process import sensor_node, shut_down, spin_until_all_done, world_node
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -99,6 +99,7 @@ def _run_with_rogue(kind: str):
     scenario = load_scenario("config/point_target.yaml", OVERRIDES)
     context = Context()
     rclpy.init(context=context)
+    executor = None
     try:
         world = world_node(scenario, context)
         sensors = [sensor_node(scenario, context, i, max_nodes=NODES) for i in range(NODES)]
@@ -131,16 +132,16 @@ def _run_with_rogue(kind: str):
             executor.add_node(node)
         spin_until(executor, world.done, context=context)
         assert world.done.done(), "the world did not finish"
-        for _ in range(20):
-            executor.spin_once(timeout_sec=0.05)
+        # until the end-of-run message has reached every sensor (asserted below)
+        spin_until_all_done(executor, [s.done for s in sensors], 30.0)
         finished = [s.done.done() for s in sensors]
         sensor_drops = {s.node_id: dict(s.dropped) for s in sensors}
         arrays = world.recorder.arrays()
         collected = world.sensor_drop_totals()
         world_drops = dict(world.dropped)
-        shut_down(executor)
         return arrays, finished, sensor_drops, collected, world_drops
     finally:
+        shut_down(executor)  # a failed test's nodes too: see shut_down
         rclpy.shutdown(context=context)
 
 

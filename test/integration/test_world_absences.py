@@ -33,6 +33,7 @@ def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
     )
     context = Context()
     rclpy.init(context=context)
+    executor = None
     try:
         world = world_node(scenario, context)
         executor = EventsExecutor(context=context)
@@ -69,8 +70,8 @@ def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
         # check before its first /clock) is not counted as invalid
         assert dict(late.dropped) == {} and world.sensor_drop_totals() == {}
         assert world.dropped["report of another step"] == 1, dict(world.dropped)
-        shut_down(executor)
     finally:
+        shut_down(executor)  # a failed test's nodes too: see shut_down
         rclpy.shutdown(context=context)
 
 
@@ -85,6 +86,7 @@ def test_a_node_that_is_never_in_time_stops_saying_hello_after_late_hellos():
     )
     context = Context()
     rclpy.init(context=context)
+    executor = None
     try:
         world = world_node(scenario, context)
         misses: list[int] = []
@@ -107,6 +109,6 @@ def test_a_node_that_is_never_in_time_stops_saying_hello_after_late_hellos():
         # the first miss is at step 0 (it said hello before the start), then one per late hello
         # at most (hellos that land while it is already waited for change nothing)
         assert 1 <= len(misses) <= 1 + LATE_HELLOS, misses
-        shut_down(executor)
     finally:
+        shut_down(executor)  # a failed test's nodes too: see shut_down
         rclpy.shutdown(context=context)

@@ -26,6 +26,7 @@ def test_the_world_counts_every_message_it_does_not_take_under_a_fixed_set_of_re
     scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": 60})
     context = Context()
     rclpy.init(context=context)
+    executor = None
     try:
         world = world_node(scenario, context)
         executor = EventsExecutor(context=context)
@@ -64,6 +65,6 @@ def test_the_world_counts_every_message_it_does_not_take_under_a_fixed_set_of_re
             "report from an unknown node id",
             "malformed absence line",
         }, dict(world.dropped)
-        shut_down(executor)
     finally:
+        shut_down(executor)  # a failed test's nodes too: see shut_down
         rclpy.shutdown(context=context)

@@ -26,6 +26,7 @@ def test_wall_time_ends_at_the_last_step_and_a_node_that_ended_is_not_waited_for
     scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": 40})
     context = Context()
     rclpy.init(context=context)
+    executor = None
     try:
         world = world_node(scenario, context)
         world.output_dir = str(tmp_path)
@@ -52,6 +53,6 @@ def test_wall_time_ends_at_the_last_step_and_a_node_that_ended_is_not_waited_for
             world.obs_pubs[i].wait_for_all_acked = lambda timeout: False
         world.final_diagnostics = {0, 2}
         assert world._end_unacknowledged() == [1]
-        shut_down(executor)
     finally:
+        shut_down(executor)  # a failed test's nodes too: see shut_down
         rclpy.shutdown(context=context)

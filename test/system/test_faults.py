@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -19,6 +20,7 @@ from helpers_processes import (
     mstrack,
     orphan_shm_segments,
     processes_mentioning,
+    wait_for_stop_handlers,
     wait_for_text,
 )
 
@@ -92,7 +94,11 @@ def test_world_killed_mid_run_exits_non_zero_naming_the_world(run_dir):
     )  # fmt: skip
     assert res.returncode == 1, res.stderr
     assert "the world process" in res.stderr and "SIGKILL" in res.stderr, res.stderr
-    assert "at step 1" in res.stderr
+    killed = re.search(r"killing the world \(SIGKILL\) at step (\d+)\n", res.stderr)
+    ended = re.search(r"the world process \(pid \d+\) killed by signal SIGKILL at step (\d+) of "
+                      r"100000;", res.stderr)  # fmt: skip
+    assert killed and ended, res.stderr
+    assert 10 <= int(killed.group(1)) <= int(ended.group(1)), res.stderr  # not before step 10
     for log in (run_dir / "logs").glob("sensor_*.log"):
         assert "Traceback" not in log.read_text(), log
     first_port = 7400 + 250 * int(os.environ["ROS_DOMAIN_ID"])
@@ -167,8 +173,8 @@ def _stop_a_stuck_teardown(
     tmp_path, module: str, node_class: str, ros_args: list[str]
 ) -> tuple[int, str, float]:
     """Start `module`'s main with its node's destroy_node blocking and TEARDOWN_LIMIT_S 1 s,
-    SIGINT it 3 s later, once it is up (a stop before that is torn down the same way):
-    (exit code, stderr, seconds from the SIGINT to the exit)."""
+    SIGINT it once it catches the stop signals and 2 s later, once it is up (a stop before
+    that is torn down the same way): (exit code, stderr, seconds from the SIGINT to the exit)."""
     marker = f"stuck-teardown-{tmp_path.name}"
     script = STUCK_TEARDOWN.format(module=module, node_class=node_class, marker=marker)
     proc = subprocess.Popen(
@@ -177,7 +183,8 @@ def _stop_a_stuck_teardown(
         text=True,
     )
     try:
-        time.sleep(3.0)
+        assert wait_for_stop_handlers(proc, timeout_s=60), "it never caught SIGINT and SIGTERM"
+        time.sleep(2.0)
         proc.send_signal(signal.SIGINT)
         stopped = time.monotonic()
         _, err = proc.communicate(timeout=30)

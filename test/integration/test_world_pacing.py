@@ -33,6 +33,15 @@ def _scenario(nodes: int, steps: int, period: float, deadline: float = LOCKSTEP_
     )
 
 
+def _shut_down(executor, sensors) -> None:
+    """`shut_down`, and a sensor node the test took off the executor destroyed too."""
+    if executor is not None:
+        for node in sensors:
+            if node not in executor.get_nodes():
+                executor.add_node(node)
+    shut_down(executor)
+
+
 def _started_steps(world) -> list[tuple[int, float]]:
     """Wrap the world's step start to note (step, steady time) of every start."""
     starts: list[tuple[int, float]] = []
@@ -51,6 +60,7 @@ def test_real_time_steps_never_start_early_and_match_the_reference_simulator():
     scenario = _scenario(nodes, steps, period)
     context = Context()
     rclpy.init(context=context)
+    executor, sensors = None, []
     try:
         world = world_node(scenario, context)
         starts = _started_steps(world)
@@ -61,8 +71,8 @@ def test_real_time_steps_never_start_early_and_match_the_reference_simulator():
         assert spin_until_done(executor, world.done, guard_s=120.0), "the world did not finish"
         arrays = world.recorder.arrays()
         failed, origin = sorted(world.failed), world.pace_origin
-        shut_down(executor)
     finally:
+        _shut_down(executor, sensors)
         rclpy.shutdown(context=context)
     assert failed == [], "every node answers a 9-node step well within 0.25 s (half the period)"
     assert [k for k, _ in starts] == list(range(steps + 1))  # the steps and the final round
@@ -88,6 +98,7 @@ def test_a_node_that_stops_answering_is_left_behind_and_taken_back(period, deadl
     scenario = _scenario(nodes, steps, period, deadline)
     context = Context()
     rclpy.init(context=context)
+    executor, sensors = None, []
     try:
         world = world_node(scenario, context)
         sensors = [sensor_node(scenario, context, i, max_nodes=nodes) for i in range(nodes)]
@@ -105,8 +116,8 @@ def test_a_node_that_stops_answering_is_left_behind_and_taken_back(period, deadl
         assert spin_until_done(executor, world.done, guard_s=120.0), "the world did not finish"
         arrays = world.recorder.arrays()
         failed, rejoined = sorted(world.failed), sorted(world.rejoined)
-        shut_down(executor)
     finally:
+        _shut_down(executor, sensors)
         rclpy.shutdown(context=context)
     assert paused_until >= 10, "the world waited for the silent node"
     # the resumed node's first reports are late (its backlog first) and never win the race
@@ -129,6 +140,7 @@ def test_a_node_late_every_step_is_taken_back_only_late_readmissions_times_in_a_
     scenario = _scenario(nodes, 40, 0.0, deadline=0.2)
     context = Context()
     rclpy.init(context=context)
+    executor, sensors = None, []
     try:
         world = world_node(scenario, context)
         sensors = [sensor_node(scenario, context, i, max_nodes=nodes) for i in range(nodes)]
@@ -149,8 +161,8 @@ def test_a_node_late_every_step_is_taken_back_only_late_readmissions_times_in_a_
             world._on_uplink(report_msg(1, world.step, world.world.positions[1]))
             taken_back.append(bool(world.ready[1]))
         late = world.dropped["report after its step's reports closed"]
-        shut_down(executor)
     finally:
+        _shut_down(executor, sensors)
         rclpy.shutdown(context=context)
     assert taken_back == [True] * LATE_READMISSIONS + [False, False]
     assert late == LATE_READMISSIONS + 2, "every late report is still counted"

@@ -76,9 +76,12 @@ def test_real_time_steps_never_start_early_and_match_the_reference_simulator():
         rclpy.shutdown(context=context)
     assert failed == [], "every node answers a 9-node step well within 0.25 s (half the period)"
     assert [k for k, _ in starts] == list(range(steps + 1))  # the steps and the final round
-    # each step k starts at or after its slot, origin + k periods (1 ms for the clocks' grain)
+    # each step k >= 1 starts at or after its slot, origin + k periods, origin one period
+    # before step 1 (1 ms for the clocks' grain); step 0 has the lockstep's deadline
     early = [
-        (k, round(origin + k * period - t, 4)) for k, t in starts if t < origin + k * period - 1e-3
+        (k, round(origin + k * period - t, 4))
+        for k, t in starts
+        if k >= 1 and t < origin + k * period - 1e-3
     ]
     assert early == [], f"steps started before their slots (step, seconds early): {early}"
     _, reference = simulate(_scenario(nodes, steps, period))

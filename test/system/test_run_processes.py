@@ -280,11 +280,12 @@ def test_run_with_a_baseline_policy_matches_sim(policy, run_dir, tmp_path):
 
 
 def test_real_time_run_keeps_its_period_and_matches_sim(run_dir, tmp_path):
-    """With `step_period_s` the world paces the steps, so the run cannot go faster than a
-    step a period (the last round starts at its slot, K periods in), and with every node in
-    time the numbers are the lockstep's, so the reference simulator's."""
-    period = 0.25
-    args = ("--nodes", "9", "--steps", "16", "--seed", "2", "--quiet")
+    """With `step_period_s` the world paces the steps from step 1, so the run cannot go
+    faster than K steps in K - 1 periods (the last round starts at its slot, K - 1 periods
+    after step 1), and with every node in time the numbers are the lockstep's, so the
+    reference simulator's."""
+    period, steps = 0.5, 16
+    args = ("--nodes", "9", "--steps", str(steps), "--seed", "2", "--quiet")
     paced = ("--set", f"step_period_s={period}")
     ros = mstrack("run", CONFIG, *args, *paced, "--out", str(run_dir))
     assert ros.returncode == 0, ros.stderr
@@ -293,7 +294,8 @@ def test_real_time_run_keeps_its_period_and_matches_sim(run_dir, tmp_path):
     s_ros, a_ros = _load(run_dir)
     _, a_sim = _load(tmp_path / "sim")
     assert s_ros["step_period_s"] == period
-    assert s_ros["steps_per_s"] <= 1.0 / period, "a step began before its slot"
+    fastest = steps / ((steps - 1) * period)
+    assert s_ros["steps_per_s"] <= fastest + 1e-3, "a step began before its slot"  # rounding
     assert s_ros["behind_real_time_s"] >= 0.0
     assert s_ros["failed_nodes"] == [] and s_ros["complete"] is True
     assert a_ros["moves"].any()

@@ -221,7 +221,11 @@ def test_two_hosts_give_one_hosts_figures_and_survive_a_cut_link(two_hosts, tmp_
             return False
         if "back" not in window:
             text = world_log.read_text()
-            if all(f"node {i} reports again" in text for i in cut_off):
+            # back by a report in time, or by a late one (WIRE.md, LATE_READMISSIONS)
+            if all(
+                f"node {i} reports again" in text or f"node {i} answers again" in text
+                for i in cut_off
+            ):
                 window["back"] = step
         return "back" in window and step >= window["back"] + steps_back
 

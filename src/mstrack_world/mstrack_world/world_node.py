@@ -8,11 +8,12 @@ centralized plan computed from the step's reports (core/planner.py); integrate a
 again. A node that misses a deadline is no
 longer waited for until it reports again, so a dead node never stalls the world.
 
-With `step_period_s` > 0 the world runs in real time instead: step k is due k periods
-after step 0 (a steady-clock timer). Its reports close half a period after it began and its
-controls one period after, or earlier once every live node has answered; the next step
-then waits for its slot, or starts at once if that has passed. The nodes are the same;
-only the world's pacing differs.
+With `step_period_s` > 0 the world runs in real time instead: step k >= 1 is due k - 1
+periods after step 1 began (a steady-clock timer); step 0, the first round of messages
+between the processes, keeps the lockstep's deadline. A step's reports close half a
+period after it began and its controls one period after, or earlier once every live node
+has answered; the next step then waits for its slot, or starts at once if that has
+passed. The nodes are the same; only the world's pacing differs.
 """
 
 from __future__ import annotations
@@ -412,14 +413,16 @@ class WorldNode(Node):
 
     def _open_phase(self) -> None:
         self.phase_start = time.monotonic()
-        if self.period:  # real time: reports by half the step's period, controls by its end
+        if (
+            self.period and self.step > 0
+        ):  # real time: reports by half the period, controls by its end
             share = 1.0 if self.phase == "cmds" else 0.5
             self.phase_deadline = self.step_began + share * self.period
         else:
             self.phase_deadline = self.phase_start + self._deadline()
 
     def _slot(self, step: int) -> float:
-        """Real time: the steady-clock time at which `step` is due to start."""
+        """Real time: the steady-clock time at which `step` (>= 1) is due to start."""
         return self.pace_origin + step * self.period
 
     def _on_slot(self) -> None:
@@ -477,16 +480,11 @@ class WorldNode(Node):
         self.get_logger().info(
             f"{int(self.ready.sum())} of {self.n} nodes ready: starting {self.steps} steps"
         )
-        if self.period:
-            self.pace_origin = time.monotonic()
-            self.pace_timer = self.create_timer(
-                self.period, self._on_slot, clock=Clock(clock_type=ClockType.STEADY_TIME)
-            )
         self._begin_step()
 
     def _begin_step(self) -> None:
         self.step_began = time.monotonic()
-        if self.period:
+        if self.period and self.step > 0:
             late = self.step_began - self._slot(self.step)
             self.behind_real_time_s = max(self.behind_real_time_s, late)
         self.live = self.ready.copy()
@@ -558,9 +556,16 @@ class WorldNode(Node):
         self.step += 1
         if self.progress:
             print(f"progress {self.step} {self.steps}", flush=True)
-        if self.period and time.monotonic() < self._slot(self.step):
-            self.phase = "paced"  # the next step waits for its slot (_on_slot)
-            return
+        if self.period:
+            now = time.monotonic()
+            if self.step == 1:  # the schedule starts with step 1, now
+                self.pace_origin = now - self.period
+                self.pace_timer = self.create_timer(
+                    self.period, self._on_slot, clock=Clock(clock_type=ClockType.STEADY_TIME)
+                )
+            elif now < self._slot(self.step):
+                self.phase = "paced"  # the next step waits for its slot (_on_slot)
+                return
         self._begin_step()
 
     def _mark_failed(self, ids: list[int]) -> None:

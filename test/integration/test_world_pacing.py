@@ -7,6 +7,8 @@ times in a row."""
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -33,13 +35,33 @@ def _scenario(nodes: int, steps: int, period: float, deadline: float = LOCKSTEP_
     )
 
 
-def _shut_down(executor, sensors) -> None:
-    """`shut_down`, and a sensor node the test took off the executor destroyed too."""
-    if executor is not None:
-        for node in sensors:
-            if node not in executor.get_nodes():
-                executor.add_node(node)
-    shut_down(executor)
+@contextmanager
+def _nodes_of(scenario, nodes: int, **sensor_extra) -> Iterator[tuple]:
+    """(world, sensors, executor) of the scenario in this process on an EventsExecutor;
+    all destroyed afterwards, a sensor node the test took off the executor too."""
+    context = Context()
+    rclpy.init(context=context)
+    executor, sensors = None, []
+    try:
+        world = world_node(scenario, context)
+        sensors = [sensor_node(scenario, context, i, **sensor_extra) for i in range(nodes)]
+        executor = EventsExecutor(context=context)
+        for node in (world, *sensors):
+            executor.add_node(node)
+        yield world, sensors, executor
+    finally:
+        if executor is not None:
+            for node in sensors:
+                if node not in executor.get_nodes():
+                    executor.add_node(node)
+        shut_down(executor)
+        rclpy.shutdown(context=context)
+
+
+def _spin_until(executor, done, guard: float) -> None:
+    """Spin until `done()` or the steady-clock time `guard`."""
+    while not done() and time.monotonic() < guard:
+        executor.spin_once(timeout_sec=0.05)
 
 
 def _started_steps(world) -> list[tuple[int, float]]:
@@ -57,23 +79,11 @@ def _started_steps(world) -> list[tuple[int, float]]:
 
 def test_real_time_steps_never_start_early_and_match_the_reference_simulator():
     nodes, steps, period = 9, 16, 0.5
-    scenario = _scenario(nodes, steps, period)
-    context = Context()
-    rclpy.init(context=context)
-    executor, sensors = None, []
-    try:
-        world = world_node(scenario, context)
+    with _nodes_of(_scenario(nodes, steps, period), nodes) as (world, _, executor):
         starts = _started_steps(world)
-        sensors = [sensor_node(scenario, context, i) for i in range(nodes)]
-        executor = EventsExecutor(context=context)
-        for node in (world, *sensors):
-            executor.add_node(node)
         assert spin_until_done(executor, world.done, guard_s=120.0), "the world did not finish"
         arrays = world.recorder.arrays()
         failed, origin = sorted(world.failed), world.pace_origin
-    finally:
-        _shut_down(executor, sensors)
-        rclpy.shutdown(context=context)
     assert failed == [], "every node answers a 9-node step well within 0.25 s (half the period)"
     assert [k for k, _ in starts] == list(range(steps + 1))  # the steps and the final round
     # each step k >= 1 starts at or after its slot, origin + k periods, origin one period
@@ -99,29 +109,16 @@ def test_real_time_steps_never_start_early_and_match_the_reference_simulator():
 def test_a_node_that_stops_answering_is_left_behind_and_taken_back(period, deadline):
     nodes, steps = 4, 20
     scenario = _scenario(nodes, steps, period, deadline)
-    context = Context()
-    rclpy.init(context=context)
-    executor, sensors = None, []
-    try:
-        world = world_node(scenario, context)
-        sensors = [sensor_node(scenario, context, i, max_nodes=nodes) for i in range(nodes)]
-        executor = EventsExecutor(context=context)
-        for node in (world, *sensors):
-            executor.add_node(node)
+    with _nodes_of(scenario, nodes, max_nodes=nodes) as (world, sensors, executor):
         guard = time.monotonic() + 120.0
-        while world.step < 4 and time.monotonic() < guard:
-            executor.spin_once(timeout_sec=0.05)
+        _spin_until(executor, lambda: world.step >= 4, guard)
         executor.remove_node(sensors[3])  # node 3 stops answering for 6 steps
-        while world.step < 10 and time.monotonic() < guard:
-            executor.spin_once(timeout_sec=0.05)
+        _spin_until(executor, lambda: world.step >= 10, guard)
         paused_until = world.step
         executor.add_node(sensors[3])
         assert spin_until_done(executor, world.done, guard_s=120.0), "the world did not finish"
         arrays = world.recorder.arrays()
         failed, rejoined = sorted(world.failed), sorted(world.rejoined)
-    finally:
-        _shut_down(executor, sensors)
-        rclpy.shutdown(context=context)
     assert paused_until >= 10, "the world waited for the silent node"
     # the resumed node's first reports are late (its backlog first) and never win the race
     # with the others' on this executor: only the late report takes it back
@@ -133,39 +130,26 @@ def test_a_node_that_stops_answering_is_left_behind_and_taken_back(period, deadl
     assert alive[-5:, 3].all(), "node 3 takes part again once it answers"
 
 
-def test_a_period_too_short_for_a_round_of_messages_is_refused():
-    with pytest.raises(ScenarioError, match=r"step_period_s: 0\.001 s .* at least 0\.01 s"):
-        check_consistency(load_scenario(CONFIG, {"step_period_s": 0.001}))
-
-
 def test_a_node_late_every_step_is_taken_back_only_late_readmissions_times_in_a_row():
     nodes = 2
     scenario = _scenario(nodes, 40, 0.0, deadline=0.2)
-    context = Context()
-    rclpy.init(context=context)
-    executor, sensors = None, []
-    try:
-        world = world_node(scenario, context)
-        sensors = [sensor_node(scenario, context, i, max_nodes=nodes) for i in range(nodes)]
-        executor = EventsExecutor(context=context)
-        for node in (world, *sensors):
-            executor.add_node(node)
+    with _nodes_of(scenario, nodes, max_nodes=nodes) as (world, sensors, executor):
         guard = time.monotonic() + 120.0
-        while world.step < 3 and time.monotonic() < guard:
-            executor.spin_once(timeout_sec=0.05)
+        _spin_until(executor, lambda: world.step >= 3, guard)
         executor.remove_node(sensors[1])  # silent from now on, but for the late reports below
         taken_back = []
         for _ in range(LATE_READMISSIONS + 2):
             # the next step that closes without node 1: its report of it comes after the close
             step = world.step
-            while not (world.step > step and world.phase == "cmds") and time.monotonic() < guard:
-                executor.spin_once(timeout_sec=0.05)
+            _spin_until(executor, lambda s=step: world.step > s and world.phase == "cmds", guard)
             assert 1 in world.failed and 1 not in world.reports
             world._on_uplink(report_msg(1, world.step, world.world.positions[1]))
             taken_back.append(bool(world.ready[1]))
         late = world.dropped["report after its step's reports closed"]
-    finally:
-        _shut_down(executor, sensors)
-        rclpy.shutdown(context=context)
     assert taken_back == [True] * LATE_READMISSIONS + [False, False]
     assert late == LATE_READMISSIONS + 2, "every late report is still counted"
+
+
+def test_a_period_too_short_for_a_round_of_messages_is_refused():
+    with pytest.raises(ScenarioError, match=r"step_period_s: 0\.001 s .* at least 0\.01 s"):
+        check_consistency(load_scenario(CONFIG, {"step_period_s": 0.001}))

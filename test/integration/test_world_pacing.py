@@ -153,3 +153,37 @@ def test_a_node_late_every_step_is_taken_back_only_late_readmissions_times_in_a_
 def test_a_period_too_short_for_a_round_of_messages_is_refused():
     with pytest.raises(ScenarioError, match=r"step_period_s: 0\.001 s .* at least 0\.01 s"):
         check_consistency(load_scenario(CONFIG, {"step_period_s": 0.001}))
+
+
+def test_in_real_time_a_late_report_while_the_step_waits_for_its_slot_takes_the_node_back():
+    # the step's controls are all in long before the next slot: a report of that step which
+    # comes after them is still late for the step (not of another step) and takes the node back
+    nodes, period = 2, 0.4
+    scenario = _scenario(nodes, 40, period)
+    with _nodes_of(scenario, nodes, max_nodes=nodes) as (world, sensors, executor):
+        guard = time.monotonic() + 60.0
+        _spin_until(executor, lambda: world.step >= 3, guard)
+        executor.remove_node(sensors[1])  # silent from now on, but for the late report below
+        _spin_until(executor, lambda: 1 in world.failed and world.phase == "paced", guard)
+        assert world.phase == "paced" and not world.ready[1]
+        ended = world.step - 1  # the step just done; the next waits for its slot
+        world._on_uplink(report_msg(1, ended, world.pending[2][1]))
+        taken_back, dropped = bool(world.ready[1]), dict(world.dropped)
+    assert taken_back, "the late report of the step just done takes node 1 back"
+    assert dropped == {"report after its step's reports closed": 1}
+
+
+def test_a_late_report_of_the_final_round_takes_nobody_back():
+    # after the final round there is no step to wait for the node in: it did not rejoin
+    nodes = 2
+    scenario = _scenario(nodes, 4, 0.0, deadline=0.2)
+    with _nodes_of(scenario, nodes, max_nodes=nodes) as (world, sensors, executor):
+        guard = time.monotonic() + 60.0
+        _spin_until(executor, lambda: world.step >= 3, guard)
+        executor.remove_node(sensors[1])
+        _spin_until(executor, lambda: world.phase in ("draining", "done"), guard)
+        assert world.step == 4 and 1 in world.failed
+        world._on_uplink(report_msg(1, world.step, world.world.positions[1]))
+        rejoined, dropped = sorted(world.rejoined), dict(world.dropped)
+    assert rejoined == []
+    assert dropped == {"report after its step's reports closed": 1}

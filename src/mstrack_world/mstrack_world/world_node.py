@@ -256,6 +256,9 @@ class WorldNode(Node):
                 self.rejoined.add(i)
             self.ready[i] = True
             return
+        # the step the nodes have the observation of: in real time, while the next step waits
+        # for its slot ("paced"), still the one just done
+        current = self.step - 1 if self.phase == "paced" else self.step
         if self.phase in ("reports", "final") and row[Rep.STEP] == self.step:
             if not np.array_equal(row[Rep.X : Rep.Y + 1], self.world.positions[i]):
                 self._drop("report position differs from the world's")
@@ -271,7 +274,7 @@ class WorldNode(Node):
             self.late_readmissions[i] = 0
             if all(j in self.reports for j in np.flatnonzero(self.live)):
                 self._close_reports()
-        elif row[Rep.STEP] == self.step and i in self.reports:
+        elif row[Rep.STEP] == current and i in self.reports:
             self._drop("duplicate report")
         elif row[Rep.STEP] <= self.step and i in self.catching_up:
             self.get_logger().info(
@@ -279,8 +282,8 @@ class WorldNode(Node):
                 f"(step {self.step}); skipped",
                 throttle_duration_sec=5.0,
             )
-        elif row[Rep.STEP] == self.step:
-            self._drop("report after its step's reports closed", f"node {i}, step {self.step}")
+        elif row[Rep.STEP] == current:
+            self._drop("report after its step's reports closed", f"node {i}, step {current}")
             self._readmit_late(i, row)
         else:
             self._drop("report of another step")
@@ -293,12 +296,16 @@ class WorldNode(Node):
         LATE_READMISSIONS times in a row is not taken back so until it is in time."""
         if i not in self.failed or self.ready[i] or self.late_readmissions[i] >= LATE_READMISSIONS:
             return
-        if not np.array_equal(row[Rep.X : Rep.Y + 1], self.world.positions[i]):
+        if self.phase in ("draining", "done"):  # the final round is over: no next step
             return
+        paced = self.phase == "paced"  # the step is done: the world has moved its nodes
+        began = self.pending[2] if paced and self.pending is not None else self.world.positions
+        if not np.array_equal(row[Rep.X : Rep.Y + 1], began[i]):
+            return
+        step = int(row[Rep.STEP])
         self.late_readmissions[i] += 1
         self.get_logger().info(
-            f"node {i} answers again (late for step {self.step}): waited for from step "
-            f"{self.step + 1}"
+            f"node {i} answers again (late for step {step}): waited for from step {step + 1}"
         )
         self.rejoined.add(i)
         self.ready[i] = True

@@ -107,6 +107,7 @@ WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
 # times in a row a node no longer waited for is waited for again after a late report
 # (_readmit_late): one too slow to ever be in time costs at most this many deadlines
 LATE_READMISSIONS = 5
+SLOT_GRAIN_S = 1e-3  # real time: a slot timer's call this early still starts its step
 DRAIN_S = 5.0  # longest wait for the sensor nodes' final diagnostics (and for every node's
 # acknowledgement of the end of the run) at the end of a run
 
@@ -435,8 +436,9 @@ class WorldNode(Node):
     def _on_slot(self) -> None:
         """Real time: a slot has come; start the step waiting for it. A step still under way
         keeps its deadlines and the next starts as it ends (_finish_step); a call that comes
-        late, after its step has begun, is for a slot already served."""
-        if self.phase == "paced" and time.monotonic() >= self._slot(self.step) - 0.25 * self.period:
+        late, after its step has begun, is for a slot already served, and one before the
+        slot (beyond the clocks' grain) is left to the tick."""
+        if self.phase == "paced" and time.monotonic() >= self._slot(self.step) - SLOT_GRAIN_S:
             self._begin_step()
 
     def _phase_done(self, timed_out: bool) -> None:

@@ -130,13 +130,20 @@ def test_a_node_that_stops_answering_is_left_behind_and_taken_back(period, deadl
     assert alive[-5:, 3].all(), "node 3 takes part again once it answers"
 
 
+def _node_1_silent_from_step_3(world, sensors, executor, guard_s: float) -> float:
+    """Spin to step 3, then take node 1 off the executor (it answers no more but for what
+    the test sends for it); the steady-clock guard of the test."""
+    guard = time.monotonic() + guard_s
+    _spin_until(executor, lambda: world.step >= 3, guard)
+    executor.remove_node(sensors[1])
+    return guard
+
+
 def test_a_node_late_every_step_is_taken_back_only_late_readmissions_times_in_a_row():
     nodes = 2
     scenario = _scenario(nodes, 40, 0.0, deadline=0.2)
     with _nodes_of(scenario, nodes, max_nodes=nodes) as (world, sensors, executor):
-        guard = time.monotonic() + 120.0
-        _spin_until(executor, lambda: world.step >= 3, guard)
-        executor.remove_node(sensors[1])  # silent from now on, but for the late reports below
+        guard = _node_1_silent_from_step_3(world, sensors, executor, 120.0)
         taken_back = []
         for _ in range(LATE_READMISSIONS + 2):
             # the next step that closes without node 1: its report of it comes after the close
@@ -161,9 +168,7 @@ def test_in_real_time_a_late_report_while_the_step_waits_for_its_slot_takes_the_
     nodes, period = 2, 0.4
     scenario = _scenario(nodes, 40, period)
     with _nodes_of(scenario, nodes, max_nodes=nodes) as (world, sensors, executor):
-        guard = time.monotonic() + 60.0
-        _spin_until(executor, lambda: world.step >= 3, guard)
-        executor.remove_node(sensors[1])  # silent from now on, but for the late report below
+        guard = _node_1_silent_from_step_3(world, sensors, executor, 60.0)
         _spin_until(executor, lambda: 1 in world.failed and world.phase == "paced", guard)
         assert world.phase == "paced" and not world.ready[1]
         ended = world.step - 1  # the step just done; the next waits for its slot
@@ -178,9 +183,7 @@ def test_a_late_report_of_the_final_round_takes_nobody_back():
     nodes = 2
     scenario = _scenario(nodes, 4, 0.0, deadline=0.2)
     with _nodes_of(scenario, nodes, max_nodes=nodes) as (world, sensors, executor):
-        guard = time.monotonic() + 60.0
-        _spin_until(executor, lambda: world.step >= 3, guard)
-        executor.remove_node(sensors[1])
+        guard = _node_1_silent_from_step_3(world, sensors, executor, 60.0)
         _spin_until(executor, lambda: world.phase in ("draining", "done"), guard)
         assert world.step == 4 and 1 in world.failed
         world._on_uplink(report_msg(1, world.step, world.world.positions[1]))

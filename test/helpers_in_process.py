@@ -4,10 +4,15 @@ this process on a given rclpy context."""
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import NamedTuple
 
 import numpy as np
+import rclpy
 from rclpy.context import Context
 from rclpy.executors import Executor
+from rclpy.experimental import EventsExecutor
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray
@@ -65,6 +70,39 @@ def shut_down(executor: Executor | None) -> None:
     executor.shutdown()
     for node in nodes:
         node.destroy_node()
+
+
+class InProcess(NamedTuple):
+    """The nodes `nodes_in_process` made, on their own context and executor."""
+
+    world: WorldNode
+    sensors: list[SensorNode]
+    executor: EventsExecutor
+    context: Context
+
+
+@contextmanager
+def nodes_in_process(scenario: Scenario, count: int, **sensor_extra) -> Iterator[InProcess]:
+    """The scenario's world and sensor nodes 0..count-1 (with `sensor_extra` parameters) on
+    a new context and an EventsExecutor; afterwards, passed or failed, every node destroyed
+    (those the test added or took off the executor too) and the context shut down."""
+    context = Context()
+    rclpy.init(context=context)
+    executor, sensors = None, []
+    try:
+        world = world_node(scenario, context)
+        executor = EventsExecutor(context=context)
+        sensors = [sensor_node(scenario, context, i, **sensor_extra) for i in range(count)]
+        for node in (world, *sensors):
+            executor.add_node(node)
+        yield InProcess(world, sensors, executor, context)
+    finally:
+        if executor is not None:
+            for node in sensors:
+                if node not in executor.get_nodes():
+                    executor.add_node(node)
+        shut_down(executor)
+        rclpy.shutdown(context=context)
 
 
 def report_msg(node_id: int, step: int, position: np.ndarray) -> Float64MultiArray:

@@ -10,7 +10,14 @@ import time
 
 import pytest
 import rclpy
-from helpers_in_process import report_msg, sensor_node, shut_down, spin_until_done, world_node
+from helpers_in_process import (
+    nodes_in_process,
+    report_msg,
+    sensor_node,
+    shut_down,
+    spin_until_done,
+    world_node,
+)
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 
@@ -31,16 +38,8 @@ def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
         "config/point_target.yaml",
         {"nodes": NODES, "steps": STEPS, "startup_timeout_s": STARTUP_TIMEOUT_S},
     )
-    context = Context()
-    rclpy.init(context=context)
-    executor = None
-    try:
-        world = world_node(scenario, context)
-        executor = EventsExecutor(context=context)
-        # nodes 0-2; node 3 is not up when the world starts
-        sensors = [sensor_node(scenario, context, i, max_nodes=NODES) for i in range(3)]
-        for node in (world, *sensors):
-            executor.add_node(node)
+    # nodes 0-2; node 3 is not up when the world starts
+    with nodes_in_process(scenario, 3, max_nodes=NODES) as (world, _, executor, context):
         for line in ("absent 3\n", "absent\n", "gone 2\n", "absent -1\n", f"absent {NODES}\n"):
             world.absences.put(line)
         guard = time.monotonic() + GUARD_S
@@ -70,9 +69,6 @@ def test_the_world_starts_without_a_node_said_absent_and_lets_it_join_later():
         # check before its first /clock) is not counted as invalid
         assert dict(late.dropped) == {} and world.sensor_drop_totals() == {}
         assert world.dropped["report of another step"] == 1, dict(world.dropped)
-    finally:
-        shut_down(executor)  # a failed test's nodes too: see shut_down
-        rclpy.shutdown(context=context)
 
 
 def test_a_node_that_is_never_in_time_stops_saying_hello_after_late_hellos():

@@ -9,10 +9,11 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
-from helpers_in_process import report_msg, sensor_node, shut_down, spin_until_done, world_node
-from rclpy.context import Context
-from rclpy.experimental import EventsExecutor
+from helpers_in_process import (
+    nodes_in_process,
+    report_msg,
+    spin_until_done,
+)
 
 from mstrack_msgs_py import wire
 from mstrack_world.scenario import load_scenario
@@ -24,15 +25,7 @@ NODES = 3
 
 def test_the_world_counts_every_message_it_does_not_take_under_a_fixed_set_of_reasons():
     scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": 60})
-    context = Context()
-    rclpy.init(context=context)
-    executor = None
-    try:
-        world = world_node(scenario, context)
-        executor = EventsExecutor(context=context)
-        sensors = [sensor_node(scenario, context, i, max_nodes=NODES) for i in range(NODES)]
-        for node in (world, *sensors):
-            executor.add_node(node)
+    with nodes_in_process(scenario, NODES, max_nodes=NODES) as (world, sensors, executor, _):
         guard = time.monotonic() + 60.0
         while not (world.phase == "cmds" and world.step >= 3 and world.controls):
             assert not world.done.done() and time.monotonic() < guard, "no step with a control"
@@ -65,6 +58,3 @@ def test_the_world_counts_every_message_it_does_not_take_under_a_fixed_set_of_re
             "report from an unknown node id",
             "malformed absence line",
         }, dict(world.dropped)
-    finally:
-        shut_down(executor)  # a failed test's nodes too: see shut_down
-        rclpy.shutdown(context=context)

@@ -9,10 +9,7 @@ import json
 import time
 
 import pytest
-import rclpy
-from helpers_in_process import sensor_node, shut_down, spin_until_done, world_node
-from rclpy.context import Context
-from rclpy.experimental import EventsExecutor
+from helpers_in_process import nodes_in_process, spin_until_done
 
 from mstrack_world.scenario import load_scenario
 
@@ -24,16 +21,8 @@ HELD_S = 1.5  # how long the drain is held open
 
 def test_wall_time_ends_at_the_last_step_and_a_node_that_ended_is_not_waited_for(tmp_path):
     scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": 40})
-    context = Context()
-    rclpy.init(context=context)
-    executor = None
-    try:
-        world = world_node(scenario, context)
+    with nodes_in_process(scenario, NODES, max_nodes=NODES) as (world, sensors, executor, _):
         world.output_dir = str(tmp_path)
-        executor = EventsExecutor(context=context)
-        sensors = [sensor_node(scenario, context, i, max_nodes=NODES) for i in range(NODES)]
-        for node in (world, *sensors):
-            executor.add_node(node)
         drained, drain_start = world._drained, []
 
         def held() -> bool:  # as if a node's final diagnostics were slow to come
@@ -53,6 +42,3 @@ def test_wall_time_ends_at_the_last_step_and_a_node_that_ended_is_not_waited_for
             world.obs_pubs[i].wait_for_all_acked = lambda timeout: False
         world.final_diagnostics = {0, 2}
         assert world._end_unacknowledged() == [1]
-    finally:
-        shut_down(executor)  # a failed test's nodes too: see shut_down
-        rclpy.shutdown(context=context)

@@ -7,15 +7,14 @@ times in a row."""
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
-import rclpy
-from helpers_in_process import report_msg, sensor_node, shut_down, spin_until_done, world_node
-from rclpy.context import Context
-from rclpy.experimental import EventsExecutor
+from helpers_in_process import (
+    nodes_in_process,
+    report_msg,
+    spin_until_done,
+)
 
 from mstrack_world.reference_sim import simulate
 from mstrack_world.scenario import ScenarioError, check_consistency, load_scenario
@@ -33,29 +32,6 @@ def _scenario(nodes: int, steps: int, period: float, deadline: float = LOCKSTEP_
         CONFIG,
         {"nodes": nodes, "steps": steps, "step_period_s": period, "step_deadline_s": deadline},
     )
-
-
-@contextmanager
-def _nodes_of(scenario, nodes: int, **sensor_extra) -> Iterator[tuple]:
-    """(world, sensors, executor) of the scenario in this process on an EventsExecutor;
-    all destroyed afterwards, a sensor node the test took off the executor too."""
-    context = Context()
-    rclpy.init(context=context)
-    executor, sensors = None, []
-    try:
-        world = world_node(scenario, context)
-        sensors = [sensor_node(scenario, context, i, **sensor_extra) for i in range(nodes)]
-        executor = EventsExecutor(context=context)
-        for node in (world, *sensors):
-            executor.add_node(node)
-        yield world, sensors, executor
-    finally:
-        if executor is not None:
-            for node in sensors:
-                if node not in executor.get_nodes():
-                    executor.add_node(node)
-        shut_down(executor)
-        rclpy.shutdown(context=context)
 
 
 def _spin_until(executor, done, guard: float) -> None:
@@ -79,7 +55,7 @@ def _started_steps(world) -> list[tuple[int, float]]:
 
 def test_real_time_steps_never_start_early_and_match_the_reference_simulator():
     nodes, steps, period = 9, 16, 0.5
-    with _nodes_of(_scenario(nodes, steps, period), nodes) as (world, _, executor):
+    with nodes_in_process(_scenario(nodes, steps, period), nodes) as (world, _, executor, _):
         starts = _started_steps(world)
         assert spin_until_done(executor, world.done, guard_s=120.0), "the world did not finish"
         arrays = world.recorder.arrays()
@@ -109,7 +85,7 @@ def test_real_time_steps_never_start_early_and_match_the_reference_simulator():
 def test_a_node_that_stops_answering_is_left_behind_and_taken_back(period, deadline):
     nodes, steps = 4, 20
     scenario = _scenario(nodes, steps, period, deadline)
-    with _nodes_of(scenario, nodes, max_nodes=nodes) as (world, sensors, executor):
+    with nodes_in_process(scenario, nodes, max_nodes=nodes) as (world, sensors, executor, _):
         guard = time.monotonic() + 120.0
         _spin_until(executor, lambda: world.step >= 4, guard)
         executor.remove_node(sensors[3])  # node 3 stops answering for 6 steps
@@ -142,7 +118,7 @@ def _node_1_silent_from_step_3(world, sensors, executor, guard_s: float) -> floa
 def test_a_node_late_every_step_is_taken_back_only_late_readmissions_times_in_a_row():
     nodes = 2
     scenario = _scenario(nodes, 40, 0.0, deadline=0.2)
-    with _nodes_of(scenario, nodes, max_nodes=nodes) as (world, sensors, executor):
+    with nodes_in_process(scenario, nodes, max_nodes=nodes) as (world, sensors, executor, _):
         guard = _node_1_silent_from_step_3(world, sensors, executor, 120.0)
         taken_back = []
         for _ in range(LATE_READMISSIONS + 2):
@@ -167,7 +143,7 @@ def test_in_real_time_a_late_report_while_the_step_waits_for_its_slot_takes_the_
     # comes after them is still late for the step (not of another step) and takes the node back
     nodes, period = 2, 0.4
     scenario = _scenario(nodes, 40, period)
-    with _nodes_of(scenario, nodes, max_nodes=nodes) as (world, sensors, executor):
+    with nodes_in_process(scenario, nodes, max_nodes=nodes) as (world, sensors, executor, _):
         guard = _node_1_silent_from_step_3(world, sensors, executor, 60.0)
         _spin_until(executor, lambda: 1 in world.failed and world.phase == "paced", guard)
         assert world.phase == "paced" and not world.ready[1]
@@ -182,7 +158,7 @@ def test_a_late_report_of_the_final_round_takes_nobody_back():
     # after the final round there is no step to wait for the node in: it did not rejoin
     nodes = 2
     scenario = _scenario(nodes, 4, 0.0, deadline=0.2)
-    with _nodes_of(scenario, nodes, max_nodes=nodes) as (world, sensors, executor):
+    with nodes_in_process(scenario, nodes, max_nodes=nodes) as (world, sensors, executor, _):
         guard = _node_1_silent_from_step_3(world, sensors, executor, 60.0)
         _spin_until(executor, lambda: world.phase in ("draining", "done"), guard)
         assert world.step == 4 and 1 in world.failed

@@ -116,33 +116,37 @@ def summarize(
         sh["comm_radius"],
         sh["sensing_radius"],
     )
-    bounds = pcrlb(
-        arrays["target"],
-        arrays["target_velocity"],
-        arrays["nodes"],
-        arrays["alive"],
-        sh["dt"],
-        scenario.world["target_speed"],
-        scenario.world["target_turn_sd"],
-        sh["amplitude"],
-        sh["noise_var"],
-        sh["sensing_radius"],
-        prior_position_sd=sh["sensing_radius"] / 2.0,
-    )
-    bounds_cv = pcrlb_cv(
-        arrays["target"],
-        arrays["nodes"],
-        arrays["alive"],
-        sh["dt"],
-        sh["accel_psd"],
-        sh["amplitude"],
-        sh["noise_var"],
-        sh["sensing_radius"],
-        prior_position_sd=sh["sensing_radius"] / 2.0,
-        prior_speed_sd=sh["speed_prior_sd"],
-        turn_sd=sh["turn_sd"],
-        velocity=arrays["target_velocity"],
-    )
+    if sh["target_kind"] == "source":
+        # the bound is of amplitude sensors (eq. 9); a source's nodes read the density
+        bounds, bounds_cv = np.full((steps, 2, 2), np.nan), np.full((steps, 4, 4), np.nan)
+    else:
+        bounds = pcrlb(
+            arrays["target"],
+            arrays["target_velocity"],
+            arrays["nodes"],
+            arrays["alive"],
+            sh["dt"],
+            scenario.world["target_speed"],
+            scenario.world["target_turn_sd"],
+            sh["amplitude"],
+            sh["noise_var"],
+            sh["sensing_radius"],
+            prior_position_sd=sh["sensing_radius"] / 2.0,
+        )
+        bounds_cv = pcrlb_cv(
+            arrays["target"],
+            arrays["nodes"],
+            arrays["alive"],
+            sh["dt"],
+            sh["accel_psd"],
+            sh["amplitude"],
+            sh["noise_var"],
+            sh["sensing_radius"],
+            prior_position_sd=sh["sensing_radius"] / 2.0,
+            prior_speed_sd=sh["speed_prior_sd"],
+            turn_sd=sh["turn_sd"],
+            velocity=arrays["target_velocity"],
+        )
     truth = np.concatenate([arrays["target"], arrays["target_velocity"]], axis=1)
     step_nees = nees(arrays["estimate_state"] - truth, arrays["estimate_cov"])
     arrays["pcrlb"] = bounds
@@ -153,12 +157,11 @@ def summarize(
     def bound_rmse(b: np.ndarray) -> float:
         return float(np.sqrt(np.mean(b[has, 0, 0] + b[has, 1, 1]))) if has.any() else float("nan")
 
-    rmse_bound, rmse_bound_cv = bound_rmse(bounds), bound_rmse(bounds_cv)
-    if sh["target_kind"] == "source":
-        # the bound is of amplitude sensors (eq. 9); a source's nodes read the density
-        arrays["pcrlb"] = np.full_like(bounds, np.nan)
-        arrays["pcrlb_cv"] = np.full_like(bounds_cv, np.nan)
-        rmse_bound = rmse_bound_cv = None
+    rmse_bound, rmse_bound_cv = (
+        (None, None)
+        if sh["target_kind"] == "source"
+        else (bound_rmse(bounds), bound_rmse(bounds_cv))
+    )
     ess = effective_sample_size(step_nees[has]) if has.any() else 0.0
     band = nees_band(ess)
     lo_step, hi_step = step_interval()

@@ -21,10 +21,15 @@ pytestmark = pytest.mark.integration
 
 NODES = 9  # a 3 x 3 grid around the target's start
 STEPS = 40
+# A node that misses a deadline is left out of its step, and the arrays no longer equal the
+# simulator's; that is the one way a loaded machine changes them. The config's 2 s is for
+# one node per process: here ten nodes share one executor (this test failed once beside 26
+# other sensor processes, cause not found). A dead node costs one deadline, not one a step.
+OVERRIDES = {"nodes": NODES, "steps": STEPS, "step_deadline_s": 30.0}
 
 
 def _run_in_process(executor_kind: str, rogue: bool = False):
-    scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": STEPS})
+    scenario = load_scenario("config/point_target.yaml", OVERRIDES)
     context = Context()
     rclpy.init(context=context)
     executor = None
@@ -68,9 +73,7 @@ def _run_in_process(executor_kind: str, rogue: bool = False):
 def test_world_and_nine_sensor_nodes_match_the_reference_simulator(executor_kind):
     """Nine real rclpy sensor nodes and the world on one executor reproduce `mstrack sim`."""
     arrays, finished, _ = _run_in_process(executor_kind)
-    _, reference = simulate(
-        load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": STEPS})
-    )
+    _, reference = simulate(load_scenario("config/point_target.yaml", OVERRIDES))
     assert all(finished), "every sensor node hears the end of the run"
     assert arrays["active"].any(), "the target must be tracked for the comparison to mean something"
     np.testing.assert_array_equal(arrays["active"], reference["active"])
@@ -81,9 +84,7 @@ def test_world_and_nine_sensor_nodes_match_the_reference_simulator(executor_kind
 def test_malformed_downlink_messages_are_dropped_not_fatal():
     """A rogue publisher of wrong-width and NaN bundles changes nothing but the drop count."""
     arrays, finished, dropped = _run_in_process("single", rogue=True)
-    _, reference = simulate(
-        load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": STEPS})
-    )
+    _, reference = simulate(load_scenario("config/point_target.yaml", OVERRIDES))
     assert all(finished)
     assert dropped > 0
     np.testing.assert_allclose(arrays["nodes"], reference["nodes"], rtol=0, atol=1e-9)

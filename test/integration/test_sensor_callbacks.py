@@ -125,3 +125,28 @@ def test_diagnostics_are_stamped_with_the_nodes_clock(node):
     node._publish_diagnostics(final=True)
     (msg,) = sent
     assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (7, 0)
+
+
+def test_a_scan_from_inside_an_obstacle_keeps_its_exits_and_forged_ones_are_dropped():
+    """The exits ride in the intensities (WIRE.md): kept with the scan for the node core;
+    intensities of the wrong length make the scan malformed."""
+    scenario = load_scenario("config/point_target.yaml")
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        n = sensor_node(scenario, context, 0, max_nodes=25, range_sensor=True)
+        n.set_parameters([Parameter("use_sim_time", value=True)])
+        n.uplink.publish = lambda msg: None
+        beams = 64
+        da = float(np.float32(2 * np.pi / beams))
+        exits = np.linspace(0.5, 2.0, beams)
+        forged = wire.scan_msg(0, 0, n.params.dt, np.zeros(beams), -np.pi, da, 10.0, exits[:9])
+        n._on_scan(forged)
+        assert n.dropped["malformed scan"] == 1 and not n.scans
+        n._on_scan(wire.scan_msg(0, 0, n.params.dt, np.zeros(beams), -np.pi, da, 10.0, exits))
+        np.testing.assert_array_equal(n.scans[0].exits[0], exits.astype(np.float32))
+        n._on_scan(wire.scan_msg(0, 1, n.params.dt, np.full(beams, 5.0), -np.pi, da, 10.0))
+        assert n.scans[1].exits is None
+    finally:
+        n.destroy_node()
+        rclpy.shutdown(context=context)

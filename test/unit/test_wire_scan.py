@@ -59,3 +59,24 @@ def test_a_forged_scan_is_refused_naming_the_field(fields, complaint):
 def test_a_scan_of_another_node_is_refused():
     with pytest.raises(wire.WireError, match="frame"):
         wire.scan_from_msg(_scan(), 3, 0.5)
+
+
+def test_the_exits_of_a_node_inside_ride_in_the_intensities():
+    """Outside an obstacle `intensities` stay empty (the message is as before); inside they
+    carry how far along each beam the node leaves the obstacles (WIRE.md)."""
+    assert len(_scan().intensities) == 0
+    assert wire.scan_exits_from_msg(_scan(), BEAMS) is None
+    exits = np.linspace(0.5, 4.0, BEAMS)
+    exits[3] = np.inf
+    msg = wire.scan_msg(2, 7, 0.5, np.zeros(BEAMS), A0, DA, 12.0, exits)
+    got = wire.scan_exits_from_msg(msg, BEAMS)
+    np.testing.assert_array_equal(got, exits.astype(np.float32))
+
+
+@pytest.mark.parametrize(
+    "intensities, complaint",
+    [([1.0] * 3, "3 intensities"), ([float("nan")] * BEAMS, "NaN"), ([-1.0] * BEAMS, "negative")],
+)
+def test_forged_exits_are_refused(intensities, complaint):
+    with pytest.raises(wire.WireError, match=complaint):
+        wire.scan_exits_from_msg(_scan(intensities=intensities), BEAMS)

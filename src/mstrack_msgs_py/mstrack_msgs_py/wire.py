@@ -76,8 +76,11 @@ def scan_msg(
     angle_min: float,
     angle_increment: float,
     range_max: float,
+    exits: np.ndarray | None = None,
 ) -> LaserScan:
-    """A node's map-aligned range scan as a LaserScan; beams without a return are +inf."""
+    """A node's map-aligned range scan as a LaserScan; beams without a return are +inf.
+    `exits` (a node inside an obstacle: how far along each beam it leaves the obstacles)
+    go into `intensities`, which stay empty otherwise."""
     msg = LaserScan()
     msg.header.stamp = step_time(step, dt)
     msg.header.frame_id = scan_frame(node_id)
@@ -89,7 +92,29 @@ def scan_msg(
     data = array.array("f")
     data.frombytes(np.ascontiguousarray(ranges, dtype=np.float32).tobytes())
     msg.ranges = data
+    if exits is not None:
+        inner = array.array("f")
+        inner.frombytes(np.ascontiguousarray(exits, dtype=np.float32).tobytes())
+        msg.intensities = inner
     return msg
+
+
+def scan_exits_from_msg(msg: LaserScan, beams: int) -> np.ndarray | None:
+    """The exits a scan carries in `intensities` as float64 (None when empty: the node is
+    not inside an obstacle); WireError if they break the contract."""
+    raw = msg.intensities
+    exits = (
+        np.frombuffer(raw, dtype=np.float32)
+        if isinstance(raw, array.array)
+        else np.asarray(raw, np.float32)
+    ).astype(np.float64)
+    if exits.size == 0:
+        return None
+    if exits.size != beams:
+        raise WireError(f"{exits.size} intensities for {beams} ranges (want none or one a beam)")
+    if np.any(np.isnan(exits)) or np.any(exits < 0):
+        raise WireError("NaN or negative intensities (want exit distances >= 0, or +inf)")
+    return exits
 
 
 def scan_from_msg(

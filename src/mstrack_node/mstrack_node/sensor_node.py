@@ -276,6 +276,7 @@ class SensorNode(Node):
     def _on_scan(self, msg: LaserScan) -> None:
         try:
             step, ranges, a0, da, rmax = wire.scan_from_msg(msg, self.node_id, self.params.dt)
+            exits = wire.scan_exits_from_msg(msg, ranges.size)
         except wire.WireError as exc:
             self._drop("malformed scan", str(exc))
             return
@@ -288,7 +289,9 @@ class SensorNode(Node):
         if step in self.scans:
             self._drop("duplicate scan", f"step {step}")
             return
-        self.scans[step] = Scans(ranges[None, :], a0, da, rmax)
+        self.scans[step] = Scans(
+            ranges[None, :], a0, da, rmax, None if exits is None else exits[None, :]
+        )
         self._report_when_ready()
 
     def _report_when_ready(self) -> None:

@@ -158,7 +158,19 @@ def _batched_step(
     ]
     scans = observed[0][2]
     if scans is not None:
-        scans = replace(scans, ranges=np.concatenate([s.ranges for _, _, s in observed]))
+        exits = [s.exits for _, _, s in observed]
+        scans = replace(
+            scans,
+            ranges=np.concatenate([s.ranges for _, _, s in observed]),
+            exits=None
+            if all(e is None for e in exits)
+            else np.concatenate(
+                [
+                    np.full(s.ranges.shape, np.nan) if s.exits is None else s.exits
+                    for _, _, s in observed
+                ]
+            ),
+        )
     state, u = node_step(
         params,
         np.concatenate([r.ids for r, _, _ in observed]),
@@ -198,12 +210,23 @@ def world_scans(world: World) -> Scans | None:
     obstacles): float32 ranges and float32 angles, exactly what a LaserScan carries."""
     if not world.has_obstacles:
         return None
+    exits = world.scan_exits()
     return Scans(
         world.scans().astype(np.float64),
         float(world.angle_min),
         float(world.angle_increment),
         float(np.float32(world.params.scan_range)),
+        None if np.isnan(exits).all() else exits.astype(np.float64),
     )
+
+
+def scans_of(scans: Scans, i: int) -> Scans:
+    """Node i's own scan out of a batch's, as its LaserScan carries it (exits only if it is
+    inside an obstacle)."""
+    exits = None if scans.exits is None else scans.exits[i : i + 1]
+    if exits is not None and np.isnan(exits).all():
+        exits = None
+    return replace(scans, ranges=scans.ranges[i : i + 1], exits=exits)
 
 
 def _lossy_step(
@@ -228,7 +251,7 @@ def _lossy_step(
             ids[i : i + 1], own[:, Obs.X : Obs.Y + 1], kept, params.comm_radius
         )
         capped = capped_params(params, cap)
-        own_scan = None if scans is None else replace(scans, ranges=scans.ranges[i : i + 1])
+        own_scan = None if scans is None else scans_of(scans, i)
         part, u_i = node_step(capped, ids[i : i + 1], own, state.take([i]), nbrs, own_scan)
         parts.append(part)
         u[i] = u_i[0]

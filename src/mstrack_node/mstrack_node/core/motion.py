@@ -71,6 +71,10 @@ class MotionProblem:
     keep_mask: np.ndarray | None = None  # (B,K)
     path_radius: float = 0.0
     end_radius: float = 0.0
+    # run over by a moving obstacle: which nodes are inside one, where their beams leave it
+    inside: np.ndarray | None = None  # (B,)
+    exit_points: np.ndarray | None = None  # (B,A,2)
+    exit_mask: np.ndarray | None = None  # (B,A)
 
 
 def _quality(p: MotionProblem, cand: np.ndarray, gradient: bool) -> np.ndarray:
@@ -144,6 +148,34 @@ def _escape(problem: MotionProblem, steps: np.ndarray) -> np.ndarray:
     return cand[np.arange(cand.shape[0]), pick]
 
 
+def _way_out(problem: MotionProblem, rows: np.ndarray) -> np.ndarray:
+    """The step (R,2) of nodes `rows` inside an obstacle that gets them out fastest within
+    the speed, connectivity and field limits: along the beam whose exit (inside the field)
+    is nearest among those that leave least of the way after the step, far enough past the
+    exit to clear it by the end radius; no step if no beam leaves within range.
+
+    Beyond the paper: eq. (19)-(21) assume the node outside the obstacles, where phi' and
+    the keep-out constraint hold it; inside, phi' and the scan (all 0) say nothing."""
+    p = problem
+    own = p.own[rows]
+    exits = p.exit_points[rows]  # (R,A,2)
+    rel = exits - own[:, None, :]
+    depth = planar_norm(rel)
+    unit = rel / np.where(depth > 0, depth, 1.0)[..., None]
+    steps = unit * np.minimum(depth + p.end_radius, p.max_step)[..., None]
+    t = feasible_fraction(
+        own, steps, p.nbr[rows], p.edges[rows], p.comm_radius, p.max_step, p.field
+    )
+    lo, hi = np.array(p.field[:2]), np.array(p.field[2:])
+    usable = p.exit_mask[rows] & np.all((exits >= lo) & (exits <= hi), axis=-1)
+    left = np.where(usable, np.maximum(depth - t * planar_norm(steps), 0.0), np.inf)
+    # least left inside after the step; among the beams that get out, the nearest exit
+    least = left.min(axis=1, keepdims=True)
+    pick = np.argmin(np.where(left <= least, depth, np.inf), axis=1)
+    r = np.arange(rows.size)
+    return np.where(np.isfinite(least), steps[r, pick] * t[r, pick, None], 0.0)
+
+
 def best_step(problem: MotionProblem) -> np.ndarray:
     """One step of max J under the speed, connectivity and field limits; (B,2).
 
@@ -153,7 +185,8 @@ def best_step(problem: MotionProblem) -> np.ndarray:
     around the best. The step u = 0 is always a candidate, so J never gets worse than
     standing still, unless an obstacle rules standing still out; a candidate the obstacle
     end condition rules out is never taken, and a node with no feasible candidate at all
-    takes the escape step (`_escape`).
+    takes the escape step (`_escape`). A node inside an obstacle takes the way out
+    (`_way_out`) instead.
     """
     p = problem
     b = p.own.shape[0]
@@ -186,4 +219,7 @@ def best_step(problem: MotionProblem) -> np.ndarray:
     trapped = ~np.isfinite(best_value)
     if p.keep_points is not None and np.any(trapped):
         best = np.where(trapped[:, None], _escape(p, raw), best)
+    if p.inside is not None and np.any(p.inside):  # run over: out first, J does not count
+        rows = np.flatnonzero(p.inside)
+        best[rows] = _way_out(p, rows)
     return best

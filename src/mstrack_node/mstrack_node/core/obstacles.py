@@ -19,6 +19,9 @@ from every hit point of the scan and its end point at least margin + v_o dt from
 v_o the fastest obstacle speed, so an obstacle that moves by at most v_o dt in the step
 still leaves the node `margin` of room. With beams spaced finer than `margin` at the
 reach of a step (checked by the scenario), no surface can pass between the hit points.
+A node that an obstacle runs over all the same (it had nowhere to go) reads 0 on every
+beam; its scan then also carries where each beam leaves the obstacles (`Scans.exits`), and
+the node takes the fastest way out (`motion._way_out`) instead of a step of max J.
 """
 
 from __future__ import annotations

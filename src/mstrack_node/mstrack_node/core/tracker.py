@@ -169,10 +169,13 @@ class TrackerParams:
 class Scans:
     """Map-aligned range scans of a batch of nodes (a sensor_msgs/LaserScan each)."""
 
-    ranges: np.ndarray  # (B,A), inf where a beam hits nothing
+    ranges: np.ndarray  # (B,A), inf where a beam hits nothing; 0 inside an obstacle
     angle_min: float
     angle_increment: float
     range_max: float
+    # (B,A): a node inside an obstacle, how far along each beam it leaves the obstacles
+    # (inf beyond range_max); NaN rows for nodes outside; None: no node is inside
+    exits: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -186,10 +189,13 @@ class ObstacleView:
     path_radius: float
     end_radius: float
     safe_distance: float
+    inside: np.ndarray | None = None  # (B,) nodes inside an obstacle (None: none is)
+    exit_points: np.ndarray | None = None  # (B,A,2) where each beam leaves the obstacles
+    exit_mask: np.ndarray | None = None  # (B,A) beams that leave within range_max
 
     def take(self, index: np.ndarray) -> dict:
         """MotionProblem keyword arguments for the sub-batch `index`."""
-        return dict(
+        out = dict(
             virtual=self.virtual[index],
             virtual_mask=self.virtual_mask[index],
             keep_points=self.keep[index],
@@ -198,6 +204,13 @@ class ObstacleView:
             end_radius=self.end_radius,
             safe_distance=self.safe_distance,
         )
+        if self.inside is not None and np.any(self.inside[index]):
+            out.update(
+                inside=self.inside[index],
+                exit_points=self.exit_points[index],
+                exit_mask=self.exit_mask[index],
+            )
+        return out
 
 
 def obstacle_view(p: TrackerParams, own: np.ndarray, scans: Scans) -> ObstacleView:
@@ -208,7 +221,14 @@ def obstacle_view(p: TrackerParams, own: np.ndarray, scans: Scans) -> ObstacleVi
     virt, vmask = virtual_nodes(pts, hit, scans.ranges, p.safe_distance, MAX_VIRTUAL)
     end_radius = p.obstacle_margin + p.obstacle_max_speed * p.dt
     keep, kmask = nearby(pts, hit, scans.ranges, end_radius + p.max_speed * p.dt + 1e-9)
-    return ObstacleView(virt, vmask, keep, kmask, p.obstacle_margin, end_radius, p.safe_distance)
+    view = ObstacleView(virt, vmask, keep, kmask, p.obstacle_margin, end_radius, p.safe_distance)
+    if scans.exits is None:
+        return view
+    inside = ~np.isnan(scans.exits).all(axis=1)
+    if not np.any(inside):
+        return view
+    exits, ok = scan_points(own, scans.exits, scans.angle_min, scans.angle_increment, np.inf)
+    return replace(view, inside=inside, exit_points=exits, exit_mask=ok)
 
 
 POLICIES = ("paper", "static", "greedy", "all-active", "fisher")

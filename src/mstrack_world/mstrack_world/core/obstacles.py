@@ -27,6 +27,7 @@ import numpy as np
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _CALL = re.compile(r"\s*([a-z]+)\s*\(([^()]*)\)\s*")
+LEAVE_NUDGE_M = 1e-6  # leave_distance steps this far past each exit (off the surface)
 
 
 class ObstacleSyntaxError(ValueError):
@@ -301,14 +302,18 @@ class ObstacleField:
             d = np.minimum(d, np.where(inside_poly, -de, de))
         return d
 
-    def _inside_polygons(self, pts: np.ndarray) -> np.ndarray:
+    def _crossings(self, pts: np.ndarray) -> np.ndarray:
+        """(P,E) whether the ray from each point towards +x crosses each polygon edge."""
         a, b = self.edges[None, :, 0], self.edges[None, :, 1]
         p = pts[:, None, :]
         with np.errstate(divide="ignore", invalid="ignore"):
             x_cross = a[..., 0] + (p[..., 1] - a[..., 1]) * (b[..., 0] - a[..., 0]) / (
                 b[..., 1] - a[..., 1]
             )
-        crosses = ((a[..., 1] > p[..., 1]) != (b[..., 1] > p[..., 1])) & (p[..., 0] < x_cross)
+        return ((a[..., 1] > p[..., 1]) != (b[..., 1] > p[..., 1])) & (p[..., 0] < x_cross)
+
+    def _inside_polygons(self, pts: np.ndarray) -> np.ndarray:
+        crosses = self._crossings(pts)
         out = np.zeros(len(pts), bool)
         for i, _ in self.polygons:
             out |= (crosses[:, self.edge_owner == i].sum(axis=1) % 2) == 1
@@ -383,6 +388,52 @@ class ObstacleField:
             inside = self._inside_polygons(o)
             best = np.where(inside[:, None], 0.0, best)
         return np.where(best <= range_max, best, np.inf)
+
+    def leave_distance(self, points: np.ndarray, dirs: np.ndarray, limit: float) -> np.ndarray:
+        """Distance (P,) along each unit direction (P,2) from each point (P,2) to where the
+        ray first lies outside every obstacle (clearance > 0): 0 for a point already outside,
+        inf when the ray is still inside beyond `limit`. Exact per obstacle, to within
+        LEAVE_NUDGE_M per obstacle left (each exit is stepped over by that much)."""
+        p0 = np.asarray(points, float).reshape(-1, 2)
+        u = np.asarray(dirs, float).reshape(-1, 2)
+        total = np.zeros(len(p0))
+        todo = np.arange(len(p0))
+        while todo.size:
+            pts = p0[todo] + total[todo, None] * u[todo]
+            stuck = self.clearance(pts) <= 0.0
+            todo = todo[stuck]
+            if not todo.size:
+                break
+            total[todo] += self._exit_along(pts[stuck], u[todo]) + LEAVE_NUDGE_M
+            over = total[todo] > limit
+            total[todo[over]] = np.inf
+            todo = todo[~over]
+        return total
+
+    def _exit_along(self, pts: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Distance (P,) along u (P,2) from pts (P,2) out of every obstacle that holds them
+        (0 for those that hold none): the largest of their exits along the ray."""
+        out = np.zeros(len(pts))
+        if len(self.disks):
+            rel = pts[:, None, :] - self.disks[None, :, :2]  # (P,D,2)
+            bb = (rel * u[:, None, :]).sum(axis=-1)
+            cc = (rel * rel).sum(axis=-1) - self.disks[None, :, 2] ** 2
+            exit_t = -bb + np.sqrt(np.maximum(bb * bb - cc, 0.0))
+            out = np.maximum(out, np.where(cc <= 0.0, exit_t, 0.0).max(axis=1))
+        for i, v in self.polygons:
+            a, b = v, np.roll(v, -1, axis=0)
+            e = (b - a)[None]  # (1,E,2)
+            w = a[None] - pts[:, None, :]  # (P,E,2)
+            r = u[:, None, :]
+            den = r[..., 0] * e[..., 1] - r[..., 1] * e[..., 0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (w[..., 0] * e[..., 1] - w[..., 1] * e[..., 0]) / den
+                s = (w[..., 0] * r[..., 1] - w[..., 1] * r[..., 0]) / den
+            ok = (den != 0) & (t > 0) & (s >= 0) & (s <= 1)
+            first = np.where(ok, t, np.inf).min(axis=1)
+            held = ((self.edge_owner == i)[None] & self._crossings(pts)).sum(axis=1) % 2 == 1
+            out = np.maximum(out, np.where(held & np.isfinite(first), first, 0.0))
+        return out
 
     def open_cells(self, centres: np.ndarray) -> np.ndarray:
         """Whether each cell centre (...,2) lies outside every obstacle."""

@@ -95,6 +95,22 @@ class World:
         angles = float(self.angle_min) + float(self.angle_increment) * np.arange(p.scan_beams)
         return self.obstacles.cast(self.positions, angles, p.scan_range).astype(np.float32)
 
+    def scan_exits(self) -> np.ndarray:
+        """For every node inside an obstacle at step `step`, the distance along each beam of
+        its scan to where the beam leaves the obstacles (inf beyond scan_range); NaN rows for
+        the nodes outside: (N, scan_beams) float32, a LaserScan's `intensities` (WIRE.md).
+        Its scan's ranges are all 0 and tell it nothing of the way out; these do."""
+        p = self.params
+        out = np.full((self.positions.shape[0], p.scan_beams), np.nan, np.float32)
+        inside = np.flatnonzero(self.obstacles.clearance(self.positions) <= 0.0)
+        if inside.size:
+            angles = float(self.angle_min) + float(self.angle_increment) * np.arange(p.scan_beams)
+            u = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+            origins = np.repeat(self.positions[inside], p.scan_beams, axis=0)
+            d = self.obstacles.leave_distance(origins, np.tile(u, (inside.size, 1)), p.scan_range)
+            out[inside] = d.reshape(inside.size, p.scan_beams)
+        return out
+
     @property
     def target_velocity(self) -> np.ndarray:
         """Current target velocity (m/s)."""
@@ -160,14 +176,26 @@ class World:
         return applied
 
     def _stop_at_obstacles(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-        """Cut short every move whose path enters an obstacle (counted as a collision)."""
+        """Cut short every move whose path enters an obstacle (counted as a collision).
+
+        A node that a moving obstacle has run over (it starts the step inside one) may move
+        out: its path is checked only from where it leaves the obstacles (`_leave`). The
+        world does not push such a node out instead: it knows no physics of contact, a push
+        could have nowhere to go against a border or a second obstacle, and a move the node
+        did not command would break eta(k+1) = eta(k) + u(k); the node gets the way out from
+        its scan (WIRE.md) and takes it (mstrack_node/core/motion.py `_way_out`)."""
         clear = self.obstacles.segment_clearance(start, end)
         self.last_clearance = clear.copy()
         bad = np.flatnonzero(clear <= 0.0)
         if not bad.size:
             return end
-        self.collisions += int(bad.size)
         out = end.copy()
+        start_clear = self.obstacles.clearance(start[bad])
+        held = bad[start_clear <= 0.0]
+        if held.size:
+            out[held] = self._leave(start[held], end[held])
+            bad = bad[start_clear > 0.0]
+        self.collisions += int(bad.size)
         for i in bad:
             lo_t, hi_t = 0.0, 1.0  # the largest fraction whose path stays clear (bisection)
             for _ in range(40):
@@ -176,8 +204,27 @@ class World:
                 ok = self.obstacles.segment_clearance(start[i : i + 1], seg_end[None])[0]
                 lo_t, hi_t = (mid, hi_t) if ok > CONTACT_GAP_M else (lo_t, mid)
             out[i] = start[i] + lo_t * (end[i] - start[i])
-        self.last_clearance[bad] = self.obstacles.segment_clearance(start[bad], out[bad])
+        if bad.size:
+            self.last_clearance[bad] = self.obstacles.segment_clearance(start[bad], out[bad])
         return out
+
+    def _leave(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """The moves start -> end (P,2) of nodes inside an obstacle: the part of a path
+        inside the obstacles is not judged (the node is in them already; the end-of-step
+        count has it while it stays), the part after it has left them is: a path that
+        enters an obstacle again stops where it left (counted)."""
+        move = end - start
+        length = np.hypot(move[:, 0], move[:, 1])
+        unit = move / np.where(length > 0, length, 1.0)[:, None]
+        out_at = self.obstacles.leave_distance(start, unit, float(length.max()))
+        res = end.copy()
+        for j in np.flatnonzero(out_at < length):
+            exit_point = start[j] + out_at[j] * unit[j]
+            again = self.obstacles.segment_clearance(exit_point[None], end[j : j + 1])[0]
+            if again <= 0.0:
+                res[j] = exit_point
+                self.collisions += 1
+        return res
 
     def _move_target(self) -> None:
         p = self.params

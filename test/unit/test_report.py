@@ -171,3 +171,59 @@ def matplotlib_rgb(color):
     import matplotlib.colors
 
     return matplotlib.colors.to_rgb(color)
+
+
+@pytest.fixture(scope="module")
+def obstacle_run(tmp_path_factory):
+    """A short run of config/point_obstacles.yaml (its disk moves), with the params.yaml that
+    mstrack run writes, so that the report reads the obstacles from there."""
+    from mstrack_world.scenario import load_scenario
+
+    out = tmp_path_factory.mktemp("obstacles")
+    args = ["sim", "config/point_obstacles.yaml", "--steps", "30", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    scenario = load_scenario("config/point_obstacles.yaml", {"steps": 30})
+    import yaml
+
+    (out / "params.yaml").write_text(yaml.safe_dump(scenario.ros_parameters()))
+    return out
+
+
+def test_the_gif_moves_the_obstacles_once_a_step_and_the_report_parses_them_once(
+    obstacle_run, tmp_path, monkeypatch
+):
+    """Before: every frame advanced a fresh copy of the obstacles from step 0 (the sum of the
+    frames' steps, quadratic in the run's length) and parsed the obstacle string again."""
+    from mstrack_world import report
+    from mstrack_world.core.obstacles import ObstacleField
+
+    advances, parses = [], []
+    real_advance, real_parse = ObstacleField.advance, report.parse_obstacles
+    monkeypatch.setattr(ObstacleField, "advance", lambda f: advances.append(1) or real_advance(f))
+    monkeypatch.setattr(report, "parse_obstacles", lambda t: parses.append(t) or real_parse(t))
+    run = report.load_run(obstacle_run)
+    assert len(parses) == 1
+    frames = report.animation(run, tmp_path / "run.gif", max_frames=30)
+    assert frames == 30 and len(advances) == 29  # frames 0..29: one advance between two
+    advances.clear()
+    report.snapshot(run, tmp_path / "snapshot.png")
+    assert len(advances) == 30 and len(parses) == 1
+
+
+def test_the_incremental_obstacles_stand_where_a_fresh_advance_puts_them(obstacle_run):
+    """The timeline asked for steps in any order gives the obstacles of a fresh field
+    advanced that often (so the pictures are the same as before)."""
+    from mstrack_world import report
+    from mstrack_world.core.obstacles import ObstacleField
+
+    run = report.load_run(obstacle_run)
+    timeline = report.ObstacleTimeline(run)
+    for steps in (0, 3, 3, 17, 29, 5, 12):
+        got = [p.center if hasattr(p, "center") else p.get_xy() for p in timeline.patches(steps)]
+        fresh = ObstacleField(list(run.obstacles), run.field, run.dt)
+        for _ in range(steps):
+            fresh.advance()
+        want = [d[:2] for d in fresh.disks] + [v for _, v in fresh.polygons]
+        assert len(got) == len(want)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(np.asarray(g)[: len(w)], w)

@@ -33,6 +33,7 @@ from matplotlib.collections import LineCollection, PatchCollection  # noqa: E402
 from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
 
 from mstrack_world.core.obstacles import (  # noqa: E402
+    Obstacle,
     ObstacleField,
     ObstacleSyntaxError,
     parse_obstacles,
@@ -80,7 +81,7 @@ class RunData:
     sensing_radius: float
     comm_radius: float
     title: str
-    obstacles: str = ""  # world.obstacles of the run (README, "Obstacles")
+    obstacles: tuple[Obstacle, ...] = ()  # world.obstacles of the run, parsed once
     dt: float = 1.0
 
 
@@ -102,7 +103,7 @@ def load_run(run_dir: Path) -> RunData:
         shared["sensing_radius"],
         shared["comm_radius"],
         title,
-        shared.get("obstacles", ""),
+        shared.get("obstacles", ()),
         shared.get("dt", 1.0),
     )
 
@@ -169,7 +170,7 @@ def _shared_parameters(run_dir: Path, summary: dict) -> dict:
     if isinstance(scenario, str) and Path(scenario).is_file():
         try:
             s = load_scenario(scenario, {})
-            return {**s.shared, "obstacles": s.world["obstacles"]}
+            return {**s.shared, "obstacles": tuple(parse_obstacles(s.world["obstacles"]))}
         except ScenarioError as exc:
             raise ReportError(
                 f"{run_dir / 'summary.json'} names the scenario {scenario}, which does not load "
@@ -182,8 +183,8 @@ def _shared_parameters(run_dir: Path, summary: dict) -> dict:
 
 
 def _run_obstacles(path: Path, field: list[float]) -> dict[str, Any]:
-    """world.obstacles and dt of the parameter file `path` ({} without obstacles); a
-    ReportError if the obstacles there do not parse."""
+    """world.obstacles (parsed) and dt of the parameter file `path` ({} without
+    obstacles); a ReportError if the obstacles there do not parse."""
     doc = yaml.safe_load(path.read_text())
     try:
         text = doc["world"]["ros__parameters"].get("obstacles", "")
@@ -193,26 +194,44 @@ def _run_obstacles(path: Path, field: list[float]) -> dict[str, Any]:
     if not isinstance(text, str) or not text.strip():
         return {}
     try:
-        parse_obstacles(text)
+        obstacles = tuple(parse_obstacles(text))
     except ObstacleSyntaxError as exc:
         raise ReportError(f"{path}: world.obstacles: {exc}; {RERUN}") from None
-    return {"obstacles": text, "dt": float(dt)}
+    return {"obstacles": obstacles, "dt": float(dt)}
+
+
+class ObstacleTimeline:
+    """The run's obstacles moved as the world moves them, one advance a step: asked for
+    steps in increasing order (the frames of a gif), it advances as often as the last step
+    in all, not from the start again for every step asked."""
+
+    def __init__(self, run: RunData) -> None:
+        self.run = run
+        self.field: ObstacleField | None = None
+        self.step = 0
+
+    def patches(self, steps: int) -> list[Any]:
+        """Gray patches of the obstacles where they stand after `steps` steps."""
+        if not self.run.obstacles:
+            return []
+        if self.field is None or steps < self.step:  # (only going back starts again)
+            self.field = ObstacleField(list(self.run.obstacles), self.run.field, self.run.dt)
+            self.step = 0
+        while self.step < steps and self.field.moving:
+            self.field.advance()
+            self.step += 1
+        self.step = max(self.step, steps)
+        out: list[Any] = []
+        for cx, cy, r, _ in self.field.disks:
+            out.append(Circle((cx, cy), r, facecolor=OBSTACLE_COLOR, edgecolor="#666666", zorder=1))
+        for _, vertices in self.field.polygons:
+            out.append(Polygon(vertices, facecolor=OBSTACLE_COLOR, edgecolor="#666666", zorder=1))
+        return out
 
 
 def obstacle_patches(run: RunData, steps: int) -> list[Any]:
     """Gray patches of the run's obstacles where they stand after `steps` steps."""
-    if not run.obstacles.strip():
-        return []
-    field = ObstacleField(parse_obstacles(run.obstacles), run.field, run.dt)
-    for _ in range(steps):
-        if field.moving:
-            field.advance()
-    out: list[Any] = []
-    for cx, cy, r, _ in field.disks:
-        out.append(Circle((cx, cy), r, facecolor=OBSTACLE_COLOR, edgecolor="#666666", zorder=1))
-    for _, vertices in field.polygons:
-        out.append(Polygon(vertices, facecolor=OBSTACLE_COLOR, edgecolor="#666666", zorder=1))
-    return out
+    return ObstacleTimeline(run).patches(steps)
 
 
 def _density_and_obstacles(ax: plt.Axes, run: RunData) -> None:
@@ -404,11 +423,12 @@ def animation(run: RunData, path: Path, max_frames: int = MAX_FRAMES, fps: int =
     k = len(a["t"])
     frames = np.unique(np.linspace(0, k - 1, min(k, max_frames)).round().astype(int))
     fig, ax = plt.subplots(figsize=(4.4, 4.4), dpi=64)
+    obstacles = ObstacleTimeline(run)  # the frames come in increasing order
 
     def draw(f: int) -> None:
         ax.clear()
         _field_axes(ax, run)
-        for patch in obstacle_patches(run, f):  # where they stand at the start of step f
+        for patch in obstacles.patches(f):  # where they stand at the start of step f
             ax.add_patch(patch)
         nodes, act, alive = a["nodes"][f], a["active"][f], a["alive"][f]
         colors = [

@@ -286,6 +286,11 @@ class WorldNode(Node):
         elif row[Rep.STEP] == current:
             self._drop("report after its step's reports closed", f"node {i}, step {current}")
             self._readmit_late(i, row)
+        elif row[Rep.STEP] < current and i in self.failed and not self.ready[i]:
+            # a node left behind, not heard from since (a stalled process that goes on, or a
+            # restarted one whose first report beats its hello): late, not of another step
+            detail = f"node {i}, step {int(row[Rep.STEP])} (now {current})"
+            self._drop("report after its step's reports closed", detail)
         else:
             self._drop("report of another step")
 

@@ -49,7 +49,7 @@ from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
 from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.scene import Scene
 from mstrack_world.core.world import World
-from mstrack_world.reference_sim import world_scans
+from mstrack_world.reference_sim import scans_of, world_scans
 from mstrack_world.run_record import (
     RunRecorder,
     recorded_run_files,
@@ -286,6 +286,11 @@ class WorldNode(Node):
         elif row[Rep.STEP] == current:
             self._drop("report after its step's reports closed", f"node {i}, step {current}")
             self._readmit_late(i, row)
+        elif row[Rep.STEP] < current and i in self.failed and not self.ready[i]:
+            # a node left behind, not heard from since (a stalled process that goes on, or a
+            # restarted one whose first report beats its hello): late, not of another step
+            detail = f"node {i}, step {int(row[Rep.STEP])} (now {current})"
+            self._drop("report after its step's reports closed", detail)
         else:
             self._drop("report of another step")
 
@@ -513,6 +518,7 @@ class WorldNode(Node):
                         scans.angle_min,
                         scans.angle_increment,
                         scans.range_max,
+                        None if scans_of(scans, i).exits is None else scans.exits[i],
                     )
                 )
         self.virtual = virtual_record(self.tracker, self.world.positions, scans)

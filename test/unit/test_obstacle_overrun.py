@@ -172,7 +172,8 @@ def test_the_way_out_of_a_node_alone_equals_its_row_in_the_batch():
 def test_a_wall_that_runs_over_a_node_at_the_border_lets_it_out_within_two_steps():
     """Simulator: before the fix the node stayed inside until the wall had passed over it
     (9 steps with negative clearance, 17 collisions: twice every step inside); now the
-    overrun, one step of 3 m through the 4 m wall and one more out (3 steps, 3 collisions)."""
+    overrun, one step of 3 m through the 4 m wall and one more out (3 steps, 3 collisions;
+    2 since the escape step before the overrun no longer drives into the wall)."""
     summary, arrays = simulate(wall_scenario(40))
     steps_inside = int((arrays["clearance"][:, 0] < 0).sum())
     assert steps_inside <= 3, arrays["clearance"][:, 0]

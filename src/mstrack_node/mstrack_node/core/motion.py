@@ -136,10 +136,15 @@ def _feasible(problem: MotionProblem, steps: np.ndarray) -> tuple[np.ndarray, np
 
 
 def _escape(problem: MotionProblem, steps: np.ndarray) -> np.ndarray:
-    """When no candidate is feasible: the one (within speed, connectivity and field limits)
-    whose end point is farthest from the nearest scan point; (B,2)."""
+    """When no candidate is feasible: the one (within speed, connectivity and field limits,
+    and cut short where its path would come within path_radius of a scan point) whose end
+    point is farthest from the nearest scan point; (B,2). Beyond the paper: eq. (21)'s hard
+    constraint has no feasible step here (a moving obstacle has come too close), so the end
+    condition is let go, but not the path's: the farthest end point can lie behind a thin
+    wall, and a path through it is one the world cuts short at the wall."""
     p = problem
     t = feasible_fraction(p.own, steps, p.nbr, p.edges, p.comm_radius, p.max_step, p.field)
+    t, _ = keepout_fraction(p.own, steps, t, p.keep_points, p.keep_mask, p.path_radius, 0.0)
     cand = steps * t[..., None]
     end = p.own[:, None, None, :] + cand[:, :, None, :]
     d = planar_norm(end - p.keep_points[:, None, :, :])

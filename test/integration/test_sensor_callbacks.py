@@ -5,6 +5,9 @@ without touching the node's track."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 import pytest
 import rclpy
@@ -24,17 +27,24 @@ pytestmark = pytest.mark.integration
 HOME = (10.0, 10.0)
 
 
-@pytest.fixture
-def node():
+def _lone_node(**extra) -> Iterator:
+    """Sensor node 0 of point_target.yaml on its own context, on simulated time, its reports
+    sent nowhere; destroyed afterwards."""
     scenario = load_scenario("config/point_target.yaml")
     context = Context()
     rclpy.init(context=context)
-    n = sensor_node(scenario, context, 0, max_nodes=25)
-    n.set_parameters([Parameter("use_sim_time", value=True)])
-    n.uplink.publish = lambda msg: None
-    yield n
-    n.destroy_node()
-    rclpy.shutdown(context=context)
+    n = sensor_node(scenario, context, 0, max_nodes=25, **extra)
+    try:
+        n.set_parameters([Parameter("use_sim_time", value=True)])
+        n.uplink.publish = lambda msg: None
+        yield n
+    finally:
+        n.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+node = pytest.fixture(name="node")(_lone_node)
+scanning_node = contextmanager(_lone_node)
 
 
 def _observation(step: int, xy=HOME, detected: float = 1.0) -> np.ndarray:
@@ -87,13 +97,7 @@ def test_a_neighbour_estimate_no_filter_can_take_is_dropped(node, cov):
 def test_scans_of_far_future_steps_and_second_scans_are_dropped():
     """A node with a range sensor keeps at most one scan a step, and none of a step beyond
     the next one (a flood of future-stamped scans used to be held forever)."""
-    scenario = load_scenario("config/point_target.yaml")
-    context = Context()
-    rclpy.init(context=context)
-    try:
-        n = sensor_node(scenario, context, 0, max_nodes=25, range_sensor=True)
-        n.set_parameters([Parameter("use_sim_time", value=True)])
-        n.uplink.publish = lambda msg: None
+    with scanning_node(range_sensor=True) as n:
         beams = 64
         da = float(np.float32(2 * np.pi / beams))
 
@@ -112,9 +116,6 @@ def test_scans_of_far_future_steps_and_second_scans_are_dropped():
         assert list(n.scans) == [1] and n.scans[1].ranges[0, 0] == 5.0
         _take_step(n, 1)
         assert n.steps_done == 2
-    finally:
-        n.destroy_node()
-        rclpy.shutdown(context=context)
 
 
 def test_diagnostics_are_stamped_with_the_nodes_clock(node):
@@ -130,13 +131,7 @@ def test_diagnostics_are_stamped_with_the_nodes_clock(node):
 def test_a_scan_from_inside_an_obstacle_keeps_its_exits_and_forged_ones_are_dropped():
     """The exits ride in the intensities (WIRE.md): kept with the scan for the node core;
     intensities of the wrong length make the scan malformed."""
-    scenario = load_scenario("config/point_target.yaml")
-    context = Context()
-    rclpy.init(context=context)
-    try:
-        n = sensor_node(scenario, context, 0, max_nodes=25, range_sensor=True)
-        n.set_parameters([Parameter("use_sim_time", value=True)])
-        n.uplink.publish = lambda msg: None
+    with scanning_node(range_sensor=True) as n:
         beams = 64
         da = float(np.float32(2 * np.pi / beams))
         exits = np.linspace(0.5, 2.0, beams)
@@ -147,6 +142,3 @@ def test_a_scan_from_inside_an_obstacle_keeps_its_exits_and_forged_ones_are_drop
         np.testing.assert_array_equal(n.scans[0].exits[0], exits.astype(np.float32))
         n._on_scan(wire.scan_msg(0, 1, n.params.dt, np.full(beams, 5.0), -np.pi, da, 10.0))
         assert n.scans[1].exits is None
-    finally:
-        n.destroy_node()
-        rclpy.shutdown(context=context)

@@ -99,15 +99,20 @@ def scan_msg(
     return msg
 
 
-def scan_exits_from_msg(msg: LaserScan, beams: int) -> np.ndarray | None:
-    """The exits a scan carries in `intensities` as float64 (None when empty: the node is
-    not inside an obstacle); WireError if they break the contract."""
-    raw = msg.intensities
-    exits = (
+def _float32_values(raw: array.array | list[float]) -> np.ndarray:
+    """A LaserScan's float32 sequence (an array.array from rclpy, or a list) as float64."""
+    values = (
         np.frombuffer(raw, dtype=np.float32)
         if isinstance(raw, array.array)
         else np.asarray(raw, np.float32)
-    ).astype(np.float64)
+    )
+    return values.astype(np.float64)
+
+
+def scan_exits_from_msg(msg: LaserScan, beams: int) -> np.ndarray | None:
+    """The exits a scan carries in `intensities` as float64 (None when empty: the node is
+    not inside an obstacle); WireError if they break the contract."""
+    exits = _float32_values(msg.intensities)
     if exits.size == 0:
         return None
     if exits.size != beams:
@@ -124,12 +129,7 @@ def scan_from_msg(
     WireError if it breaks the contract."""
     if msg.header.frame_id != scan_frame(node_id):
         raise WireError(f"frame '{msg.header.frame_id}' is not '{scan_frame(node_id)}'")
-    raw = msg.ranges
-    ranges = (
-        np.frombuffer(raw, dtype=np.float32)
-        if isinstance(raw, array.array)
-        else np.asarray(raw, np.float32)
-    ).astype(np.float64)
+    ranges = _float32_values(msg.ranges)
     a0, da, rmax = float(msg.angle_min), float(msg.angle_increment), float(msg.range_max)
     if not 0 < ranges.size <= MAX_SCAN_BEAMS:
         raise WireError(f"{ranges.size} ranges (want 1-{MAX_SCAN_BEAMS})")

@@ -58,6 +58,18 @@ def test_greedy_moves_only_detecting_nodes_straight_at_the_predicted_estimate():
     assert seen["moved"] > 20 and seen["full"] > 10, seen
 
 
+def test_greedy_keeps_the_hard_obstacle_constraint():
+    """Among obstacles the greedy step is cut short at the margin, as the paper's is: only
+    the motion rule differs. Seed 2 of point_obstacles.yaml before: a node heading for the
+    estimate across an obstacle was stopped by the world on steps 183-188 (13 collisions)."""
+    summary, arrays = simulate(
+        load_scenario("config/point_obstacles.yaml", {"seed": 2, "steps": 190, "policy": "greedy"})
+    )
+    assert summary["distance_m"] > 100.0, "greedy nodes must move for this to mean anything"
+    assert summary["collisions"] == 0, np.flatnonzero(arrays["collisions"])
+    assert summary["min_clearance_m"] > 0.0
+
+
 @pytest.mark.parametrize("policy", ["paper", "all-active"])
 def test_all_active_adopts_everywhere_and_never_releases_for_distance(policy):
     """With all-active, most nodes with an active neighbour hold a track after the

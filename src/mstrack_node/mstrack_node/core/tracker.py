@@ -52,8 +52,9 @@ decide between the two; roles, hand-off and motion are otherwise those of the po
 - `static`: nobody moves (also `mobile: false`).
 - `greedy`: every node that detects the target steps straight towards the predicted
   estimate (its own when active, else the best neighbour's) at full speed, stopping on it;
-  the connectivity constraint of the paper is kept (the step is cut back to the feasible
-  set), so only the motion rule differs.
+  the connectivity constraint of the paper and, with obstacles, the hard obstacle
+  constraint are kept (the step is cut back to the feasible set), so only the motion rule
+  differs.
 - `all-active`: no idle nodes. Every node without a track adopts the best neighbour's
   whenever there is one (detecting or not, woken or not) and keeps it however far the
   estimate is (only a track whose variance exceeds `lost_variance` is dropped, and is
@@ -523,7 +524,9 @@ def node_step(
     view = obstacle_view(p, own, scans) if scans is not None else None
     movers = active if policy in ("paper", "all-active") else np.zeros(b, bool)
     if policy == "greedy":
-        u = _greedy_step(p, own, detected, active, target, nbr_mean, donor, has_donor, nbrs, edges)
+        u = _greedy_step(
+            p, own, detected, active, target, nbr_mean, donor, has_donor, nbrs, edges, view
+        )
     if np.any(movers):
         mv = np.flatnonzero(movers)
         sensing = nbrs.mask[mv] & (
@@ -914,11 +917,14 @@ def _greedy_step(
     has_donor: np.ndarray,
     nbrs: Neighbours,
     edges: np.ndarray,
+    view: ObstacleView | None = None,
 ) -> np.ndarray:
     """The greedy baseline's displacements (B,2): a node that detects the target heads for
     the estimate predicted to step k+1 (its own if active, else its best neighbour's,
     predicted once more) at full speed, stopping on it, cut back to the feasible set of the
-    connectivity constraint. Other nodes stay."""
+    connectivity constraint and, with obstacles, of the hard obstacle constraint (as the
+    paper's step is; a node whose end condition fails even standing still stays). Other
+    nodes stay."""
     b = own.shape[0]
     goal = target
     if nbrs.mask.shape[1]:
@@ -938,6 +944,11 @@ def _greedy_step(
     step = step * np.where(norm > limit, limit / np.where(norm > 0, norm, 1.0), 1.0)[:, None]
     step = np.where(go[:, None], step, 0.0)
     t = feasible_fraction(own, step[:, None], nbrs.pos, edges, p.comm_radius, limit, p.field)
+    if view is not None:
+        t, ok = keepout_fraction(
+            own, step[:, None], t, view.keep, view.keep_mask, view.path_radius, view.end_radius
+        )
+        t = np.where(ok, t, 0.0)
     return step * t[:, 0, None]
 
 

@@ -4,6 +4,7 @@ and bad input."""
 from __future__ import annotations
 
 import csv
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from mstrack_world.sweep import (
     execute,
     mean_ci,
     plan_tasks,
+    sweep,
 )
 
 CONFIG = str(Path(__file__).resolve().parents[2] / "config" / "point_target.yaml")
@@ -155,6 +157,33 @@ def test_cli_sweep_writes_csv_and_png(tmp_path):
     assert (out / "sweep.csv").read_bytes() == held
     assert main([*again, "--jobs", "1", "--quiet", "--overwrite"]) == 0
     assert (out / "sweep.csv").read_bytes() != held
+
+
+def test_a_gas_source_sweep_writes_its_own_figures_and_a_png_without_the_bound(tmp_path):
+    """A source scenario sweeps with the same code: its runs have no PCRLB (the bound is of
+    amplitude sensors), which used to crash the plot (a log x axis over an empty panel);
+    sweep.csv and runs.csv also carry source_error_m and visible."""
+    source = str(Path(CONFIG).parent / "source_obstacles.yaml")
+    overrides = {"steps": 4, "source_burn_in_steps": 1}
+    rows = sweep(
+        "noise", source, 1, ["paper"], tmp_path, jobs=1, overrides=overrides, progress=False
+    )
+    assert len(rows) == 5 and all(r["rmse_over_pcrlb_n"] == 0 for r in rows)
+    assert all(r["visible_n"] == 1 for r in rows)
+    header = next(csv.reader(open(tmp_path / "runs.csv")))
+    assert {"source_error_m", "visible"} <= set(header)
+    assert (tmp_path / "sweep.png").stat().st_size > 10_000
+
+
+def test_a_sweep_in_which_nobody_moves_plots_its_distance_on_a_linear_axis(tmp_path):
+    """`static` alone: every distance is 0, which a log axis cannot show (a warning)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rows = sweep(
+            "speed", CONFIG, 1, ["static"], tmp_path, jobs=1, overrides={"steps": 3}, progress=False
+        )
+    assert all(r["distance_m_mean"] == 0.0 for r in rows)
+    assert (tmp_path / "sweep.png").stat().st_size > 10_000
 
 
 def test_progress_off_a_terminal_prints_a_line_per_tenth_crossed(capsys):

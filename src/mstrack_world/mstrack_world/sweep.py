@@ -42,6 +42,8 @@ MEASURES: tuple[tuple[str, str], ...] = (
     ("rmse_over_pcrlb", "RMSE / PCRLB"),
 )
 EXTRA = ("coverage", "connected", "nees_mean", "tracked")
+# a gas-source run's own figures (README, "Emission source"), in its sweep's files too
+SOURCE_EXTRA = ("source_error_m", "visible")
 # runs a worker steps together: stepping 20 seeds of config/point_target.yaml at once takes
 # half the CPU time of stepping them one by one (README, "Performance")
 BATCH_RUNS = 20
@@ -139,9 +141,9 @@ def run_tasks(tasks: list[Task]) -> list[tuple[int, dict[str, Any]]]:
     scenarios = [
         load_scenario(t.config, {**t.overrides, "seed": t.seed, "policy": t.policy}) for t in tasks
     ]
-    keys = [k for k, _ in MEASURES] + list(EXTRA)
+    keys = [k for k, _ in MEASURES] + list(EXTRA) + list(SOURCE_EXTRA)
     return [
-        (t.index, {k: summary[k] for k in keys})
+        (t.index, {k: summary[k] for k in keys if k in summary})
         for t, (summary, _) in zip(tasks, simulate_batch(scenarios), strict=True)
     ]
 
@@ -272,7 +274,7 @@ def aggregate(
                 if t.value == vi and t.policy == policy
             ]
             row: dict[str, Any] = {"x": value.x, "policy": policy, "seeds": len(picked)}
-            for key in [k for k, _ in MEASURES] + list(EXTRA):
+            for key in results[0]:  # every run of a sweep has the same measures
                 m, lo, hi, n = mean_ci(r[key] for r in picked)
                 row.update({f"{key}_mean": m, f"{key}_lo": lo, f"{key}_hi": hi, f"{key}_n": n})
             rows.append(row)
@@ -313,6 +315,13 @@ def plot(path: Path, kind: str, rows: list[dict[str, Any]]) -> None:
     fig, axes = plt.subplots(1, len(MEASURES), figsize=(4.2 * len(MEASURES), 3.6))
     policies = list(dict.fromkeys(r["policy"] for r in rows))
     for ax, (key, label) in zip(axes, MEASURES, strict=True):
+        ax.set_title(label, fontsize=10)
+        means = np.array([r[f"{key}_mean"] for r in rows], float)
+        if not np.isfinite(means).any():
+            # rmse_over_pcrlb of a gas source: the bound is of amplitude sensors (README)
+            ax.text(0.5, 0.5, "no value in these runs", ha="center", va="center", fontsize=9)
+            ax.set_axis_off()
+            continue
         for policy in policies:
             sel = [r for r in rows if r["policy"] == policy]
             x = np.array([r["x"] for r in sel])
@@ -322,12 +331,12 @@ def plot(path: Path, kind: str, rows: list[dict[str, Any]]) -> None:
             (line,) = ax.plot(x, m, marker="o", label=policy)
             ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)
         ax.set_xscale("log")
-        if key in ("mean_det_p", "rmse_m", "distance_m"):
+        # log where every value is positive (nobody moves under `static`: distance 0)
+        if key in ("mean_det_p", "rmse_m", "distance_m") and np.all(means[np.isfinite(means)] > 0):
             ax.set_yscale("log")
         if key == "rmse_over_pcrlb":
             ax.axhline(1.0, color="k", lw=0.8, ls=":")
         ax.set_xlabel(SWEEPS[kind][0])
-        ax.set_title(label, fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(f"sweep {kind}: mean over seeds with 95% CI")

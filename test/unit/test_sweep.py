@@ -83,6 +83,17 @@ def test_plan_rejects_a_bad_kind_and_a_bad_policy():
         plan_tasks("noise", CONFIG, 2, ["teleport"])
 
 
+def test_a_sweep_value_that_makes_the_scenario_invalid_is_named():
+    """The density sweep's 4 x 4 grid puts a node inside an obstacle of point_obstacles.yaml:
+    the error says which value and what it sets, not only the scenario's complaint."""
+    obstacles = str(Path(CONFIG).parent / "point_obstacles.yaml")
+    with pytest.raises(ScenarioError) as err:
+        plan_tasks("density", obstacles, 1, ["paper"])
+    text = str(err.value)
+    assert text.startswith("density sweep, value ") and "nodes=16" in text
+    assert "inside an obstacle" in text
+
+
 @pytest.mark.parametrize(
     ("kind", "setting", "swept"),
     [

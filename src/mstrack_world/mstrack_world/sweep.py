@@ -204,7 +204,13 @@ def plan_tasks(
     for vi, value in enumerate(values):
         merged = {**(overrides or {}), **value.overrides}
         for policy in policies:
-            load_scenario(config, {**merged, "policy": policy})  # validates before running
+            try:  # validates before running
+                load_scenario(config, {**merged, "policy": policy})
+            except ScenarioError as exc:
+                sets = ", ".join(f"{k}={v}" for k, v in value.overrides.items())
+                raise ScenarioError(
+                    f"{kind} sweep, value {value.x:g} ({sets}), policy {policy}: {exc}"
+                ) from None
             for seed in range(1, seeds + 1):
                 tasks.append(Task(len(tasks), config, merged, vi, policy, seed))
     return values, tasks

@@ -196,3 +196,22 @@ def test_bad_policy_is_a_scenario_error():
     """An unknown policy name is rejected naming the allowed ones."""
     with pytest.raises(ScenarioError, match="all-active"):
         load_scenario(CONFIG, {"policy": "random"})
+
+
+def test_fisher_keeps_its_planned_steps_clear_of_obstacles():
+    """The world's planner checks the true geometry: on seed 2 of point_obstacles.yaml it
+    used to plan nodes into the obstacles (the world stopped them: collisions on steps
+    12-18)."""
+    summary, arrays = simulate(
+        load_scenario("config/point_obstacles.yaml", {"seed": 2, "steps": 30, "policy": "fisher"})
+    )
+    assert summary["distance_m"] > 10.0, "the planner must move nodes for this to mean anything"
+    assert summary["collisions"] == 0, np.flatnonzero(arrays["collisions"])
+
+
+def test_fisher_with_a_gas_source_is_a_scenario_error():
+    """The planner's Fisher information is of amplitude sensors, not of density readings."""
+    source = str(Path(CONFIG).parent / "source_obstacles.yaml")
+    with pytest.raises(ScenarioError, match="allowed with target_kind source: paper"):
+        load_scenario(source, {"policy": "fisher"})
+    load_scenario(source, {"policy": "fisher", "mobile": False})  # static: nobody is planned

@@ -117,7 +117,9 @@ def simulate_batch(
         for i, (r, _, scans) in enumerate(observed):
             u = moves_of[i]
             if params.motion_policy == "fisher":
-                u = apply_plan(r.ids, u, *fisher_plan(params, reports[i]))
+                u = apply_plan(
+                    r.ids, u, *fisher_plan(params, reports[i], planner_clearance(r.world))
+                )
             _record(r, k, params, scans, u)
         if progress is not None:
             progress(k + 1, steps)
@@ -203,6 +205,11 @@ def _record(run: _Run, k: int, params: TrackerParams, scans: Scans | None, u: np
         "collisions": np.int64(world.collisions - before),
     }
     recorder.add(k * params.dt, target, positions, moves, run.state, run.alive, extras)
+
+
+def planner_clearance(world: World) -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
+    """The world's path clearance for the fisher planner (None without obstacles)."""
+    return world.obstacles.segment_clearance if world.has_obstacles else None
 
 
 def world_scans(world: World) -> Scans | None:

@@ -570,6 +570,12 @@ def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
             )
     if sh["target_kind"] != "source":
         return
+    if sh["policy"] == "fisher" and sh["mobile"]:
+        raise ScenarioError(
+            "/**.policy: fisher plans with the Fisher information of amplitude sensors (a point "
+            "target, mstrack_world/core/planner.py), not of density readings; allowed with "
+            "target_kind source: paper, static, greedy, all-active"
+        )
     cell = sh["plume_cell"]
     if cell > min(f[2] - f[0], f[3] - f[1]) / 4.0:
         raise ScenarioError(

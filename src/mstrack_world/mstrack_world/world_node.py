@@ -49,7 +49,7 @@ from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
 from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.scene import Scene
 from mstrack_world.core.world import World
-from mstrack_world.reference_sim import scans_of, world_scans
+from mstrack_world.reference_sim import planner_clearance, scans_of, world_scans
 from mstrack_world.run_record import (
     RunRecorder,
     recorded_run_files,
@@ -556,7 +556,8 @@ class WorldNode(Node):
         if self.tracker.motion_policy == "fisher" and self.reports:
             # the centralized reference: the world overrides the active nodes' controls
             rows = np.array([self.reports[j] for j in sorted(self.reports)])
-            u = apply_plan(np.arange(self.n), u, *fisher_plan(self.tracker, rows))
+            clearance = planner_clearance(self.world)
+            u = apply_plan(np.arange(self.n), u, *fisher_plan(self.tracker, rows, clearance))
         alive = np.zeros(self.n, bool)
         alive[list(self.reports)] = True
         positions, target = self.world.positions.copy(), self.world.target_state

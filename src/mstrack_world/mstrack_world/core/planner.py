@@ -23,9 +23,14 @@ each active node in id order takes the best of a fixed set of candidate steps (t
 step, its current plan, 16 directions at four lengths) given the others' current plans.
 det I never decreases, and the plan is a deterministic function of the reports. The
 connectivity constraint is not enforced (the summary's `connected` reports what happens).
+With obstacles, a candidate step whose path comes within obstacle_margin + v_o dt of one
+(the nodes' own end clearance) is not taken; the planner, being the world's, checks the
+true geometry, where the nodes see it through their scans.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -62,11 +67,17 @@ def sensor_information(
     return np.where(seen[..., None, None], outer(h, h) / r[..., None, None], 0.0)
 
 
-def fisher_plan(p: TrackerParams, reports: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def fisher_plan(
+    p: TrackerParams,
+    reports: np.ndarray,
+    path_clearance: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """The planner's displacements for the report rows (N, ReportColumns.WIDTH) of a step.
 
     Returns (ids (A,), u (A,2)): the ids of the nodes it moves (the active ones, ascending)
-    and their displacements; empty when no node holds a track.
+    and their displacements; empty when no node holds a track. `path_clearance(starts,
+    ends)` (C,) of C segments, the obstacles' (`ObstacleField.segment_clearance`), keeps
+    the steps clear of them; standing still is always allowed.
     """
     c = ReportColumns
     rows = reports[np.argsort(reports[:, c.ID], kind="stable")]
@@ -104,6 +115,10 @@ def fisher_plan(p: TrackerParams, reports: np.ndarray) -> tuple[np.ndarray, np.n
             trial = np.clip(start[a] + cand, lo, hi)
             trial = np.concatenate([plan[a : a + 1], trial])
             value = det2(others + sensor_information(target, trial, var[movers[a]], cov_pos, p))
+            if path_clearance is not None:
+                room = p.obstacle_margin + p.obstacle_max_speed * p.dt
+                clear = path_clearance(np.broadcast_to(start[a], trial.shape), trial) > room
+                value = np.where(clear | np.all(trial == start[a], axis=1), value, -np.inf)
             pick = int(np.argmax(value))  # ties keep the current plan (index 0)
             plan[a] = trial[pick]
             info[a] = sensor_information(target, plan[a], var[movers[a]], cov_pos, p)

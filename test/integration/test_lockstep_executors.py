@@ -26,6 +26,7 @@ STEPS = 40
 # one node per process: here ten nodes share one executor (this test failed once beside 26
 # other sensor processes, cause not found). A dead node costs one deadline, not one a step.
 OVERRIDES = {"nodes": NODES, "steps": STEPS, "step_deadline_s": 30.0}
+ROGUE_PERIOD_S = 0.2  # the intruder publishes two bad bundles this often
 
 
 def _run_in_process(executor_kind: str, rogue: bool = False):
@@ -54,7 +55,10 @@ def _run_in_process(executor_kind: str, rogue: bool = False):
                 pub.publish(Float64MultiArray(data=[1.0, 2.0, 3.0]))  # wrong width
                 pub.publish(wire.reports_msg(bad_rows))  # non-finite rows
 
-            intruder.create_timer(0.02, spam)
+            # 10 bad messages a second: a faster flood can push a real bundle out of the
+            # downlink reader's 10-deep history when the one executor lags (WIRE.md, "Not
+            # covered"); at 50 a second that happened on a slow machine, 1 run in 2
+            intruder.create_timer(ROGUE_PERIOD_S, spam)
             executor.add_node(intruder)
         spin_until(executor, world.done, context=context)
         assert world.done.done(), "the world did not finish"

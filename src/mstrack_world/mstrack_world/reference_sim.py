@@ -227,13 +227,20 @@ def world_scans(world: World) -> Scans | None:
     )
 
 
+def node_exits(scans: Scans, i: int) -> np.ndarray | None:
+    """Node i's exits (A,) as its LaserScan's intensities carry them: None unless it is
+    inside an obstacle."""
+    if scans.exits is None or np.isnan(scans.exits[i]).all():
+        return None
+    return scans.exits[i]
+
+
 def scans_of(scans: Scans, i: int) -> Scans:
-    """Node i's own scan out of a batch's, as its LaserScan carries it (exits only if it is
-    inside an obstacle)."""
-    exits = None if scans.exits is None else scans.exits[i : i + 1]
-    if exits is not None and np.isnan(exits).all():
-        exits = None
-    return replace(scans, ranges=scans.ranges[i : i + 1], exits=exits)
+    """Node i's own scan out of a batch's, as its LaserScan carries it."""
+    exits = node_exits(scans, i)
+    return replace(
+        scans, ranges=scans.ranges[i : i + 1], exits=None if exits is None else exits[None]
+    )
 
 
 def _lossy_step(

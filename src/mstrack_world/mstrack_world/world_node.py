@@ -49,7 +49,7 @@ from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
 from mstrack_world.core.planner import apply_plan, fisher_plan
 from mstrack_world.core.scene import Scene
 from mstrack_world.core.world import World
-from mstrack_world.reference_sim import planner_clearance, scans_of, world_scans
+from mstrack_world.reference_sim import node_exits, planner_clearance, world_scans
 from mstrack_world.run_record import (
     RunRecorder,
     recorded_run_files,
@@ -518,7 +518,7 @@ class WorldNode(Node):
                         scans.angle_min,
                         scans.angle_increment,
                         scans.range_max,
-                        None if scans_of(scans, i).exits is None else scans.exits[i],
+                        node_exits(scans, i),
                     )
                 )
         self.virtual = virtual_record(self.tracker, self.world.positions, scans)

@@ -600,26 +600,7 @@ def _idle_motion(
     if p.mobile and p.idle_return:
         idle = np.flatnonzero(~active)
         if idle.size:
-            step = home[idle] - own[idle]
-            norm = planar_norm(step)
-            step = (
-                step * np.where(norm > limit, limit / np.where(norm > 0, norm, 1.0), 1.0)[:, None]
-            )
-            t = feasible_fraction(
-                own[idle], step[:, None], nbrs.pos[idle], edges[idle], p.comm_radius, limit, p.field
-            )
-            if view is not None:
-                t, ok = keepout_fraction(
-                    own[idle],
-                    step[:, None],
-                    t,
-                    view.keep[idle],
-                    view.keep_mask[idle],
-                    view.path_radius,
-                    view.end_radius,
-                )
-                t = np.where(ok, t, 0.0)
-            u[idle] = step * t[:, 0, None]
+            u[idle] = _straight_step(p, own, home[idle], nbrs.pos, edges, view, idle)
     if p.mobile and view is not None:
         _, stay_ok = keepout_fraction(
             own,
@@ -937,16 +918,42 @@ def _greedy_step(
             p.turn_sd,
         )
         goal = np.where(active[:, None], target, nbr_next[:, :2])
-    go = detected & (active | has_donor)
+    go = np.flatnonzero(detected & (active | has_donor))
+    u = np.zeros((b, 2))
+    u[go] = _straight_step(p, own, goal[go], nbrs.pos, edges, view, go)
+    return u
+
+
+def _straight_step(
+    p: TrackerParams,
+    own: np.ndarray,
+    goal: np.ndarray,
+    nbr_pos: np.ndarray,
+    edges: np.ndarray,
+    view: ObstacleView | None,
+    rows: np.ndarray,
+) -> np.ndarray:
+    """The steps (R,2) of nodes `rows` straight at `goal` (R,2) at full speed, stopping on
+    it, cut back along the ray into the feasible set of the connectivity constraint and,
+    with obstacles, of the hard obstacle constraint (none where even standing still fails
+    its end condition)."""
     limit = p.max_speed * p.dt
-    step = goal - own
+    start = own[rows]
+    step = goal - start
     norm = planar_norm(step)
     step = step * np.where(norm > limit, limit / np.where(norm > 0, norm, 1.0), 1.0)[:, None]
-    step = np.where(go[:, None], step, 0.0)
-    t = feasible_fraction(own, step[:, None], nbrs.pos, edges, p.comm_radius, limit, p.field)
+    t = feasible_fraction(
+        start, step[:, None], nbr_pos[rows], edges[rows], p.comm_radius, limit, p.field
+    )
     if view is not None:
         t, ok = keepout_fraction(
-            own, step[:, None], t, view.keep, view.keep_mask, view.path_radius, view.end_radius
+            start,
+            step[:, None],
+            t,
+            view.keep[rows],
+            view.keep_mask[rows],
+            view.path_radius,
+            view.end_radius,
         )
         t = np.where(ok, t, 0.0)
     return step * t[:, 0, None]

@@ -215,3 +215,33 @@ def test_fisher_with_a_gas_source_is_a_scenario_error():
     with pytest.raises(ScenarioError, match="allowed with target_kind source: paper"):
         load_scenario(source, {"policy": "fisher"})
     load_scenario(source, {"policy": "fisher", "mobile": False})  # static: nobody is planned
+
+
+def test_greedy_step_of_a_node_without_a_track_is_not_overwritten_by_its_return_home(
+    monkeypatch,
+):
+    """With idle_return, a greedy node that detects the target and heads for its
+    neighbour's estimate without holding a track (its adopted track was released in the
+    same step) keeps its greedy step. Before, the idle nodes' return home overwrote it:
+    seed 1, step 104, nodes 21 and 22 stepped west towards home instead of east."""
+    import mstrack_node.core.tracker as tracker
+
+    greedy = []
+    original = tracker._greedy_step
+
+    def recording(p, own, detected, active, target, nbr_mean, donor, has_donor, *rest):
+        u, steered = original(p, own, detected, active, target, nbr_mean, donor, has_donor, *rest)
+        rows = np.flatnonzero(steered & ~active & (np.linalg.norm(u, axis=1) > 0))
+        greedy.append((rows, u[rows].copy()))
+        return u, steered
+
+    monkeypatch.setattr(tracker, "_greedy_step", recording)
+    checked = []
+
+    def check(k, params, ids, obs, reports, state, new_state, u):
+        rows, steps = greedy[-1]
+        np.testing.assert_array_equal(u[rows], steps, err_msg=f"step {k}, nodes {rows}")
+        checked.extend((k, int(r)) for r in rows)
+
+    run_default(110, {"policy": "greedy", "idle_return": True, "seed": 1}, per_step=check)
+    assert checked, "no greedy node without a track moved: the case was not reached"

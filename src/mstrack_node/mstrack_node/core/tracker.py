@@ -523,8 +523,9 @@ def node_step(
     edges = rng_neighbours(own, nbrs.pos, nbrs.mask, p.comm_radius)
     view = obstacle_view(p, own, scans) if scans is not None else None
     movers = active if policy in ("paper", "all-active") else np.zeros(b, bool)
+    steered = movers
     if policy == "greedy":
-        u = _greedy_step(
+        u, steered = _greedy_step(
             p, own, detected, active, target, nbr_mean, donor, has_donor, nbrs, edges, view
         )
     if np.any(movers):
@@ -560,7 +561,7 @@ def node_step(
         )
         u[mv] = best_step(problem)
 
-    home = _idle_motion(p, own, active, state, nbrs, edges, view, u)
+    home = _idle_motion(p, own, active | steered, state, nbrs, edges, view, u)
     wake = _wake_list(active, nbrs, target, p.wake_radius, next_cov[:, :2, :2], p.wake_spread)
     mean = np.where(active[:, None], mean, 0.0)
     cov = np.where(active[:, None, None], cov, np.eye(4))
@@ -584,21 +585,23 @@ def _motion_constants(p: TrackerParams) -> dict:
 def _idle_motion(
     p: TrackerParams,
     own: np.ndarray,
-    active: np.ndarray,
+    steered: np.ndarray,
     state: NodeState,
     nbrs: Neighbours,
     edges: np.ndarray,
     view: ObstacleView | None,
     u: np.ndarray,
 ) -> np.ndarray:
-    """5b. Idle nodes: with `idle_return` back towards home under the same limits; a node
-    that an obstacle comes too close to steps away (max alpha U - beta C under the hard
-    constraint). Writes u in place; returns the home positions."""
+    """5b. Idle nodes (those no policy `steered`: a greedy node without a track that
+    heads for its neighbour's estimate is steered): with `idle_return` back towards home
+    under the same limits; a node that an obstacle comes too close to steps away (max
+    alpha U - beta C under the hard constraint). Writes u in place; returns the home
+    positions."""
     b = own.shape[0]
     home = own if state.home is None else np.where(np.isnan(state.home), own, state.home)
     limit = p.max_speed * p.dt
     if p.mobile and p.idle_return:
-        idle = np.flatnonzero(~active)
+        idle = np.flatnonzero(~steered)
         if idle.size:
             u[idle] = _straight_step(p, own, home[idle], nbrs.pos, edges, view, idle)
     if p.mobile and view is not None:
@@ -611,7 +614,7 @@ def _idle_motion(
             view.path_radius,
             view.end_radius,
         )
-        danger = np.flatnonzero(~active & ~stay_ok[:, 0])
+        danger = np.flatnonzero(~steered & ~stay_ok[:, 0])
         if danger.size:
             problem = MotionProblem(
                 own=own[danger],
@@ -899,13 +902,13 @@ def _greedy_step(
     nbrs: Neighbours,
     edges: np.ndarray,
     view: ObstacleView | None = None,
-) -> np.ndarray:
-    """The greedy baseline's displacements (B,2): a node that detects the target heads for
-    the estimate predicted to step k+1 (its own if active, else its best neighbour's,
-    predicted once more) at full speed, stopping on it, cut back to the feasible set of the
-    connectivity constraint and, with obstacles, of the hard obstacle constraint (as the
-    paper's step is; a node whose end condition fails even standing still stays). Other
-    nodes stay."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """The greedy baseline's displacements (B,2) and which nodes it steered (B,): a node
+    that detects the target heads for the estimate predicted to step k+1 (its own if
+    active, else its best neighbour's, predicted once more) at full speed, stopping on it,
+    cut back to the feasible set of the connectivity constraint and, with obstacles, of the
+    hard obstacle constraint (as the paper's step is; a node whose end condition fails even
+    standing still stays). Other nodes stay."""
     b = own.shape[0]
     goal = target
     if nbrs.mask.shape[1]:
@@ -918,10 +921,11 @@ def _greedy_step(
             p.turn_sd,
         )
         goal = np.where(active[:, None], target, nbr_next[:, :2])
-    go = np.flatnonzero(detected & (active | has_donor))
+    steered = detected & (active | has_donor)
+    go = np.flatnonzero(steered)
     u = np.zeros((b, 2))
     u[go] = _straight_step(p, own, goal[go], nbrs.pos, edges, view, go)
-    return u
+    return u, steered
 
 
 def _straight_step(

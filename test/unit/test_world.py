@@ -167,3 +167,52 @@ def test_grid_layout_and_disc_graph_connectivity():
     assert not disc_graph_connected(pos, 9.99)
     assert disc_graph_connected(np.zeros((1, 2)), 1.0)
     assert not disc_graph_connected(np.array([[0.0, 0.0], [0.0, 5.0], [50.0, 0.0]]), 10.0)
+
+
+def _drive(world, steps):
+    """The target's positions and waypoint index over `steps` steps of a world with one node."""
+    path, index = [], []
+    for _ in range(steps):
+        world.advance(np.zeros((1, 2)))
+        path.append(world.target.copy())
+        index.append(world.waypoint)
+    return np.array(path), np.array(index)
+
+
+def test_target_that_misses_a_waypoint_goes_on_along_the_road_not_back_round_it():
+    """A target pulled weakly towards (50, 58) passes it 5 m to the south; from the step it
+    is past the line through the waypoint across its leg it heads for the next one and never
+    turns back west. Before, a waypoint counted only within two steps of it, so the target
+    circled back to it (seed 43 of source_obstacles.yaml looped round (100, 50) on steps
+    41-50)."""
+    p = params(
+        target_start=(10.0, 50.0),
+        target_heading_deg=0.0,
+        target_turn_sd=0.0,
+        target_speed=2.0,
+        target_path=(50.0, 58.0, 110.0, 58.0),
+        target_path_gain=0.02,
+    )
+    path, index = _drive(World(p, np.array([[5.0, 5.0]])), 60)
+    crossing = int(np.argmax(path[:, 0] > 50.0))
+    assert 4.0 < 58.0 - path[crossing, 1] < 10.0, "the target must miss (50, 58) by > 2 steps"
+    # (the old rule turned it west from step 47; the east border reflects it after step 54)
+    assert np.all(np.diff(path[:50, 0]) > 0.0), "the target turned back to the missed waypoint"
+    assert index[crossing - 1] == 0 and index[crossing + 1] == 1, index[crossing - 2 : crossing + 3]
+
+
+def test_target_within_two_steps_of_a_waypoint_reaches_it_and_ends_the_road():
+    """A target that comes within two steps of each waypoint in turn counts both, and after
+    the last goes on by its random walk (here straight)."""
+    p = params(
+        target_start=(10.0, 60.0),
+        target_heading_deg=0.0,
+        target_turn_sd=0.0,
+        target_speed=2.0,
+        target_path=(40.0, 60.0, 70.0, 60.0),
+        target_path_gain=0.5,
+    )
+    path, index = _drive(World(p, np.array([[5.0, 5.0]])), 35)
+    assert index[-1] == 2
+    np.testing.assert_allclose(path[:, 1], 60.0)
+    np.testing.assert_allclose(np.diff(path[:, 0]), 2.0)

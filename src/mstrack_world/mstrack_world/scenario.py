@@ -548,8 +548,8 @@ def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
         )
     f = sh["field"]
     for k, point in enumerate(np.array(w["target_path"], float).reshape(-1, 2)):
-        # the target pursues a waypoint until within 2 steps of it: one it cannot reach
-        # would pull it against a border or an obstacle for the rest of the run
+        # the target pursues a waypoint until within 2 steps of it or past it: one it
+        # cannot reach would pull it against a border or an obstacle for the rest of the run
         if np.any(point < f[:2]) or np.any(point > f[2:]):
             raise ScenarioError(
                 f"world.target_path: waypoint {k} {point.tolist()} is outside the field {f}; "

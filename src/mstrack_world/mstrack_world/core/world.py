@@ -14,8 +14,8 @@ leaking into the plume of `core/plume.py`, and a node measures the density at it
 position, plus noise, everywhere.
 
 The target's heading is a random walk; with `target_path` it is also pulled towards the
-next waypoint (a road), and it reflects off the field borders and off the obstacles
-(keeping `target_clearance` from them).
+next waypoint (a road) until it comes within two steps of it or passes it, and it reflects
+off the field borders and off the obstacles (keeping `target_clearance` from them).
 
 Random draws happen in a fixed order every step (all nodes' noise, then the target's turn),
 whether or not a node is alive, so a run is reproducible from its seed.
@@ -74,6 +74,7 @@ class World:
         self.angle_min, self.angle_increment = scan_angles(params.scan_beams)
         self.waypoints = np.array(params.target_path, float).reshape(-1, 2)
         self.waypoint = 0
+        self.leg_start = self.target.copy()  # where the road's current leg begins
         self.collisions = 0
         self.last_clearance = self.obstacles.clearance(self.positions)
         self.plume: Plume | None = None
@@ -237,9 +238,14 @@ class World:
             return
         self.heading += turn
         if self.waypoint < len(self.waypoints):  # the road: pull towards the next waypoint
-            to = self.waypoints[self.waypoint] - self.target
-            if np.hypot(*to) <= max(p.target_speed * p.dt, 1e-9) * 2.0:
+            goal = self.waypoints[self.waypoint]
+            to = goal - self.target
+            # reached (within two steps), or passed: beyond the line through the waypoint
+            # across its leg, where pursuing it would turn the target back round it
+            passed = float((goal - self.leg_start) @ to) < 0.0
+            if np.hypot(*to) <= max(p.target_speed * p.dt, 1e-9) * 2.0 or passed:
                 self.waypoint += 1
+                self.leg_start = goal.copy()
             else:
                 want = np.arctan2(to[1], to[0])
                 err = np.angle(np.exp(1j * (want - self.heading)))

@@ -215,3 +215,27 @@ def test_fisher_with_a_gas_source_is_a_scenario_error():
     with pytest.raises(ScenarioError, match="allowed with target_kind source: paper"):
         load_scenario(source, {"policy": "fisher"})
     load_scenario(source, {"policy": "fisher", "mobile": False})  # static: nobody is planned
+
+
+def test_static_with_a_gas_source_moves_nobody():
+    """`--policy static` on a gas source: nobody moves, as with `mobile: false`. The
+    source's node step read only `mobile`, so its active nodes went on moving (seed 1, 8
+    steps: the same distance as `paper`) while summary.json said `static`."""
+    source = str(Path(CONFIG).parent / "source_obstacles.yaml")
+    base = {"steps": 8, "source_particles": 500}
+    paper, _ = simulate(load_scenario(source, base))
+    assert paper["distance_m"] > 1.0, "paper must move nodes for this to mean anything"
+    static, arrays = simulate(load_scenario(source, {**base, "policy": "static"}))
+    assert static["policy"] == "static"
+    assert static["distance_m"] == 0.0 and not np.any(arrays["moves"])
+    assert static["active_nodes_mean"] > 0.0  # the nodes track, they only stand still
+
+
+@pytest.mark.parametrize("policy", ["greedy", "all-active"])
+def test_a_point_target_baseline_with_a_gas_source_is_a_scenario_error(policy):
+    """greedy and all-active are of the point target's node step; with a source they ran as
+    `paper` and were reported as themselves."""
+    source = str(Path(CONFIG).parent / "source_obstacles.yaml")
+    with pytest.raises(ScenarioError, match=f"{policy} is a baseline.*allowed with"):
+        load_scenario(source, {"policy": policy})
+    load_scenario(source, {"policy": policy, "mobile": False})  # static: nobody moves

@@ -23,6 +23,8 @@ from mstrack_world.core.obstacles import ObstacleField, ObstacleSyntaxError, par
 from mstrack_world.core.plume import PlumeParams, substeps, wind_problem
 from mstrack_world.core.world import WorldParams, disc_graph_connected, grid_layout
 
+# the policies a gas source's node step has (core/tracker.py, `_source_step`)
+SOURCE_POLICIES = ("paper", "static")
 MAX_PLUME_SUBSTEPS = 1000  # more sub-steps per step than this: the scenario is refused
 
 WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
@@ -574,7 +576,14 @@ def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
         raise ScenarioError(
             "/**.policy: fisher plans with the Fisher information of amplitude sensors (a point "
             "target, mstrack_world/core/planner.py), not of density readings; allowed with "
-            "target_kind source: paper, static, greedy, all-active"
+            f"target_kind source: {', '.join(SOURCE_POLICIES)}"
+        )
+    if sh["policy"] not in SOURCE_POLICIES and sh["mobile"]:
+        # the source's node step has the paper's motion only: these ran as `paper`
+        raise ScenarioError(
+            f"/**.policy: {sh['policy']} is a baseline of the point target's node step, which "
+            f"a gas source's does not have; allowed with target_kind source: "
+            f"{', '.join(SOURCE_POLICIES)}"
         )
     cell = sh["plume_cell"]
     if cell > min(f[2] - f[0], f[3] - f[1]) / 4.0:

@@ -789,7 +789,7 @@ def _source_step(
     target = next_mean[:, :2]
     edges = rng_neighbours(own, nbrs.pos, nbrs.mask, p.comm_radius)
     view = obstacle_view(p, own, scans) if scans is not None else None
-    movers = active if p.mobile else np.zeros(b, bool)
+    movers = active if p.motion_policy == "paper" else np.zeros(b, bool)  # or static
     if np.any(movers):
         mv = np.flatnonzero(movers)
         quality = source_quality_problem(

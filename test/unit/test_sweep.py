@@ -4,14 +4,21 @@ and bad input."""
 from __future__ import annotations
 
 import csv
+import os
+import re
+import signal
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import mstrack_world.sweep as sweep_module
 from mstrack_world.cli import main
 from mstrack_world.core.world import disc_graph_connected
+from mstrack_world.run_record import SWEEP_FILES
 from mstrack_world.scenario import ScenarioError, load_scenario
 from mstrack_world.sweep import (
     SWEEPS,
@@ -218,3 +225,73 @@ def test_progress_off_a_terminal_is_quiet_between_tenths(capsys):
         _progress(done, 20, 0.0, done - 1)
     lines = capsys.readouterr().err.splitlines()
     assert [line.split(" runs")[0] for line in lines] == [f"{k}/20" for k in range(2, 21, 2)]
+
+
+def _sweep_command(out: Path, *extra: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "mstrack_world.cli",
+        "sweep",
+        "noise",
+        CONFIG,
+        "--seeds",
+        "2",
+        "--steps",
+        "40",
+        "--policy",
+        "paper",
+        "greedy",
+        "--out",
+        str(out),
+        *extra,
+    ]
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_ctrl_c_in_a_sweep_ends_it_with_130_and_keeps_the_sweep_held(jobs, tmp_path):
+    """Ctrl-C (SIGINT to the terminal's process group) in the middle of a sweep: exit 130
+    with one line saying how far it got, no traceback, the sweep the folder held kept.
+    With 2 workers the sweep used to hang for ever (the workers died of the SIGINT, and the
+    pool waited for their batches), and with 1 it ended in a traceback."""
+    out = tmp_path / "sw"
+    out.mkdir()
+    held = {name: f"an earlier {name}".encode() for name in SWEEP_FILES}
+    for name, content in held.items():
+        (out / name).write_bytes(content)
+    proc = subprocess.Popen(
+        _sweep_command(out, "--jobs", jobs, "--overwrite"),
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+    )
+    try:
+        first = proc.stderr.readline()  # the first tenth of the runs has ended
+        assert " runs " in first, first
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert re.search(r"interrupted after \d+ of 20 runs; nothing written", err), err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == held
+
+
+def test_a_ctrl_c_while_the_files_are_written_leaves_the_earlier_sweep_whole(tmp_path, monkeypatch):
+    """The three files are renamed into place together once all are made: a Ctrl-C while the
+    plot is drawn used to leave this sweep's csv files next to the earlier sweep's png."""
+    held = {name: f"an earlier {name}".encode() for name in SWEEP_FILES}
+    for name, content in held.items():
+        (tmp_path / name).write_bytes(content)
+
+    def interrupted_plot(*_args: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep_module, "plot", interrupted_plot)
+    with pytest.raises(KeyboardInterrupt):
+        sweep("noise", CONFIG, 1, ["static"], tmp_path, 1, {"steps": 2}, progress=False)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == held

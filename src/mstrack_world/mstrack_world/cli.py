@@ -27,6 +27,7 @@ from mstrack_world.run_record import (
 from mstrack_world.scenario import ScenarioError, load_scenario, yaml_value
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as `mstrack run` ends on Ctrl-C
 
 
 def _scenario_arguments(p: argparse.ArgumentParser) -> None:
@@ -420,7 +421,7 @@ def _main(argv: list[str] | None) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from mstrack_world.sweep import SWEEPS, plan_tasks, sweep
+    from mstrack_world.sweep import SWEEPS, SweepInterruptedError, plan_tasks, sweep
 
     try:
         if args.kind not in SWEEPS:
@@ -439,7 +440,15 @@ def _sweep(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(f"mstrack sweep: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    sweep(args.kind, args.config, args.seeds, policies, out, args.jobs, overrides, not args.quiet)
+    try:
+        sweep(
+            args.kind, args.config, args.seeds, policies, out, args.jobs, overrides, not args.quiet
+        )
+    except (SweepInterruptedError, KeyboardInterrupt) as exc:  # the latter: while writing
+        what = str(exc) if isinstance(exc, SweepInterruptedError) else "interrupted"
+        kept = " (what it held before is unchanged)" if recorded_run_files(out, SWEEP_FILES) else ""
+        print(f"\nmstrack sweep: {what}; nothing written to {out}{kept}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 

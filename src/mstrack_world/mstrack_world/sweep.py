@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import t as student_t
 
+from mstrack_world.run_record import SWEEP_FILES
 from mstrack_world.scenario import Scenario, ScenarioError, load_scenario
 
 MEASURES: tuple[tuple[str, str], ...] = (
@@ -232,6 +234,21 @@ def _progress(done: int, total: int, start: float, before: int) -> None:
         print(f"{done}/{total} runs  {elapsed:.1f} s", file=sys.stderr, flush=True)
 
 
+class SweepInterruptedError(Exception):
+    """Ctrl-C (SIGINT) while a sweep's runs were under way: `done` of `total` had ended, and
+    none of them was written (a sweep's files are of all its runs or none)."""
+
+    def __init__(self, done: int, total: int) -> None:
+        super().__init__(f"interrupted after {done} of {total} runs")
+        self.done, self.total = done, total
+
+
+def _ignore_interrupt() -> None:
+    """A worker's initializer: Ctrl-C is the parent's to handle, which ends the workers (a
+    worker that died of it left the pool waiting forever for its batch)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def execute(
     tasks: list[Task],
     jobs: int,
@@ -240,7 +257,8 @@ def execute(
 ) -> list[Any]:
     """Run the tasks on `jobs` worker processes (1: in this process), in batches of the
     same value and policy (`task_batches`), with `run` (default `run_tasks`: the summary's
-    measures); results in task order."""
+    measures); results in task order. SweepInterruptedError on Ctrl-C, once the workers have
+    been ended."""
     run = run_tasks if run is None else run
     results: list[Any] = [None] * len(tasks)
     start = time.monotonic()
@@ -250,7 +268,8 @@ def execute(
         stream: Iterable[list[tuple[int, Any]]] = map(run, batches)
         pool = None
     else:
-        pool = get_context("spawn" if sys.platform == "darwin" else "fork").Pool(jobs)
+        context = get_context("spawn" if sys.platform == "darwin" else "fork")
+        pool = context.Pool(jobs, initializer=_ignore_interrupt)
         stream = pool.imap_unordered(run, batches)
     try:
         for rows in stream:
@@ -259,6 +278,12 @@ def execute(
             done += len(rows)
             if progress:
                 _progress(done, len(tasks), start, done - len(rows))
+    except KeyboardInterrupt:
+        if pool is not None:  # close() and join() would wait for batches that never end
+            pool.terminate()
+            pool.join()
+            pool = None
+        raise SweepInterruptedError(done, len(tasks)) from None
     finally:
         if pool is not None:
             pool.close()
@@ -351,6 +376,33 @@ def plot(path: Path, kind: str, rows: list[dict[str, Any]]) -> None:
     plt.close(fig)
 
 
+def write_sweep_files(
+    out: Path,
+    kind: str,
+    tasks: list[Task],
+    results: list[dict[str, Any]],
+    rows: list[dict[str, Any]],
+) -> None:
+    """DIR/sweep.csv, DIR/runs.csv and DIR/sweep.png, each first into a temporary file and
+    renamed only once all three are made, so that a Ctrl-C while they are written (the plot
+    takes seconds) leaves the folder's earlier sweep whole instead of mixed with this one."""
+    out.mkdir(parents=True, exist_ok=True)
+    temporary = {name: out / f".{name}.tmp{Path(name).suffix}" for name in SWEEP_FILES}
+    try:
+        write_csv(temporary["sweep.csv"], kind, rows)
+        write_runs_csv(temporary["runs.csv"], tasks, results)
+        plot(temporary["sweep.png"], kind, rows)
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # the renames go together
+        try:
+            for name in SWEEP_FILES:
+                os.replace(temporary[name], out / name)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+    finally:
+        for path in temporary.values():
+            path.unlink(missing_ok=True)
+
+
 def sweep(
     kind: str,
     config: str,
@@ -361,16 +413,14 @@ def sweep(
     overrides: dict[str, Any] | None = None,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run a sweep and write DIR/sweep.csv, DIR/runs.csv and DIR/sweep.png."""
+    """Run a sweep and write DIR/sweep.csv, DIR/runs.csv and DIR/sweep.png; SweepInterruptedError
+    on Ctrl-C before all runs have ended (then nothing is written)."""
     values, tasks = plan_tasks(kind, config, seeds, policies, overrides)
     jobs = jobs if jobs is not None else (os.cpu_count() or 1)
     start = time.monotonic()
     results = execute(tasks, jobs, progress)
     rows = aggregate(values, tasks, results)
-    out.mkdir(parents=True, exist_ok=True)
-    write_csv(out / "sweep.csv", kind, rows)
-    write_runs_csv(out / "runs.csv", tasks, results)
-    plot(out / "sweep.png", kind, rows)
+    write_sweep_files(out, kind, tasks, results, rows)
     if progress:
         print(
             f"sweep {kind}: {len(tasks)} runs on {jobs} workers in "

@@ -395,9 +395,23 @@ def _main(argv: list[str] | None) -> int:
             if not args.quiet and (k == total or k % max(1, total // 10) == 0):
                 print(f"step {k}/{total}", file=sys.stderr, flush=True)
 
-        summary, arrays = simulate(scenario, progress)
-        write_run(out, summary, arrays)
+        previous = signal.signal(signal.SIGINT, _interrupt_once)
+        try:
+            summary, arrays = simulate(scenario, progress, interruptible=True)
+            write_run(out, summary, arrays)
+        except KeyboardInterrupt:  # before the first step ended, or while summarizing
+            print(f"\nmstrack sim: interrupted; nothing written to {out}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        finally:
+            signal.signal(signal.SIGINT, previous)
         _print_summary(out)
+        if summary.get("complete") is False:
+            print(
+                f"mstrack sim: interrupted after step {summary['steps']} of "
+                f"{scenario.world['steps']}; wrote what was recorded (complete: false)",
+                file=sys.stderr,
+            )
+            return EXIT_INTERRUPTED
         return 0
     from mstrack_world.launcher import launch
 
@@ -418,6 +432,13 @@ def _main(argv: list[str] | None) -> int:
     if options.bag and (out / "bag" / "metadata.yaml").exists():
         print(f"wrote the bag {out / 'bag'}")
     return code
+
+
+def _interrupt_once(signum: int, frame: object) -> None:
+    """SIGINT handler of `mstrack sim`: the first Ctrl-C ends the stepping (KeyboardInterrupt),
+    later ones are ignored, so that they do not cut the writing of what was recorded."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
 
 
 def _sweep(args: argparse.Namespace) -> int:

@@ -32,10 +32,14 @@ from mstrack_world.scenario import Scenario
 
 
 def simulate(
-    scenario: Scenario, progress: Callable[[int, int], None] | None = None
+    scenario: Scenario,
+    progress: Callable[[int, int], None] | None = None,
+    interruptible: bool = False,
 ) -> tuple[dict, dict[str, np.ndarray]]:
-    """Run the scenario; returns (summary, arrays)."""
-    return simulate_batch([scenario], progress)[0]
+    """Run the scenario; returns (summary, arrays). With `interruptible`, a KeyboardInterrupt
+    (Ctrl-C) while stepping ends the run there: the steps recorded until then are summarized
+    with `complete` false (KeyboardInterrupt again if it came before the first step ended)."""
+    return simulate_batch([scenario], progress, interruptible)[0]
 
 
 @dataclass
@@ -80,12 +84,15 @@ def _start(scenario: Scenario) -> _Run:
 
 
 def simulate_batch(
-    scenarios: list[Scenario], progress: Callable[[int, int], None] | None = None
+    scenarios: list[Scenario],
+    progress: Callable[[int, int], None] | None = None,
+    interruptible: bool = False,
 ) -> list[tuple[dict, dict[str, np.ndarray]]]:
     """Run scenarios with the same node parameters (`Scenario.tracker`) side by side;
     returns (summary, arrays) of each, the same as `simulate` of each alone. Runs with the
     lossy radio step alone (each of their nodes hears its own reports); in a batch of more
-    than one, `wall_s` is the whole batch's and the summary says `sim_batch`."""
+    than one, `wall_s` is the whole batch's and the summary says `sim_batch`. With
+    `interruptible`, Ctrl-C ends the stepping as in `simulate`."""
     if not scenarios:
         return []
     params = scenarios[0].tracker
@@ -98,6 +105,34 @@ def simulate_batch(
     runs = [_start(sc) for sc in scenarios]
     steps = max(r.steps for r in runs)
     start = time.perf_counter()
+    try:
+        _step_all(params, runs, steps, progress)
+        interrupted = False
+    except KeyboardInterrupt:
+        recorded = [r.recorder.trim() for r in runs] if interruptible else [0]
+        if min(recorded) == 0:  # not asked for, or a run without a whole step
+            raise
+        interrupted = True
+    wall = time.perf_counter() - start
+    out = []
+    for r in runs:
+        arrays = r.recorder.arrays()
+        extra = {"radio_lost_reports": sum(x.dropped for x in r.radios)} if r.drop > 0 else {}
+        if len(runs) > 1:
+            extra["sim_batch"] = len(runs)
+        if interrupted:
+            extra["complete"] = False
+        out.append((summarize(arrays, r.scenario, "sim", wall, extra=extra or None), arrays))
+    return out
+
+
+def _step_all(
+    params: TrackerParams,
+    runs: list[_Run],
+    steps: int,
+    progress: Callable[[int, int], None] | None,
+) -> None:
+    """Step the runs of a batch to their ends (`steps`, the longest), recording each step."""
     for k in range(steps):
         live = [r for r in runs if k < r.steps]
         observed = [(r, r.world.observe(), world_scans(r.world)) for r in live]
@@ -123,15 +158,6 @@ def simulate_batch(
             _record(r, k, params, scans, u)
         if progress is not None:
             progress(k + 1, steps)
-    wall = time.perf_counter() - start
-    out = []
-    for r in runs:
-        arrays = r.recorder.arrays()
-        extra = {"radio_lost_reports": sum(x.dropped for x in r.radios)} if r.drop > 0 else {}
-        if len(runs) > 1:
-            extra["sim_batch"] = len(runs)
-        out.append((summarize(arrays, r.scenario, "sim", wall, extra=extra or None), arrays))
-    return out
 
 
 def _scan_groups(indices: list[int], scans: list[Scans | None]) -> list[list[int]]:

@@ -80,6 +80,21 @@ class RunRecorder:
         self.rows.setdefault("density", []).append(np.asarray(rho, np.float32).copy())
         self.rows.setdefault("density_steps", []).append(np.int64(step))
 
+    def trim(self) -> int:
+        """Cut the record to its whole steps (a step interrupted while it was added keeps
+        none of its entries; so do density fields of steps not recorded); returns their
+        number."""
+        per_step = [v for k, v in self.rows.items() if k not in ("density", "density_steps")]
+        steps = min((len(v) for v in per_step), default=0)
+        for values in per_step:
+            del values[steps:]
+        if "density_steps" in self.rows:
+            kept = sum(1 for k in self.rows["density_steps"] if k < steps)
+            kept = min(kept, len(self.rows.get("density", [])))
+            del self.rows["density_steps"][kept:]
+            del self.rows["density"][kept:]
+        return steps
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The recorded rows stacked over steps."""
         return {key: np.stack(values) for key, values in self.rows.items()}

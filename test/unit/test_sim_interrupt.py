@@ -1,0 +1,82 @@
+"""Ctrl-C in `mstrack sim`: the steps recorded until then are written, marked incomplete,
+and equal the same steps of the run left alone."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mstrack_world.run_record import RunRecorder
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = str(ROOT / "config" / "point_target.yaml")
+
+
+def _sim(out: Path, steps: int) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "mstrack_world.cli", "sim", CONFIG, "--steps", str(steps)]
+        + ["--out", str(out), "--overwrite"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+    )
+
+
+def test_ctrl_c_in_a_sim_writes_what_was_recorded_and_exits_130(tmp_path):
+    """It used to end in a traceback and write nothing."""
+    out = tmp_path / "interrupted"
+    proc = _sim(out, 2000)
+    try:
+        first = proc.stderr.readline()  # a tenth of the steps has been stepped
+        assert first.startswith("step "), first
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    summary = json.loads((out / "summary.json").read_text())
+    steps = summary["steps"]
+    assert summary["complete"] is False and 0 < steps < 2000
+    assert f"interrupted after step {steps} of 2000" in err
+    partial = np.load(out / "run.npz")
+    assert {partial[k].shape[0] for k in partial.files} == {steps}
+    # the same steps of the run that was not interrupted
+    whole = tmp_path / "whole"
+    proc = _sim(whole, steps)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert "complete" not in json.loads((whole / "summary.json").read_text())
+    alone = np.load(whole / "run.npz")
+    for key in ("target", "estimate", "nodes", "moves", "active", "det_p"):
+        np.testing.assert_array_equal(partial[key], alone[key], err_msg=key)
+
+
+def test_a_step_cut_while_it_was_added_is_left_out_of_the_record():
+    """RunRecorder.trim keeps only whole steps (and the density fields of those)."""
+    rec = RunRecorder(2)
+    rec.rows = {
+        "t": [0.0, 1.0, 2.0],
+        "target": [np.zeros(2)] * 3,
+        "nodes": [np.zeros((2, 2))] * 2,  # step 2 was being added
+        "density": [np.zeros((2, 2), np.float32)] * 2,
+        "density_steps": [0, 2],
+    }
+    assert rec.trim() == 2
+    assert {k: len(v) for k, v in rec.rows.items()} == {
+        "t": 2,
+        "target": 2,
+        "nodes": 2,
+        "density": 1,
+        "density_steps": 1,
+    }

@@ -427,3 +427,22 @@ def test_an_integer_range_is_stated_in_full():
 
     assert SHARED_BY_NAME["drop_seed"].allowed() == "an integer in [0, 2147483647]"
     assert SHARED_BY_NAME["noise_var"].allowed() == "a number in [1e-09, 1e+06]"
+
+
+def test_a_target_faster_than_the_field_is_wide_is_refused():
+    """A border mirrors a step's overshoot once: with target_speed * dt beyond the field's
+    smaller side the target was left outside the field (1000 m/s in the 120 m field of
+    point_target.yaml: x = -819 m after step 1), and every figure of the run with it.
+    The fastest target allowed stays inside the field."""
+    with pytest.raises(ScenarioError, match=r"target_speed: 200 m/s .* allowed: at most 120 m/s"):
+        load_scenario(CONFIG, {"target_speed": 200.0})
+    with pytest.raises(ScenarioError, match=r"at most 240 m/s"):  # dt 0.5 s: 240 m/s allowed
+        load_scenario(CONFIG, {"target_speed": 250.0, "dt": 0.5})
+    from mstrack_world.core.world import World
+
+    scenario = load_scenario(CONFIG, {"target_speed": 120.0, "target_turn_sd": 1.0})
+    world = World(scenario.world_params, scenario.initial_positions())
+    field = np.array(scenario.shared["field"], float)
+    for _ in range(200):
+        world.advance(np.zeros_like(world.positions))
+        assert np.all(world.target >= field[:2]) and np.all(world.target <= field[2:])

@@ -474,6 +474,16 @@ def check_consistency(s: Scenario) -> None:
     t = np.array(w["target_start"])
     if np.any(t < lo) or np.any(t > hi):
         raise ScenarioError(f"world.target_start: {w['target_start']} is outside the field {f}")
+    side, dt = float(min(hi - lo)), s.shared["dt"]
+    if w["target_speed"] * dt > side:
+        # a border mirrors a step's overshoot once (core/world.py, the bound and the filter's
+        # prediction alike): an overshoot beyond the whole field left the target outside it
+        raise ScenarioError(
+            f"world.target_speed: {w['target_speed']:g} m/s moves the target "
+            f"{w['target_speed'] * dt:g} m a step (dt {dt:g} s), more than the field's smaller "
+            f"side {side:g} m, and one reflection off a border would leave it outside the "
+            f"field; allowed: at most {side / dt:g} m/s (or a larger field or a shorter dt)"
+        )
     check_obstacles_and_plume(s, pos)
     if 0.0 < w["step_period_s"] < MIN_STEP_PERIOD_S:
         raise ScenarioError(

@@ -295,3 +295,12 @@ def test_a_ctrl_c_while_the_files_are_written_leaves_the_earlier_sweep_whole(tmp
     with pytest.raises(KeyboardInterrupt):
         sweep("noise", CONFIG, 1, ["static"], tmp_path, 1, {"steps": 2}, progress=False)
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == held
+
+
+def test_a_policy_given_twice_is_refused(tmp_path, capsys):
+    """`--policy paper paper` ran every seed twice and aggregated both copies as seeds:
+    `seeds` 2 in sweep.csv for one seed, and an interval over the copies (0 wide)."""
+    args = ["sweep", "noise", CONFIG, "--seeds", "1", "--policy", "paper", "static", "paper"]
+    out = ["--out", str(tmp_path / "sw")]
+    assert main([*args, *out, "--steps", "2", "--jobs", "1", "--quiet"]) == 2
+    assert "paper given more than once; allowed: each policy once" in capsys.readouterr().err

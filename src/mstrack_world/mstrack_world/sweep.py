@@ -188,6 +188,13 @@ def plan_tasks(
         raise ScenarioError(f"sweep kind {kind!r}: unknown; allowed: {', '.join(SWEEPS)}")
     if seeds < 1:
         raise ScenarioError(f"--seeds {seeds}: allowed: an integer >= 1")
+    twice = sorted({p for p in policies if policies.count(p) > 1})
+    if twice:
+        # each of its runs would count twice in the mean and the interval over the seeds
+        raise ScenarioError(
+            f"--policy {' '.join(policies)}: {', '.join(twice)} given more than once; "
+            "allowed: each policy once"
+        )
     base = load_scenario(config, overrides)
     values = SWEEPS[kind][1](base)
     swept = sorted({key for value in values for key in value.overrides})

@@ -246,3 +246,25 @@ def test_without_out_a_second_run_goes_to_the_next_free_default_folder(tmp_path,
     assert main(["sim", config, "--steps", "5", "--quiet", "--overwrite"]) == 0
     assert json.loads((first / "summary.json").read_text())["steps"] == 5
     assert not (tmp_path / "runs" / "point_target-sim-3").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["sim", CONFIG, "--set", "steps=3.5", "--steps", "3"], "--set steps=3.5 and --steps 3"),
+        (["sim", CONFIG, "--set", "seed=-4", "--seed", "2"], "--set seed=-4 and --seed 2"),
+        (
+            ["sim", CONFIG, "--set", "policy=greedy", "--static"],
+            "--set policy='greedy' and --static",
+        ),
+        (["sim", CONFIG, "--set", "drop_probability=2", "--drop", "0.1"], "--drop 0.1"),
+        (["sweep", "noise", CONFIG, "--set", "steps=abc", "--steps", "2"], "--steps 2"),
+    ],
+)
+def test_a_set_and_an_option_of_the_same_key_exit_2(args, named, tmp_path, capsys):
+    """The option used to win silently, so a --set value out of range or of the wrong type
+    (steps=3.5, seed=-4) was never refused, and one of the two was dropped unsaid."""
+    assert main([*args, "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    line = _error_line(capsys)
+    assert named in line and "give one of them" in line
+    assert not (tmp_path / "out").exists()

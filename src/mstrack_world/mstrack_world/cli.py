@@ -168,10 +168,19 @@ def _overrides(args: argparse.Namespace) -> dict:
         except (ValueError, RecursionError) as exc:  # a 5000-digit int, nesting too deep
             why = "nested too deep" if isinstance(exc, RecursionError) else str(exc)[:120]
             raise ScenarioError(f"--set {shown!r}: the value cannot be read ({why})") from None
+    given = dict(out)  # what --set gave: an option that sets the same key contradicts it
+
+    def from_option(key: str, value: object, option: str) -> None:
+        if key in given:
+            raise ScenarioError(
+                f"--set {key}={given[key]!r} and {option} both set {key}; give one of them"
+            )
+        out[key] = value
+
     for key in ("nodes", "steps", "seed"):
         value = getattr(args, key, None)
         if value is not None:
-            out[key] = value
+            from_option(key, value, f"--{key} {value}")
     policy = getattr(args, "policy", None)
     if isinstance(policy, list):  # sweep: the policies are swept, not overridden
         policy = None
@@ -182,11 +191,12 @@ def _overrides(args: argparse.Namespace) -> dict:
             raise ScenarioError(f"--static contradicts --policy {policy}; give one of them")
         policy = "static"
     if policy is not None:
-        out["policy"] = policy
+        shown = "--static" if getattr(args, "static", False) else f"--policy {policy}"
+        from_option("policy", policy, shown)
     if getattr(args, "drop", None) is not None:
-        out["drop_probability"] = args.drop
+        from_option("drop_probability", args.drop, f"--drop {args.drop}")
     if getattr(args, "drop_seed", None) is not None:
-        out["drop_seed"] = args.drop_seed
+        from_option("drop_seed", args.drop_seed, f"--drop-seed {args.drop_seed}")
     return out
 
 

@@ -4,6 +4,7 @@ and bad input."""
 from __future__ import annotations
 
 import csv
+import json
 import os
 import re
 import signal
@@ -22,6 +23,7 @@ from mstrack_world.run_record import SWEEP_FILES
 from mstrack_world.scenario import ScenarioError, load_scenario
 from mstrack_world.sweep import (
     SWEEPS,
+    Task,
     aggregate,
     execute,
     mean_ci,
@@ -304,3 +306,19 @@ def test_a_policy_given_twice_is_refused(tmp_path, capsys):
     out = ["--out", str(tmp_path / "sw")]
     assert main([*args, *out, "--steps", "2", "--jobs", "1", "--quiet"]) == 2
     assert "paper given more than once; allowed: each policy once" in capsys.readouterr().err
+
+
+def test_a_lossy_radio_sweep_seeds_each_run_s_drops_as_mstrack_sim_does(tmp_path):
+    """With `--set drop_probability=P` the sweep's run of seed S is `mstrack sim --seed S
+    --drop P`: the radio seeded by the run's seed. Every seed of a sweep used to share the
+    drops of drop_seed 0 (the same lost reports in each), unlike any `mstrack sim`."""
+    overrides = {"noise_var": 0.1, "drop_probability": 0.3, "steps": 6}
+    tasks = [Task(i, CONFIG, overrides, 0, "paper", seed) for i, seed in enumerate((1, 2))]
+    swept = dict(sweep_module.run_tasks(tasks))
+    for task in tasks:
+        out = tmp_path / f"seed{task.seed}"
+        args = ["sim", CONFIG, "--seed", str(task.seed), "--drop", "0.3", "--steps", "6"]
+        assert main([*args, "--out", str(out), "--quiet"]) == 0
+        alone = json.loads((out / "summary.json").read_text())
+        assert swept[task.index] == {k: alone[k] for k in swept[task.index]}
+    assert swept[0] != swept[1]

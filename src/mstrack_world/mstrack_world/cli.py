@@ -24,7 +24,7 @@ from mstrack_world.run_record import (
     check_run_dir,
     recorded_run_files,
 )
-from mstrack_world.scenario import ScenarioError, load_scenario, yaml_value
+from mstrack_world.scenario import ScenarioError, load_run_scenario, yaml_value
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as `mstrack run` ends on Ctrl-C
@@ -202,11 +202,7 @@ def _overrides(args: argparse.Namespace) -> dict:
 
 def _load(args: argparse.Namespace):
     """The scenario of the arguments; the lossy radio's seed defaults to the scenario seed."""
-    overrides = _overrides(args)
-    scenario = load_scenario(args.config, overrides)
-    if scenario.shared["drop_probability"] > 0 and "drop_seed" not in overrides:
-        scenario = load_scenario(args.config, {**overrides, "drop_seed": scenario.world["seed"]})
-    return scenario
+    return load_run_scenario(args.config, _overrides(args))
 
 
 def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):

@@ -448,6 +448,17 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
     return scenario
 
 
+def load_run_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """load_scenario for a run of `mstrack run`, `sim` or `sweep`: with the lossy radio on
+    and no `drop_seed` among the overrides, the radio is seeded by the scenario seed (README,
+    `--drop`), so that each seed of a sweep has its own drops, those of `mstrack sim --seed`."""
+    overrides = dict(overrides or {})
+    scenario = load_scenario(path, overrides)
+    if scenario.shared["drop_probability"] > 0 and "drop_seed" not in overrides:
+        scenario = load_scenario(path, {**overrides, "drop_seed": scenario.world["seed"]})
+    return scenario
+
+
 MIN_STEP_PERIOD_S = 0.01  # a real-time step holds two rounds of messages between processes
 
 

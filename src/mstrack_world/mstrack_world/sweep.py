@@ -34,7 +34,7 @@ import numpy as np
 from scipy.stats import t as student_t
 
 from mstrack_world.run_record import SWEEP_FILES
-from mstrack_world.scenario import Scenario, ScenarioError, load_scenario
+from mstrack_world.scenario import Scenario, ScenarioError, load_run_scenario, load_scenario
 
 MEASURES: tuple[tuple[str, str], ...] = (
     ("active_nodes_mean", "active nodes (mean per step)"),
@@ -141,7 +141,8 @@ def run_tasks(tasks: list[Task]) -> list[tuple[int, dict[str, Any]]]:
     from mstrack_world.reference_sim import simulate_batch
 
     scenarios = [
-        load_scenario(t.config, {**t.overrides, "seed": t.seed, "policy": t.policy}) for t in tasks
+        load_run_scenario(t.config, {**t.overrides, "seed": t.seed, "policy": t.policy})
+        for t in tasks
     ]
     keys = [k for k, _ in MEASURES] + list(EXTRA) + list(SOURCE_EXTRA)
     return [

@@ -304,3 +304,31 @@ def test_scans_carry_float32_ranges_and_angles():
     assert isinstance(scans, Scans) and scans.ranges.shape == (4, 360)
     np.testing.assert_array_equal(scans.ranges, scans.ranges.astype(np.float32))
     assert scans.angle_min == float(np.float32(-np.pi))
+
+
+def test_a_fast_target_neither_jumps_an_obstacle_nor_ends_inside_one():
+    """The target's step was checked only where it ends: at 20 m/s it jumped a 1 m wall
+    whole (60 -> 80 across x = 70-71), and in the speed sweep's 30 m/s it ended inside the
+    obstacles of config/point_obstacles.yaml and source_obstacles.yaml (4 and 19 of 300
+    steps, seed 3), from a border's mirror image that nobody checked. Now it turns back."""
+    wall = {
+        "obstacles": "polygon(70, 0, 71, 0, 71, 120, 70, 120)",
+        "target_start": [40.0, 60.0],
+        "target_heading_deg": 0.0,
+        "target_turn_sd": 0.0,
+        "target_speed": 20.0,
+        "target_path": [],
+    }
+    for config, overrides in (
+        ("config/point_obstacles.yaml", wall),
+        ("config/point_obstacles.yaml", {"target_speed": 30.0, "seed": 3}),
+        ("config/source_obstacles.yaml", {"target_speed": 30.0, "seed": 3}),
+    ):
+        scenario = load_scenario(ROOT / config, overrides)
+        world = World(scenario.world_params, scenario.initial_positions())
+        for _ in range(300 if "seed" in overrides else 20):
+            start = world.target.copy()
+            world.advance(np.zeros_like(world.positions))
+            assert world.obstacles.clearance(world.target[None])[0] > 0.0, (config, start)
+            if overrides is wall:
+                assert world.target[0] < 70.0, (start, world.target)

@@ -246,7 +246,7 @@ class World:
                 self.heading += p.target_path_gain * err
         pos = self.target + p.dt * self.target_velocity
         vel = self.target_velocity
-        if self.has_obstacles and self.obstacles.clearance(pos[None])[0] < p.target_clearance:
+        if self.has_obstacles and self._target_blocked(pos):
             # reflect off the nearest obstacle surface; stay put if that is blocked too
             near = self.obstacles.nearest_points(self.target)
             q = near[int(np.argmin([np.hypot(*(self.target - x)) for x in near]))]
@@ -255,18 +255,39 @@ class World:
             if vel @ normal < 0:
                 vel = vel - 2.0 * (vel @ normal) * normal
             pos = self.target + p.dt * vel
-            if self.obstacles.clearance(pos[None])[0] < p.target_clearance:
+            if self._target_blocked(pos):
                 pos = self.target.copy()
         lo, hi = np.array(p.field[:2]), np.array(p.field[2:])
+        reflected = pos.copy()
         for axis in range(2):  # reflect off the field borders
-            if pos[axis] < lo[axis]:
-                pos[axis] = 2 * lo[axis] - pos[axis]
+            if reflected[axis] < lo[axis]:
+                reflected[axis] = 2 * lo[axis] - reflected[axis]
                 vel[axis] = -vel[axis]
-            elif pos[axis] > hi[axis]:
-                pos[axis] = 2 * hi[axis] - pos[axis]
+            elif reflected[axis] > hi[axis]:
+                reflected[axis] = 2 * hi[axis] - reflected[axis]
                 vel[axis] = -vel[axis]
-        self.target = pos
+        if self.has_obstacles and np.any(reflected != pos):
+            # the way back from the border (the way there passed _target_blocked) must not
+            # end in or pass through an obstacle either; else the target stands this step
+            step = pos - self.target
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out_lo = np.where(pos < lo, (lo - self.target) / step, np.inf)
+                out_hi = np.where(pos > hi, (hi - self.target) / step, np.inf)
+            hit = self.target + float(np.min([out_lo, out_hi])) * step
+            if (
+                self.obstacles.clearance(reflected[None])[0] < p.target_clearance
+                or self.obstacles.segment_clearance(hit[None], reflected[None])[0] <= 0.0
+            ):
+                reflected = self.target.copy()
+        self.target = reflected
         self.heading = float(np.arctan2(vel[1], vel[0]))
+
+    def _target_blocked(self, end: np.ndarray) -> bool:
+        """Whether the target's step to `end` ends within target_clearance of an obstacle or
+        passes through one on the way (a fast target's step can jump a thin obstacle whole)."""
+        if self.obstacles.clearance(end[None])[0] < self.params.target_clearance:
+            return True
+        return bool(self.obstacles.segment_clearance(self.target[None], end[None])[0] <= 0.0)
 
 
 def move_target(

@@ -268,3 +268,16 @@ def test_a_set_and_an_option_of_the_same_key_exit_2(args, named, tmp_path, capsy
     line = _error_line(capsys)
     assert named in line and "give one of them" in line
     assert not (tmp_path / "out").exists()
+
+
+def test_a_run_that_replaces_another_removes_the_earlier_runs_pictures(tmp_path, capsys):
+    """`--overwrite` replaced summary.json and run.npz but left the earlier run's
+    snapshot.png, metrics.png and run.gif beside them, pictures of another run."""
+    out = tmp_path / "run"
+    args = ["sim", CONFIG, "--steps", "2", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    for name in ("snapshot.png", "metrics.png", "run.gif"):
+        (out / name).write_bytes(b"a picture of the first run")
+    (out / "notes.txt").write_text("mine")
+    assert main([*args, "--seed", "2", "--overwrite"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "run.npz", "summary.json"]

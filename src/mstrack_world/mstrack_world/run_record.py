@@ -242,6 +242,7 @@ def obstacle_and_source_metrics(arrays: dict[str, np.ndarray], scenario: Scenari
 
 RUN_FILES = ("summary.json", "run.npz")  # what write_run writes: a recorded run
 SWEEP_FILES = ("sweep.csv", "runs.csv", "sweep.png")  # what `mstrack sweep` writes
+REPORT_FILES = ("snapshot.png", "metrics.png", "run.gif")  # what `mstrack report` draws
 
 
 class ExistingRunError(ValueError):
@@ -267,7 +268,9 @@ def check_run_dir(
 
 
 def write_run(out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
-    """Write summary.json and run.npz into out_dir, each atomically (temp file, rename)."""
+    """Write summary.json and run.npz into out_dir, each atomically (temp file, rename), and
+    remove the pictures of a run they replace (REPORT_FILES: `mstrack report` of the earlier
+    run, which would otherwise stand next to this run's record as if they were of it)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / ".run.npz.tmp.npz"
@@ -276,6 +279,8 @@ def write_run(out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np
     tmp_json = out / ".summary.json.tmp"
     tmp_json.write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
     os.replace(tmp_json, out / "summary.json")
+    for name in REPORT_FILES:
+        (out / name).unlink(missing_ok=True)
 
 
 def _jsonable(value: Any) -> Any:

@@ -20,3 +20,13 @@ def test_a_source_run_reports_no_amplitude_sensor_bound():
     for key in ("pcrlb_rmse_m", "rmse_over_pcrlb", "pcrlb_cv_rmse_m"):
         assert summary[key] is None, key
     assert np.isnan(arrays["pcrlb"]).all() and np.isnan(arrays["pcrlb_cv"]).all()
+
+
+def test_a_source_run_within_its_burn_in_has_no_tracked_fraction():
+    """No step after the burn-in: source_tracked_after_burn_in is null like source_error_m
+    (it said 0.0, as if the source had been lost on every such step)."""
+    scenario = load_scenario(CONFIG, {"steps": 3, "source_particles": 200})
+    summary, _ = simulate(scenario)
+    assert summary["source_burn_in_steps"] == 10
+    assert summary["source_error_m"] is None
+    assert summary["source_tracked_after_burn_in"] is None

@@ -230,7 +230,8 @@ def obstacle_and_source_metrics(arrays: dict[str, np.ndarray], scenario: Scenari
         ok = np.isfinite(err2)
         out["source_error_m"] = float(np.sqrt(err2[ok].mean())) if ok.any() else None
         out["source_burn_in_steps"] = burn
-        out["source_tracked_after_burn_in"] = float(ok.mean()) if ok.size else 0.0
+        # null when the run ends within the burn-in: there is no such step to be tracked
+        out["source_tracked_after_burn_in"] = float(ok.mean()) if ok.size else None
         steps = arrays["t"].shape[0]
         d = np.linalg.norm(arrays["nodes"] - arrays["target"][:, None, :], axis=2)
         seen = np.any(

@@ -398,6 +398,8 @@ def _main(argv: list[str] | None) -> int:
         from mstrack_world.run_record import write_run
 
         def progress(k: int, total: int) -> None:
+            if k == total:  # every step is recorded: a Ctrl-C must not lose the summary now
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
             if not args.quiet and (k == total or k % max(1, total // 10) == 0):
                 print(f"step {k}/{total}", file=sys.stderr, flush=True)
 

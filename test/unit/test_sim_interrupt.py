@@ -80,3 +80,23 @@ def test_a_step_cut_while_it_was_added_is_left_out_of_the_record():
         "density": 1,
         "density_steps": 1,
     }
+
+
+def test_a_ctrl_c_while_the_summary_is_computed_keeps_the_whole_run(tmp_path, monkeypatch):
+    """Every step stepped: a Ctrl-C then (the bound and NEES of a long run take a while) used
+    to end `mstrack sim` with nothing written."""
+    import mstrack_world.reference_sim as reference_sim
+    from mstrack_world.cli import main
+
+    summarize = reference_sim.summarize
+
+    def interrupted_summarize(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)
+        return summarize(*args, **kwargs)
+
+    monkeypatch.setattr(reference_sim, "summarize", interrupted_summarize)
+    out = tmp_path / "run"
+    assert main(["sim", CONFIG, "--steps", "3", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == 3 and "complete" not in summary
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

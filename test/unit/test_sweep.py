@@ -322,3 +322,12 @@ def test_a_lossy_radio_sweep_seeds_each_run_s_drops_as_mstrack_sim_does(tmp_path
         alone = json.loads((out / "summary.json").read_text())
         assert swept[task.index] == {k: alone[k] for k in swept[task.index]}
     assert swept[0] != swept[1]
+
+
+def test_a_sweep_of_immobile_nodes_under_a_moving_policy_is_refused(tmp_path, capsys):
+    """With mobile false every run is static: sweep.csv labelled them paper and greedy."""
+    args = ["sweep", "noise", CONFIG, "--seeds", "1", "--steps", "2", "--jobs", "1", "--quiet"]
+    out = ["--out", str(tmp_path / "sw")]
+    assert main([*args, *out, "--set", "mobile=false", "--policy", "paper", "greedy"]) == 2
+    assert "would be static runs under another name" in capsys.readouterr().err
+    assert main([*args, *out, "--set", "mobile=false", "--policy", "static"]) == 0

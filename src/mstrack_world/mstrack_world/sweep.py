@@ -197,6 +197,14 @@ def plan_tasks(
             "allowed: each policy once"
         )
     base = load_scenario(config, overrides)
+    renamed = [p for p in policies if p != "static"]
+    if not base.shared["mobile"] and renamed:
+        # each run says `static`, and sweep.csv would label them paper, greedy, ...
+        raise ScenarioError(
+            f"/**.mobile: false makes every policy static (nobody moves), so the runs of "
+            f"{', '.join(renamed)} would be static runs under another name; allowed: "
+            "--policy static, or mobile true"
+        )
     values = SWEEPS[kind][1](base)
     swept = sorted({key for value in values for key in value.overrides})
     for key in overrides or {}:

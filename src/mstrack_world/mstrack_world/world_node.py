@@ -688,7 +688,8 @@ class WorldNode(Node):
 
     def write_outputs(self) -> None:
         """Write summary.json and run.npz of what has been recorded so far."""
-        if not self.output_dir or not self.recorder.rows:
+        # a Ctrl-C can land while a step is being added: only whole steps are written
+        if not self.output_dir or not self.recorder.trim():
             return
         arrays = self.recorder.arrays()
         end = self.wall_end or time.perf_counter()

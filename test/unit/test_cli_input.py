@@ -280,4 +280,9 @@ def test_a_run_that_replaces_another_removes_the_earlier_runs_pictures(tmp_path,
         (out / name).write_bytes(b"a picture of the first run")
     (out / "notes.txt").write_text("mine")
     assert main([*args, "--seed", "2", "--overwrite"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "run.npz", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "notes.txt",
+        "params.yaml",
+        "run.npz",
+        "summary.json",
+    ]

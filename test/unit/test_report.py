@@ -137,6 +137,7 @@ def test_a_damaged_run_folder_is_an_error_naming_the_file(
 def test_a_scenario_that_no_longer_loads_is_named(sim_run, tmp_path, capsys):
     run = tmp_path / "run"
     shutil.copytree(sim_run, run)
+    (run / "params.yaml").unlink()  # a folder without one: a sim's before it wrote one
     scenario = tmp_path / "gone.yaml"
     scenario.write_text("world:\n  ros__parameters:\n    nodes: 0\n")
     (run / "summary.json").write_text(json.dumps({"scenario": str(scenario), "mode": "sim"}))
@@ -227,3 +228,18 @@ def test_the_incremental_obstacles_stand_where_a_fresh_advance_puts_them(obstacl
         assert len(got) == len(want)
         for g, w in zip(got, want, strict=True):
             np.testing.assert_array_equal(np.asarray(g)[: len(w)], w)
+
+
+def test_a_sim_run_is_drawn_with_its_own_parameters_from_anywhere(tmp_path, monkeypatch):
+    """The report of a `mstrack sim` took the field, radii and obstacles from the scenario
+    file as it is now and without the run's --set: a run with sensing_radius 40 and one disk
+    was drawn with the file's 25 m and four obstacles; and from another folder the
+    relative scenario path did not load at all."""
+    out = tmp_path / "run"
+    args = ["sim", "config/point_obstacles.yaml", "--steps", "3", "--out", str(out), "--quiet"]
+    sets = ["--set", "obstacles=disk(35, 100, 8)", "--set", "sensing_radius=40"]
+    assert main([*args, *sets]) == 0
+    monkeypatch.chdir(tmp_path)
+    run = load_run(out)
+    assert run.sensing_radius == 40.0 and len(run.obstacles) == 1
+    assert main(["report", str(out), "--no-gif"]) == 0

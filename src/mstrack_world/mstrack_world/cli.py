@@ -395,7 +395,7 @@ def _main(argv: list[str] | None) -> int:
         return EXIT_BAD_INPUT
     if args.command == "sim":
         from mstrack_world.reference_sim import simulate
-        from mstrack_world.run_record import write_run
+        from mstrack_world.run_record import write_parameters, write_run
 
         def progress(k: int, total: int) -> None:
             if k == total:  # every step is recorded: a Ctrl-C must not lose the summary now
@@ -407,6 +407,7 @@ def _main(argv: list[str] | None) -> int:
         try:
             summary, arrays = simulate(scenario, progress, interruptible=True)
             write_run(out, summary, arrays)
+            write_parameters(out, scenario)  # what `mstrack report` draws the run with
         except KeyboardInterrupt:  # before the first step ended, or while summarizing
             print(f"\nmstrack sim: interrupted; nothing written to {out}", file=sys.stderr)
             return EXIT_INTERRUPTED

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from mstrack_node.core.linalg import det2
 from mstrack_node.core.tracker import (
@@ -282,6 +283,15 @@ def write_run(out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np
     os.replace(tmp_json, out / "summary.json")
     for name in REPORT_FILES:
         (out / name).unlink(missing_ok=True)
+
+
+def write_parameters(out_dir: str | Path, scenario: Scenario) -> None:
+    """DIR/params.yaml: the scenario the run ran, overrides applied (`mstrack run` writes
+    one for its processes; `mstrack report` takes the field, radii and obstacles from it)."""
+    out = Path(out_dir)
+    tmp = out / ".params.yaml.tmp"
+    tmp.write_text(yaml.safe_dump(scenario.ros_parameters(), sort_keys=False))
+    os.replace(tmp, out / "params.yaml")
 
 
 def _jsonable(value: Any) -> Any:

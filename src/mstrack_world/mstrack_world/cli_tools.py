@@ -199,6 +199,12 @@ def dispatch(args: argparse.Namespace) -> int:
                 print(f"wrote {path}")
         except ReportError as exc:
             return _error("report", str(exc))
+        except KeyboardInterrupt:
+            print(
+                "\nmstrack report: interrupted; the pictures not yet drawn are as they were",
+                file=sys.stderr,
+            )
+            return 130
         return 0
     if args.command == "bag" and args.bag_command == "play":
         problem = apply_domain(args)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -457,18 +458,27 @@ def animation(run: RunData, path: Path, max_frames: int = MAX_FRAMES, fps: int =
 
 
 def write_report(run_dir: Path, out_dir: Path | None = None, gif: bool = True) -> list[Path]:
-    """snapshot.png, metrics.png and run.gif of a run; returns the files written."""
+    """snapshot.png, metrics.png and run.gif of a run; returns the files written. Each is
+    drawn into a temporary file and renamed into place, so that a Ctrl-C (KeyboardInterrupt)
+    while one is drawn leaves the picture there was before, not part of a new one."""
     run = load_run(run_dir)
     out = Path(out_dir or run_dir)
     written = [out / "snapshot.png", out / "metrics.png"] + ([out / "run.gif"] if gif else [])
+    temporary = None
     try:
         out.mkdir(parents=True, exist_ok=True)
         for path, draw in zip(written, (snapshot, metrics, animation), strict=False):
-            draw(run, path)
+            temporary = path.with_name(f".{path.stem}.tmp{path.suffix}")
+            draw(run, temporary)
+            os.replace(temporary, path)
+        temporary = None
     except OSError as exc:
         plt.close("all")
         raise ReportError(
             f"cannot write {exc.filename or out} ({exc.strerror or exc}); allowed: a writable "
             "folder"
         ) from None
+    finally:
+        if temporary is not None:
+            temporary.unlink(missing_ok=True)
     return written

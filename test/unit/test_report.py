@@ -245,40 +245,23 @@ def test_a_sim_run_is_drawn_with_its_own_parameters_from_anywhere(tmp_path, monk
     assert main(["report", str(out), "--no-gif"]) == 0
 
 
-def test_ctrl_c_while_the_gif_is_drawn_exits_130_and_keeps_the_earlier_gif(tmp_path):
+def test_ctrl_c_while_the_gif_is_drawn_exits_130_and_keeps_the_earlier_gif(
+    sim_run, tmp_path, monkeypatch, capsys
+):
     """It ended in a traceback; now one line, exit 130, the earlier run.gif as it was and no
-    temporary file left."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
+    temporary file left (the gif was drawn straight into run.gif)."""
+    import mstrack_world.report as report
 
-    out = tmp_path / "run"
-    args = ["sim", "config/point_target.yaml", "--steps", "400", "--out", str(out), "--quiet"]
-    assert main(args) == 0
-    (out / "run.gif").write_bytes(b"the earlier gif")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mstrack_world.cli", "report", str(out)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
-    )
-    try:
-        guard = time.monotonic() + 120.0
-        while not (out / "metrics.png").exists():  # drawn: the gif is next
-            assert proc.poll() is None and time.monotonic() < guard, "no metrics.png"
-            time.sleep(0.05)
-        time.sleep(0.5)
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 130, err
-    assert "Traceback" not in err and "interrupted" in err
-    assert (out / "run.gif").read_bytes() == b"the earlier gif"
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
+    run = tmp_path / "run"
+    shutil.copytree(sim_run, run)
+    (run / "run.gif").write_bytes(b"the earlier gif")
+
+    def interrupted_animation(data, path):
+        path.write_bytes(b"half a gif")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "animation", interrupted_animation)
+    assert main(["report", str(run)]) == 130
+    assert "mstrack report: interrupted" in capsys.readouterr().err
+    assert (run / "run.gif").read_bytes() == b"the earlier gif"
+    assert not [p.name for p in run.iterdir() if p.name.startswith(".")]

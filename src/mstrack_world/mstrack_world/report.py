@@ -464,7 +464,7 @@ def write_report(run_dir: Path, out_dir: Path | None = None, gif: bool = True) -
     run = load_run(run_dir)
     out = Path(out_dir or run_dir)
     written = [out / "snapshot.png", out / "metrics.png"] + ([out / "run.gif"] if gif else [])
-    temporary = None
+    temporary, path = None, out
     try:
         out.mkdir(parents=True, exist_ok=True)
         for path, draw in zip(written, (snapshot, metrics, animation), strict=False):
@@ -474,9 +474,9 @@ def write_report(run_dir: Path, out_dir: Path | None = None, gif: bool = True) -
         temporary = None
     except OSError as exc:
         plt.close("all")
+        named = path if exc.filename in (None, str(temporary)) else exc.filename
         raise ReportError(
-            f"cannot write {exc.filename or out} ({exc.strerror or exc}); allowed: a writable "
-            "folder"
+            f"cannot write {named} ({exc.strerror or exc}); allowed: a writable folder"
         ) from None
     finally:
         if temporary is not None:

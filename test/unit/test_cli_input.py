@@ -246,3 +246,43 @@ def test_without_out_a_second_run_goes_to_the_next_free_default_folder(tmp_path,
     assert main(["sim", config, "--steps", "5", "--quiet", "--overwrite"]) == 0
     assert json.loads((first / "summary.json").read_text())["steps"] == 5
     assert not (tmp_path / "runs" / "point_target-sim-3").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["sim", CONFIG, "--set", "steps=3.5", "--steps", "3"], "--set steps=3.5 and --steps 3"),
+        (["sim", CONFIG, "--set", "seed=-4", "--seed", "2"], "--set seed=-4 and --seed 2"),
+        (
+            ["sim", CONFIG, "--set", "policy=greedy", "--static"],
+            "--set policy='greedy' and --static",
+        ),
+        (["sim", CONFIG, "--set", "drop_probability=2", "--drop", "0.1"], "--drop 0.1"),
+        (["sweep", "noise", CONFIG, "--set", "steps=abc", "--steps", "2"], "--steps 2"),
+    ],
+)
+def test_a_set_and_an_option_of_the_same_key_exit_2(args, named, tmp_path, capsys):
+    """The option used to win silently, so a --set value out of range or of the wrong type
+    (steps=3.5, seed=-4) was never refused, and one of the two was dropped unsaid."""
+    assert main([*args, "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    line = _error_line(capsys)
+    assert named in line and "give one of them" in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_run_that_replaces_another_removes_the_earlier_runs_pictures(tmp_path, capsys):
+    """`--overwrite` replaced summary.json and run.npz but left the earlier run's
+    snapshot.png, metrics.png and run.gif beside them, pictures of another run."""
+    out = tmp_path / "run"
+    args = ["sim", CONFIG, "--steps", "2", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    for name in ("snapshot.png", "metrics.png", "run.gif"):
+        (out / name).write_bytes(b"a picture of the first run")
+    (out / "notes.txt").write_text("mine")
+    assert main([*args, "--seed", "2", "--overwrite"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        "notes.txt",
+        "params.yaml",
+        "run.npz",
+        "summary.json",
+    ]

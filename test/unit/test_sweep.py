@@ -4,17 +4,26 @@ and bad input."""
 from __future__ import annotations
 
 import csv
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import mstrack_world.sweep as sweep_module
 from mstrack_world.cli import main
 from mstrack_world.core.world import disc_graph_connected
+from mstrack_world.run_record import SWEEP_FILES
 from mstrack_world.scenario import ScenarioError, load_scenario
 from mstrack_world.sweep import (
     SWEEPS,
+    Task,
     aggregate,
     execute,
     mean_ci,
@@ -218,3 +227,107 @@ def test_progress_off_a_terminal_is_quiet_between_tenths(capsys):
         _progress(done, 20, 0.0, done - 1)
     lines = capsys.readouterr().err.splitlines()
     assert [line.split(" runs")[0] for line in lines] == [f"{k}/20" for k in range(2, 21, 2)]
+
+
+def _sweep_command(out: Path, *extra: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "mstrack_world.cli",
+        "sweep",
+        "noise",
+        CONFIG,
+        "--seeds",
+        "2",
+        "--steps",
+        "40",
+        "--policy",
+        "paper",
+        "greedy",
+        "--out",
+        str(out),
+        *extra,
+    ]
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_ctrl_c_in_a_sweep_ends_it_with_130_and_keeps_the_sweep_held(jobs, tmp_path):
+    """Ctrl-C (SIGINT to the terminal's process group) in the middle of a sweep: exit 130
+    with one line saying how far it got, no traceback, the sweep the folder held kept.
+    With 2 workers the sweep used to hang for ever (the workers died of the SIGINT, and the
+    pool waited for their batches), and with 1 it ended in a traceback."""
+    out = tmp_path / "sw"
+    out.mkdir()
+    held = {name: f"an earlier {name}".encode() for name in SWEEP_FILES}
+    for name, content in held.items():
+        (out / name).write_bytes(content)
+    proc = subprocess.Popen(
+        _sweep_command(out, "--jobs", jobs, "--overwrite"),
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+    )
+    try:
+        first = proc.stderr.readline()  # the first tenth of the runs has ended
+        assert " runs " in first, first
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert re.search(r"interrupted after \d+ of 20 runs; nothing written", err), err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == held
+
+
+def test_a_ctrl_c_while_the_files_are_written_leaves_the_earlier_sweep_whole(tmp_path, monkeypatch):
+    """The three files are renamed into place together once all are made: a Ctrl-C while the
+    plot is drawn used to leave this sweep's csv files next to the earlier sweep's png."""
+    held = {name: f"an earlier {name}".encode() for name in SWEEP_FILES}
+    for name, content in held.items():
+        (tmp_path / name).write_bytes(content)
+
+    def interrupted_plot(*_args: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep_module, "plot", interrupted_plot)
+    with pytest.raises(KeyboardInterrupt):
+        sweep("noise", CONFIG, 1, ["static"], tmp_path, 1, {"steps": 2}, progress=False)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == held
+
+
+def test_a_policy_given_twice_is_refused(tmp_path, capsys):
+    """`--policy paper paper` ran every seed twice and aggregated both copies as seeds:
+    `seeds` 2 in sweep.csv for one seed, and an interval over the copies (0 wide)."""
+    args = ["sweep", "noise", CONFIG, "--seeds", "1", "--policy", "paper", "static", "paper"]
+    out = ["--out", str(tmp_path / "sw")]
+    assert main([*args, *out, "--steps", "2", "--jobs", "1", "--quiet"]) == 2
+    assert "paper given more than once; allowed: each policy once" in capsys.readouterr().err
+
+
+def test_a_lossy_radio_sweep_seeds_each_run_s_drops_as_mstrack_sim_does(tmp_path):
+    """With `--set drop_probability=P` the sweep's run of seed S is `mstrack sim --seed S
+    --drop P`: the radio seeded by the run's seed. Every seed of a sweep used to share the
+    drops of drop_seed 0 (the same lost reports in each), unlike any `mstrack sim`."""
+    overrides = {"noise_var": 0.1, "drop_probability": 0.3, "steps": 6}
+    tasks = [Task(i, CONFIG, overrides, 0, "paper", seed) for i, seed in enumerate((1, 2))]
+    swept = dict(sweep_module.run_tasks(tasks))
+    for task in tasks:
+        out = tmp_path / f"seed{task.seed}"
+        args = ["sim", CONFIG, "--seed", str(task.seed), "--drop", "0.3", "--steps", "6"]
+        assert main([*args, "--out", str(out), "--quiet"]) == 0
+        alone = json.loads((out / "summary.json").read_text())
+        assert swept[task.index] == {k: alone[k] for k in swept[task.index]}
+    assert swept[0] != swept[1]
+
+
+def test_a_sweep_of_immobile_nodes_under_a_moving_policy_is_refused(tmp_path, capsys):
+    """With mobile false every run is static: sweep.csv labelled them paper and greedy."""
+    args = ["sweep", "noise", CONFIG, "--seeds", "1", "--steps", "2", "--jobs", "1", "--quiet"]
+    out = ["--out", str(tmp_path / "sw")]
+    assert main([*args, *out, "--set", "mobile=false", "--policy", "paper", "greedy"]) == 2
+    assert "would be static runs under another name" in capsys.readouterr().err
+    assert main([*args, *out, "--set", "mobile=false", "--policy", "static"]) == 0

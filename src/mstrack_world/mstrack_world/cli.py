@@ -24,9 +24,10 @@ from mstrack_world.run_record import (
     check_run_dir,
     recorded_run_files,
 )
-from mstrack_world.scenario import ScenarioError, load_scenario, yaml_value
+from mstrack_world.scenario import ScenarioError, load_run_scenario, yaml_value
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as `mstrack run` ends on Ctrl-C
 
 
 def _scenario_arguments(p: argparse.ArgumentParser) -> None:
@@ -167,10 +168,19 @@ def _overrides(args: argparse.Namespace) -> dict:
         except (ValueError, RecursionError) as exc:  # a 5000-digit int, nesting too deep
             why = "nested too deep" if isinstance(exc, RecursionError) else str(exc)[:120]
             raise ScenarioError(f"--set {shown!r}: the value cannot be read ({why})") from None
+    given = dict(out)  # what --set gave: an option that sets the same key contradicts it
+
+    def from_option(key: str, value: object, option: str) -> None:
+        if key in given:
+            raise ScenarioError(
+                f"--set {key}={given[key]!r} and {option} both set {key}; give one of them"
+            )
+        out[key] = value
+
     for key in ("nodes", "steps", "seed"):
         value = getattr(args, key, None)
         if value is not None:
-            out[key] = value
+            from_option(key, value, f"--{key} {value}")
     policy = getattr(args, "policy", None)
     if isinstance(policy, list):  # sweep: the policies are swept, not overridden
         policy = None
@@ -181,21 +191,18 @@ def _overrides(args: argparse.Namespace) -> dict:
             raise ScenarioError(f"--static contradicts --policy {policy}; give one of them")
         policy = "static"
     if policy is not None:
-        out["policy"] = policy
+        shown = "--static" if getattr(args, "static", False) else f"--policy {policy}"
+        from_option("policy", policy, shown)
     if getattr(args, "drop", None) is not None:
-        out["drop_probability"] = args.drop
+        from_option("drop_probability", args.drop, f"--drop {args.drop}")
     if getattr(args, "drop_seed", None) is not None:
-        out["drop_seed"] = args.drop_seed
+        from_option("drop_seed", args.drop_seed, f"--drop-seed {args.drop_seed}")
     return out
 
 
 def _load(args: argparse.Namespace):
     """The scenario of the arguments; the lossy radio's seed defaults to the scenario seed."""
-    overrides = _overrides(args)
-    scenario = load_scenario(args.config, overrides)
-    if scenario.shared["drop_probability"] > 0 and "drop_seed" not in overrides:
-        scenario = load_scenario(args.config, {**overrides, "drop_seed": scenario.world["seed"]})
-    return scenario
+    return load_run_scenario(args.config, _overrides(args))
 
 
 def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
@@ -388,15 +395,32 @@ def _main(argv: list[str] | None) -> int:
         return EXIT_BAD_INPUT
     if args.command == "sim":
         from mstrack_world.reference_sim import simulate
-        from mstrack_world.run_record import write_run
+        from mstrack_world.run_record import write_parameters, write_run
 
         def progress(k: int, total: int) -> None:
+            if k == total:  # every step is recorded: a Ctrl-C must not lose the summary now
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
             if not args.quiet and (k == total or k % max(1, total // 10) == 0):
                 print(f"step {k}/{total}", file=sys.stderr, flush=True)
 
-        summary, arrays = simulate(scenario, progress)
-        write_run(out, summary, arrays)
+        previous = signal.signal(signal.SIGINT, _interrupt_once)
+        try:
+            summary, arrays = simulate(scenario, progress, interruptible=True)
+            write_run(out, summary, arrays)
+            write_parameters(out, scenario)  # what `mstrack report` draws the run with
+        except KeyboardInterrupt:  # before the first step ended, or while summarizing
+            print(f"\nmstrack sim: interrupted; nothing written to {out}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        finally:
+            signal.signal(signal.SIGINT, previous)
         _print_summary(out)
+        if summary.get("complete") is False:
+            print(
+                f"mstrack sim: interrupted after step {summary['steps']} of "
+                f"{scenario.world['steps']}; wrote what was recorded (complete: false)",
+                file=sys.stderr,
+            )
+            return EXIT_INTERRUPTED
         return 0
     from mstrack_world.launcher import launch
 
@@ -419,8 +443,15 @@ def _main(argv: list[str] | None) -> int:
     return code
 
 
+def _interrupt_once(signum: int, frame: object) -> None:
+    """SIGINT handler of `mstrack sim`: the first Ctrl-C ends the stepping (KeyboardInterrupt),
+    later ones are ignored, so that they do not cut the writing of what was recorded."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
 def _sweep(args: argparse.Namespace) -> int:
-    from mstrack_world.sweep import SWEEPS, plan_tasks, sweep
+    from mstrack_world.sweep import SWEEPS, SweepInterruptedError, plan_tasks, sweep
 
     try:
         if args.kind not in SWEEPS:
@@ -439,7 +470,15 @@ def _sweep(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(f"mstrack sweep: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    sweep(args.kind, args.config, args.seeds, policies, out, args.jobs, overrides, not args.quiet)
+    try:
+        sweep(
+            args.kind, args.config, args.seeds, policies, out, args.jobs, overrides, not args.quiet
+        )
+    except (SweepInterruptedError, KeyboardInterrupt) as exc:  # the latter: while writing
+        what = str(exc) if isinstance(exc, SweepInterruptedError) else "interrupted"
+        kept = " (what it held before is unchanged)" if recorded_run_files(out, SWEEP_FILES) else ""
+        print(f"\nmstrack sweep: {what}; nothing written to {out}{kept}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from mstrack_node.core.linalg import det2
 from mstrack_node.core.tracker import (
@@ -79,6 +80,21 @@ class RunRecorder:
         """Keep the density field (float32) of `step`."""
         self.rows.setdefault("density", []).append(np.asarray(rho, np.float32).copy())
         self.rows.setdefault("density_steps", []).append(np.int64(step))
+
+    def trim(self) -> int:
+        """Cut the record to its whole steps (a step interrupted while it was added keeps
+        none of its entries; so do density fields of steps not recorded); returns their
+        number."""
+        per_step = [v for k, v in self.rows.items() if k not in ("density", "density_steps")]
+        steps = min((len(v) for v in per_step), default=0)
+        for values in per_step:
+            del values[steps:]
+        if "density_steps" in self.rows:
+            kept = sum(1 for k in self.rows["density_steps"] if k < steps)
+            kept = min(kept, len(self.rows.get("density", [])))
+            del self.rows["density_steps"][kept:]
+            del self.rows["density"][kept:]
+        return steps
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The recorded rows stacked over steps."""
@@ -215,7 +231,8 @@ def obstacle_and_source_metrics(arrays: dict[str, np.ndarray], scenario: Scenari
         ok = np.isfinite(err2)
         out["source_error_m"] = float(np.sqrt(err2[ok].mean())) if ok.any() else None
         out["source_burn_in_steps"] = burn
-        out["source_tracked_after_burn_in"] = float(ok.mean()) if ok.size else 0.0
+        # null when the run ends within the burn-in: there is no such step to be tracked
+        out["source_tracked_after_burn_in"] = float(ok.mean()) if ok.size else None
         steps = arrays["t"].shape[0]
         d = np.linalg.norm(arrays["nodes"] - arrays["target"][:, None, :], axis=2)
         seen = np.any(
@@ -227,6 +244,7 @@ def obstacle_and_source_metrics(arrays: dict[str, np.ndarray], scenario: Scenari
 
 RUN_FILES = ("summary.json", "run.npz")  # what write_run writes: a recorded run
 SWEEP_FILES = ("sweep.csv", "runs.csv", "sweep.png")  # what `mstrack sweep` writes
+REPORT_FILES = ("snapshot.png", "metrics.png", "run.gif")  # what `mstrack report` draws
 
 
 class ExistingRunError(ValueError):
@@ -252,7 +270,9 @@ def check_run_dir(
 
 
 def write_run(out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
-    """Write summary.json and run.npz into out_dir, each atomically (temp file, rename)."""
+    """Write summary.json and run.npz into out_dir, each atomically (temp file, rename), and
+    remove the pictures of a run they replace (REPORT_FILES: `mstrack report` of the earlier
+    run, which would otherwise stand next to this run's record as if they were of it)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / ".run.npz.tmp.npz"
@@ -261,6 +281,17 @@ def write_run(out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np
     tmp_json = out / ".summary.json.tmp"
     tmp_json.write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
     os.replace(tmp_json, out / "summary.json")
+    for name in REPORT_FILES:
+        (out / name).unlink(missing_ok=True)
+
+
+def write_parameters(out_dir: str | Path, scenario: Scenario) -> None:
+    """DIR/params.yaml: the scenario the run ran, overrides applied (`mstrack run` writes
+    one for its processes; `mstrack report` takes the field, radii and obstacles from it)."""
+    out = Path(out_dir)
+    tmp = out / ".params.yaml.tmp"
+    tmp.write_text(yaml.safe_dump(scenario.ros_parameters(), sort_keys=False))
+    os.replace(tmp, out / "params.yaml")
 
 
 def _jsonable(value: Any) -> Any:

@@ -23,6 +23,8 @@ from mstrack_world.core.obstacles import ObstacleField, ObstacleSyntaxError, par
 from mstrack_world.core.plume import PlumeParams, substeps, wind_problem
 from mstrack_world.core.world import WorldParams, disc_graph_connected, grid_layout
 
+# the policies a gas source's node step has (core/tracker.py, `_source_step`)
+SOURCE_POLICIES = ("paper", "static")
 MAX_PLUME_SUBSTEPS = 1000  # more sub-steps per step than this: the scenario is refused
 
 WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
@@ -446,6 +448,17 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
     return scenario
 
 
+def load_run_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """load_scenario for a run of `mstrack run`, `sim` or `sweep`: with the lossy radio on
+    and no `drop_seed` among the overrides, the radio is seeded by the scenario seed (README,
+    `--drop`), so that each seed of a sweep has its own drops, those of `mstrack sim --seed`."""
+    overrides = dict(overrides or {})
+    scenario = load_scenario(path, overrides)
+    if scenario.shared["drop_probability"] > 0 and "drop_seed" not in overrides:
+        scenario = load_scenario(path, {**overrides, "drop_seed": scenario.world["seed"]})
+    return scenario
+
+
 MIN_STEP_PERIOD_S = 0.01  # a real-time step holds two rounds of messages between processes
 
 
@@ -472,6 +485,16 @@ def check_consistency(s: Scenario) -> None:
     t = np.array(w["target_start"])
     if np.any(t < lo) or np.any(t > hi):
         raise ScenarioError(f"world.target_start: {w['target_start']} is outside the field {f}")
+    side, dt = float(min(hi - lo)), s.shared["dt"]
+    if w["target_speed"] * dt > side:
+        # a border mirrors a step's overshoot once (core/world.py, the bound and the filter's
+        # prediction alike): an overshoot beyond the whole field left the target outside it
+        raise ScenarioError(
+            f"world.target_speed: {w['target_speed']:g} m/s moves the target "
+            f"{w['target_speed'] * dt:g} m a step (dt {dt:g} s), more than the field's smaller "
+            f"side {side:g} m, and one reflection off a border would leave it outside the "
+            f"field; allowed: at most {side / dt:g} m/s (or a larger field or a shorter dt)"
+        )
     check_obstacles_and_plume(s, pos)
     if 0.0 < w["step_period_s"] < MIN_STEP_PERIOD_S:
         raise ScenarioError(
@@ -574,7 +597,14 @@ def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
         raise ScenarioError(
             "/**.policy: fisher plans with the Fisher information of amplitude sensors (a point "
             "target, mstrack_world/core/planner.py), not of density readings; allowed with "
-            "target_kind source: paper, static, greedy, all-active"
+            f"target_kind source: {', '.join(SOURCE_POLICIES)}"
+        )
+    if sh["policy"] not in SOURCE_POLICIES and sh["mobile"]:
+        # the source's node step has the paper's motion only: these ran as `paper`
+        raise ScenarioError(
+            f"/**.policy: {sh['policy']} is a baseline of the point target's node step, which "
+            f"a gas source's does not have; allowed with target_kind source: "
+            f"{', '.join(SOURCE_POLICIES)}"
         )
     cell = sh["plume_cell"]
     if cell > min(f[2] - f[0], f[3] - f[1]) / 4.0:

@@ -332,3 +332,24 @@ def test_a_fast_target_neither_jumps_an_obstacle_nor_ends_inside_one():
             assert world.obstacles.clearance(world.target[None])[0] > 0.0, (config, start)
             if overrides is wall:
                 assert world.target[0] < 70.0, (start, world.target)
+
+
+@pytest.mark.parametrize(
+    ("config", "stood_before"), [("point_obstacles", 9), ("source_obstacles", 211)]
+)
+def test_a_fast_target_among_obstacles_reflects_instead_of_standing_still(config, stood_before):
+    """At the speed sweep's 30 m/s a whole step and its reflection off the nearest surface
+    were both often blocked, and the target stood still (seed 1, 300 steps, nodes standing:
+    9 steps in point_obstacles.yaml, 211 in source_obstacles.yaml). Such a step is now
+    taken again in sub-steps no longer than target_clearance, each reflecting where it meets
+    a surface; it keeps its speed, its clearance and stays out of every obstacle."""
+    scenario = load_scenario(ROOT / f"config/{config}.yaml", {"target_speed": 30.0, "seed": 1})
+    world = World(scenario.world_params, scenario.initial_positions())
+    stood = 0
+    for _ in range(300):
+        start = world.target.copy()
+        world.advance(np.zeros_like(world.positions))
+        stood += int(np.array_equal(start, world.target))
+        assert world.obstacles.clearance(world.target[None])[0] >= 2.0, (config, start)
+        assert np.linalg.norm(world.target - start) <= 30.0 + 1e-9
+    assert stood == 0, f"stood still on {stood} of 300 steps (before: {stood_before})"

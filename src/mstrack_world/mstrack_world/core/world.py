@@ -250,7 +250,24 @@ class World:
                 want = np.arctan2(to[1], to[0])
                 err = np.angle(np.exp(1j * (want - self.heading)))
                 self.heading += p.target_path_gain * err
-        pos = self.target + p.dt * self.target_velocity
+        heading = self.heading
+        if self._target_sub_step(p.dt) or not self.has_obstacles or p.target_clearance <= 0.0:
+            return
+        # the whole step and its reflection are both blocked (a fast target among
+        # obstacles): take it again in sub-steps no longer than target_clearance, each
+        # reflecting off the surface it meets, rather than stand still
+        sub_steps = int(np.ceil(p.target_speed * p.dt / p.target_clearance))
+        if sub_steps > 1:
+            self.heading = heading
+            for _ in range(sub_steps):
+                self._target_sub_step(p.dt / sub_steps)
+
+    def _target_sub_step(self, h: float) -> bool:
+        """Move the target straight on for h seconds, reflecting off the obstacles and the
+        field borders; False if both ways are blocked and it stood still."""
+        p = self.params
+        moved = True
+        pos = self.target + h * self.target_velocity
         vel = self.target_velocity
         if self.has_obstacles and self._target_blocked(pos):
             # reflect off the nearest obstacle surface; stay put if that is blocked too
@@ -260,9 +277,10 @@ class World:
             normal = normal / max(np.hypot(*normal), 1e-12)
             if vel @ normal < 0:
                 vel = vel - 2.0 * (vel @ normal) * normal
-            pos = self.target + p.dt * vel
+            pos = self.target + h * vel
             if self._target_blocked(pos):
                 pos = self.target.copy()
+                moved = False
         lo, hi = np.array(p.field[:2]), np.array(p.field[2:])
         reflected = pos.copy()
         for axis in range(2):  # reflect off the field borders
@@ -285,8 +303,10 @@ class World:
                 or self.obstacles.segment_clearance(hit[None], reflected[None])[0] <= 0.0
             ):
                 reflected = self.target.copy()
+                moved = False
         self.target = reflected
         self.heading = float(np.arctan2(vel[1], vel[0]))
+        return moved
 
     def _target_blocked(self, end: np.ndarray) -> bool:
         """Whether the target's step to `end` ends within target_clearance of an obstacle or

@@ -108,3 +108,17 @@ def orphan_shm_segments() -> set[str]:
     if not segments:
         return set()
     return segments - mapped_shm_names()
+
+
+def interrupt_group(proc: subprocess.Popen, tries: int = 6, wait_s: float = 10.0) -> str:
+    """Ctrl-C the process group of `proc` (started with start_new_session) and return its
+    stderr once it exits. A SIGINT that lands in a finaliser is only printed by Python and
+    the program goes on, as at a terminal, so it is sent again (at most `tries` times,
+    `wait_s` apart); the caller kills what is left."""
+    for _ in range(tries):
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            return proc.communicate(timeout=wait_s)[1]
+        except subprocess.TimeoutExpired:
+            continue
+    raise AssertionError(f"process {proc.pid} did not stop after {tries} SIGINTs")

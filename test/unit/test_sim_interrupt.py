@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from helpers_processes import interrupt_group
 
 from mstrack_world.run_record import RunRecorder
 
@@ -37,8 +38,7 @@ def test_ctrl_c_in_a_sim_writes_what_was_recorded_and_exits_130(tmp_path):
     try:
         first = proc.stderr.readline()  # a tenth of the steps has been stepped
         assert first.startswith("step "), first
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        err = interrupt_group(proc)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

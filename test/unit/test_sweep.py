@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers_processes import interrupt_group
 
 import mstrack_world.sweep as sweep_module
 from mstrack_world.cli import main
@@ -271,8 +272,7 @@ def test_ctrl_c_in_a_sweep_ends_it_with_130_and_keeps_the_sweep_held(jobs, tmp_p
     try:
         first = proc.stderr.readline()  # the first tenth of the runs has ended
         assert " runs " in first, first
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
+        err = interrupt_group(proc)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

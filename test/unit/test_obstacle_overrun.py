@@ -26,7 +26,7 @@ FIELD = (0.0, 0.0, 60.0, 60.0)
 WALL = "polygon(10, -5, 14, -5, 14, 65, 10, 65) path(0.5, -30, 0)"
 
 
-def wall_scenario(steps: int = 40):
+def wall_scenario(steps: int = 40, **overrides):
     return load_scenario(
         ROOT / "config" / "point_obstacles.yaml",
         {
@@ -38,6 +38,7 @@ def wall_scenario(steps: int = 40):
             "target_start": [45.0, 30.0],
             "target_speed": 1.0,
             "steps": steps,
+            **overrides,
         },
     )
 

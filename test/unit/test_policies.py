@@ -269,3 +269,17 @@ def test_a_point_target_baseline_with_a_gas_source_is_a_scenario_error(policy):
     with pytest.raises(ScenarioError, match=f"{policy} is a baseline.*allowed with"):
         load_scenario(source, {"policy": policy})
     load_scenario(source, {"policy": policy, "mobile": False})  # static: nobody moves
+
+
+def test_static_nodes_do_not_step_out_of_a_moving_obstacles_way():
+    """`static` is "nobody moves", as `mobile: false` is: with a wall sweeping over a node
+    its nodes stand, and the run equals the immobile one. Before, static nodes stepped out
+    of the wall's way (the idle nodes' obstacle step read `mobile` alone): 17.2 m on steps
+    13-21, 2 collisions against the immobile run's 9."""
+    from test_obstacle_overrun import wall_scenario
+
+    static = simulate(wall_scenario(30, policy="static"))[1]
+    immobile = simulate(wall_scenario(30, mobile=False))[1]
+    assert not np.any(static["moves"]), np.abs(static["moves"]).sum(axis=(1, 2))
+    for key in ("nodes", "moves", "collisions", "estimate"):
+        np.testing.assert_array_equal(static[key], immobile[key], err_msg=key)

@@ -600,11 +600,12 @@ def _idle_motion(
     b = own.shape[0]
     home = own if state.home is None else np.where(np.isnan(state.home), own, state.home)
     limit = p.max_speed * p.dt
-    if p.mobile and p.idle_return:
+    moving = p.motion_policy != "static"  # static: nobody moves, not even out of the way
+    if moving and p.idle_return:
         idle = np.flatnonzero(~steered)
         if idle.size:
             u[idle] = _straight_step(p, own, home[idle], nbrs.pos, edges, view, idle)
-    if p.mobile and view is not None:
+    if moving and view is not None:
         _, stay_ok = keepout_fraction(
             own,
             np.zeros((b, 1, 2)),

@@ -204,6 +204,13 @@ def test_sensor_node_rejects_out_of_range_parameter():
             ["-p", "node_id:=1", "-p", "comm_radius:=30"],
             "with a decimal point, e.g. 30.0",
         ),
+        (
+            # the file's world: section sets steps; ROS 2 alone would keep its 200 and wait
+            # for 25 sensor nodes that never come
+            "mstrack_world.world_node",
+            ["--params-file", CONFIG, "-p", "use_sim_time:=false", "-p", "steps:=0"],
+            "parameter 'steps'",
+        ),
     ],
     ids=[
         "no_node_id",
@@ -214,6 +221,7 @@ def test_sensor_node_rejects_out_of_range_parameter():
         "bad_override",
         "output_dir_holding_a_run",
         "integer_for_a_number",
+        "p_over_the_world_section",
     ],
 )
 def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(

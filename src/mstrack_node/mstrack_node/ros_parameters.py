@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
+import yaml
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import Parameter as ParameterMsg
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
     ParameterUninitializedException,
 )
 from rclpy.node import Node
-from rclpy.parameter import Parameter
+from rclpy.parameter import Parameter, get_parameter_value
 
 from mstrack_node.parameters import ParamSpec, is_box
 
@@ -103,3 +106,76 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
             raise ParameterError(f"parameter '{spec.name}': {value!r}; allowed: {spec.allowed()}")
         values[spec.name] = value
     return values
+
+
+def _ros_arguments(argv: list[str]) -> list[list[str]]:
+    """The tokens of every `--ros-args ... [--]` block of a command line."""
+    blocks: list[list[str]] = []
+    inside = False
+    for arg in argv:
+        if arg == "--ros-args":
+            blocks.append([])
+            inside = True
+        elif arg == "--":
+            inside = False
+        elif inside:
+            blocks[-1].append(arg)
+    return blocks
+
+
+def _options(argv: list[str], names: tuple[str, ...]) -> list[str]:
+    """The values of the ROS options `names` (e.g. `-p`, `--param`) in the --ros-args of argv."""
+    values = []
+    for block in _ros_arguments(argv):
+        for flag, value in zip(block, block[1:], strict=False):
+            if flag in names:
+                values.append(value)
+    return values
+
+
+def node_section_keys(params_file: str, node_name: str) -> set[str]:
+    """The parameter names that the section of `node_name` (`world:` or `/world:`, not the
+    wildcard `/**:`) of a ROS 2 parameter file sets; empty if the file cannot be read."""
+    try:
+        doc = yaml.safe_load(Path(params_file).read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return set()  # rcl has read it already; what it refuses it names itself
+    if not isinstance(doc, dict):
+        return set()
+    keys: set[str] = set()
+    for section, body in doc.items():
+        if str(section).strip("/") != node_name or not isinstance(body, dict):
+            continue
+        params = body.get("ros__parameters")
+        if isinstance(params, dict):
+            keys.update(str(k) for k in params)
+    return keys
+
+
+def shadowed_command_line_parameters(argv: list[str], node_name: str) -> list[Parameter]:
+    """The `-p NAME:=VALUE` of the command line `argv` whose NAME the `node_name:` section of
+    one of its `--params-file`s also sets, as Parameters (typed as `ros2 param set` types a
+    value), for the node's `parameter_overrides`.
+
+    ROS 2 reads `-p` as a wildcard (`/**`) assignment, and a parameter file's section of the
+    node itself takes precedence over wildcards whatever their order: `world_node --ros-args
+    --params-file config/point_target.yaml -p step_period_s:=0.2` would silently keep the
+    file's `world: step_period_s: 0.0`. Given as overrides, the command line wins."""
+    node = node_name
+    for remap in _options(argv, ("-r", "--remap")):
+        if remap.startswith("__node:="):
+            node = remap.split(":=", 1)[1]
+    in_section: set[str] = set()
+    for params_file in _options(argv, ("--params-file",)):
+        in_section |= node_section_keys(params_file, node)
+    found: dict[str, Parameter] = {}
+    for assignment in _options(argv, ("-p", "--param")):
+        name, sep, text = assignment.partition(":=")
+        if not sep or name not in in_section:
+            continue
+        try:
+            value = get_parameter_value(text)
+            found[name] = Parameter.from_parameter_msg(ParameterMsg(name=name, value=value))
+        except yaml.YAMLError:  # rcl took it; as text, the declaration names a wrong type
+            found[name] = Parameter(name, Parameter.Type.STRING, text)
+    return list(found.values())

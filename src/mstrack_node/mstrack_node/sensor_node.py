@@ -40,7 +40,11 @@ from mstrack_node.core.tracker import (
 )
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
 from mstrack_node.radio import LossyReceiver, capped_params
-from mstrack_node.ros_parameters import ParameterError, declare_parameters
+from mstrack_node.ros_parameters import (
+    ParameterError,
+    declare_parameters,
+    shadowed_command_line_parameters,
+)
 from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
 
 POSITION_TOLERANCE_M = 1e-6  # rounding allowed beyond the field box and the speed limit
@@ -92,7 +96,11 @@ class SensorNode(Node):
         """`node_id` names the node before its parameters are read; the `node_id` parameter,
         when given, takes precedence (as with `ros2 run ... -p node_id:=N`)."""
         fallback = node_id if node_id is not None else _node_id_from_argv(sys.argv)
-        super().__init__(wire.sensor_node_name(max(fallback, 0)), **kwargs)
+        name = wire.sensor_node_name(max(fallback, 0))
+        # a -p that the parameter file's own section of this node would override wins
+        overrides = shadowed_command_line_parameters(sys.argv, name)
+        overrides += kwargs.pop("parameter_overrides", None) or []
+        super().__init__(name, parameter_overrides=overrides, **kwargs)
         shared = declare_parameters(self, SHARED_PARAMETERS)
         own = declare_parameters(self, NODE_PARAMETERS)
         self.node_id = int(own["node_id"]) if own["node_id"] >= 0 else fallback

@@ -43,7 +43,11 @@ from mstrack_msgs_py.records import ReportColumns as Rep
 from mstrack_msgs_py.records import validate_reports
 from mstrack_node.core.tracker import NodeState
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
-from mstrack_node.ros_parameters import ParameterError, declare_parameters
+from mstrack_node.ros_parameters import (
+    ParameterError,
+    declare_parameters,
+    shadowed_command_line_parameters,
+)
 from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor, spin_until
 from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
 from mstrack_world.core.planner import apply_plan, fisher_plan
@@ -115,8 +119,12 @@ DRAIN_S = 5.0  # longest wait for the sensor nodes' final diagnostics (and for e
 class WorldNode(Node):
     """The world; see the module docstring."""
 
-    def __init__(self, **kwargs) -> None:
-        super().__init__(wire.WORLD_NODE_NAME, **kwargs)
+    def __init__(self, argv: list[str] | None = None, **kwargs) -> None:
+        """`argv`: the process's command line, whose `-p` assignments win over the parameter
+        file's `world:` section (see `shadowed_command_line_parameters`)."""
+        overrides = shadowed_command_line_parameters(argv or [], wire.WORLD_NODE_NAME)
+        overrides += kwargs.pop("parameter_overrides", None) or []
+        super().__init__(wire.WORLD_NODE_NAME, parameter_overrides=overrides, **kwargs)
         shared = declare_parameters(self, SHARED_PARAMETERS)
         world = declare_parameters(self, WORLD_PARAMETERS)
         own = declare_parameters(self, WORLD_NODE_PARAMETERS)
@@ -729,15 +737,17 @@ def _invalid(counts: dict[str, int]) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of `ros2 run mstrack_world world_node`."""
-    return run_stopped_by_signals("world_node", args, _serve)
+    argv = sys.argv if args is None else args
+    return run_stopped_by_signals("world_node", args, lambda stop: _serve(argv, stop))
 
 
-def _serve(stop: StopRequest) -> int:
-    """Run the world until the end of the run or a stop; the exit code."""
+def _serve(argv: list[str], stop: StopRequest) -> int:
+    """Run the world of the command line `argv` until the end of the run or a stop; the
+    exit code."""
     node = None
     code = 0
     try:
-        node = WorldNode()
+        node = WorldNode(argv)
         executor = make_executor()
         executor.add_node(node)
         spin_until(executor, node.done, stop=stop)

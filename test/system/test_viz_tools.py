@@ -327,6 +327,23 @@ def test_topics_nodes_echo_hz(talker):
     assert r.returncode == 2 and "--domain-id" in r.stderr
 
 
+def test_hz_says_no_new_messages_once_the_publisher_has_gone():
+    """`mstrack hz` used to go on printing the last window's rate (50 Hz) every second after
+    the topic's only publisher had ended; `ros2 topic hz` says "no new messages"."""
+    talker = _start([sys.executable, str(TALKER), "/systest/ending", "50"])
+    hz = _start([*MSTRACK, "hz", "/systest/ending", "--duration", "12"])
+    try:
+        _wait_line(hz, "average rate", timeout=60)
+        assert _stop(talker) is not None
+        out, err = hz.communicate(timeout=60)
+        lines = [ln for ln in out.splitlines() if ln.strip()]
+        assert hz.returncode == 0, err
+        assert lines[-1] == "no new messages", out  # the last second saw no message
+    finally:
+        _stop(talker)
+        _stop(hz)
+
+
 def _free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

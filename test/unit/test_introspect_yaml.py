@@ -4,7 +4,7 @@ import yaml
 from geometry_msgs.msg import TwistStamped
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from mstrack_world.introspect import message_to_yaml, rate_statistics
+from mstrack_world.introspect import message_to_yaml, rate_report, rate_statistics
 
 
 def test_nested_message_and_arrays():
@@ -22,3 +22,13 @@ def test_nested_message_and_arrays():
 def test_rate_statistics():
     rate, lo, hi, sd = rate_statistics([0.0, 0.1, 0.2, 0.3])
     assert abs(rate - 10.0) < 1e-9 and abs(lo - 0.1) < 1e-9 and sd < 1e-9
+
+
+def test_rate_report_says_no_new_messages_once_the_topic_stops():
+    """The window keeps the last stamps after the publisher has gone: its rate (10 Hz here)
+    must not be printed as if the topic went on (it was, every second, for ever)."""
+    stamps = [0.0, 0.1, 0.2, 0.3]
+    assert rate_report(stamps, new_messages=3).startswith("average rate: 10.000")
+    assert "window: 3" in rate_report(stamps, new_messages=3)
+    assert rate_report(stamps, new_messages=0) == "no new messages"
+    assert rate_report([0.0], new_messages=1) == "no new messages"

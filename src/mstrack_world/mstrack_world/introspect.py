@@ -155,6 +155,19 @@ def rate_statistics(stamps: list[float]) -> tuple[float, float, float, float]:
     return 1.0 / gaps.mean(), gaps.min(), gaps.max(), gaps.std()
 
 
+def rate_report(stamps: list[float], new_messages: int) -> str:
+    """What `hz` prints once a second: the rate over the window of receive `stamps`, or,
+    as `ros2 topic hz` does, "no new messages" when none came since the last report (the
+    window still holds the old ones, whose rate would read as if the topic went on)."""
+    rate, lo, hi, sd = rate_statistics(stamps)
+    if new_messages == 0 or math.isnan(rate):
+        return "no new messages"
+    return (
+        f"average rate: {rate:.3f}\n\tmin: {lo:.3f}s max: {hi:.3f}s "
+        f"std dev: {sd:.5f}s window: {len(stamps) - 1}"
+    )
+
+
 def hz(
     topic: str,
     window: int = 100,
@@ -171,29 +184,25 @@ def hz(
             print(f"mstrack hz: error: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT
         stamps: deque[float] = deque(maxlen=window + 1)
+        received = [0]  # messages so far
+
+        def on_message(_data: bytes) -> None:
+            stamps.append(time.monotonic())
+            received[0] += 1
+
         s.node.create_subscription(
-            cls,
-            topic,
-            lambda _data: stamps.append(time.monotonic()),
-            subscription_qos(s.node, topic),
-            raw=True,
+            cls, topic, on_message, subscription_qos(s.node, topic), raw=True
         )
         end = time.monotonic() + duration_s if duration_s > 0 else math.inf
         next_report = time.monotonic() + 1.0
+        reported = 0  # messages received by the last report
         try:
             while s.stop.running() and time.monotonic() < end:
                 s.executor.spin_once(timeout_sec=0.1)
                 if time.monotonic() >= next_report:
                     next_report += 1.0
-                    rate, lo, hi, sd = rate_statistics(list(stamps))
-                    if math.isnan(rate):
-                        print("no new messages", flush=True)
-                    else:
-                        print(
-                            f"average rate: {rate:.3f}\n\tmin: {lo:.3f}s max: {hi:.3f}s "
-                            f"std dev: {sd:.5f}s window: {len(stamps) - 1}",
-                            flush=True,
-                        )
+                    print(rate_report(list(stamps), received[0] - reported), flush=True)
+                    reported = received[0]
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
     return 0

@@ -245,6 +245,35 @@ def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(
     assert (held / "summary.json").read_text() == "{}\n"
 
 
+def test_world_by_hand_that_no_sensor_node_joins_exits_1(tmp_path):
+    """A world started by hand whose sensor nodes never come up ends after
+    startup_timeout_s with an error, nothing written, and code 1 (it was 0, as for a run)."""
+    out = tmp_path / "out"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mstrack_world.world_node",
+            "--ros-args",
+            "--params-file",
+            CONFIG,
+            "-p",
+            "use_sim_time:=false",
+            "-p",
+            "startup_timeout_s:=1.0",
+            "-p",
+            f"output_dir:={out}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 1, res.stderr
+    assert "no sensor node came up before startup_timeout_s" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("command", ["run", "sim"])
 @pytest.mark.parametrize(
     ("args", "named"),

@@ -177,6 +177,7 @@ class WorldNode(Node):
         self.final_diagnostics: set[int] = set()
         self.last_reporters: set[int] = set()
         self.step = 0
+        self.started = False  # step 0 began: false when no node came up or every one ended
         self.phase = "startup"
         self.phase_deadline = time.monotonic() + self.startup_timeout_s
         self.reports: dict[int, np.ndarray] = {}
@@ -488,6 +489,7 @@ class WorldNode(Node):
 
     # ----------------------------------------------------------------- lockstep
     def _start(self) -> None:
+        self.started = True
         self.wall_start = time.perf_counter()
         self.absent_at_start = np.flatnonzero(~self.ready).tolist()
         self.catching_up = set(self.absent_at_start)
@@ -751,6 +753,8 @@ def _serve(argv: list[str], stop: StopRequest) -> int:
         executor = make_executor()
         executor.add_node(node)
         spin_until(executor, node.done, stop=stop)
+        if not node.started:  # no sensor node came up: nothing ran, nothing is written
+            code = 1
     except ParameterError as exc:
         print(f"world_node: {exc}", file=sys.stderr)
         code = 2

@@ -211,6 +211,17 @@ def test_sensor_node_rejects_out_of_range_parameter():
             ["--params-file", CONFIG, "-p", "use_sim_time:=false", "-p", "steps:=0"],
             "parameter 'steps'",
         ),
+        (
+            # rclpy ignores a name nobody declares: the world ran in lockstep, silently
+            "mstrack_world.world_node",
+            ["--params-file", CONFIG, "-p", "step_perod_s:=0.2"],
+            "parameter 'step_perod_s': unknown to node 'world' (did you mean step_period_s?)",
+        ),
+        (
+            "mstrack_node.sensor_node",
+            ["--params-file", CONFIG, "-p", "node_id:=1", "-p", "nois_var:=0.2"],
+            "parameter 'nois_var': unknown to node 'sensor_1' (did you mean noise_var?)",
+        ),
     ],
     ids=[
         "no_node_id",
@@ -222,6 +233,8 @@ def test_sensor_node_rejects_out_of_range_parameter():
         "output_dir_holding_a_run",
         "integer_for_a_number",
         "p_over_the_world_section",
+        "misspelt_world_parameter",
+        "misspelt_sensor_parameter",
     ],
 )
 def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Iterable
 from pathlib import Path
@@ -133,9 +134,9 @@ def _options(argv: list[str], names: tuple[str, ...]) -> list[str]:
     return values
 
 
-def node_section_keys(params_file: str, node_name: str) -> set[str]:
-    """The parameter names that the section of `node_name` (`world:` or `/world:`, not the
-    wildcard `/**:`) of a ROS 2 parameter file sets; empty if the file cannot be read."""
+def node_section_keys(params_file: str, node_name: str, wildcard: bool = False) -> set[str]:
+    """The parameter names that the section of `node_name` (`world:` or `/world:`; with
+    `wildcard` also `/**:`) of a ROS 2 parameter file sets; empty if it cannot be read."""
     try:
         doc = yaml.safe_load(Path(params_file).read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError):
@@ -144,12 +145,45 @@ def node_section_keys(params_file: str, node_name: str) -> set[str]:
         return set()
     keys: set[str] = set()
     for section, body in doc.items():
-        if str(section).strip("/") != node_name or not isinstance(body, dict):
+        mine = str(section).strip("/") == node_name or (wildcard and section == "/**")
+        if not mine or not isinstance(body, dict):
             continue
         params = body.get("ros__parameters")
         if isinstance(params, dict):
             keys.update(str(k) for k in params)
     return keys
+
+
+def _node_name(argv: list[str], default: str) -> str:
+    """The node's name: `default`, or what `-r __node:=NAME` on the command line makes it."""
+    node = default
+    for remap in _options(argv, ("-r", "--remap")):
+        if remap.startswith("__node:="):
+            node = remap.split(":=", 1)[1]
+    return node
+
+
+def refuse_unknown_parameters(node: Node, argv: list[str]) -> None:
+    """ParameterError naming a parameter that the command line `argv` gives `node` (a `-p`,
+    or a key of its own or the wildcard section of a `--params-file`) but that the node
+    does not declare: rclpy ignores such a name, so a misspelt `-p step_perod_s:=0.2`
+    would run as if it were not there. Names the nearest declared ones, and all of them."""
+    name = node.get_name()
+    given = {a.partition(":=")[0] for a in _options(argv, ("-p", "--param"))}
+    for params_file in _options(argv, ("--params-file",)):
+        given |= node_section_keys(params_file, name, wildcard=True)
+    # qos_overrides.* are declared only for publishers that allow them (rclpy's feature)
+    unknown = sorted(
+        k for k in given if not node.has_parameter(k) and not k.startswith("qos_overrides.")
+    )
+    if not unknown:
+        return
+    known = sorted(node.list_parameters([], 0).names)  # depth 0: every declared name
+    near = difflib.get_close_matches(unknown[0], known, n=3)
+    hint = f" (did you mean {' or '.join(near)}?)" if near else ""
+    raise ParameterError(
+        f"parameter '{unknown[0]}': unknown to node '{name}'{hint}; allowed: " + ", ".join(known)
+    )
 
 
 def shadowed_command_line_parameters(argv: list[str], node_name: str) -> list[Parameter]:
@@ -161,10 +195,7 @@ def shadowed_command_line_parameters(argv: list[str], node_name: str) -> list[Pa
     node itself takes precedence over wildcards whatever their order: `world_node --ros-args
     --params-file config/point_target.yaml -p step_period_s:=0.2` would silently keep the
     file's `world: step_period_s: 0.0`. Given as overrides, the command line wins."""
-    node = node_name
-    for remap in _options(argv, ("-r", "--remap")):
-        if remap.startswith("__node:="):
-            node = remap.split(":=", 1)[1]
+    node = _node_name(argv, node_name)
     in_section: set[str] = set()
     for params_file in _options(argv, ("--params-file",)):
         in_section |= node_section_keys(params_file, node)

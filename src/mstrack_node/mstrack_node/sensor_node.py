@@ -43,6 +43,7 @@ from mstrack_node.radio import LossyReceiver, capped_params
 from mstrack_node.ros_parameters import (
     ParameterError,
     declare_parameters,
+    refuse_unknown_parameters,
     shadowed_command_line_parameters,
 )
 from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
@@ -103,6 +104,7 @@ class SensorNode(Node):
         super().__init__(name, parameter_overrides=overrides, **kwargs)
         shared = declare_parameters(self, SHARED_PARAMETERS)
         own = declare_parameters(self, NODE_PARAMETERS)
+        refuse_unknown_parameters(self, sys.argv)
         self.node_id = int(own["node_id"]) if own["node_id"] >= 0 else fallback
         if self.node_id < 0:
             raise ParameterError(

@@ -46,6 +46,7 @@ from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
 from mstrack_node.ros_parameters import (
     ParameterError,
     declare_parameters,
+    refuse_unknown_parameters,
     shadowed_command_line_parameters,
 )
 from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor, spin_until
@@ -128,6 +129,7 @@ class WorldNode(Node):
         shared = declare_parameters(self, SHARED_PARAMETERS)
         world = declare_parameters(self, WORLD_PARAMETERS)
         own = declare_parameters(self, WORLD_NODE_PARAMETERS)
+        refuse_unknown_parameters(self, argv or [])
         self.scenario = Scenario(path=own["scenario_name"], shared=shared, world=world)
         try:
             check_consistency(self.scenario)

@@ -258,6 +258,43 @@ def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(
     assert (held / "summary.json").read_text() == "{}\n"
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_world_by_hand_stops_on_a_signal_without_a_fatal_callback(sig, tmp_path):
+    """A world started by hand, waiting for its nodes, ends with code 130 on SIGINT/SIGTERM
+    and no traceback: the stop used to be raised inside its tick callback, which rclpy
+    logged as "[FATAL] Exception in 'timers' callback" with the signal handler's stack."""
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mstrack_world.world_node",
+            "--ros-args",
+            "--params-file",
+            CONFIG,
+            "-p",
+            "use_sim_time:=false",
+            "-p",
+            f"output_dir:={tmp_path / 'out'}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert wait_for_stop_handlers(proc, timeout_s=60), proc.stdout.read()
+        time.sleep(2.0)  # into the spin, where the tick runs 100 times a second
+        assert proc.poll() is None
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 130, out
+        assert "interrupted" in out
+        assert "Traceback" not in out and "Exception in" not in out and "FATAL" not in out, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
+
+
 def test_world_by_hand_that_no_sensor_node_joins_exits_1(tmp_path):
     """A world started by hand whose sensor nodes never come up ends after
     startup_timeout_s with an error, nothing written, and code 1 (it was 0, as for a run)."""

@@ -742,7 +742,12 @@ def _invalid(counts: dict[str, int]) -> int:
 def main(args: list[str] | None = None) -> int:
     """Entry point of `ros2 run mstrack_world world_node`."""
     argv = sys.argv if args is None else args
-    return run_stopped_by_signals("world_node", args, lambda stop: _serve(argv, stop))
+    # a stop signal only sets a flag that spin_until checks twice a second: raised as a
+    # KeyboardInterrupt it landed in a callback (the 100 Hz tick), which rclpy logged as
+    # "[FATAL] Exception in 'timers' callback" with a traceback on every Ctrl-C
+    return run_stopped_by_signals(
+        "world_node", args, lambda stop: _serve(argv, stop), interrupt=False
+    )
 
 
 def _serve(argv: list[str], stop: StopRequest) -> int:

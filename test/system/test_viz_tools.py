@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 from helpers_bags import CLOCK, TRANSIENT_LOCAL, VOLATILE, clock_bytes, offered_qos
-from helpers_processes import wait_for_stop_handlers
+from helpers_processes import processes_mentioning, wait_for_stop_handlers, wait_for_text
 
 from mstrack_world.bag import BagError, BagWriter, TopicSpec, bag_info, open_reader, read_messages
 from mstrack_world.launcher import RunOptions, launch
@@ -160,6 +160,42 @@ def test_run_with_bag_records_every_topic_and_report_draws_it(run_dir):
     )
     assert r.returncode == 2 and "exists already" in r.stderr
     assert (out / "bag" / "bag.mcap").read_bytes() == before
+
+
+def test_a_killed_mstrack_run_leaves_no_recorder_behind(run_dir):
+    """SIGKILL of `mstrack run --bag` mid-run: the world and the sensor nodes end with the
+    run, and the recorder, which never ends by itself, closes the bag and ends with its
+    parent (it used to record for ever, holding its shared memory, the bag never closed)."""
+    out = run_dir
+    launcher = _start(
+        [
+            *MSTRACK,
+            "run",
+            SCENARIO,
+            "--out",
+            str(out),
+            "--nodes",
+            "4",
+            "--steps",
+            "40",
+            "--set",
+            "step_period_s=0.1",
+            "--bag",
+            "--quiet",
+        ]
+    )
+    try:
+        assert wait_for_text(out / "logs" / "world.log", "starting", timeout_s=120), "no start"
+        launcher.kill()
+        launcher.wait(timeout=30)
+        deadline = time.monotonic() + 60
+        while processes_mentioning(str(out)) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert not processes_mentioning(str(out)), "processes of the killed run live on"
+        info = bag_info(out / "bag")  # closed: metadata.yaml written, no reindex needed
+        assert {t.name: t.count for t in info.topics}["/clock"] > 0
+    finally:
+        _stop(launcher)
 
 
 def test_run_without_viz_publishes_no_viewer_topics(run_dir):

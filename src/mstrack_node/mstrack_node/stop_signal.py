@@ -10,6 +10,7 @@ handlers, these instead, and rclpy shut down only by the main thread.
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import sys
@@ -63,6 +64,13 @@ class StopRequest:
     def running(self) -> bool:
         """Neither a stop signal nor an rclpy shutdown so far."""
         return not self.requested and rclpy.ok()
+
+
+def parent_alive(parent_pid: int | None) -> bool:
+    """False once the process whose pid was `parent_pid` (this one's parent when it started)
+    is no longer this process's parent: it has ended (the orphan is re-parented). Always
+    True for None."""
+    return parent_pid is None or os.getppid() == parent_pid
 
 
 @contextmanager

@@ -12,6 +12,7 @@ As a process: `python -m mstrack_world.foxglove_bridge [--port 8765]`; it prints
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
@@ -19,7 +20,7 @@ import foxglove
 from rclpy.executors import ExternalShutdownException
 
 from mstrack_node.sensor_node import make_executor
-from mstrack_node.stop_signal import rclpy_stopped_by_signals
+from mstrack_node.stop_signal import parent_alive, rclpy_stopped_by_signals
 from mstrack_world.bag import message_definition
 from mstrack_world.graph import RawTopicFollower
 from mstrack_world.launcher import FOXGLOVE_HOST as HOST
@@ -44,8 +45,10 @@ class FoxgloveBridge(RawTopicFollower):
         self.channels[topic].log(bytes(data), log_time=time.time_ns())
 
 
-def serve(port: int = DEFAULT_PORT) -> int:
-    """Serve until SIGINT/SIGTERM; returns an exit code."""
+def serve(port: int = DEFAULT_PORT, stop_with_parent: bool = False) -> int:
+    """Serve until SIGINT/SIGTERM, with `stop_with_parent` also until the process that
+    started this one ends (mstrack run killed); returns an exit code."""
+    parent = os.getppid() if stop_with_parent else None
     try:
         server = foxglove.start_server(name="mstrack", host=HOST, port=port)
     except Exception as exc:  # the SDK raises its own error types for bind failures
@@ -57,7 +60,7 @@ def serve(port: int = DEFAULT_PORT) -> int:
         node = FoxgloveBridge()
         executor.add_node(node)
         try:
-            while stop.running():
+            while stop.running() and parent_alive(parent):
                 executor.spin_once(timeout_sec=0.2)
         except ExternalShutdownException:
             pass
@@ -71,8 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the bridge process."""
     p = argparse.ArgumentParser(prog="mstrack_world.foxglove_bridge")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help="TCP port (0: any free one)")
+    p.add_argument("--stop-with-parent", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    return serve(args.port)
+    return serve(args.port, args.stop_with_parent)
 
 
 if __name__ == "__main__":

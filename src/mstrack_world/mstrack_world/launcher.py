@@ -113,7 +113,12 @@ def world_command(params_file: Path) -> list[str]:
 
 def recorder_command(bag_dir: Path) -> list[str]:
     """Command line of the recorder process of `mstrack run --bag`."""
-    return [sys.executable, "-m", "mstrack_world.recorder", "--all", "-o", str(bag_dir)]
+    # --stop-with-parent: if mstrack run is killed (SIGKILL), the recorder closes the bag and
+    # ends instead of recording for ever (world and sensor nodes end with the run)
+    return [
+        *(sys.executable, "-m", "mstrack_world.recorder", "--all", "-o", str(bag_dir)),
+        "--stop-with-parent",
+    ]
 
 
 FOXGLOVE_HOST = "127.0.0.1"  # where the Foxglove bridge listens
@@ -122,7 +127,10 @@ BRIDGE_START_TIMEOUT_S = 60.0  # for the bridge to listen, before the other proc
 
 def foxglove_command(port: int) -> list[str]:
     """Command line of the Foxglove bridge process of `mstrack run --foxglove`."""
-    return [sys.executable, "-m", "mstrack_world.foxglove_bridge", "--port", str(port)]
+    return [
+        *(sys.executable, "-m", "mstrack_world.foxglove_bridge", "--port", str(port)),
+        "--stop-with-parent",  # ends with mstrack run, also a killed one
+    ]
 
 
 def port_problem(port: int, host: str = FOXGLOVE_HOST) -> str | None:

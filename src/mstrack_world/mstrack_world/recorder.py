@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import faulthandler
+import os
 import sys
 import time
 from pathlib import Path
@@ -23,7 +24,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor
-from mstrack_node.stop_signal import rclpy_stopped_by_signals
+from mstrack_node.stop_signal import parent_alive, rclpy_stopped_by_signals
 from mstrack_world.bag import BagError, BagWriter, TopicSpec, check_new_bag_dir, qos_from_rclpy
 from mstrack_world.graph import (
     DISCOVERY_TIMEOUT_S,
@@ -70,8 +71,11 @@ def record(
     all_topics: bool,
     discovery_timeout_s: float = DISCOVERY_TIMEOUT_S,
     announce: bool = True,
+    stop_with_parent: bool = False,
 ) -> int:
-    """Record until SIGINT/SIGTERM (or the context shuts down); returns an exit code.
+    """Record until SIGINT/SIGTERM (or the context shuts down), with `stop_with_parent` also
+    until the process that started this one ends (`mstrack run --bag` killed: the recorder
+    never ends by itself); returns an exit code.
 
     Bad input (a bag folder that exists, an unwritable place, a topic without publishers)
     is reported on stderr with exit code 2 before anything is written. Once the bag is
@@ -79,13 +83,19 @@ def record(
     every thread's stack (Fast DDS's teardown deadlock, README "One node by hand").
     """
     try:
-        return _record(out, topics, all_topics, discovery_timeout_s, announce)
+        parent = os.getppid() if stop_with_parent else None
+        return _record(out, topics, all_topics, discovery_timeout_s, announce, parent)
     finally:
         faulthandler.cancel_dump_traceback_later()  # _record's executor is gone by now
 
 
 def _record(
-    out: Path, topics: list[str], all_topics: bool, discovery_timeout_s: float, announce: bool
+    out: Path,
+    topics: list[str],
+    all_topics: bool,
+    discovery_timeout_s: float,
+    announce: bool,
+    parent: int | None,
 ) -> int:
     if not topics and not all_topics:
         print("record: error: name one or more topics or give --all", file=sys.stderr)
@@ -123,7 +133,7 @@ def _record(
             executor.add_node(node)
             if announce:
                 print("recording", flush=True)
-            while stop.running():
+            while stop.running() and parent_alive(parent):
                 executor.spin_once(timeout_sec=0.2)
                 node.tick()
         except (KeyboardInterrupt, ExternalShutdownException):
@@ -166,9 +176,18 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the recorder process."""
-    args = build_parser("mstrack_world.recorder").parse_args(argv)
-    return record(args.output, args.topics, args.all, args.discovery_timeout)
+    """Entry point of the recorder process; `--stop-with-parent` (mstrack run's) closes the
+    bag and ends it when the process that started it ends."""
+    p = build_parser("mstrack_world.recorder")
+    p.add_argument("--stop-with-parent", action="store_true", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    return record(
+        args.output,
+        args.topics,
+        args.all,
+        args.discovery_timeout,
+        stop_with_parent=args.stop_with_parent,
+    )
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ passed. The nodes are the same; only the world's pacing differs.
 from __future__ import annotations
 
 import faulthandler
+import os
 import queue
 import sys
 import threading
@@ -389,6 +390,23 @@ class WorldNode(Node):
                     f"node {i}'s process ended before the start: not waiting for it"
                 )
 
+    def _print_progress(self) -> None:
+        """`progress k K` on stdout for mstrack run; if nobody reads it any more (mstrack run
+        killed), stop printing and go on: the run ends as planned, the record is written and
+        the sensor nodes hear the end (a BrokenPipeError here used to kill the world and
+        leave every sensor process waiting for ever)."""
+        try:
+            print(f"progress {self.step} {self.steps}", flush=True)
+        except OSError as exc:  # BrokenPipeError, or the pipe's reader is gone otherwise
+            self.progress = False
+            devnull = os.open(os.devnull, os.O_WRONLY)  # nor fail at exit, flushing stdout
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+            self.get_logger().warn(
+                f"cannot print progress any more ({exc.strerror}): mstrack run is gone? "
+                "The run goes on to its end"
+            )
+
     def _on_tick(self) -> None:
         now = time.monotonic()
         if self.phase == "startup":
@@ -583,7 +601,7 @@ class WorldNode(Node):
         self.pending = (self.step * self.dt, target, positions, moves, alive, extras)
         self.step += 1
         if self.progress:
-            print(f"progress {self.step} {self.steps}", flush=True)
+            self._print_progress()
         if self.period:
             now = time.monotonic()
             if self.step == 1:  # the schedule starts with step 1, now

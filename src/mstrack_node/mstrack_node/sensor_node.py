@@ -8,6 +8,7 @@ report (radio uplink) and its control input. Topics and fields: mstrack_msgs_py/
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import faulthandler
 import os
 import sys
@@ -60,6 +61,7 @@ LATE_HELLOS = 5
 # within 30 s of the end of its run; Fast DDS 2.14 can deadlock at teardown, README "One node
 # by hand"); the world node and the recorder use it too
 TEARDOWN_LIMIT_S = 15.0
+WORLD_WATCH_PERIOD_S = 0.5  # how often a node checks that its world is still there
 
 NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
@@ -133,6 +135,9 @@ class SensorNode(Node):
             max_step=self.params.max_speed * self.params.dt,
         )
         self._diag_sent: tuple[int, int] = (-1, -1)
+        # GIDs of the observation writers there were when this node took the world's first
+        # observation (the world's among them); empty before, and after the world has gone
+        self.world_writers: set[bytes] = set()
 
         self.uplink = self.create_publisher(Float64MultiArray, wire.UPLINK_TOPIC, wire.UPLINK_QOS)
         self.diagnostics = self.create_publisher(
@@ -154,9 +159,45 @@ class SensorNode(Node):
             self.create_subscription(
                 LaserScan, wire.scan_topic(self.node_id), self._on_scan, wire.LOCKSTEP_QOS
             )
-        self._hello = self.create_timer(
-            own["hello_period_s"], self._say_hello, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._hello = self.create_timer(own["hello_period_s"], self._say_hello, clock=steady)
+        self.create_timer(WORLD_WATCH_PERIOD_S, self._watch_world, clock=steady)
+
+    def _observation_writers(self) -> set[bytes]:
+        """GIDs of the writers matched on this node's observation topic."""
+        infos = self.get_publishers_info_by_topic(self.obs_sub.topic_name)
+        return {bytes(info.endpoint_gid) for info in infos}
+
+    def _watch_world(self) -> None:
+        """Start afresh once the world this node took part in has gone (its observation
+        writer unmatched: the world process ended or was killed): fresh state and radio, no
+        step taken, hellos again, so that a world started again (by hand) finds the node
+        ready. Before, the node stopped saying hello after its first bundle for good, kept its
+        last step (the new world's step 0 would have been stale), and a new world waited
+        startup_timeout_s for nodes that were running all along. The writers are told apart
+        by their GIDs: a world that was killed stays matched until its lease ends (20 s), by
+        when a new one may well be matched too."""
+        if not self.world_writers or self.world_writers & self._observation_writers():
+            return
+        self.world_writers = set()
+        if self.last_step < 0 and self.steps_done == 0:
+            return
+        self.get_logger().warn(
+            f"the world has gone (after step {self.last_step}): waiting for a world to "
+            "start again, with a fresh state"
         )
+        self.state = NodeState.initial(1)
+        self.pending = None
+        self.reported = False
+        self.scans = {}
+        self.last_step = -1
+        self.last_xy = None
+        self.steps_done = 0
+        self.late_hellos = 0
+        self.dropped.clear()
+        self._diag_sent = (-1, -1)
+        self.radio = dataclasses.replace(self.radio, last_heard={}, dropped=0)
+        self._hello.reset()
 
     def _drop(self, reason: str, detail: str = "") -> None:
         self.dropped[reason] += 1
@@ -243,6 +284,7 @@ class SensorNode(Node):
             return
         step = row[Obs.STEP]
         if step == wire.END_OF_RUN_STEP:
+            self.world_writers = set()  # a world that ends as planned has not "gone"
             self._publish_diagnostics(final=True)
             if self.exit_at_end and not self.done.done():
                 self.done.set_result(self.steps_done)
@@ -278,6 +320,8 @@ class SensorNode(Node):
                 return
         self.last_step = int(step)
         self.last_xy = xy
+        if not self.world_writers:
+            self.world_writers = self._observation_writers()
         self.pending = row
         self._publish_diagnostics()
         self.reported = False

@@ -1,0 +1,47 @@
+"""Integration: a world that goes (its process ended or killed) and is started again, with
+the sensor nodes running all along (by hand: README "One node by hand"). The nodes start
+afresh and say hello again, so the new world starts with all of them; before, they kept
+their last step and no longer said hello, and the new world waited startup_timeout_s for
+them and ended with "no sensor node came up"."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from helpers_in_process import nodes_in_process, spin_until_done, world_node
+
+from mstrack_world.scenario import load_scenario
+
+pytestmark = pytest.mark.integration
+
+NODES = 3
+GUARD_S = 90.0
+
+
+def test_sensor_nodes_join_a_world_started_again():
+    scenario = load_scenario(
+        "config/point_target.yaml",
+        {"nodes": NODES, "steps": 8, "startup_timeout_s": 15.0},
+    )
+    with nodes_in_process(scenario, NODES, max_nodes=NODES) as (world, sensors, executor, ctx):
+        guard = time.monotonic() + GUARD_S
+        while world.step < 3:
+            assert time.monotonic() < guard, "the first world did not step"
+            executor.spin_once(timeout_sec=0.01)
+        executor.remove_node(world)  # its process is gone: its writers with it
+        world.destroy_node()
+        pause = time.monotonic() + 1.5  # a process started again takes seconds to come up
+        while time.monotonic() < pause:
+            executor.spin_once(timeout_sec=0.05)
+        again = world_node(scenario, ctx)
+        executor.add_node(again)
+        try:
+            assert spin_until_done(executor, again.done, guard - time.monotonic()), "no end"
+            assert again.started, "the new world never started: no node said hello"
+            assert again.absent_at_start == [] and not again.failed
+            assert len(again.recorder.rows["t"]) == 8  # every step
+            assert all(s.steps_done > 0 for s in sensors)
+        finally:
+            executor.remove_node(again)
+            again.destroy_node()

@@ -204,6 +204,24 @@ def test_sensor_node_rejects_out_of_range_parameter():
             ["-p", "node_id:=1", "-p", "comm_radius:=30"],
             "with a decimal point, e.g. 30.0",
         ),
+        (
+            # the file's world: section sets steps; ROS 2 alone would keep its 200 and wait
+            # for 25 sensor nodes that never come
+            "mstrack_world.world_node",
+            ["--params-file", CONFIG, "-p", "use_sim_time:=false", "-p", "steps:=0"],
+            "parameter 'steps'",
+        ),
+        (
+            # rclpy ignores a name nobody declares: the world ran in lockstep, silently
+            "mstrack_world.world_node",
+            ["--params-file", CONFIG, "-p", "step_perod_s:=0.2"],
+            "parameter 'step_perod_s': unknown to node 'world' (did you mean step_period_s?)",
+        ),
+        (
+            "mstrack_node.sensor_node",
+            ["--params-file", CONFIG, "-p", "node_id:=1", "-p", "nois_var:=0.2"],
+            "parameter 'nois_var': unknown to node 'sensor_1' (did you mean noise_var?)",
+        ),
     ],
     ids=[
         "no_node_id",
@@ -214,6 +232,9 @@ def test_sensor_node_rejects_out_of_range_parameter():
         "bad_override",
         "output_dir_holding_a_run",
         "integer_for_a_number",
+        "p_over_the_world_section",
+        "misspelt_world_parameter",
+        "misspelt_sensor_parameter",
     ],
 )
 def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(
@@ -235,6 +256,72 @@ def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(
     assert complaint in res.stderr and "allowed" in res.stderr, res.stderr
     assert "Traceback" not in res.stderr
     assert (held / "summary.json").read_text() == "{}\n"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_world_by_hand_stops_on_a_signal_without_a_fatal_callback(sig, tmp_path):
+    """A world started by hand, waiting for its nodes, ends with code 130 on SIGINT/SIGTERM
+    and no traceback: the stop used to be raised inside its tick callback, which rclpy
+    logged as "[FATAL] Exception in 'timers' callback" with the signal handler's stack."""
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mstrack_world.world_node",
+            "--ros-args",
+            "--params-file",
+            CONFIG,
+            "-p",
+            "use_sim_time:=false",
+            "-p",
+            f"output_dir:={tmp_path / 'out'}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert wait_for_stop_handlers(proc, timeout_s=60), proc.stdout.read()
+        time.sleep(2.0)  # into the spin, where the tick runs 100 times a second
+        assert proc.poll() is None
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 130, out
+        assert "interrupted" in out
+        assert "Traceback" not in out and "Exception in" not in out and "FATAL" not in out, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
+
+
+def test_world_by_hand_that_no_sensor_node_joins_exits_1(tmp_path):
+    """A world started by hand whose sensor nodes never come up ends after
+    startup_timeout_s with an error, nothing written, and code 1 (it was 0, as for a run)."""
+    out = tmp_path / "out"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mstrack_world.world_node",
+            "--ros-args",
+            "--params-file",
+            CONFIG,
+            "-p",
+            "use_sim_time:=false",
+            "-p",
+            "startup_timeout_s:=1.0",
+            "-p",
+            f"output_dir:={out}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 1, res.stderr
+    assert "no sensor node came up before startup_timeout_s" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("command", ["run", "sim"])

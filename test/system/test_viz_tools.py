@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 from helpers_bags import CLOCK, TRANSIENT_LOCAL, VOLATILE, clock_bytes, offered_qos
-from helpers_processes import wait_for_stop_handlers
+from helpers_processes import processes_mentioning, wait_for_stop_handlers, wait_for_text
 
 from mstrack_world.bag import BagError, BagWriter, TopicSpec, bag_info, open_reader, read_messages
 from mstrack_world.launcher import RunOptions, launch
@@ -160,6 +160,42 @@ def test_run_with_bag_records_every_topic_and_report_draws_it(run_dir):
     )
     assert r.returncode == 2 and "exists already" in r.stderr
     assert (out / "bag" / "bag.mcap").read_bytes() == before
+
+
+def test_a_killed_mstrack_run_leaves_no_recorder_behind(run_dir):
+    """SIGKILL of `mstrack run --bag` mid-run: the world and the sensor nodes end with the
+    run, and the recorder, which never ends by itself, closes the bag and ends with its
+    parent (it used to record for ever, holding its shared memory, the bag never closed)."""
+    out = run_dir
+    launcher = _start(
+        [
+            *MSTRACK,
+            "run",
+            SCENARIO,
+            "--out",
+            str(out),
+            "--nodes",
+            "4",
+            "--steps",
+            "40",
+            "--set",
+            "step_period_s=0.1",
+            "--bag",
+            "--quiet",
+        ]
+    )
+    try:
+        assert wait_for_text(out / "logs" / "world.log", "starting", timeout_s=120), "no start"
+        launcher.kill()
+        launcher.wait(timeout=30)
+        deadline = time.monotonic() + 60
+        while processes_mentioning(str(out)) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert not processes_mentioning(str(out)), "processes of the killed run live on"
+        info = bag_info(out / "bag")  # closed: metadata.yaml written, no reindex needed
+        assert {t.name: t.count for t in info.topics}["/clock"] > 0
+    finally:
+        _stop(launcher)
 
 
 def test_run_without_viz_publishes_no_viewer_topics(run_dir):
@@ -325,6 +361,23 @@ def test_topics_nodes_echo_hz(talker):
     assert r.returncode == 2 and "/systest/nope does not exist" in r.stderr
     r = run("echo", "/systest/data", "--domain-id", "999")
     assert r.returncode == 2 and "--domain-id" in r.stderr
+
+
+def test_hz_says_no_new_messages_once_the_publisher_has_gone():
+    """`mstrack hz` used to go on printing the last window's rate (50 Hz) every second after
+    the topic's only publisher had ended; `ros2 topic hz` says "no new messages"."""
+    talker = _start([sys.executable, str(TALKER), "/systest/ending", "50"])
+    hz = _start([*MSTRACK, "hz", "/systest/ending", "--duration", "12"])
+    try:
+        _wait_line(hz, "average rate", timeout=60)
+        assert _stop(talker) is not None
+        out, err = hz.communicate(timeout=60)
+        lines = [ln for ln in out.splitlines() if ln.strip()]
+        assert hz.returncode == 0, err
+        assert lines[-1] == "no new messages", out  # the last second saw no message
+    finally:
+        _stop(talker)
+        _stop(hz)
 
 
 def _free_port():

@@ -19,6 +19,7 @@ passed. The nodes are the same; only the world's pacing differs.
 from __future__ import annotations
 
 import faulthandler
+import os
 import queue
 import sys
 import threading
@@ -43,7 +44,12 @@ from mstrack_msgs_py.records import ReportColumns as Rep
 from mstrack_msgs_py.records import validate_reports
 from mstrack_node.core.tracker import NodeState
 from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
-from mstrack_node.ros_parameters import ParameterError, declare_parameters
+from mstrack_node.ros_parameters import (
+    ParameterError,
+    declare_parameters,
+    refuse_unknown_parameters,
+    shadowed_command_line_parameters,
+)
 from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor, spin_until
 from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
 from mstrack_world.core.planner import apply_plan, fisher_plan
@@ -115,11 +121,16 @@ DRAIN_S = 5.0  # longest wait for the sensor nodes' final diagnostics (and for e
 class WorldNode(Node):
     """The world; see the module docstring."""
 
-    def __init__(self, **kwargs) -> None:
-        super().__init__(wire.WORLD_NODE_NAME, **kwargs)
+    def __init__(self, argv: list[str] | None = None, **kwargs) -> None:
+        """`argv`: the process's command line, whose `-p` assignments win over the parameter
+        file's `world:` section (see `shadowed_command_line_parameters`)."""
+        overrides = shadowed_command_line_parameters(argv or [], wire.WORLD_NODE_NAME)
+        overrides += kwargs.pop("parameter_overrides", None) or []
+        super().__init__(wire.WORLD_NODE_NAME, parameter_overrides=overrides, **kwargs)
         shared = declare_parameters(self, SHARED_PARAMETERS)
         world = declare_parameters(self, WORLD_PARAMETERS)
         own = declare_parameters(self, WORLD_NODE_PARAMETERS)
+        refuse_unknown_parameters(self, argv or [])
         self.scenario = Scenario(path=own["scenario_name"], shared=shared, world=world)
         try:
             check_consistency(self.scenario)
@@ -169,6 +180,7 @@ class WorldNode(Node):
         self.final_diagnostics: set[int] = set()
         self.last_reporters: set[int] = set()
         self.step = 0
+        self.started = False  # step 0 began: false when no node came up or every one ended
         self.phase = "startup"
         self.phase_deadline = time.monotonic() + self.startup_timeout_s
         self.reports: dict[int, np.ndarray] = {}
@@ -378,6 +390,23 @@ class WorldNode(Node):
                     f"node {i}'s process ended before the start: not waiting for it"
                 )
 
+    def _print_progress(self) -> None:
+        """`progress k K` on stdout for mstrack run; if nobody reads it any more (mstrack run
+        killed), stop printing and go on: the run ends as planned, the record is written and
+        the sensor nodes hear the end (a BrokenPipeError here used to kill the world and
+        leave every sensor process waiting for ever)."""
+        try:
+            print(f"progress {self.step} {self.steps}", flush=True)
+        except OSError as exc:  # BrokenPipeError, or the pipe's reader is gone otherwise
+            self.progress = False
+            devnull = os.open(os.devnull, os.O_WRONLY)  # nor fail at exit, flushing stdout
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+            self.get_logger().warn(
+                f"cannot print progress any more ({exc.strerror}): mstrack run is gone? "
+                "The run goes on to its end"
+            )
+
     def _on_tick(self) -> None:
         now = time.monotonic()
         if self.phase == "startup":
@@ -480,6 +509,7 @@ class WorldNode(Node):
 
     # ----------------------------------------------------------------- lockstep
     def _start(self) -> None:
+        self.started = True
         self.wall_start = time.perf_counter()
         self.absent_at_start = np.flatnonzero(~self.ready).tolist()
         self.catching_up = set(self.absent_at_start)
@@ -571,7 +601,7 @@ class WorldNode(Node):
         self.pending = (self.step * self.dt, target, positions, moves, alive, extras)
         self.step += 1
         if self.progress:
-            print(f"progress {self.step} {self.steps}", flush=True)
+            self._print_progress()
         if self.period:
             now = time.monotonic()
             if self.step == 1:  # the schedule starts with step 1, now
@@ -730,18 +760,27 @@ def _invalid(counts: dict[str, int]) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of `ros2 run mstrack_world world_node`."""
-    return run_stopped_by_signals("world_node", args, _serve)
+    argv = sys.argv if args is None else args
+    # a stop signal only sets a flag that spin_until checks twice a second: raised as a
+    # KeyboardInterrupt it landed in a callback (the 100 Hz tick), which rclpy logged as
+    # "[FATAL] Exception in 'timers' callback" with a traceback on every Ctrl-C
+    return run_stopped_by_signals(
+        "world_node", args, lambda stop: _serve(argv, stop), interrupt=False
+    )
 
 
-def _serve(stop: StopRequest) -> int:
-    """Run the world until the end of the run or a stop; the exit code."""
+def _serve(argv: list[str], stop: StopRequest) -> int:
+    """Run the world of the command line `argv` until the end of the run or a stop; the
+    exit code."""
     node = None
     code = 0
     try:
-        node = WorldNode()
+        node = WorldNode(argv)
         executor = make_executor()
         executor.add_node(node)
         spin_until(executor, node.done, stop=stop)
+        if not node.started:  # no sensor node came up: nothing ran, nothing is written
+            code = 1
     except ParameterError as exc:
         print(f"world_node: {exc}", file=sys.stderr)
         code = 2

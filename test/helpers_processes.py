@@ -122,3 +122,17 @@ def interrupt_group(proc: subprocess.Popen, tries: int = 6, wait_s: float = 10.0
         except subprocess.TimeoutExpired:
             continue
     raise AssertionError(f"process {proc.pid} did not stop after {tries} SIGINTs")
+
+
+def interrupt_after_progress(proc: subprocess.Popen, expect: str) -> str:
+    """Wait for the first progress line on the stderr of `proc` (it must contain `expect`),
+    Ctrl-C its group (`interrupt_group`) and return the rest of its stderr; kill the group
+    if anything failed."""
+    try:
+        first = proc.stderr.readline()
+        assert expect in first, first
+        return interrupt_group(proc)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()

@@ -258,24 +258,23 @@ def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(
     assert (held / "summary.json").read_text() == "{}\n"
 
 
+def world_by_hand(*assignments: str) -> list[str]:
+    """The command of a world node started by hand on CONFIG, in wall time, with the
+    `-p` assignments given."""
+    command = [sys.executable, "-m", "mstrack_world.world_node", "--ros-args"]
+    command += ["--params-file", CONFIG, "-p", "use_sim_time:=false"]
+    for assignment in assignments:
+        command += ["-p", assignment]
+    return command
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_world_by_hand_stops_on_a_signal_without_a_fatal_callback(sig, tmp_path):
     """A world started by hand, waiting for its nodes, ends with code 130 on SIGINT/SIGTERM
     and no traceback: the stop used to be raised inside its tick callback, which rclpy
     logged as "[FATAL] Exception in 'timers' callback" with the signal handler's stack."""
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "mstrack_world.world_node",
-            "--ros-args",
-            "--params-file",
-            CONFIG,
-            "-p",
-            "use_sim_time:=false",
-            "-p",
-            f"output_dir:={tmp_path / 'out'}",
-        ],
+        world_by_hand(f"output_dir:={tmp_path / 'out'}"),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -300,20 +299,7 @@ def test_world_by_hand_that_no_sensor_node_joins_exits_1(tmp_path):
     startup_timeout_s with an error, nothing written, and code 1 (it was 0, as for a run)."""
     out = tmp_path / "out"
     res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "mstrack_world.world_node",
-            "--ros-args",
-            "--params-file",
-            CONFIG,
-            "-p",
-            "use_sim_time:=false",
-            "-p",
-            "startup_timeout_s:=1.0",
-            "-p",
-            f"output_dir:={out}",
-        ],
+        world_by_hand("startup_timeout_s:=1.0", f"output_dir:={out}"),
         capture_output=True,
         text=True,
         timeout=60,

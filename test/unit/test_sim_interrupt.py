@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from helpers_processes import interrupt_group
+from helpers_processes import interrupt_after_progress
 
 from mstrack_world.run_record import RunRecorder
 
@@ -35,14 +35,7 @@ def test_ctrl_c_in_a_sim_writes_what_was_recorded_and_exits_130(tmp_path):
     """It used to end in a traceback and write nothing."""
     out = tmp_path / "interrupted"
     proc = _sim(out, 2000)
-    try:
-        first = proc.stderr.readline()  # a tenth of the steps has been stepped
-        assert first.startswith("step "), first
-        err = interrupt_group(proc)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    err = interrupt_after_progress(proc, "step ")  # once a tenth of the steps is stepped
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     summary = json.loads((out / "summary.json").read_text())

@@ -7,7 +7,6 @@ import csv
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import warnings
@@ -15,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers_processes import interrupt_group
+from helpers_processes import interrupt_after_progress
 
 import mstrack_world.sweep as sweep_module
 from mstrack_world.cli import main
@@ -269,14 +268,7 @@ def test_ctrl_c_in_a_sweep_ends_it_with_130_and_keeps_the_sweep_held(jobs, tmp_p
         start_new_session=True,
         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
     )
-    try:
-        first = proc.stderr.readline()  # the first tenth of the runs has ended
-        assert " runs " in first, first
-        err = interrupt_group(proc)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    err = interrupt_after_progress(proc, " runs ")  # once a tenth of the runs has ended
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     assert re.search(r"interrupted after \d+ of 20 runs; nothing written", err), err

@@ -40,7 +40,8 @@ def test_mean_ci_is_the_student_t_interval():
     half = 2.7764451051977987 * np.sqrt(2.5) / np.sqrt(5)
     assert (m, n) == (3.0, 5)
     assert lo == pytest.approx(3 - half, rel=1e-12) and hi == pytest.approx(3 + half, rel=1e-12)
-    assert mean_ci([2.0, float("nan"), None]) == (2.0, 2.0, 2.0, 1)
+    m, lo, hi, n = mean_ci([2.0, float("nan"), None])
+    assert (m, n) == (2.0, 1) and np.isnan(lo) and np.isnan(hi)
     assert np.isnan(mean_ci([])[0])
 
 
@@ -170,6 +171,15 @@ def test_cli_sweep_writes_csv_and_png(tmp_path):
     assert len(rows) == 10 and {r["policy"] for r in rows} == {"paper", "static"}
     assert all(float(r["distance_m_mean"]) == 0.0 for r in rows if r["policy"] == "static")
     assert (out / "sweep.png").stat().st_size > 10_000
+    # runs.csv: a row per value, policy and seed, each naming its x as sweep.csv does, and
+    # the mean of a value's two seeds is sweep.csv's mean
+    runs = list(csv.DictReader(open(out / "runs.csv")))
+    assert len(runs) == 20 and {r["kind"] for r in runs} == {"speed"}
+    for row in rows:
+        mine = [r for r in runs if r["x"] == row["x"] and r["policy"] == row["policy"]]
+        assert sorted(int(r["seed"]) for r in mine) == [1, 2]
+        rmse = np.mean([float(r["rmse_m"]) for r in mine])
+        assert rmse == pytest.approx(float(row["rmse_m_mean"]), rel=1e-12)
     # the same folder again: refused, the sweep it holds kept, unless --overwrite
     held = (out / "sweep.csv").read_bytes()
     again = ["sweep", "speed", CONFIG, "--seeds", "1", "--steps", "3", "--out", str(out)]

@@ -111,14 +111,15 @@ SWEEPS: dict[str, tuple[str, Callable[[Scenario], list[SweepValue]]]] = {
 
 def mean_ci(values: Iterable[float], confidence: float = 0.95) -> tuple[float, float, float, int]:
     """(mean, lower, upper, n) of the finite values: mean +- t_{(1+c)/2, n-1} s / sqrt(n),
-    s the sample standard deviation; the interval is the mean itself for n = 1."""
+    s the sample standard deviation; one value has no interval (lower and upper NaN: a
+    single seed says nothing about the spread)."""
     x = np.array([v for v in values if v is not None and np.isfinite(v)], float)
     n = x.size
     if n == 0:
         return float("nan"), float("nan"), float("nan"), 0
     m = float(x.mean())
     if n == 1:
-        return m, m, m, 1
+        return m, float("nan"), float("nan"), 1
     half = float(student_t.ppf(0.5 + confidence / 2.0, n - 1) * x.std(ddof=1) / math.sqrt(n))
     return m, m - half, m + half, n
 
@@ -338,14 +339,22 @@ def write_csv(path: Path, kind: str, rows: list[dict[str, Any]]) -> None:
             w.writerow({"kind": kind, **{k: _fmt(v) for k, v in row.items()}})
 
 
-def write_runs_csv(path: Path, tasks: list[Task], results: list[dict[str, Any]]) -> None:
-    """DIR/runs.csv: every run's measures (one row per value, policy and seed)."""
+def write_runs_csv(
+    path: Path,
+    kind: str,
+    values: list[SweepValue],
+    tasks: list[Task],
+    results: list[dict[str, Any]],
+) -> None:
+    """DIR/runs.csv: every run's measures (one row per value, policy and seed), each row
+    with the swept x value as sweep.csv has it and the value's index."""
     keys = list(results[0].keys())
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["value_index", "policy", "seed", *keys])
+        w.writerow(["kind", "x", "value_index", "policy", "seed", *keys])
         for t, r in zip(tasks, results, strict=True):
-            w.writerow([t.value, t.policy, t.seed, *(_fmt(r[k]) for k in keys)])
+            row = [kind, _fmt(values[t.value].x), t.value, t.policy, t.seed]
+            w.writerow(row + [_fmt(r[k]) for k in keys])
 
 
 def _fmt(v: Any) -> Any:
@@ -395,6 +404,7 @@ def plot(path: Path, kind: str, rows: list[dict[str, Any]]) -> None:
 def write_sweep_files(
     out: Path,
     kind: str,
+    values: list[SweepValue],
     tasks: list[Task],
     results: list[dict[str, Any]],
     rows: list[dict[str, Any]],
@@ -406,7 +416,7 @@ def write_sweep_files(
     temporary = {name: out / f".{name}.tmp{Path(name).suffix}" for name in SWEEP_FILES}
     try:
         write_csv(temporary["sweep.csv"], kind, rows)
-        write_runs_csv(temporary["runs.csv"], tasks, results)
+        write_runs_csv(temporary["runs.csv"], kind, values, tasks, results)
         plot(temporary["sweep.png"], kind, rows)
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # the renames go together
         try:
@@ -436,7 +446,7 @@ def sweep(
     start = time.monotonic()
     results = execute(tasks, jobs, progress)
     rows = aggregate(values, tasks, results)
-    write_sweep_files(out, kind, tasks, results, rows)
+    write_sweep_files(out, kind, values, tasks, results, rows)
     if progress:
         print(
             f"sweep {kind}: {len(tasks)} runs on {jobs} workers in "

@@ -4,6 +4,7 @@ the project's rows (see `records`) and standard ROS 2 messages. Documented in WI
 from __future__ import annotations
 
 import array
+from collections.abc import Iterable
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -51,6 +52,29 @@ def sensor_node_name(node_id: int) -> str:
 def observation_topic(node_id: int) -> str:
     """World -> sensor: the node's pose and measurement of the step."""
     return f"/mstrack/{sensor_node_name(node_id)}/observation"
+
+
+def observed_node_ids(topic_names: Iterable[str]) -> list[int]:
+    """The node ids of the observation topics among `topic_names` (`observation_topic`),
+    sorted: the nodes a running world has."""
+    ids = set()
+    for name in topic_names:
+        head, sep, tail = name.partition("/mstrack/sensor_")
+        number, slash, rest = tail.partition("/")
+        if not head and sep and slash and rest == "observation" and number.isdigit():
+            ids.add(int(number))
+    return sorted(ids)
+
+
+def id_ranges(ids: list[int]) -> str:
+    """Sorted ids as runs: [0, 1, 2, 5] -> "0..2, 5"."""
+    runs: list[list[int]] = []
+    for i in ids:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ", ".join(f"{a}..{b}" if b > a else f"{a}" for a, b in runs)
 
 
 def cmd_topic(node_id: int) -> str:

@@ -62,6 +62,9 @@ LATE_HELLOS = 5
 # by hand"); the world node and the recorder use it too
 TEARDOWN_LIMIT_S = 15.0
 WORLD_WATCH_PERIOD_S = 0.5  # how often a node checks that its world is still there
+# a world that is up (its downlink matched) without this node's observation topic this
+# long: the node says so (node_id not among the world's nodes?) instead of waiting silently
+NOT_IN_WORLD_WARN_S = 10.0
 
 NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
@@ -138,6 +141,7 @@ class SensorNode(Node):
         # GIDs of the observation writers there were when this node took the world's first
         # observation (the world's among them); empty before, and after the world has gone
         self.world_writers: set[bytes] = set()
+        self._unobserved_since: float | None = None  # world up, own observations unmatched
 
         self.uplink = self.create_publisher(Float64MultiArray, wire.UPLINK_TOPIC, wire.UPLINK_QOS)
         self.diagnostics = self.create_publisher(
@@ -235,8 +239,10 @@ class SensorNode(Node):
             return
         # Only once this side has matched the world: the world starts when every node said
         # hello, and a message sent before the reader matched the writer is lost (volatile).
+        observed = self.obs_sub.get_publisher_count() > 0
+        self._warn_unless_observed(observed)
         if (
-            self.obs_sub.get_publisher_count() == 0
+            not observed
             or self.downlink_sub.get_publisher_count() == 0
             or self.cmd.get_subscription_count() == 0
         ):
@@ -247,6 +253,41 @@ class SensorNode(Node):
         row[0, Rep.STEP] = wire.HELLO_STEP
         row[0, Rep.NOISE_VAR] = 1.0
         self.uplink.publish(wire.reports_msg(row))
+
+    def _warn_unless_observed(self, observed: bool) -> None:
+        """Say so when a world has been up for NOT_IN_WORLD_WARN_S (its downlink matched) but
+        nothing publishes this node's observations: most often a node_id that is not one of
+        the world's nodes, which used to wait silently for ever."""
+        if observed or self.downlink_sub.get_publisher_count() == 0:
+            self._unobserved_since = None
+            return
+        now = time.monotonic()
+        if self._unobserved_since is None:
+            self._unobserved_since = now
+        if now - self._unobserved_since < NOT_IN_WORLD_WARN_S:
+            return
+        topic = self.obs_sub.topic_name
+        names = (name for name, _ in self.get_topic_names_and_types())  # this reader's too
+        ids = [
+            i
+            for i in wire.observed_node_ids(names)
+            if self.count_publishers(wire.observation_topic(i)) > 0
+        ]
+        if self.node_id in ids:
+            why = "the topic exists but has not matched this node yet (discovery, or QoS)"
+        elif ids:
+            why = (
+                f"node_id {self.node_id} is not one of the world's nodes, which are "
+                f"{wire.id_ranges(ids)}: give this node one of those ids, or the world's "
+                "scenario more nodes"
+            )
+        else:
+            why = "no observation topic of any node exists yet"
+        self.get_logger().warn(
+            f"a world is running (the downlink is matched) but nothing has published {topic} "
+            f"for {now - self._unobserved_since:.0f} s: {why}",
+            throttle_duration_sec=NOT_IN_WORLD_WARN_S,
+        )
 
     def _publish_diagnostics(self, final: bool = False) -> None:
         """This node's drop counts (WIRE.md, "Diagnostics"), when they changed, and always

@@ -209,6 +209,56 @@ def test_grid_initial_estimate_finds_the_target_from_three_sensors():
         assert np.all(np.linalg.eigvalsh(cov[0]) > 0)
 
 
+def test_a_wide_sensing_range_zooms_the_start_grid_to_the_brute_force_posterior():
+    """At r_s = 1000 m the first grid is spaced 62.5 m, far wider than the posterior (its
+    spacing^2 / 12 alone was 325 m^2 a axis, over lost_variance: every track released at
+    once); zoomed, the moments match a 0.05 m brute-force grid around the truth (the
+    likelihood is nil beyond it), and at r_s = 25 m nothing changes (no zoom)."""
+    rng = np.random.default_rng(31)
+    for _ in range(5):
+        truth = rng.uniform(40, 80, 2)
+        sensors = ring(truth, 3, rng.uniform(6, 14), rng.uniform(0, 2 * np.pi))
+        var = np.full(3, 0.1)
+        z = amplitude(truth, sensors, A) + rng.normal(size=3) * np.sqrt(0.1)
+        ones = np.ones((1, 3), bool)
+        readings = Readings(sensors[None], z[None], var[None], ones, ones)
+        mean, cov = grid_initial_estimate(sensors[:1], readings, A, 1000.0, 5.0)
+        offsets = np.arange(-6.0, 6.0 + 1e-9, 0.05)
+        gx, gy = np.meshgrid(offsets, offsets, indexing="ij")
+        px, py = truth[0] + gx.ravel()[None], truth[1] + gy.ravel()[None]
+        loglik = estimation.grid_loglik(px, py, readings, A, 1000.0)[0]
+        w = np.exp(loglik - loglik.max())
+        w /= w.sum()
+        ref = np.array([(w * px[0]).sum(), (w * py[0]).sum()])
+        dev = np.stack([px[0], py[0]], axis=-1) - ref
+        ref_cov = (w[:, None, None] * dev[:, :, None] * dev[:, None, :]).sum(axis=0)
+        assert w[np.abs(dev).max(axis=1) > 5.0].sum() < 1e-6  # the window holds it all
+        # the last grid's spacing is at most the paper-range grid's (START_SPACING_M), whose
+        # own resolution (spacing^2 / 12 a axis) the covariance carries, as the r_s = 25 m
+        # start does: the grid's mean is off the exact one by less than its claimed sd
+        off = mean[0, :2] - ref
+        assert off @ np.linalg.solve(cov[0, :2, :2], off) < 1.0
+        extra = np.linalg.eigvalsh(cov[0, :2, :2] - ref_cov)
+        assert np.all(extra > -0.1 * np.abs(ref_cov).max())
+        assert np.all(extra < estimation.START_SPACING_M**2 / 12.0)
+        assert cov[0, 0, 0] + cov[0, 1, 1] < 100.0  # lost_variance of the configs
+
+
+def test_a_start_grid_as_fine_as_the_papers_is_not_zoomed(monkeypatch):
+    """r_s = 25 m (spacing START_SPACING_M): one grid, as before the zoom existed."""
+    calls = []
+    real = estimation.grid_loglik
+    monkeypatch.setattr(estimation, "grid_loglik", lambda *a, **k: calls.append(1) or real(*a, **k))
+    sensors = ring(np.array([60.0, 60.0]), 3, 8.0)
+    z = amplitude(np.array([60.0, 60.0]), sensors, A)
+    ones = np.ones((1, 3), bool)
+    readings = Readings(sensors[None], z[None], np.full((1, 3), 0.1), ones, ones)
+    grid_initial_estimate(sensors[:1], readings, A, 25.0, 5.0)
+    assert len(calls) == 1
+    grid_initial_estimate(sensors[:1], readings, A, 100.0, 5.0)
+    assert len(calls) > 2
+
+
 def test_grid_initial_estimate_excludes_silent_sensor_discs():
     """A present but silent sensor rules out its sensing disc: one detector plus a silent
     neighbour put the mass on the side away from the silent one."""

@@ -661,6 +661,11 @@ def grid_update(
     return out_mean, symmetrize(out_cov)
 
 
+# the start grid's spacing at the paper's 25 m sensing range (33 points across +-25 m); a
+# wider range's grid is zoomed until it is as fine (`grid_initial_estimate`)
+START_SPACING_M = 50.0 / 32.0
+
+
 def grid_initial_estimate(
     centre: np.ndarray,
     readings: Readings,
@@ -675,16 +680,64 @@ def grid_initial_estimate(
     half-width `sensing_radius`; each detecting sensor contributes its Gaussian amplitude
     likelihood and a hard sensing-range limit, each present but silent sensor rules out its
     sensing disc. Velocity starts at zero with standard deviation `speed_sd`.
+
+    A grid spaced wider than START_SPACING_M (a sensing range above 25 m) that does not
+    resolve its posterior (as `grid_update` judges it) is followed by one zoomed to +-6 sd
+    of that posterior, inside the square, up to MAX_GRIDS grids: at 1000 m the 62.5 m
+    spacing alone (its spacing^2 / 12 on each axis) exceeded lost_variance, so every track
+    was released as soon as it started.
     """
-    offsets = np.linspace(-sensing_radius, sensing_radius, cells)
-    gx, gy = np.meshgrid(offsets, offsets, indexing="ij")
-    grid = centre[:, None, :] + np.stack([gx.ravel(), gy.ravel()], axis=-1)[None]  # (B,G,2)
+    b = centre.shape[0]
+    mean_pos = centre.astype(float)
+    half = np.full(b, float(sensing_radius))
+    cov_pos = np.zeros((b, 2, 2))
+    rows = np.arange(b)  # the rows still zooming
+    for _ in range(MAX_GRIDS):
+        m, c, spacing = _start_grid_moments(
+            mean_pos[rows], half[rows], centre[rows], readings.take(rows), a, sensing_radius, cells
+        )
+        mean_pos[rows], cov_pos[rows] = m, c
+        cell_cov = np.eye(2) * (spacing**2 / 12.0)[:, None, None]
+        zoom = (spacing > START_SPACING_M * (1.0 + 1e-12)) & (
+            _spacing_over_sd(cell_cov, c) > RESOLVED_SPACING_SD
+        )
+        half[rows] = ZOOM_SPAN_SD * np.sqrt(np.linalg.eigvalsh(c)[:, -1])
+        rows = rows[zoom]
+        if rows.size == 0:
+            break
+    mean = np.zeros((b, 4))
+    mean[:, :2] = mean_pos
+    cov = np.zeros((b, 4, 4))
+    cov[:, :2, :2] = cov_pos
+    cov[:, 2, 2] = cov[:, 3, 3] = speed_sd**2
+    return mean, cov
+
+
+def _start_grid_moments(
+    middle: np.ndarray,
+    half: np.ndarray,
+    centre: np.ndarray,
+    readings: Readings,
+    a: float,
+    sensing_radius: float,
+    cells: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position mean (B,2), covariance (B,2,2) with the grid's own resolution, and spacing
+    (B,) of the start posterior on the square grid of half-width `half` (B,) around
+    `middle` (B,2); the prior is uniform on the square of half-width `sensing_radius`
+    around `centre` (B,2), which points beyond it do not weigh."""
+    offsets = np.linspace(-half, half, cells, axis=-1)  # (B,cells)
+    gx = np.repeat(offsets, cells, axis=1)
+    gy = np.tile(offsets, (1, cells))
+    grid = middle[:, None, :] + np.stack([gx, gy], axis=-1)  # (B,G,2)
+    spacing = offsets[:, 1] - offsets[:, 0]
+    outside = np.any(np.abs(grid - centre[:, None, :]) > sensing_radius * (1.0 + 1e-12), axis=-1)
     loglik = grid_loglik(grid[..., 0], grid[..., 1], readings, a, sensing_radius)
+    loglik[outside] = -np.inf
     # where the ranges leave a sliver thinner than a cell that no grid point hits (all of
     # loglik is -inf), every range limit widened by half a cell diagonal
     empty = np.flatnonzero(~np.isfinite(np.max(loglik, axis=1)))
     if empty.size:
-        slack = (offsets[1] - offsets[0]) / np.sqrt(2.0)
         loglik[empty] = grid_loglik(
             grid[empty, :, 0],
             grid[empty, :, 1],
@@ -692,21 +745,22 @@ def grid_initial_estimate(
             a,
             sensing_radius,
             "relaxed",
-            slack,
+            spacing[empty] / np.sqrt(2.0),
         )
+        loglik[empty] = np.where(outside[empty], -np.inf, loglik[empty])
     best = np.max(loglik, axis=1, keepdims=True)
     best = np.where(np.isfinite(best), best, 0.0)
     w = np.exp(loglik - best)
     total = w.sum(axis=1, keepdims=True)
-    # ranges that contradict each other even so: a uniform posterior over the square
-    w = np.where(total > 0, w / np.where(total > 0, total, 1.0), 1.0 / w.shape[1])
+    # ranges that contradict each other even so: a uniform posterior over the grid's points
+    # inside the square
+    inside = (~outside).astype(float)
+    uniform = inside / inside.sum(axis=1, keepdims=True)
+    w = np.where(total > 0, w / np.where(total > 0, total, 1.0), uniform)
     mean_pos = (w[..., None] * grid).sum(axis=1)
     dev = grid - mean_pos[:, None, :]
-    cell = offsets[1] - offsets[0]
-    cov_pos = (w[..., None, None] * outer(dev, dev)).sum(axis=1) + np.eye(2) * cell**2 / 12.0
-    mean = np.zeros((centre.shape[0], 4))
-    mean[:, :2] = mean_pos
-    cov = np.zeros((centre.shape[0], 4, 4))
-    cov[:, :2, :2] = cov_pos
-    cov[:, 2, 2] = cov[:, 3, 3] = speed_sd**2
-    return mean, cov
+    cell_var = spacing**2 / 12.0
+    cov_pos = (w[..., None, None] * outer(dev, dev)).sum(axis=1) + np.eye(2) * cell_var[
+        :, None, None
+    ]
+    return mean_pos, cov_pos, spacing

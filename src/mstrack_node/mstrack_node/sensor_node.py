@@ -7,47 +7,50 @@ report (radio uplink) and its control input. Topics and fields: mstrack_msgs_py/
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import faulthandler
-import os
-import sys
-import time
-from collections import Counter
+from mstrack_node.start_interrupt import quiet_interrupt_while_starting
 
-import numpy as np
-import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import TwistStamped
-from rclpy.clock import Clock, ClockType
-from rclpy.context import Context
-from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.task import Future
-from sensor_msgs.msg import LaserScan
-from std_msgs.msg import Float64MultiArray
+with quiet_interrupt_while_starting("sensor_node", 0):
+    import argparse
+    import dataclasses
+    import faulthandler
+    import os
+    import sys
+    import time
+    from collections import Counter
 
-from mstrack_msgs_py import wire
-from mstrack_msgs_py.records import ObservationColumns as Obs
-from mstrack_msgs_py.records import ReportColumns as Rep
-from mstrack_msgs_py.records import validate_reports
-from mstrack_node.core.tracker import (
-    NodeState,
-    Scans,
-    compose_reports,
-    neighbours_from_reports,
-    node_step,
-)
-from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
-from mstrack_node.radio import LossyReceiver, capped_params
-from mstrack_node.ros_parameters import (
-    ParameterError,
-    declare_parameters,
-    refuse_unknown_parameters,
-    shadowed_command_line_parameters,
-)
-from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
+    import numpy as np
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped
+    from rclpy.clock import Clock, ClockType
+    from rclpy.context import Context
+    from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.task import Future
+    from sensor_msgs.msg import LaserScan
+    from std_msgs.msg import Float64MultiArray
+
+    from mstrack_msgs_py import wire
+    from mstrack_msgs_py.records import ObservationColumns as Obs
+    from mstrack_msgs_py.records import ReportColumns as Rep
+    from mstrack_msgs_py.records import validate_reports
+    from mstrack_node.core.tracker import (
+        NodeState,
+        Scans,
+        compose_reports,
+        neighbours_from_reports,
+        node_step,
+    )
+    from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
+    from mstrack_node.radio import LossyReceiver, capped_params
+    from mstrack_node.ros_parameters import (
+        ParameterError,
+        declare_parameters,
+        refuse_unknown_parameters,
+        shadowed_command_line_parameters,
+    )
+    from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
 
 POSITION_TOLERANCE_M = 1e-6  # rounding allowed beyond the field box and the speed limit
 LINGER_S = 0.3  # a node keeps spinning this long after the end of the run

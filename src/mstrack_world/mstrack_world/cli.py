@@ -4,27 +4,30 @@ the tools around a run (`record`, `bag`, `topics`, `nodes`, `echo`, `hz`, `repor
 
 from __future__ import annotations
 
-import argparse
-import difflib
-import json
-import os
-import signal
-import sys
-from dataclasses import replace
-from pathlib import Path
+from mstrack_node.start_interrupt import quiet_interrupt_while_starting
 
-import yaml
+with quiet_interrupt_while_starting("mstrack", 130):
+    import argparse
+    import difflib
+    import json
+    import os
+    import signal
+    import sys
+    from dataclasses import replace
+    from pathlib import Path
 
-from mstrack_node.core.tracker import POLICIES
-from mstrack_world import cli_tools
-from mstrack_world.run_record import (
-    RUN_FILES,
-    SWEEP_FILES,
-    ExistingRunError,
-    check_run_dir,
-    recorded_run_files,
-)
-from mstrack_world.scenario import ScenarioError, load_run_scenario, yaml_value
+    import yaml
+
+    from mstrack_node.core.tracker import POLICIES
+    from mstrack_world import cli_tools
+    from mstrack_world.run_record import (
+        RUN_FILES,
+        SWEEP_FILES,
+        ExistingRunError,
+        check_run_dir,
+        recorded_run_files,
+    )
+    from mstrack_world.scenario import ScenarioError, load_run_scenario, yaml_value
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as `mstrack run` ends on Ctrl-C
@@ -371,6 +374,9 @@ def main(argv: list[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # the interpreter's final flush must not fail
         return 128 + signal.SIGPIPE
+    except KeyboardInterrupt:  # before a command's own Ctrl-C handling is in place
+        print("mstrack: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 def _main(argv: list[str] | None) -> int:

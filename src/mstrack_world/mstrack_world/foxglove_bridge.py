@@ -11,19 +11,22 @@ As a process: `python -m mstrack_world.foxglove_bridge [--port 8765]`; it prints
 
 from __future__ import annotations
 
-import argparse
-import os
-import sys
-import time
+from mstrack_node.start_interrupt import quiet_interrupt_while_starting
 
-import foxglove
-from rclpy.executors import ExternalShutdownException
+with quiet_interrupt_while_starting("foxglove_bridge", 0):
+    import argparse
+    import os
+    import sys
+    import time
 
-from mstrack_node.sensor_node import make_executor
-from mstrack_node.stop_signal import parent_alive, rclpy_stopped_by_signals
-from mstrack_world.bag import message_definition
-from mstrack_world.graph import RawTopicFollower
-from mstrack_world.launcher import FOXGLOVE_HOST as HOST
+    import foxglove
+    from rclpy.executors import ExternalShutdownException
+
+    from mstrack_node.sensor_node import make_executor
+    from mstrack_node.stop_signal import parent_alive, rclpy_stopped_by_signals
+    from mstrack_world.bag import message_definition
+    from mstrack_world.graph import RawTopicFollower
+    from mstrack_world.launcher import FOXGLOVE_HOST as HOST
 
 DEFAULT_PORT = 8765
 

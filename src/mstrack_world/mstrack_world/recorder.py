@@ -13,26 +13,29 @@ As a process: `python -m mstrack_world.recorder -o DIR [--all] [TOPIC ...]`; it 
 
 from __future__ import annotations
 
-import argparse
-import faulthandler
-import os
-import sys
-import time
-from pathlib import Path
+from mstrack_node.start_interrupt import quiet_interrupt_while_starting
 
-from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
+with quiet_interrupt_while_starting("recorder", 0):
+    import argparse
+    import faulthandler
+    import os
+    import sys
+    import time
+    from pathlib import Path
 
-from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor
-from mstrack_node.stop_signal import parent_alive, rclpy_stopped_by_signals
-from mstrack_world.bag import BagError, BagWriter, TopicSpec, check_new_bag_dir, qos_from_rclpy
-from mstrack_world.graph import (
-    DISCOVERY_TIMEOUT_S,
-    GraphError,
-    RawTopicFollower,
-    wait_for_topics,
-)
-from mstrack_world.number_option import InRange
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+
+    from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor
+    from mstrack_node.stop_signal import parent_alive, rclpy_stopped_by_signals
+    from mstrack_world.bag import BagError, BagWriter, TopicSpec, check_new_bag_dir, qos_from_rclpy
+    from mstrack_world.graph import (
+        DISCOVERY_TIMEOUT_S,
+        GraphError,
+        RawTopicFollower,
+        wait_for_topics,
+    )
+    from mstrack_world.number_option import InRange
 
 EXIT_BAD_INPUT = 2
 

@@ -18,53 +18,56 @@ passed. The nodes are the same; only the world's pacing differs.
 
 from __future__ import annotations
 
-import faulthandler
-import os
-import queue
-import sys
-import threading
-import time
-from collections import Counter, deque
+from mstrack_node.start_interrupt import quiet_interrupt_while_starting
 
-import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import TwistStamped
-from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
-from rclpy.task import Future
-from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import LaserScan
-from std_msgs.msg import Float64MultiArray
+with quiet_interrupt_while_starting("world_node", 0):
+    import faulthandler
+    import os
+    import queue
+    import sys
+    import threading
+    import time
+    from collections import Counter, deque
 
-from mstrack_msgs_py import wire
-from mstrack_msgs_py.records import ObservationColumns as Obs
-from mstrack_msgs_py.records import ReportColumns as Rep
-from mstrack_msgs_py.records import validate_reports
-from mstrack_node.core.tracker import NodeState
-from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
-from mstrack_node.ros_parameters import (
-    ParameterError,
-    declare_parameters,
-    refuse_unknown_parameters,
-    shadowed_command_line_parameters,
-)
-from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor, spin_until
-from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
-from mstrack_world.core.planner import apply_plan, fisher_plan
-from mstrack_world.core.scene import Scene
-from mstrack_world.core.world import World
-from mstrack_world.reference_sim import node_exits, planner_clearance, world_scans
-from mstrack_world.run_record import (
-    RunRecorder,
-    recorded_run_files,
-    summarize,
-    virtual_record,
-    write_run,
-)
-from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency
-from mstrack_world.visualization import WorldVisualization
+    import numpy as np
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped
+    from rclpy.clock import Clock, ClockType
+    from rclpy.duration import Duration
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+    from rclpy.task import Future
+    from rosgraph_msgs.msg import Clock as ClockMsg
+    from sensor_msgs.msg import LaserScan
+    from std_msgs.msg import Float64MultiArray
+
+    from mstrack_msgs_py import wire
+    from mstrack_msgs_py.records import ObservationColumns as Obs
+    from mstrack_msgs_py.records import ReportColumns as Rep
+    from mstrack_msgs_py.records import validate_reports
+    from mstrack_node.core.tracker import NodeState
+    from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
+    from mstrack_node.ros_parameters import (
+        ParameterError,
+        declare_parameters,
+        refuse_unknown_parameters,
+        shadowed_command_line_parameters,
+    )
+    from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor, spin_until
+    from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
+    from mstrack_world.core.planner import apply_plan, fisher_plan
+    from mstrack_world.core.scene import Scene
+    from mstrack_world.core.world import World
+    from mstrack_world.reference_sim import node_exits, planner_clearance, world_scans
+    from mstrack_world.run_record import (
+        RunRecorder,
+        recorded_run_files,
+        summarize,
+        virtual_record,
+        write_run,
+    )
+    from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency
+    from mstrack_world.visualization import WorldVisualization
 
 WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(

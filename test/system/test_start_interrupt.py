@@ -1,0 +1,42 @@
+"""System: a Ctrl-C that lands while a program is still importing its modules (a second or
+more on a busy machine, before its own signal handling is in place) ends it with one line
+and its exit code, not a traceback through numpy, scipy or rclpy. The interrupt is raised
+deterministically at the import of one of the program's modules."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+# program, the module run as `python -m`, a module it imports while starting, exit code
+PROGRAMS = [
+    ("mstrack", "mstrack_world.cli", "yaml", 130),
+    ("sensor_node", "mstrack_node.sensor_node", "numpy", 0),
+    ("world_node", "mstrack_world.world_node", "numpy", 0),
+    ("recorder", "mstrack_world.recorder", "rclpy", 0),
+    ("foxglove_bridge", "mstrack_world.foxglove_bridge", "foxglove", 0),
+]
+
+INTERRUPT_AT_IMPORT = """
+import runpy, sys
+class InterruptAt:
+    def find_spec(self, name, path=None, target=None):
+        if name == {trigger!r}:
+            raise KeyboardInterrupt
+sys.meta_path.insert(0, InterruptAt())
+sys.argv = [{module!r}]
+runpy.run_module({module!r}, run_name="__main__", alter_sys=True)
+"""
+
+
+@pytest.mark.parametrize(("program", "module", "trigger", "code"), PROGRAMS)
+def test_a_ctrl_c_while_starting_ends_with_one_line(program, module, trigger, code):
+    script = INTERRUPT_AT_IMPORT.format(trigger=trigger, module=module)
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert "Traceback" not in done.stderr, done.stderr
+    assert done.stderr.strip() == f"{program}: interrupted while starting"
+    assert done.returncode == code

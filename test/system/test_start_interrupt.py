@@ -31,7 +31,15 @@ runpy.run_module({module!r}, run_name="__main__", alter_sys=True)
 """
 
 
-@pytest.mark.parametrize(("program", "module", "trigger", "code"), PROGRAMS)
+# the interrupt inside a module another program imports (the sensor node's, whose own
+# guard is nested in the importer's): the program that was starting is named
+NESTED = [
+    ("world_node", "mstrack_world.world_node", "mstrack_node.radio", 0),
+    ("recorder", "mstrack_world.recorder", "mstrack_node.radio", 0),
+]
+
+
+@pytest.mark.parametrize(("program", "module", "trigger", "code"), PROGRAMS + NESTED)
 def test_a_ctrl_c_while_starting_ends_with_one_line(program, module, trigger, code):
     script = INTERRUPT_AT_IMPORT.format(trigger=trigger, module=module)
     done = subprocess.run(

@@ -243,12 +243,9 @@ class SensorNode(Node):
         # Only once this side has matched the world: the world starts when every node said
         # hello, and a message sent before the reader matched the writer is lost (volatile).
         observed = self.obs_sub.get_publisher_count() > 0
-        self._warn_unless_observed(observed)
-        if (
-            not observed
-            or self.downlink_sub.get_publisher_count() == 0
-            or self.cmd.get_subscription_count() == 0
-        ):
+        world_up = self.downlink_sub.get_publisher_count() > 0
+        self._warn_unless_observed(observed, world_up)
+        if not observed or not world_up or self.cmd.get_subscription_count() == 0:
             return
         if self.last_step >= 0:
             self.late_hellos += 1
@@ -257,11 +254,11 @@ class SensorNode(Node):
         row[0, Rep.NOISE_VAR] = 1.0
         self.uplink.publish(wire.reports_msg(row))
 
-    def _warn_unless_observed(self, observed: bool) -> None:
-        """Say so when a world has been up for NOT_IN_WORLD_WARN_S (its downlink matched) but
-        nothing publishes this node's observations: most often a node_id that is not one of
-        the world's nodes, which used to wait silently for ever."""
-        if observed or self.downlink_sub.get_publisher_count() == 0:
+    def _warn_unless_observed(self, observed: bool, world_up: bool) -> None:
+        """Say so when a world has been up (`world_up`: its downlink matched) for
+        NOT_IN_WORLD_WARN_S but nothing publishes this node's observations: most often a
+        node_id that is not one of the world's nodes, which used to wait silently for ever."""
+        if observed or not world_up:
             self._unobserved_since = None
             return
         now = time.monotonic()

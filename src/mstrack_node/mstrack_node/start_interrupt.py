@@ -10,13 +10,22 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+_open_guards = 0  # guards whose block is running: a program's modules import each other's
+
 
 @contextmanager
 def quiet_interrupt_while_starting(program: str, code: int) -> Iterator[None]:
     """Turn a KeyboardInterrupt inside the block into `program: interrupted while starting`
-    and SystemExit(code)."""
+    and SystemExit(code). Only the outermost guard does: the world node imports the sensor
+    node's module, whose own guard would otherwise name the wrong program."""
+    global _open_guards
+    _open_guards += 1
     try:
         yield
     except KeyboardInterrupt:
+        if _open_guards > 1:
+            raise
         print(f"{program}: interrupted while starting", file=sys.stderr)
         raise SystemExit(code) from None
+    finally:
+        _open_guards -= 1

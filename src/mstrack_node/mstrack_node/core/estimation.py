@@ -697,10 +697,11 @@ def grid_initial_estimate(
             mean_pos[rows], half[rows], centre[rows], readings.take(rows), a, sensing_radius, cells
         )
         mean_pos[rows], cov_pos[rows] = m, c
+        coarse = spacing > START_SPACING_M * (1.0 + 1e-12)
+        if not coarse.any():  # a range of 25 m or less: one grid
+            break
         cell_cov = np.eye(2) * (spacing**2 / 12.0)[:, None, None]
-        zoom = (spacing > START_SPACING_M * (1.0 + 1e-12)) & (
-            _spacing_over_sd(cell_cov, c) > RESOLVED_SPACING_SD
-        )
+        zoom = coarse & (_spacing_over_sd(cell_cov, c) > RESOLVED_SPACING_SD)
         half[rows] = ZOOM_SPAN_SD * np.sqrt(np.linalg.eigvalsh(c)[:, -1])
         rows = rows[zoom]
         if rows.size == 0:

@@ -347,10 +347,13 @@ def test_topics_nodes_echo_hz(talker):
     r = run("echo", "/systest/data", "--once")
     assert r.returncode == 0, r.stderr
     assert "data:" in r.stdout and r.stdout.rstrip().endswith("---")
-    r = run("topics")
+    # a new process sees a running node within Fast DDS's 3 s announcement period (the
+    # tools' default wait is 4 s); a loaded machine can take longer, and the listing is
+    # what this test is about
+    r = run("topics", "--wait", "10")
     line = next(ln for ln in r.stdout.splitlines() if ln.startswith("/systest/data"))
     assert "std_msgs/msg/Float64MultiArray" in line and "publishers: 1" in line
-    r = run("nodes")
+    r = run("nodes", "--wait", "10")
     assert "/test_talker" in r.stdout.split()
     r = run("nodes", "--wait", "0.5", "--domain-id", "231")  # a domain nobody uses
     assert r.returncode == 0 and not r.stdout and "no node found" in r.stderr, r.stderr

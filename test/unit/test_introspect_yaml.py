@@ -32,3 +32,27 @@ def test_rate_report_says_no_new_messages_once_the_topic_stops():
     assert "window: 3" in rate_report(stamps, new_messages=3)
     assert rate_report(stamps, new_messages=0) == "no new messages"
     assert rate_report([0.0], new_messages=1) == "no new messages"
+
+
+def test_endpoints_of_unnamed_nodes_counts_publishers_and_subscriptions_not_yet_named():
+    """`mstrack nodes` goes on waiting while the graph has an endpoint whose node's name has
+    not arrived (rmw_fastrtps names it _NODE_NAME_UNKNOWN_ in the meantime)."""
+    from types import SimpleNamespace
+
+    from mstrack_world.introspect import UNKNOWN_NODE_NAME, endpoints_of_unnamed_nodes
+
+    def info(name):
+        return SimpleNamespace(node_name=name)
+
+    graph = {
+        "/a": ([info("talker"), info(UNKNOWN_NODE_NAME)], [info(UNKNOWN_NODE_NAME)]),
+        "/b": ([], [info("listener")]),
+    }
+    node = SimpleNamespace(
+        get_topic_names_and_types=lambda: [(t, ["std_msgs/msg/String"]) for t in graph],
+        get_publishers_info_by_topic=lambda t: graph[t][0],
+        get_subscriptions_info_by_topic=lambda t: graph[t][1],
+    )
+    assert endpoints_of_unnamed_nodes(node) == 2
+    graph["/a"] = ([info("talker")], [info("listener")])
+    assert endpoints_of_unnamed_nodes(node) == 0

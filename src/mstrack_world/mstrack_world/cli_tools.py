@@ -15,6 +15,10 @@ EXIT_BAD_INPUT = 2
 MAX_DOMAIN_ID = 232
 TOOL_COMMANDS = ("record", "bag", "topics", "nodes", "echo", "hz", "report")
 MAX_WINDOW = 1_000_000
+# Fast DDS announces a participant every 3 s; a new process first saw a running talker
+# after 0.06-3.08 s (40 tries on an idle machine), so 3 s missed it now and then
+GRAPH_SETTLE_S = 4.0
+WAIT_HELP = f"discovery time (s, default {GRAPH_SETTLE_S:g})"
 
 
 def _domain_argument(p: argparse.ArgumentParser) -> None:
@@ -101,11 +105,11 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
 
     topics = sub.add_parser("topics", help="topics with type and publisher/subscriber counts")
     topics.add_argument(
-        "--wait", type=float, action=InRange, default=3.0, help="discovery time (s)"
+        "--wait", type=float, action=InRange, default=GRAPH_SETTLE_S, help=WAIT_HELP
     )
     _domain_argument(topics)
     nodes = sub.add_parser("nodes", help="nodes of the running system")
-    nodes.add_argument("--wait", type=float, action=InRange, default=3.0, help="discovery time (s)")
+    nodes.add_argument("--wait", type=float, action=InRange, default=GRAPH_SETTLE_S, help=WAIT_HELP)
     _domain_argument(nodes)
 
     echo = sub.add_parser("echo", help="print a topic's messages as YAML")

@@ -21,7 +21,9 @@ from rclpy.node import Node
 
 from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor
 from mstrack_node.stop_signal import rclpy_stopped_by_signals
+from mstrack_world.cli_tools import GRAPH_SETTLE_S
 from mstrack_world.graph import (
+    DISCOVERY_PERIOD_S,
     DISCOVERY_TIMEOUT_S,
     GraphError,
     message_class,
@@ -30,7 +32,8 @@ from mstrack_world.graph import (
 )
 
 EXIT_BAD_INPUT = 2
-GRAPH_SETTLE_S = 3.0  # discovery of a running system takes a few seconds on localhost
+# rmw_fastrtps's name of an endpoint whose node's graph message has not arrived yet
+UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
 
 
 def message_to_plain(msg: Any) -> Any:
@@ -99,10 +102,26 @@ def topics(wait_s: float = GRAPH_SETTLE_S, show_types: bool = True) -> int:
     return 0
 
 
+def endpoints_of_unnamed_nodes(node: Node) -> int:
+    """How many publishers and subscriptions in the graph belong to a node whose name has
+    not arrived (seen 80 ms after the endpoint on localhost)."""
+    count = 0
+    for topic, _ in node.get_topic_names_and_types():
+        for info in (
+            *node.get_publishers_info_by_topic(topic),
+            *node.get_subscriptions_info_by_topic(topic),
+        ):
+            count += info.node_name == UNKNOWN_NODE_NAME
+    return count
+
+
 def nodes(wait_s: float = GRAPH_SETTLE_S) -> int:
     """Print every node of the graph (except this one)."""
     with ToolSession("mstrack_nodes") as s:
         s.spin_for(wait_s)
+        end = time.monotonic() + DISCOVERY_TIMEOUT_S
+        while s.stop.running() and endpoints_of_unnamed_nodes(s.node) and time.monotonic() < end:
+            s.spin_for(DISCOVERY_PERIOD_S)
         own = s.node.get_name()
         found = [(n, ns) for n, ns in sorted(s.node.get_node_names_and_namespaces()) if n != own]
         for name, ns in found:

@@ -9,8 +9,13 @@ from __future__ import annotations
 import time
 
 import pytest
-from helpers_in_process import nodes_in_process, spin_until_done, world_node
+import rclpy
+from helpers_in_process import nodes_in_process, sensor_node, shut_down, spin_until_done, world_node
+from rclpy.context import Context
+from rclpy.experimental import EventsExecutor
+from std_msgs.msg import Float64MultiArray
 
+from mstrack_msgs_py import wire
 from mstrack_world.scenario import load_scenario
 
 pytestmark = pytest.mark.integration
@@ -45,3 +50,45 @@ def test_sensor_nodes_join_a_world_started_again():
         finally:
             executor.remove_node(again)
             again.destroy_node()
+
+
+def test_sensor_nodes_start_afresh_when_the_world_goes_though_another_writer_stays():
+    """A writer on the observation topics that is not the world (a `ros2 topic pub` left
+    running, matched before the world's first step) must not count as the world: before,
+    the nodes took it for the world and never started afresh while it ran."""
+    scenario = load_scenario(
+        "config/point_target.yaml", {"nodes": NODES, "steps": 40, "startup_timeout_s": 15.0}
+    )
+    context = Context()
+    rclpy.init(context=context)
+    executor = EventsExecutor(context=context)
+    try:
+        bystander = rclpy.create_node("bystander", context=context)
+        _pubs = [
+            bystander.create_publisher(
+                Float64MultiArray, wire.observation_topic(i), wire.LOCKSTEP_QOS
+            )
+            for i in range(NODES)
+        ]
+        sensors = [sensor_node(scenario, context, i, max_nodes=NODES) for i in range(NODES)]
+        for node in (bystander, *sensors):
+            executor.add_node(node)
+        guard = time.monotonic() + GUARD_S
+        while not all(s.obs_sub.get_publisher_count() == 1 for s in sensors):
+            assert time.monotonic() < guard, "the bystander's writers never matched"
+            executor.spin_once(timeout_sec=0.05)
+        world = world_node(scenario, context)  # the bystander is matched before step 0
+        executor.add_node(world)
+        while world.step < 3:
+            assert time.monotonic() < guard, "the world did not step"
+            executor.spin_once(timeout_sec=0.01)
+        assert all(s.obs_sub.get_publisher_count() == 2 for s in sensors)
+        executor.remove_node(world)  # its process is gone: its writers with it
+        world.destroy_node()
+        while not all(s.last_step == -1 and s.steps_done == 0 for s in sensors):
+            assert time.monotonic() < guard, "the nodes kept the gone world's last step"
+            executor.spin_once(timeout_sec=0.05)
+        assert all(s.obs_sub.get_publisher_count() == 1 for s in sensors)  # it is still there
+    finally:
+        shut_down(executor)
+        rclpy.shutdown(context=context)

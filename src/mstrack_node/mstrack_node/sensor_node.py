@@ -171,9 +171,19 @@ class SensorNode(Node):
         self.create_timer(WORLD_WATCH_PERIOD_S, self._watch_world, clock=steady)
 
     def _observation_writers(self) -> set[bytes]:
-        """GIDs of the writers matched on this node's observation topic."""
-        infos = self.get_publishers_info_by_topic(self.obs_sub.topic_name)
-        return {bytes(info.endpoint_gid) for info in infos}
+        """GIDs of the world's writers matched on this node's observation topic: those of
+        a node that also publishes the downlink. Another writer there (a `ros2 topic pub`
+        left running, a rogue) would otherwise count as the world, and keep a node whose
+        world has gone from starting afresh for as long as it runs."""
+        worlds = {
+            (info.node_name, info.node_namespace)
+            for info in self.get_publishers_info_by_topic(self.downlink_sub.topic_name)
+        }
+        return {
+            bytes(info.endpoint_gid)
+            for info in self.get_publishers_info_by_topic(self.obs_sub.topic_name)
+            if (info.node_name, info.node_namespace) in worlds
+        }
 
     def _watch_world(self) -> None:
         """Start afresh once the world this node took part in has gone (its observation

@@ -109,6 +109,7 @@ def fisher_plan(
     info = sensor_information(target, plan, var[movers], cov_pos, p)  # (A,2,2)
     cand = _candidate_steps(p.max_speed * p.dt)
     lo, hi = np.array(p.field[:2]), np.array(p.field[2:])
+    room = p.obstacle_margin + p.obstacle_max_speed * p.dt  # what a path must keep clear
     for _ in range(ROUNDS):
         for a in range(movers.size):
             others = fixed + info.sum(axis=0) - info[a]
@@ -116,7 +117,6 @@ def fisher_plan(
             trial = np.concatenate([plan[a : a + 1], trial])
             value = det2(others + sensor_information(target, trial, var[movers[a]], cov_pos, p))
             if path_clearance is not None:
-                room = p.obstacle_margin + p.obstacle_max_speed * p.dt
                 clear = path_clearance(np.broadcast_to(start[a], trial.shape), trial) > room
                 value = np.where(clear | np.all(trial == start[a], axis=1), value, -np.inf)
             pick = int(np.argmax(value))  # ties keep the current plan (index 0)

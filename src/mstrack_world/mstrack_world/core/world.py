@@ -72,6 +72,10 @@ class World:
         self.step = 0
         self.obstacles = ObstacleField(parse_obstacles(params.obstacles), params.field, params.dt)
         self.angle_min, self.angle_increment = scan_angles(params.scan_beams)
+        # the beams' angles as a node rebuilds them from its LaserScan's float32 fields
+        self.beam_angles = float(self.angle_min) + float(self.angle_increment) * np.arange(
+            params.scan_beams
+        )
         self.waypoints = np.array(params.target_path, float).reshape(-1, 2)
         self.waypoint = 0
         self.leg_start = self.target.copy()  # where the road's current leg begins
@@ -93,8 +97,9 @@ class World:
         """Every node's map-aligned range scan of step `step`: (N, scan_beams) float32, inf
         where a beam hits nothing within scan_range (the values a LaserScan carries)."""
         p = self.params
-        angles = float(self.angle_min) + float(self.angle_increment) * np.arange(p.scan_beams)
-        return self.obstacles.cast(self.positions, angles, p.scan_range).astype(np.float32)
+        return self.obstacles.cast(self.positions, self.beam_angles, p.scan_range).astype(
+            np.float32
+        )
 
     def scan_exits(self) -> np.ndarray:
         """For every node inside an obstacle at step `step`, the distance along each beam of
@@ -105,8 +110,7 @@ class World:
         out = np.full((self.positions.shape[0], p.scan_beams), np.nan, np.float32)
         inside = np.flatnonzero(self.obstacles.clearance(self.positions) <= 0.0)
         if inside.size:
-            angles = float(self.angle_min) + float(self.angle_increment) * np.arange(p.scan_beams)
-            u = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+            u = np.stack([np.cos(self.beam_angles), np.sin(self.beam_angles)], axis=-1)
             origins = np.repeat(self.positions[inside], p.scan_beams, axis=0)
             d = self.obstacles.leave_distance(origins, np.tile(u, (inside.size, 1)), p.scan_range)
             out[inside] = d.reshape(inside.size, p.scan_beams)

@@ -10,7 +10,14 @@ import time
 
 import pytest
 import rclpy
-from helpers_in_process import nodes_in_process, sensor_node, shut_down, spin_until_done, world_node
+from helpers_in_process import (
+    nodes_in_process,
+    report_msg,
+    sensor_node,
+    shut_down,
+    spin_until_done,
+    world_node,
+)
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 from std_msgs.msg import Float64MultiArray
@@ -92,3 +99,41 @@ def test_sensor_nodes_start_afresh_when_the_world_goes_though_another_writer_sta
     finally:
         shut_down(executor)
         rclpy.shutdown(context=context)
+
+
+def test_sensor_nodes_that_stay_up_after_the_end_take_part_in_the_next_run():
+    """`exit_at_end: false`: after the end of a run the nodes start afresh and say hello
+    again; before, they kept the ended run's last step (the next world's step 0 looked
+    stale) and stayed silent, and the next world waited startup_timeout_s for them."""
+    scenario = load_scenario(
+        "config/point_target.yaml", {"nodes": NODES, "steps": 6, "startup_timeout_s": 15.0}
+    )
+    with nodes_in_process(scenario, NODES, max_nodes=NODES, exit_at_end=False) as (
+        first,
+        sensors,
+        executor,
+        ctx,
+    ):
+        guard = time.monotonic() + GUARD_S
+        assert spin_until_done(executor, first.done, GUARD_S), "the first run did not end"
+        assert not first.rejoined and not first.failed
+        # a hello after the end is for the next world: an ended world that took it for a
+        # failed node's return would write rejoined_nodes wrongly
+        first.failed.add(1)
+        first.ready[1] = False
+        first._on_uplink(report_msg(1, wire.HELLO_STEP, first.world.positions[1]))
+        assert not first.rejoined and not first.catching_up and not first.ready[1]
+        executor.remove_node(first)  # its process exits once its outputs are written
+        first.destroy_node()
+        assert all(not s.done.done() for s in sensors)  # they stay up
+        again = world_node(scenario, ctx)
+        executor.add_node(again)
+        try:
+            assert spin_until_done(executor, again.done, guard - time.monotonic()), "no end"
+            assert again.started, "the next world never started: no node said hello"
+            assert again.absent_at_start == [] and not again.failed and not again.rejoined
+            assert len(again.recorder.rows["t"]) == 6  # every step
+            assert again.recorder.arrays()["alive"].all()  # every node in every step
+        finally:
+            executor.remove_node(again)
+            again.destroy_node()

@@ -203,6 +203,10 @@ class SensorNode(Node):
             f"the world has gone (after step {self.last_step}): waiting for a world to "
             "start again, with a fresh state"
         )
+        self._start_afresh()
+
+    def _start_afresh(self) -> None:
+        """Fresh state and radio, no step taken, hellos again: ready for the next world."""
         self.state = NodeState.initial(1)
         self.pending = None
         self.reported = False
@@ -337,8 +341,16 @@ class SensorNode(Node):
         if step == wire.END_OF_RUN_STEP:
             self.world_writers = set()  # a world that ends as planned has not "gone"
             self._publish_diagnostics(final=True)
-            if self.exit_at_end and not self.done.done():
-                self.done.set_result(self.steps_done)
+            if self.exit_at_end:
+                if not self.done.done():
+                    self.done.set_result(self.steps_done)
+            elif self.steps_done > 0 or self.last_step >= 0:
+                # staying up: the next world's step 0 must not be taken for a stale step
+                self.get_logger().info(
+                    f"the run has ended (after step {self.last_step}): waiting for the next "
+                    "world, with a fresh state"
+                )
+                self._start_afresh()
             return
         if (
             step != np.floor(step)

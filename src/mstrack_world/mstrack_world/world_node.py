@@ -258,6 +258,8 @@ class WorldNode(Node):
         if i >= self.n:
             self._drop("report from an unknown node id", f"id {i}, ids are 0-{self.n - 1}")
             return
+        if row[Rep.STEP] == wire.HELLO_STEP and self.phase in ("draining", "done"):
+            return  # a node that stays up after the end says hello for the next world
         if i in self.absent_at_start and i not in self.joined_late:
             self.get_logger().info(f"node {i}, absent at the start, comes up at step {self.step}")
             self.joined_late.add(i)

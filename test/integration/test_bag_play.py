@@ -82,7 +82,9 @@ def test_clock_ticks_from_the_bags_timeline_and_is_refused_for_a_bag_with_its_ow
         spin = threading.Thread(target=listen)
         spin.start()
         try:
-            assert play(tmp_path / "bag", None, rate=1.0, delay_s=1.0, clock_hz=50.0) == 0
+            # the listener's participant discovers the player's within about 3 s (Fast
+            # DDS's announcement period), and ticks begin only after the delay
+            assert play(tmp_path / "bag", None, rate=1.0, delay_s=5.0, clock_hz=50.0) == 0
             time.sleep(0.2)
         finally:
             done.set()

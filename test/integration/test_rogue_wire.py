@@ -27,7 +27,9 @@ pytestmark = pytest.mark.integration
 
 NODES = 9
 STEPS = 30
-OVERRIDES = {"nodes": NODES, "steps": STEPS}
+# ten nodes share one executor with the rogue: the config's 2 s deadline is for one node a
+# process, and a node left out of a step on a loaded machine changes the arrays compared
+OVERRIDES = {"nodes": NODES, "steps": STEPS, "step_deadline_s": 30.0}
 
 
 def _observation(step: float, x: float = 35.0, y: float = 35.0) -> Float64MultiArray:
@@ -126,7 +128,10 @@ def _run_with_rogue(kind: str):
             strike()  # right after /clock: in the middle of the step's report phase
 
         rogue.create_subscription(ClockMsg, wire.CLOCK_TOPIC, on_clock, 10)
-        rogue.create_timer(0.01, strike)
+        # 10 a second besides the strike after every /clock: a faster flood can push a real
+        # message out of a 10-deep history when the one executor lags (WIRE.md, "Not
+        # covered"), which test_lockstep_executors.py met on a slow machine
+        rogue.create_timer(0.1, strike)
         executor = EventsExecutor(context=context)
         for node in (world, *sensors, rogue):
             executor.add_node(node)

@@ -79,10 +79,12 @@ def test_real_time_steps_never_start_early_and_match_the_reference_simulator():
 
 @pytest.mark.parametrize(
     ("period", "deadline"),
-    [(0.3, LOCKSTEP_DEADLINE_S), (0.0, 0.3)],
+    [(1.0, LOCKSTEP_DEADLINE_S), (0.0, 1.0)],
     ids=["real time, half a period", "lockstep, the deadline"],
 )
 def test_a_node_that_stops_answering_is_left_behind_and_taken_back(period, deadline):
+    # the answering nodes must never be late: half a period or a deadline of 0.5-1 s
+    # leaves room for a loaded machine's pauses (0.15-0.3 s did not always)
     nodes, steps = 4, 20
     scenario = _scenario(nodes, steps, period, deadline)
     with nodes_in_process(scenario, nodes, max_nodes=nodes) as (world, sensors, executor, _):
@@ -117,7 +119,7 @@ def _node_1_silent_from_step_3(world, sensors, executor, guard_s: float) -> floa
 
 def test_a_node_late_every_step_is_taken_back_only_late_readmissions_times_in_a_row():
     nodes = 2
-    scenario = _scenario(nodes, 40, 0.0, deadline=0.2)
+    scenario = _scenario(nodes, 40, 0.0, deadline=1.0)  # node 0 is never late
     with nodes_in_process(scenario, nodes, max_nodes=nodes) as (world, sensors, executor, _):
         guard = _node_1_silent_from_step_3(world, sensors, executor, 120.0)
         taken_back = []
@@ -157,7 +159,7 @@ def test_in_real_time_a_late_report_while_the_step_waits_for_its_slot_takes_the_
 def test_a_late_report_of_the_final_round_takes_nobody_back():
     # after the final round there is no step to wait for the node in: it did not rejoin
     nodes = 2
-    scenario = _scenario(nodes, 4, 0.0, deadline=0.2)
+    scenario = _scenario(nodes, 4, 0.0, deadline=1.0)
     with nodes_in_process(scenario, nodes, max_nodes=nodes) as (world, sensors, executor, _):
         guard = _node_1_silent_from_step_3(world, sensors, executor, 60.0)
         _spin_until(executor, lambda: world.phase in ("draining", "done"), guard)

@@ -30,7 +30,7 @@ def _spin_until(executor, condition, guard: float) -> None:
 
 def test_a_restarted_nodes_first_report_before_its_hello_counts_as_late():
     scenario = load_scenario(
-        "config/point_target.yaml", {"nodes": NODES, "steps": 60, "step_deadline_s": 0.3}
+        "config/point_target.yaml", {"nodes": NODES, "steps": 60, "step_deadline_s": 1.0}
     )
     with nodes_in_process(scenario, NODES, max_nodes=NODES) as (world, sensors, executor, ctx):
         guard = time.monotonic() + GUARD_S

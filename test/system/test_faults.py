@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -44,6 +45,9 @@ def test_ten_percent_killed_at_random_steps_and_an_active_node_restarted(run_dir
     res = mstrack(
         "run", CONFIG, "--steps", str(steps), "--kill-fraction", "0.1", "--kill-seed", str(seed),
         "--kill", "12@5", "--rejoin", "12@20", "--out", str(run_dir), "--quiet",
+        # each dead node costs one deadline; a live node stalled past 2 s on a loaded
+        # machine would be listed as rejoined too
+        "--set", "step_deadline_s=6",
     )  # fmt: skip
     assert res.returncode == 0, res.stderr
     summary, arrays = _load(run_dir)
@@ -70,7 +74,8 @@ def test_lossy_radio_keeps_connectivity_and_matches_sim(run_dir, tmp_path):
     """--drop 0.2: connected = 1.0 and coverage >= 0.9, and `mstrack sim --drop 0.2` with the
     same seed drops the same reports and gives the same run."""
     args = ("--steps", "150", "--seed", "2", "--drop", "0.2", "--quiet")
-    ros = mstrack("run", CONFIG, *args, "--out", str(run_dir))
+    # no node dies here: a long deadline keeps a stalled live node in its step
+    ros = mstrack("run", CONFIG, *args, "--out", str(run_dir), "--set", "step_deadline_s=30")
     assert ros.returncode == 0, ros.stderr
     sim = mstrack("sim", CONFIG, *args, "--out", str(tmp_path / "sim"))
     assert sim.returncode == 0, sim.stderr
@@ -208,6 +213,11 @@ def test_a_stuck_teardown_ends_the_sensor_process_with_its_stacks(tmp_path):
     assert not orphan_shm_segments(), "the test cleans the segments the exit leaves"
 
 
+# the process started again takes 2-5 s to say hello; 600 lockstep steps of 4 nodes took
+# 2.9 s on a fast machine (210 steps/s), and the run ended before it joined
+STEPS_TO_JOIN = 3000
+
+
 def test_a_sensor_process_dead_before_the_start_is_not_waited_for_and_can_join_later(run_dir):
     """A sensor process that dies before the world has started: `mstrack run` says so at
     once and tells the world, which starts without it instead of waiting startup_timeout_s
@@ -215,7 +225,7 @@ def test_a_sensor_process_dead_before_the_start_is_not_waited_for_and_can_join_l
     hello and joins, and the summary names the node as absent at the start and joined late."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
-         "--steps", "600", "--set", "startup_timeout_s=600", "--rejoin", "3@2",
+         "--steps", str(STEPS_TO_JOIN), "--set", "startup_timeout_s=600", "--rejoin", "3@2",
          "--out", str(run_dir), "--quiet"],
         stderr=subprocess.PIPE,
         text=True,
@@ -236,7 +246,7 @@ def test_a_sensor_process_dead_before_the_start_is_not_waited_for_and_can_join_l
     summary, arrays = _load(run_dir)
     assert summary["absent_at_start"] == [3] and summary["failed_nodes"] == [], summary
     assert summary["joined_late"] == [3] and summary["rejoined_nodes"] == [], summary
-    assert summary["complete"] is True and summary["steps"] == 600
+    assert summary["complete"] is True and summary["steps"] == STEPS_TO_JOIN
     assert not arrays["alive"][0, 3] and arrays["alive"][-1, 3]
 
 
@@ -249,18 +259,23 @@ def test_a_sensor_process_that_exits_cleanly_mid_run_is_told_of(run_dir):
         stderr=subprocess.PIPE,
         text=True,
     )  # fmt: skip
+    lines: list[str] = []  # the launcher's stderr, read as it comes
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")))
+    reader.start()
+    told = "exited with code 0 at step "
     try:
         assert wait_for_text(run_dir / "logs" / "world.log", "starting", timeout_s=120)
         time.sleep(2.0)  # well into the run
         (pid,) = set(processes_mentioning(str(run_dir))) & set(processes_mentioning("node_id:=3"))
         os.kill(pid, signal.SIGTERM)
-        deadline = time.monotonic() + 30
-        while pid in processes_mentioning(str(run_dir)) and time.monotonic() < deadline:
+        deadline = time.monotonic() + 60  # the launcher looks every 0.1 s, if not starved
+        while not any(told in ln for ln in lines) and time.monotonic() < deadline:
             time.sleep(0.1)
-        time.sleep(1.0)  # the launcher looks every 0.1 s
     finally:
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        proc.wait(timeout=60)
+        reader.join(timeout=60)
+    err = "".join(lines)
     assert proc.returncode == 130, err
     told = f"the sensor process of node 3 (pid {pid}) exited with code 0 at step "
     assert told in err and "the world goes on without it" in err, err

@@ -51,7 +51,13 @@ def test_run_matches_sim_exactly(run_dir, tmp_path):
     """25 sensor processes and the reference simulator give the same trajectories and
     estimates (issue: max abs difference at most 1e-6 m when no message is lost)."""
     sim_dir = tmp_path / "sim"
-    ros = mstrack("run", CONFIG, "--steps", "120", "--seed", "3", "--out", str(run_dir), "--quiet")
+    # 26 processes on 2 cores: a live node stalled past the config's 2 s deadline would be
+    # left out of a step and the arrays would differ; none is killed here, so a long
+    # deadline costs nothing
+    ros = mstrack(
+        "run", CONFIG, "--steps", "120", "--seed", "3", "--out", str(run_dir), "--quiet",
+        "--set", "step_deadline_s=30",
+    )  # fmt: skip
     assert ros.returncode == 0, ros.stderr
     sim = mstrack("sim", CONFIG, "--steps", "120", "--seed", "3", "--out", str(sim_dir), "--quiet")
     assert sim.returncode == 0, sim.stderr

@@ -226,7 +226,10 @@ def test_run_without_viz_publishes_no_viewer_topics(run_dir):
 
 
 def test_record_sigterm_closes_and_sigkill_loses_at_most_a_second(tmp_path, talker):
-    closed = _start([*MSTRACK, "record", "/systest/data", "-o", str(tmp_path / "closed")])
+    closed = _start(
+        [*MSTRACK, "record", "/systest/data", "-o", str(tmp_path / "closed"),
+         "--discovery-timeout", "60"]
+    )  # fmt: skip
     killed = _start([*MSTRACK, "record", "--all", "-o", str(tmp_path / "killed")])
     try:
         _wait_line(closed, "recording")
@@ -279,7 +282,7 @@ def test_record_teardown_is_bounded_and_the_watchdog_ends_with_record(tmp_path, 
     leaves no watchdog armed behind `record` (its caller lives on)."""
     procs = {
         how: _start([sys.executable, "-c", RECORDER_SCRIPT, how, "/systest/data", "-o",
-                     str(tmp_path / how)])
+                     str(tmp_path / how), "--discovery-timeout", "60"])
         for how in ("stuck", "fine")
     }  # fmt: skip
     try:
@@ -344,12 +347,13 @@ def test_topics_nodes_echo_hz(talker):
             [*MSTRACK, *args], cwd=REPO, capture_output=True, text=True, timeout=60
         )
 
-    r = run("echo", "/systest/data", "--once")
+    # each tool is a new process: discovery of the talker takes up to ~3 s idle, longer
+    # loaded, so the waits that must succeed are generous (they end once it is found)
+    r = run("echo", "/systest/data", "--once", "--timeout", "30")
     assert r.returncode == 0, r.stderr
     assert "data:" in r.stdout and r.stdout.rstrip().endswith("---")
-    # a new process sees a running node within Fast DDS's 3 s announcement period (the
-    # tools' default wait is 4 s); a loaded machine can take longer, and the listing is
-    # what this test is about
+    # topics and nodes wait a fixed time (default 4 s, Fast DDS's 3 s announcement period
+    # and a margin); a loaded machine can take longer, and the listing is what is tested
     r = run("topics", "--wait", "10")
     line = next(ln for ln in r.stdout.splitlines() if ln.startswith("/systest/data"))
     assert "std_msgs/msg/Float64MultiArray" in line and "publishers: 1" in line
@@ -357,7 +361,7 @@ def test_topics_nodes_echo_hz(talker):
     assert "/test_talker" in r.stdout.split()
     r = run("nodes", "--wait", "0.5", "--domain-id", "231")  # a domain nobody uses
     assert r.returncode == 0 and not r.stdout and "no node found" in r.stderr, r.stderr
-    r = run("hz", "/systest/data", "--duration", "3")
+    r = run("hz", "/systest/data", "--duration", "3", "--timeout", "30")
     rates = [float(ln.split()[-1]) for ln in r.stdout.splitlines() if "average rate" in ln]
     assert rates and 25.0 < rates[-1] < 75.0, r.stdout
     r = run("echo", "/systest/nope", "--once", "--timeout", "1")
@@ -370,7 +374,7 @@ def test_hz_says_no_new_messages_once_the_publisher_has_gone():
     """`mstrack hz` used to go on printing the last window's rate (50 Hz) every second after
     the topic's only publisher had ended; `ros2 topic hz` says "no new messages"."""
     talker = _start([sys.executable, str(TALKER), "/systest/ending", "50"])
-    hz = _start([*MSTRACK, "hz", "/systest/ending", "--duration", "12"])
+    hz = _start([*MSTRACK, "hz", "/systest/ending", "--duration", "12", "--timeout", "60"])
     try:
         _wait_line(hz, "average rate", timeout=60)
         assert _stop(talker) is not None
@@ -534,7 +538,7 @@ def test_bag_play_publishes_the_recorded_bytes_at_the_recorded_pace(tmp_path):
                        "-o", str(replayed), "--discovery-timeout", "30"])  # fmt: skip
     try:
         player = subprocess.run(
-            [*MSTRACK, "bag", "play", str(tmp_path / "bag"), "--rate", "2", "--delay", "4"],
+            [*MSTRACK, "bag", "play", str(tmp_path / "bag"), "--rate", "2", "--delay", "10"],
             cwd=REPO, capture_output=True, text=True, timeout=60,
         )  # fmt: skip
         assert player.returncode == 0, player.stderr
@@ -556,7 +560,10 @@ def test_bag_play_publishes_the_recorded_bytes_at_the_recorded_pace(tmp_path):
     looping = _start([*MSTRACK, "bag", "play", str(tmp_path / "bag"), "--rate", "10",
                       "--loop", "--delay", "0"])  # fmt: skip
     try:
-        time.sleep(3.0)
+        # past the start-up (a Ctrl-C before it is "interrupted while starting"), then
+        # passes of about 0.09 s each
+        assert wait_for_stop_handlers(looping, timeout_s=60), "it never caught SIGINT"
+        time.sleep(2.0)
         code = _stop(looping)
         out = looping.stdout.read()
     finally:

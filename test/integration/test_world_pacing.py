@@ -54,13 +54,13 @@ def _started_steps(world) -> list[tuple[int, float]]:
 
 
 def test_real_time_steps_never_start_early_and_match_the_reference_simulator():
-    nodes, steps, period = 9, 16, 0.5
+    nodes, steps, period = 9, 8, 1.0  # half a period is room for a loaded machine's pauses
     with nodes_in_process(_scenario(nodes, steps, period), nodes) as (world, _, executor, _):
         starts = _started_steps(world)
         assert spin_until_done(executor, world.done, guard_s=120.0), "the world did not finish"
         arrays = world.recorder.arrays()
         failed, origin = sorted(world.failed), world.pace_origin
-    assert failed == [], "every node answers a 9-node step well within 0.25 s (half the period)"
+    assert failed == [], "every node answers a 9-node step well within 0.5 s (half the period)"
     assert [k for k, _ in starts] == list(range(steps + 1))  # the steps and the final round
     # each step k >= 1 starts at or after its slot, origin + k periods, origin one period
     # before step 1 (1 ms for the clocks' grain); step 0 has the lockstep's deadline

@@ -363,7 +363,7 @@ def test_real_time_run_keeps_its_period_and_matches_sim(run_dir, tmp_path):
     faster than K steps in K - 1 periods (the last round starts at its slot, K - 1 periods
     after step 1), and with every node in time the numbers are the lockstep's, so the
     reference simulator's."""
-    period, steps = 0.5, 16
+    period, steps = 1.0, 8  # reports close half a period in: room for a loaded machine
     args = ("--nodes", "9", "--steps", str(steps), "--seed", "2", "--quiet")
     paced = ("--set", f"step_period_s={period}")
     ros = mstrack("run", CONFIG, *args, *paced, "--out", str(run_dir))

@@ -82,27 +82,37 @@ class InProcess(NamedTuple):
 
 
 @contextmanager
+def new_context_and_executor() -> Iterator[tuple[Context, EventsExecutor]]:
+    """A new rclpy context and an EventsExecutor on it; afterwards, passed or failed, the
+    executor's nodes destroyed and the context shut down."""
+    context = Context()
+    rclpy.init(context=context)
+    executor = None
+    try:
+        executor = EventsExecutor(context=context)
+        yield context, executor
+    finally:
+        shut_down(executor)
+        rclpy.shutdown(context=context)
+
+
+@contextmanager
 def nodes_in_process(scenario: Scenario, count: int, **sensor_extra) -> Iterator[InProcess]:
     """The scenario's world and sensor nodes 0..count-1 (with `sensor_extra` parameters) on
     a new context and an EventsExecutor; afterwards, passed or failed, every node destroyed
     (those the test added or took off the executor too) and the context shut down."""
-    context = Context()
-    rclpy.init(context=context)
-    executor, sensors = None, []
-    try:
-        world = world_node(scenario, context)
-        executor = EventsExecutor(context=context)
-        sensors = [sensor_node(scenario, context, i, **sensor_extra) for i in range(count)]
-        for node in (world, *sensors):
-            executor.add_node(node)
-        yield InProcess(world, sensors, executor, context)
-    finally:
-        if executor is not None:
+    with new_context_and_executor() as (context, executor):
+        sensors: list[SensorNode] = []
+        try:
+            world = world_node(scenario, context)
+            sensors = [sensor_node(scenario, context, i, **sensor_extra) for i in range(count)]
+            for node in (world, *sensors):
+                executor.add_node(node)
+            yield InProcess(world, sensors, executor, context)
+        finally:
             for node in sensors:
                 if node not in executor.get_nodes():
                     executor.add_node(node)
-        shut_down(executor)
-        rclpy.shutdown(context=context)
 
 
 def report_msg(node_id: int, step: int, position: np.ndarray) -> Float64MultiArray:

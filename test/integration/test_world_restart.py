@@ -11,15 +11,13 @@ import time
 import pytest
 import rclpy
 from helpers_in_process import (
+    new_context_and_executor,
     nodes_in_process,
     report_msg,
     sensor_node,
-    shut_down,
     spin_until_done,
     world_node,
 )
-from rclpy.context import Context
-from rclpy.experimental import EventsExecutor
 from std_msgs.msg import Float64MultiArray
 
 from mstrack_msgs_py import wire
@@ -66,10 +64,7 @@ def test_sensor_nodes_start_afresh_when_the_world_goes_though_another_writer_sta
     scenario = load_scenario(
         "config/point_target.yaml", {"nodes": NODES, "steps": 40, "startup_timeout_s": 15.0}
     )
-    context = Context()
-    rclpy.init(context=context)
-    executor = EventsExecutor(context=context)
-    try:
+    with new_context_and_executor() as (context, executor):
         bystander = rclpy.create_node("bystander", context=context)
         _pubs = [
             bystander.create_publisher(
@@ -96,9 +91,6 @@ def test_sensor_nodes_start_afresh_when_the_world_goes_though_another_writer_sta
             assert time.monotonic() < guard, "the nodes kept the gone world's last step"
             executor.spin_once(timeout_sec=0.05)
         assert all(s.obs_sub.get_publisher_count() == 1 for s in sensors)  # it is still there
-    finally:
-        shut_down(executor)
-        rclpy.shutdown(context=context)
 
 
 def test_sensor_nodes_that_stay_up_after_the_end_take_part_in_the_next_run():

@@ -116,7 +116,9 @@ def endpoints_of_unnamed_nodes(node: Node) -> int:
 
 
 def nodes(wait_s: float = GRAPH_SETTLE_S) -> int:
-    """Print every node of the graph (except this one)."""
+    """Print every node of the graph (except this one). After `wait_s`, up to
+    DISCOVERY_TIMEOUT_S more while an endpoint's node name has not arrived (a plain DDS
+    program's endpoints never get one, so it costs the whole extra wait)."""
     with ToolSession("mstrack_nodes") as s:
         s.spin_for(wait_s)
         end = time.monotonic() + DISCOVERY_TIMEOUT_S

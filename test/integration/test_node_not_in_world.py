@@ -33,7 +33,12 @@ def test_a_node_the_world_does_not_have_names_the_ids_it_has(monkeypatch, capfd)
                 executor.spin_once(timeout_sec=0.05)
                 err += capfd.readouterr().err
             assert "node_id 7 is not one of the world's nodes, which are 0..1" in err
-            assert world.step > 0 and stray.steps_done == 0
+            # the world runs with its own nodes meanwhile (on a loaded machine the 0.5 s
+            # warning can come before its first step)
+            while world.step == 0:
+                assert time.monotonic() < guard, "the world never stepped"
+                executor.spin_once(timeout_sec=0.05)
+            assert stray.steps_done == 0
         finally:
             executor.remove_node(stray)
             stray.destroy_node()

@@ -186,6 +186,7 @@ def test_a_killed_mstrack_run_leaves_no_recorder_behind(run_dir):
     )
     try:
         assert wait_for_text(out / "logs" / "world.log", "starting", timeout_s=120), "no start"
+        time.sleep(1.0)  # about 10 steps of 0.1 s: the recorder has had a /clock
         launcher.kill()
         launcher.wait(timeout=30)
         deadline = time.monotonic() + 60

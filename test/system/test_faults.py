@@ -89,6 +89,23 @@ def test_lossy_radio_keeps_connectivity_and_matches_sim(run_dir, tmp_path):
         np.testing.assert_allclose(a_ros[key], a_sim[key], rtol=0, atol=1e-6, err_msg=key)
 
 
+def test_the_end_of_a_run_does_not_wait_for_a_killed_nodes_acknowledgement(run_dir):
+    """A SIGKILLed sensor process's reader stays matched until its lease ends (20 s), and
+    never acknowledges the end of the run: the world waited the whole 5 s drain for it and
+    warned that it may not stop by itself. `mstrack run` now tells the world which
+    processes have ended, and the world does not wait for them."""
+    res = mstrack(
+        "run", CONFIG, "--nodes", "4", "--steps", "100", "--kill", "2@10", "--out",
+        str(run_dir), "--quiet",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    world_log = (run_dir / "logs" / "world.log").read_text()
+    assert "node 2's process ended (step" in world_log, world_log[-3000:]
+    assert "neither acknowledged the end of the run" not in world_log, world_log[-3000:]
+    summary, _ = _load(run_dir)
+    assert summary["failed_nodes"] == [2] and summary["complete"] is True
+
+
 def test_world_killed_mid_run_exits_non_zero_naming_the_world(run_dir):
     """SIGKILL of the world at step 10: the sensors get no more downlinks (they hold still),
     `mstrack run` stops them and exits 1 with a message naming the world process; once they

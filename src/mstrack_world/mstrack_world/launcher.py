@@ -238,8 +238,9 @@ class ProcessGroup:
                 self.world.stdin.close()
 
     def tell_world_absent(self, node_ids: range) -> None:
-        """Tell a world that has not started yet that these nodes' process has ended, so
-        that it starts without them (world node parameter `absences_on_stdin`)."""
+        """Tell the world that these nodes' process has ended (world node parameter
+        `absences_on_stdin`): one that has not started yet starts without them, and at the
+        end of the run it does not wait for them to acknowledge the end."""
         if self.world is None or self.world.stdin is None:
             return
         try:
@@ -721,9 +722,7 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                     group.sensors[p].kill()
                     group.sensors[p].wait()
                     reported.add(p)
-                    if not step:
-                        first = group.owners[p]
-                        group.tell_world_absent(_process_nodes(first, per, n))
+                    group.tell_world_absent(_process_nodes(group.owners[p], per, n))
         for at in sorted(k for k in faults.rejoins if k <= step and k not in done_rejoins):
             done_rejoins.add(at)
             for i in faults.rejoins[at]:
@@ -753,10 +752,10 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                 continue
             reported.add(p)
             first = group.owners[p]
+            group.tell_world_absent(_process_nodes(first, per, n))
             if step:
                 then = f"at step {step}; the world goes on without it"
             else:
-                group.tell_world_absent(_process_nodes(first, per, n))
                 then = (
                     "before the first step; the world is told to start without it (one "
                     "that has started already waits for it one deadline)"

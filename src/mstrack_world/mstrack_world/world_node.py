@@ -107,8 +107,9 @@ WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
         bool,
         False,
         description="read 'absent ID' lines on stdin (mstrack run writes one for each node "
-        "whose process ended before the start): the world starts without that node instead "
-        "of waiting startup_timeout_s for it",
+        "whose process has ended): before the start the world starts without that node "
+        "instead of waiting startup_timeout_s for it; at the end it does not wait for it to "
+        "acknowledge the end of the run",
     ),
 )
 
@@ -172,6 +173,7 @@ class WorldNode(Node):
         self.failed: set[int] = set()
         self.absent_at_start: list[int] = []  # not come up when the world started
         self.ended_before_start = np.zeros(self.n, bool)  # its process ended: not waited for
+        self.process_ended: set[int] = set()  # since the start, until heard from again
         self.joined_late: set[int] = set()  # absent at the start, heard from afterwards
         self.catching_up: set[int] = set()  # came up after the start, not yet in a bundle
         self.absences: queue.SimpleQueue[str] = queue.SimpleQueue()
@@ -260,6 +262,7 @@ class WorldNode(Node):
             return
         if row[Rep.STEP] == wire.HELLO_STEP and self.phase in ("draining", "done"):
             return  # a node that stays up after the end says hello for the next world
+        self.process_ended.discard(i)  # a process started again
         if i in self.absent_at_start and i not in self.joined_late:
             self.get_logger().info(f"node {i}, absent at the start, comes up at step {self.step}")
             self.joined_late.add(i)
@@ -374,8 +377,10 @@ class WorldNode(Node):
             self.absences.put(line)
 
     def _take_absences(self) -> None:
-        """Mark the nodes the launcher says ended before the start (a malformed line is
-        dropped and logged; once the run has started every node is waited for one deadline)."""
+        """Mark the nodes whose process the launcher says has ended: before the start they
+        are not waited for; after it the end of the run does not wait for them (in a step
+        each is waited for one deadline, as any node that stops answering). A malformed line
+        is dropped and logged."""
         while True:
             try:
                 line = self.absences.get_nowait()
@@ -394,6 +399,11 @@ class WorldNode(Node):
                 self.get_logger().warn(
                     f"node {i}'s process ended before the start: not waiting for it"
                 )
+            else:
+                # a killed process's reader stays matched until its lease ends (20 s): the
+                # end of the run need not wait for it to acknowledge
+                self.process_ended.add(i)
+                self.get_logger().info(f"node {i}'s process ended (step {self.step})")
 
     def _print_progress(self) -> None:
         """`progress k K` on stdout for mstrack run; if nobody reads it any more (mstrack run
@@ -414,8 +424,8 @@ class WorldNode(Node):
 
     def _on_tick(self) -> None:
         now = time.monotonic()
+        self._take_absences()
         if self.phase == "startup":
-            self._take_absences()
             if self.ended_before_start.all():
                 self.get_logger().error("every sensor node's process ended before the start")
                 self._end()
@@ -686,6 +696,7 @@ class WorldNode(Node):
             i
             for i, p in enumerate(self.obs_pubs)
             if i not in self.final_diagnostics
+            and i not in self.process_ended
             and p.get_subscription_count() > 0
             and not p.wait_for_all_acked(now)
         ]
@@ -693,7 +704,8 @@ class WorldNode(Node):
     def _drained(self) -> bool:
         """The final diagnostics of the last round's nodes are in and every node that is
         still matched has acknowledged the end of the run (a node that leaves is unmatched)."""
-        return self.last_reporters <= self.final_diagnostics and not self._end_unacknowledged()
+        waited = self.last_reporters - self.process_ended
+        return waited <= self.final_diagnostics and not self._end_unacknowledged()
 
     def _finish_end(self) -> None:
         if self.phase == "done":

@@ -230,8 +230,9 @@ def test_a_stuck_teardown_ends_the_sensor_process_with_its_stacks(tmp_path):
     assert not orphan_shm_segments(), "the test cleans the segments the exit leaves"
 
 
-# the process started again takes 2-5 s to say hello; 600 lockstep steps of 4 nodes took
-# 2.9 s on a fast machine (210 steps/s), and the run ended before it joined
+# the process started again says hello once it has discovered the world, which takes up to
+# about 3 s (Fast DDS's announcement period); 600 lockstep steps of 4 nodes took 2.9 s on a
+# fast machine (210 steps/s), and the run ended before it joined
 STEPS_TO_JOIN = 3000
 
 

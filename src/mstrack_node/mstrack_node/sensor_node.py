@@ -344,7 +344,7 @@ class SensorNode(Node):
             if self.exit_at_end:
                 if not self.done.done():
                     self.done.set_result(self.steps_done)
-            elif self.steps_done > 0 or self.last_step >= 0:
+            elif self.last_step >= 0:  # it took part (steps_done > 0 implies it)
                 # staying up: the next world's step 0 must not be taken for a stale step
                 self.get_logger().info(
                     f"the run has ended (after step {self.last_step}): waiting for the next "

@@ -16,7 +16,7 @@ MAX_DOMAIN_ID = 232
 TOOL_COMMANDS = ("record", "bag", "topics", "nodes", "echo", "hz", "report")
 MAX_WINDOW = 1_000_000
 # Fast DDS announces a participant every 3 s; a new process first saw a running talker
-# after 0.06-3.08 s (40 tries on an idle machine), so 3 s missed it now and then
+# after 0.06-3.08 s (25 tries on an idle machine), so 3 s missed it now and then
 GRAPH_SETTLE_S = 4.0
 WAIT_HELP = f"discovery time (s, default {GRAPH_SETTLE_S:g})"
 

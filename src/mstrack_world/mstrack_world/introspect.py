@@ -104,7 +104,7 @@ def topics(wait_s: float = GRAPH_SETTLE_S, show_types: bool = True) -> int:
 
 def endpoints_of_unnamed_nodes(node: Node) -> int:
     """How many publishers and subscriptions in the graph belong to a node whose name has
-    not arrived (seen 80 ms after the endpoint on localhost)."""
+    not arrived (82 ms after the endpoint in one trace on localhost)."""
     count = 0
     for topic, _ in node.get_topic_names_and_types():
         for info in (

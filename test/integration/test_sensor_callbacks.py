@@ -37,6 +37,8 @@ def _lone_node(**extra) -> Iterator:
     try:
         n.set_parameters([Parameter("use_sim_time", value=True)])
         n.uplink.publish = lambda msg: None
+        # the world's parameters, which are the node's own: it takes the world's observations
+        n._on_world_parameters(wire.world_parameters_msg(n.shared, "/world", Time().to_msg()))
         yield n
     finally:
         n.destroy_node()
@@ -142,3 +144,25 @@ def test_a_scan_from_inside_an_obstacle_keeps_its_exits_and_forged_ones_are_drop
         np.testing.assert_array_equal(n.scans[0].exits[0], exits.astype(np.float32))
         n._on_scan(wire.scan_msg(0, 1, n.params.dt, np.full(beams, 5.0), -np.pi, da, 10.0))
         assert n.scans[1].exits is None
+
+
+def test_world_parameters_that_differ_stop_the_node_taking_observations_until_they_agree(node):
+    """A world whose shared parameters are not the node's is declined (observations dropped
+    and counted); a malformed parameters message changes nothing; a world started again with
+    the node's parameters is taken part in."""
+    _take_step(node, 0)
+    other = {**node.shared, "sensing_radius": 20.0}
+    node._on_world_parameters(wire.world_parameters_msg(other, "/world", Time().to_msg()))
+    assert node.world_differences == [("sensing_radius", 25.0, 20.0)]
+    node.get_clock().set_ros_time_override(Time(seconds=1 * node.params.dt))
+    node._on_observation(wire.observation_msg(_observation(1)))
+    assert node.last_step == 0  # not taken
+    assert node.dropped["observation of a world with other parameters"] == 1
+    malformed = wire.world_parameters_msg(node.shared, "/world", Time().to_msg())
+    malformed.new_parameters.append(malformed.new_parameters[1])
+    node._on_world_parameters(malformed)
+    assert node.dropped["malformed world parameters"] == 1 and node.world_differences
+    node._on_world_parameters(wire.world_parameters_msg(node.shared, "/world", Time().to_msg()))
+    assert node.world_differences == []
+    _take_step(node, 1)
+    assert node.steps_done == 2

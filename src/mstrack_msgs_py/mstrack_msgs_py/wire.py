@@ -4,12 +4,14 @@ the project's rows (see `records`) and standard ROS 2 messages. Documented in WI
 from __future__ import annotations
 
 import array
+import math
 from collections.abc import Iterable
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
+from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterType, ParameterValue
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -21,6 +23,8 @@ CLOCK_TOPIC = "/clock"
 UPLINK_TOPIC = "/mstrack/radio/uplink"
 DOWNLINK_TOPIC = "/mstrack/radio/downlink"
 DIAGNOSTICS_TOPIC = "/mstrack/diagnostics"
+WORLD_PARAMETERS_TOPIC = "/mstrack/world_parameters"
+MAX_WORLD_PARAMETERS = 256  # a world parameters message with more entries is dropped
 RADIO_LOST_KEY = "radio_lost"  # diagnostics key: reports lost by the lossy radio (--drop)
 FINAL_KEY = "end_of_run"  # diagnostics key: "1" in a node's last diagnostics of the run
 MAX_DIAGNOSTIC_VALUES = 64  # a status with more key/value pairs is dropped
@@ -41,6 +45,14 @@ UPLINK_QOS = QoSProfile(
     depth=1000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
+)
+
+# The world's shared parameters, latched: a node that comes up later still gets them.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
 
@@ -258,6 +270,61 @@ def cmd_from_msg(msg: TwistStamped, dt: float) -> tuple[int, np.ndarray]:
     if not np.all(np.isfinite(u)):
         raise WireError("non-finite velocity")
     return time_to_step(msg.header.stamp, dt), u
+
+
+def world_parameters_msg(
+    values: dict[str, bool | int | float | str | list[float]], node: str, stamp: Time
+) -> ParameterEvent:
+    """The world's shared parameters as a ParameterEvent: every one in `new_parameters`,
+    typed, `node` the world's fully qualified name."""
+    out = []
+    for name, value in values.items():
+        v = ParameterValue()
+        if isinstance(value, bool):
+            v.type, v.bool_value = ParameterType.PARAMETER_BOOL, value
+        elif isinstance(value, int):
+            v.type, v.integer_value = ParameterType.PARAMETER_INTEGER, value
+        elif isinstance(value, float):
+            v.type, v.double_value = ParameterType.PARAMETER_DOUBLE, value
+        elif isinstance(value, str):
+            v.type, v.string_value = ParameterType.PARAMETER_STRING, value
+        else:
+            v.type = ParameterType.PARAMETER_DOUBLE_ARRAY
+            v.double_array_value = [float(x) for x in value]
+        out.append(Parameter(name=name, value=v))
+    return ParameterEvent(stamp=stamp, node=node, new_parameters=out)
+
+
+def world_parameters_from_msg(
+    msg: ParameterEvent,
+) -> dict[str, bool | int | float | str | list[float]]:
+    """{name: value} of a world parameters message; WireError if it does not follow the
+    contract (more than MAX_WORLD_PARAMETERS, a name twice, a type other than bool,
+    integer, double, string or double array, a number that is not finite)."""
+    if len(msg.new_parameters) > MAX_WORLD_PARAMETERS:
+        raise WireError(f"{len(msg.new_parameters)} parameters (at most {MAX_WORLD_PARAMETERS})")
+    values: dict[str, bool | int | float | str | list[float]] = {}
+    for param in msg.new_parameters:
+        v = param.value
+        if param.name in values:
+            raise WireError(f"parameter {param.name!r} twice")
+        if v.type == ParameterType.PARAMETER_BOOL:
+            values[param.name] = bool(v.bool_value)
+        elif v.type == ParameterType.PARAMETER_INTEGER:
+            values[param.name] = int(v.integer_value)
+        elif v.type == ParameterType.PARAMETER_DOUBLE:
+            values[param.name] = float(v.double_value)
+        elif v.type == ParameterType.PARAMETER_STRING:
+            values[param.name] = str(v.string_value)
+        elif v.type == ParameterType.PARAMETER_DOUBLE_ARRAY:
+            values[param.name] = [float(x) for x in v.double_array_value]
+        else:
+            raise WireError(f"parameter {param.name!r} has type {v.type}")
+        value = values[param.name]
+        numbers = value if isinstance(value, list) else [] if isinstance(value, str) else [value]
+        if not all(math.isfinite(x) for x in numbers):
+            raise WireError(f"parameter {param.name!r} is not finite")
+    return values
 
 
 def diagnostics_msg(

@@ -301,6 +301,33 @@ def is_box(values: list[float]) -> bool:
     return all(math.isfinite(v) for v in values) and x0 < x1 and y0 < y1
 
 
+# shared parameters that may differ between the world and its nodes: the world keeps wall
+# time (`-p use_sim_time:=false`) while the nodes take its /clock
+NOT_COMPARED_WITH_WORLD = frozenset({"use_sim_time"})
+
+
+def parameter_differences(own: dict[str, Any], world: dict[str, Any]) -> list[tuple[str, Any, Any]]:
+    """(name, this node's value, the world's value) of every shared parameter that both
+    have and that differ, in table order. Numbers compare exactly: both sides read them from
+    the same scenario file, and any difference changes the run."""
+
+    def plain(value: Any) -> Any:
+        if isinstance(value, bool | str):
+            return value
+        if isinstance(value, int | float):
+            return float(value)
+        return tuple(float(v) for v in value)
+
+    out = []
+    for spec in SHARED_PARAMETERS:
+        name = spec.name
+        if name in NOT_COMPARED_WITH_WORLD or name not in own or name not in world:
+            continue
+        if plain(own[name]) != plain(world[name]):
+            out.append((name, own[name], world[name]))
+    return out
+
+
 def effective_policy(values: dict[str, Any]) -> str:
     """The motion policy of validated shared values: `static` when `mobile` is false."""
     return "static" if not values.get("mobile", True) else str(values.get("policy", "paper"))

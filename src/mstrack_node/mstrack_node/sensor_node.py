@@ -22,6 +22,7 @@ with quiet_interrupt_while_starting("sensor_node", 0):
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import TwistStamped
+    from rcl_interfaces.msg import ParameterEvent
     from rclpy.clock import Clock, ClockType
     from rclpy.context import Context
     from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
@@ -42,7 +43,12 @@ with quiet_interrupt_while_starting("sensor_node", 0):
         neighbours_from_reports,
         node_step,
     )
-    from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
+    from mstrack_node.parameters import (
+        SHARED_PARAMETERS,
+        ParamSpec,
+        parameter_differences,
+        tracker_params,
+    )
     from mstrack_node.radio import LossyReceiver, capped_params
     from mstrack_node.ros_parameters import (
         ParameterError,
@@ -118,6 +124,7 @@ class SensorNode(Node):
             raise ParameterError(
                 "parameter 'node_id' is required; allowed: an integer in [0, 100000]"
             )
+        self.shared = shared
         self.params = tracker_params(shared)
         self.range_sensor = bool(shared["range_sensor"])
         self.scans: dict[int, Scans] = {}  # scans by step, until their step is done
@@ -145,6 +152,11 @@ class SensorNode(Node):
         # observation (the world's among them); empty before, and after the world has gone
         self.world_writers: set[bytes] = set()
         self._unobserved_since: float | None = None  # world up, own observations unmatched
+        # the shared parameters in which the world's latest parameters message differs from
+        # this node's (name, here, world); None before any: the node says hello only when []
+        self.world_differences: list[tuple[str, object, object]] | None = None
+        self.world_name = ""  # the node that sent that message
+        self._unparametrised_since: float | None = None  # world up, no parameters from it
 
         self.uplink = self.create_publisher(Float64MultiArray, wire.UPLINK_TOPIC, wire.UPLINK_QOS)
         self.diagnostics = self.create_publisher(
@@ -166,6 +178,12 @@ class SensorNode(Node):
             self.create_subscription(
                 LaserScan, wire.scan_topic(self.node_id), self._on_scan, wire.LOCKSTEP_QOS
             )
+        self.create_subscription(
+            ParameterEvent,
+            wire.WORLD_PARAMETERS_TOPIC,
+            self._on_world_parameters,
+            wire.LATCHED_QOS,
+        )
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._hello = self.create_timer(own["hello_period_s"], self._say_hello, clock=steady)
         self.create_timer(WORLD_WATCH_PERIOD_S, self._watch_world, clock=steady)
@@ -261,12 +279,77 @@ class SensorNode(Node):
         self._warn_unless_observed(observed, world_up)
         if not observed or not world_up or self.cmd.get_subscription_count() == 0:
             return
+        if not self._world_parameters_agree():
+            return
         if self.last_step >= 0:
             self.late_hellos += 1
         row = compose_reports(self.ids, np.zeros((1, Obs.WIDTH)), self.state)
         row[0, Rep.STEP] = wire.HELLO_STEP
         row[0, Rep.NOISE_VAR] = 1.0
         self.uplink.publish(wire.reports_msg(row))
+
+    def _on_world_parameters(self, msg: ParameterEvent) -> None:
+        """The world's shared parameters (latched): this node takes part in the world only if
+        they are its own (`parameter_differences`); a node started with another parameter
+        file, or another -p, would otherwise run another algorithm than the world assumes
+        and than `mstrack sim` reproduces."""
+        try:
+            values = wire.world_parameters_from_msg(msg)
+        except wire.WireError as exc:
+            self._drop("malformed world parameters", str(exc))
+            return
+        before = self.world_differences
+        self.world_differences = parameter_differences(self.shared, values)
+        self.world_name = msg.node
+        if self.world_differences:
+            self.get_logger().error(self._declined_text())
+        elif before:
+            self.get_logger().info(
+                f"the parameters of world {self.world_name} are this node's: it takes part"
+            )
+
+    def _declined_text(self) -> str:
+        def text(value: object) -> str:
+            if isinstance(value, float):
+                return f"{value:g}"
+            if isinstance(value, list | tuple):
+                return "[" + ", ".join(f"{float(v):g}" for v in value) + "]"
+            return str(value)
+
+        differences = "; ".join(
+            f"{name} is {text(here)} here and {text(there)} in the world"
+            for name, here, there in self.world_differences or []
+        )
+        return (
+            f"world {self.world_name} runs with other shared parameters than this node "
+            f"({differences}): this node does not take part in it (no hello, its observations "
+            "are dropped); start every node with the world's parameter file and -p overrides"
+        )
+
+    def _world_parameters_agree(self) -> bool:
+        """Whether this node has the world's parameters and they are its own; says why not
+        (an error every NOT_IN_WORLD_WARN_S while they differ, a warning when the world has
+        sent none for that long)."""
+        if self.world_differences == []:
+            self._unparametrised_since = None
+            return True
+        if self.world_differences:
+            self.get_logger().error(
+                self._declined_text(), throttle_duration_sec=NOT_IN_WORLD_WARN_S
+            )
+            return False
+        now = time.monotonic()
+        if self._unparametrised_since is None:
+            self._unparametrised_since = now
+        if now - self._unparametrised_since >= NOT_IN_WORLD_WARN_S:
+            self.get_logger().warn(
+                f"a world is running but has not sent its parameters on "
+                f"{wire.WORLD_PARAMETERS_TOPIC} for {now - self._unparametrised_since:.0f} s "
+                "(a world of another mstrack version?): this node waits for them before it "
+                "says hello",
+                throttle_duration_sec=NOT_IN_WORLD_WARN_S,
+            )
+        return False
 
     def _warn_unless_observed(self, observed: bool, world_up: bool) -> None:
         """Say so when a world has been up (`world_up`: its downlink matched) for
@@ -351,6 +434,17 @@ class SensorNode(Node):
                     "world, with a fresh state"
                 )
                 self._start_afresh()
+            return
+        if self.world_differences:
+            self._drop("observation of a world with other parameters", f"step {step}")
+            self._publish_diagnostics()  # the world's summary counts them by node
+            return
+        if self.world_differences is None:
+            self.get_logger().info(
+                f"skipped the observation of step {step:g}: the world's parameters have not "
+                "come yet",
+                throttle_duration_sec=5.0,
+            )
             return
         if (
             step != np.floor(step)

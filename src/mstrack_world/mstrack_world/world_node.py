@@ -32,6 +32,7 @@ with quiet_interrupt_while_starting("world_node", 0):
     import numpy as np
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import TwistStamped
+    from rcl_interfaces.msg import ParameterEvent
     from rclpy.clock import Clock, ClockType
     from rclpy.duration import Duration
     from rclpy.executors import ExternalShutdownException
@@ -226,6 +227,16 @@ class WorldNode(Node):
         ]
         self.create_subscription(
             DiagnosticArray, wire.DIAGNOSTICS_TOPIC, self._on_diagnostics, wire.UPLINK_QOS
+        )
+        # latched: every sensor node, also one that comes up later, compares its own shared
+        # parameters with these before it says hello
+        self.parameters_pub = self.create_publisher(
+            ParameterEvent, wire.WORLD_PARAMETERS_TOPIC, wire.LATCHED_QOS
+        )
+        self.parameters_pub.publish(
+            wire.world_parameters_msg(
+                shared, self.get_fully_qualified_name(), self.get_clock().now().to_msg()
+            )
         )
         self.viz = (
             WorldVisualization(self, self.n, own["visualization_per_node"])

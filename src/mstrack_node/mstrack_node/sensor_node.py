@@ -302,11 +302,16 @@ class SensorNode(Node):
         self.world_differences = parameter_differences(self.shared, values)
         self.world_name = msg.node
         if self.world_differences:
-            self.get_logger().error(self._declined_text())
+            self._log_declined()
         elif before:
             self.get_logger().info(
                 f"the parameters of world {self.world_name} are this node's: it takes part"
             )
+
+    def _log_declined(self) -> None:
+        """The error that this node declines its world, and why: at once, then at most every
+        NOT_IN_WORLD_WARN_S (one call site, so one throttle)."""
+        self.get_logger().error(self._declined_text(), throttle_duration_sec=NOT_IN_WORLD_WARN_S)
 
     def _declined_text(self) -> str:
         def text(value: object) -> str:
@@ -334,9 +339,7 @@ class SensorNode(Node):
             self._unparametrised_since = None
             return True
         if self.world_differences:
-            self.get_logger().error(
-                self._declined_text(), throttle_duration_sec=NOT_IN_WORLD_WARN_S
-            )
+            self._log_declined()
             return False
         now = time.monotonic()
         if self._unparametrised_since is None:

@@ -446,3 +446,17 @@ def test_a_target_faster_than_the_field_is_wide_is_refused():
     for _ in range(200):
         world.advance(np.zeros_like(world.positions))
         assert np.all(world.target >= field[:2]) and np.all(world.target <= field[2:])
+
+
+def test_a_drop_seed_the_file_sets_is_kept_for_a_run(tmp_path):
+    """`drop_seed` in the file's `/**` was replaced by the scenario seed for `mstrack sim`,
+    `run` and `sweep` (params.yaml said 1 for a file's 99): only an unset one defaults."""
+    from mstrack_world.scenario import load_run_scenario
+
+    doc = with_value("/**", "drop_probability", 0.3)
+    unset = write(tmp_path, doc, "unset.yaml")
+    doc["/**"]["ros__parameters"]["drop_seed"] = 99
+    chosen = write(tmp_path, doc, "chosen.yaml")
+    assert load_run_scenario(unset, {"seed": 4}).shared["drop_seed"] == 4
+    assert load_run_scenario(chosen, {"seed": 4}).shared["drop_seed"] == 99
+    assert load_run_scenario(chosen, {"seed": 4, "drop_seed": 7}).shared["drop_seed"] == 7

@@ -450,11 +450,14 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
 
 def load_run_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
     """load_scenario for a run of `mstrack run`, `sim` or `sweep`: with the lossy radio on
-    and no `drop_seed` among the overrides, the radio is seeded by the scenario seed (README,
-    `--drop`), so that each seed of a sweep has its own drops, those of `mstrack sim --seed`."""
+    and `drop_seed` given neither among the overrides nor in the file, the radio is seeded by
+    the scenario seed (README, `--drop`), so that each seed of a sweep has its own drops,
+    those of `mstrack sim --seed`."""
     overrides = dict(overrides or {})
     scenario = load_scenario(path, overrides)
-    if scenario.shared["drop_probability"] > 0 and "drop_seed" not in overrides:
+    in_file = _section(_read_yaml(str(path)), "/**", str(path))  # load_scenario read it
+    chosen = "drop_seed" in overrides or "drop_seed" in in_file
+    if scenario.shared["drop_probability"] > 0 and not chosen:
         scenario = load_scenario(path, {**overrides, "drop_seed": scenario.world["seed"]})
     return scenario
 

@@ -286,3 +286,14 @@ def test_a_run_that_replaces_another_removes_the_earlier_runs_pictures(tmp_path,
         "run.npz",
         "summary.json",
     ]
+
+
+@pytest.mark.parametrize("command", [["sim", CONFIG], ["sweep", "noise", CONFIG, "--seeds", "1"]])
+def test_a_key_given_by_two_sets_exits_2(command, tmp_path, capsys):
+    """`--set steps=3.5 --set steps=4` ran 4 steps: the last --set won silently, and the
+    first was dropped unsaid, never checked."""
+    args = [*command, "--set", "steps=3.5", "--set", " steps=4", "--out", str(tmp_path / "out")]
+    assert main([*args, "--quiet"]) == 2
+    line = _error_line(capsys)
+    assert "--set ' steps=4': steps is set by an earlier --set too; give each key once" in line
+    assert not (tmp_path / "out").exists()

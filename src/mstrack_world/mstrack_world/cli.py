@@ -164,8 +164,13 @@ def _overrides(args: argparse.Namespace) -> dict:
         if not sep or not key:
             raise ScenarioError(f"--set {item!r}: expected KEY=VALUE, e.g. --set noise_var=0.5")
         shown = item if len(item) <= 80 else f"{item[:60]}...({len(item)} characters)"
+        key = key.strip()
+        if key in out:  # the last used to win silently, the other never checked
+            raise ScenarioError(
+                f"--set {shown!r}: {key} is set by an earlier --set too; give each key once"
+            )
         try:
-            out[key.strip()] = yaml_value(text)
+            out[key] = yaml_value(text)
         except yaml.YAMLError:
             raise ScenarioError(f"--set {shown!r}: the value is not valid YAML") from None
         except (ValueError, RecursionError) as exc:  # a 5000-digit int, nesting too deep

@@ -333,3 +333,17 @@ def test_a_sweep_of_immobile_nodes_under_a_moving_policy_is_refused(tmp_path, ca
     assert main([*args, *out, "--set", "mobile=false", "--policy", "paper", "greedy"]) == 2
     assert "would be static runs under another name" in capsys.readouterr().err
     assert main([*args, *out, "--set", "mobile=false", "--policy", "static"]) == 0
+
+
+def test_a_quiet_sweep_says_where_it_wrote(tmp_path, monkeypatch, capsys):
+    """`--quiet` printed nothing at all, and without --out the folder is the first free one
+    of runs/sweep-<kind>, -2, ...: the files could not be found but by looking."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs" / "sweep-noise").mkdir(parents=True)
+    (tmp_path / "runs" / "sweep-noise" / "sweep.csv").write_text("an earlier sweep")
+    args = ["sweep", "noise", CONFIG, "--seeds", "1", "--steps", "2"]
+    assert main([*args, "--policy", "static", "--jobs", "1", "--quiet"]) == 0
+    out = Path("runs") / "sweep-noise-2"
+    expected = ", ".join(str(out / name) for name in SWEEP_FILES)
+    assert capsys.readouterr().out.splitlines() == [f"wrote {expected}"]
+    assert all((out / name).exists() for name in SWEEP_FILES)

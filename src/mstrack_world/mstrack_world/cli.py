@@ -490,6 +490,8 @@ def _sweep(args: argparse.Namespace) -> int:
         kept = " (what it held before is unchanged)" if recorded_run_files(out, SWEEP_FILES) else ""
         print(f"\nmstrack sweep: {what}; nothing written to {out}{kept}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    if args.quiet:  # where it went (without --out, runs/sweep-<kind>-K), as `sim --quiet` says
+        print(f"wrote {', '.join(str(out / name) for name in SWEEP_FILES)}")
     return 0
 
 

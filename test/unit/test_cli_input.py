@@ -297,3 +297,21 @@ def test_a_key_given_by_two_sets_exits_2(command, tmp_path, capsys):
     line = _error_line(capsys)
     assert "--set ' steps=4': steps is set by an earlier --set too; give each key once" in line
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("below", ["", "sub"])
+@pytest.mark.parametrize(
+    "command", [["sim", CONFIG], ["sweep", "noise", CONFIG, "--seeds", "1", "--policy", "static"]]
+)
+def test_an_out_that_is_a_file_exits_2_saying_so(command, below, tmp_path, capsys):
+    """`--out FILE` said "cannot write there (File exists)", `--out FILE/sub` "(Not a
+    directory)": mkdir's words, not what was wrong. The file is left as it was."""
+    taken = tmp_path / "notes.txt"
+    taken.write_text("mine")
+    out = taken / below if below else taken
+    assert main([*command, "--steps", "2", "--out", str(out), "--quiet"]) == 2
+    what = taken if below else "it"
+    assert _error_line(capsys).endswith(
+        f"--out {out}: {what} is a file; allowed: a folder (made if new)"
+    )
+    assert taken.read_text() == "mine"

@@ -298,6 +298,11 @@ def _output_dir(args: argparse.Namespace, mode: str) -> Path:
             check_run_dir(out, args.overwrite, names, what)
         except ExistingRunError as exc:
             raise ScenarioError(str(exc)) from None
+    # the nearest existing place of `out`: mkdir said "File exists" of a file given as --out
+    held_by = next((place for place in (out, *out.parents) if place.exists()), None)
+    if held_by is not None and not held_by.is_dir():
+        what = "it" if held_by == out else str(held_by)
+        raise ScenarioError(f"--out {out}: {what} is a file; allowed: a folder (made if new)")
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"

@@ -7,6 +7,7 @@ import csv
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 import warnings
@@ -347,3 +348,43 @@ def test_a_quiet_sweep_says_where_it_wrote(tmp_path, monkeypatch, capsys):
     expected = ", ".join(str(out / name) for name in SWEEP_FILES)
     assert capsys.readouterr().out.splitlines() == [f"wrote {expected}"]
     assert all((out / name).exists() for name in SWEEP_FILES)
+
+
+KILLED_WORKER = """
+import os, signal, sys
+from mstrack_world.sweep import Task, execute
+
+def run(batch):
+    if batch[0].seed == 2:  # the out-of-memory killer's SIGKILL
+        os.kill(os.getpid(), signal.SIGKILL)
+    return [(t.index, {"seed": t.seed}) for t in batch]
+
+tasks = [Task(i, sys.argv[1], {"steps": 2}, 0, "paper", s) for i, s in enumerate(range(1, 5))]
+try:
+    execute(tasks, 2, progress=False, run=run)
+except Exception as exc:
+    print(type(exc).__name__, exc)
+"""
+
+
+def test_a_worker_that_dies_ends_the_sweep_with_an_error():
+    """A worker killed in the middle of its batch (the out-of-memory killer) left the pool
+    waiting for ever for that batch; Ctrl-C then printed "nothing written" and still hung
+    at exit, on the lock the dead worker held. Now the sweep ends at once and says why."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", KILLED_WORKER, CONFIG],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+    )
+    try:
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:  # it hung: end it and its workers
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, err
+    expected = r"SweepWorkerError a worker process died \(killed, e\.g\. out of memory\) "
+    assert re.fullmatch(expected + r"after \d of 4 runs\n", out), out

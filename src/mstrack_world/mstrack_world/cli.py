@@ -31,6 +31,7 @@ with quiet_interrupt_while_starting("mstrack", 130):
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as `mstrack run` ends on Ctrl-C
+EXIT_FAILED = 1  # a sweep whose worker process died
 
 
 def _scenario_arguments(p: argparse.ArgumentParser) -> None:
@@ -467,7 +468,13 @@ def _interrupt_once(signum: int, frame: object) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from mstrack_world.sweep import SWEEPS, SweepInterruptedError, plan_tasks, sweep
+    from mstrack_world.sweep import (
+        SWEEPS,
+        SweepInterruptedError,
+        SweepWorkerError,
+        plan_tasks,
+        sweep,
+    )
 
     try:
         if args.kind not in SWEEPS:
@@ -490,11 +497,12 @@ def _sweep(args: argparse.Namespace) -> int:
         sweep(
             args.kind, args.config, args.seeds, policies, out, args.jobs, overrides, not args.quiet
         )
-    except (SweepInterruptedError, KeyboardInterrupt) as exc:  # the latter: while writing
-        what = str(exc) if isinstance(exc, SweepInterruptedError) else "interrupted"
+    except (SweepInterruptedError, SweepWorkerError, KeyboardInterrupt) as exc:
+        # KeyboardInterrupt: a Ctrl-C while the files are written
+        what = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
         kept = " (what it held before is unchanged)" if recorded_run_files(out, SWEEP_FILES) else ""
         print(f"\nmstrack sweep: {what}; nothing written to {out}{kept}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return EXIT_FAILED if isinstance(exc, SweepWorkerError) else EXIT_INTERRUPTED
     if args.quiet:  # where it went (without --out, runs/sweep-<kind>-K), as `sim --quiet` says
         print(f"wrote {', '.join(str(out / name) for name in SWEEP_FILES)}")
     return 0

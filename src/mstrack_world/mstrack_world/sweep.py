@@ -25,6 +25,8 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -260,6 +262,17 @@ class SweepInterruptedError(Exception):
         self.done, self.total = done, total
 
 
+class SweepWorkerError(Exception):
+    """A worker process died (killed: the out-of-memory killer, SIGKILL) in the middle of a
+    batch: its runs are lost, so none is written (a sweep's files are of all its runs)."""
+
+    def __init__(self, done: int, total: int) -> None:
+        super().__init__(
+            f"a worker process died (killed, e.g. out of memory) after {done} of {total} runs"
+        )
+        self.done, self.total = done, total
+
+
 def _ignore_interrupt() -> None:
     """A worker's initializer: Ctrl-C is the parent's to handle, which ends the workers (a
     worker that died of it left the pool waiting forever for its batch)."""
@@ -275,7 +288,8 @@ def execute(
     """Run the tasks on `jobs` worker processes (1: in this process), in batches of the
     same value and policy (`task_batches`), with `run` (default `run_tasks`: the summary's
     measures); results in task order. SweepInterruptedError on Ctrl-C, once the workers have
-    been ended."""
+    been ended; SweepWorkerError if a worker dies (a multiprocessing.Pool waited for ever for
+    its batch, and at exit for the lock it held)."""
     run = run_tasks if run is None else run
     results: list[Any] = [None] * len(tasks)
     start = time.monotonic()
@@ -286,8 +300,8 @@ def execute(
         pool = None
     else:
         context = get_context("spawn" if sys.platform == "darwin" else "fork")
-        pool = context.Pool(jobs, initializer=_ignore_interrupt)
-        stream = pool.imap_unordered(run, batches)
+        pool = ProcessPoolExecutor(jobs, mp_context=context, initializer=_ignore_interrupt)
+        stream = (f.result() for f in as_completed([pool.submit(run, b) for b in batches]))
     try:
         for rows in stream:
             for index, row in rows:
@@ -296,16 +310,26 @@ def execute(
             if progress:
                 _progress(done, len(tasks), start, done - len(rows))
     except KeyboardInterrupt:
-        if pool is not None:  # close() and join() would wait for batches that never end
-            pool.terminate()
-            pool.join()
+        if pool is not None:  # a shutdown would wait for the batches under way
+            _end_workers(pool)
             pool = None
         raise SweepInterruptedError(done, len(tasks)) from None
+    except BrokenProcessPool:  # the executor has ended the other workers
+        raise SweepWorkerError(done, len(tasks)) from None
     finally:
         if pool is not None:
-            pool.close()
-            pool.join()
+            pool.shutdown(cancel_futures=True)
     return [r for r in results if r is not None]
+
+
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate the pool's worker processes (their batches are dropped) and shut it down."""
+    workers = list(getattr(pool, "_processes", {}).values())  # no public way before 3.14
+    pool.shutdown(wait=False, cancel_futures=True)
+    for worker in workers:
+        worker.terminate()
+    for worker in workers:
+        worker.join()
 
 
 def aggregate(

@@ -460,3 +460,17 @@ def test_a_drop_seed_the_file_sets_is_kept_for_a_run(tmp_path):
     assert load_run_scenario(unset, {"seed": 4}).shared["drop_seed"] == 4
     assert load_run_scenario(chosen, {"seed": 4}).shared["drop_seed"] == 99
     assert load_run_scenario(chosen, {"seed": 4, "drop_seed": 7}).shared["drop_seed"] == 7
+
+
+@pytest.mark.parametrize("cell", [3.0, 2.98507, 1.7, 0.45])
+def test_the_plume_cell_a_refusal_suggests_is_taken(cell):
+    """The refusal of a plume_cell that does not divide the field suggested one that was
+    refused in turn: 200 / 67 shown as 2.98507 (67.0001 cells), and on the 200 m x 100 m
+    field of config/source_obstacles.yaml a divisor of the x side alone (3 -> 2.98507)."""
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(SOURCE, {"plume_cell": cell})
+    message = str(err.value)
+    assert "allowed: a plume_cell of 200 / n m that also divides 100 m, e.g. " in message, message
+    suggested = float(message.rpartition("e.g. ")[2])
+    assert abs(suggested - cell) < 0.1 * cell
+    assert load_scenario(SOURCE, {"plume_cell": suggested}).shared["plume_cell"] == suggested

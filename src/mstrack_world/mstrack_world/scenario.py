@@ -511,6 +511,20 @@ def check_consistency(s: Scenario) -> None:
         )
 
 
+def _divides(cell: float, side: float) -> bool:
+    """Whether `side` is a whole number of cells `cell` (to 1e-6 of a cell per cell)."""
+    cells = side / cell
+    return abs(cells - round(cells)) <= 1e-6 * max(1.0, cells)
+
+
+def _dividing_cell(cell: float, sides: tuple[float, float]) -> float | None:
+    """The plume_cell nearest `cell` that divides both sides, sides[0] / n for n within 100 of
+    sides[0] / cell (None if there is none: sides whose ratio is far from a simple fraction)."""
+    first = max(1, round(sides[0] / cell))
+    counts = sorted(range(max(1, first - 100), first + 101), key=lambda n: abs(sides[0] / n - cell))
+    return next((sides[0] / n for n in counts if _divides(sides[0] / n, sides[1])), None)
+
+
 def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
     """ScenarioError unless obstacles, range scan and plume make sense together."""
     sh, w = s.shared, s.world
@@ -614,13 +628,19 @@ def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
         raise ScenarioError(
             f"/**.plume_cell: {cell:g} m; allowed: at most a quarter of the field's smaller side"
         )
-    for axis, side in enumerate((f[2] - f[0], f[3] - f[1])):
+    sides = (f[2] - f[0], f[3] - f[1])
+    for axis, side in enumerate(sides):
         cells = side / cell
-        if abs(cells - round(cells)) > 1e-6 * max(1.0, cells):
+        if not _divides(cell, side):
+            # the example divides both sides, and is shown exactly enough to be taken as it is
+            near = _dividing_cell(cell, sides)
+            allowed = f"{side:g} / n m"
+            if near is not None:
+                allowed = f"{sides[0]:g} / n m that also divides {sides[1]:g} m, e.g. {near:.12g}"
             raise ScenarioError(
                 f"/**.plume_cell: {cell:g} m does not divide the field's {'xy'[axis]} side "
                 f"{side:g} m ({cells:.4g} cells): the density grid would not cover the field; "
-                f"allowed: a plume_cell of {side:g} / n m, e.g. {side / max(1, round(cells)):g}"
+                f"allowed: a plume_cell of {allowed}"
             )
     n_sub = substeps(sh["diffusion"], tuple(sh["wind"]), cell, sh["dt"])
     if n_sub > MAX_PLUME_SUBSTEPS:

@@ -4,6 +4,7 @@ the summary must not report that bound (nor a ratio to it) for them."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -30,3 +31,18 @@ def test_a_source_run_within_its_burn_in_has_no_tracked_fraction():
     assert summary["source_burn_in_steps"] == 10
     assert summary["source_error_m"] is None
     assert summary["source_tracked_after_burn_in"] is None
+
+
+def test_every_key_of_a_sim_summary_is_in_the_readme_s_metrics_table():
+    """README "Metrics" is where summary.json's keys are defined; `source_burn_in_steps`,
+    in every source run's summary, was in none of its rows."""
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    table = readme.partition("\n## Metrics\n")[2].partition("\n`DIR/run.npz`")[0]
+    documented = {
+        key for row in table.splitlines() if row.startswith("| `")
+        for key in re.findall(r"`([a-z_]+)`", row.split(" | ")[0])
+    }  # fmt: skip
+    points = load_scenario(CONFIG.with_name("point_obstacles.yaml"), {"steps": 3})
+    sources = load_scenario(CONFIG, {"steps": 3, "source_particles": 200})
+    keys = {key for scenario in (points, sources) for key in simulate(scenario)[0]}
+    assert keys - documented == set()

@@ -31,6 +31,7 @@ with quiet_interrupt_while_starting("mstrack", 130):
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as `mstrack run` ends on Ctrl-C
+EXIT_FAILED = 1  # a sweep whose worker process died
 
 
 def _scenario_arguments(p: argparse.ArgumentParser) -> None:
@@ -164,8 +165,13 @@ def _overrides(args: argparse.Namespace) -> dict:
         if not sep or not key:
             raise ScenarioError(f"--set {item!r}: expected KEY=VALUE, e.g. --set noise_var=0.5")
         shown = item if len(item) <= 80 else f"{item[:60]}...({len(item)} characters)"
+        key = key.strip()
+        if key in out:  # the last used to win silently, the other never checked
+            raise ScenarioError(
+                f"--set {shown!r}: {key} is set by an earlier --set too; give each key once"
+            )
         try:
-            out[key.strip()] = yaml_value(text)
+            out[key] = yaml_value(text)
         except yaml.YAMLError:
             raise ScenarioError(f"--set {shown!r}: the value is not valid YAML") from None
         except (ValueError, RecursionError) as exc:  # a 5000-digit int, nesting too deep
@@ -293,6 +299,11 @@ def _output_dir(args: argparse.Namespace, mode: str) -> Path:
             check_run_dir(out, args.overwrite, names, what)
         except ExistingRunError as exc:
             raise ScenarioError(str(exc)) from None
+    # the nearest existing place of `out`: mkdir said "File exists" of a file given as --out
+    held_by = next((place for place in (out, *out.parents) if place.exists()), None)
+    if held_by is not None and not held_by.is_dir():
+        what = "it" if held_by == out else str(held_by)
+        raise ScenarioError(f"--out {out}: {what} is a file; allowed: a folder (made if new)")
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"
@@ -457,7 +468,13 @@ def _interrupt_once(signum: int, frame: object) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from mstrack_world.sweep import SWEEPS, SweepInterruptedError, plan_tasks, sweep
+    from mstrack_world.sweep import (
+        SWEEPS,
+        SweepInterruptedError,
+        SweepWorkerError,
+        plan_tasks,
+        sweep,
+    )
 
     try:
         if args.kind not in SWEEPS:
@@ -480,11 +497,14 @@ def _sweep(args: argparse.Namespace) -> int:
         sweep(
             args.kind, args.config, args.seeds, policies, out, args.jobs, overrides, not args.quiet
         )
-    except (SweepInterruptedError, KeyboardInterrupt) as exc:  # the latter: while writing
-        what = str(exc) if isinstance(exc, SweepInterruptedError) else "interrupted"
+    except (SweepInterruptedError, SweepWorkerError, KeyboardInterrupt) as exc:
+        # KeyboardInterrupt: a Ctrl-C while the files are written
+        what = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
         kept = " (what it held before is unchanged)" if recorded_run_files(out, SWEEP_FILES) else ""
         print(f"\nmstrack sweep: {what}; nothing written to {out}{kept}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return EXIT_FAILED if isinstance(exc, SweepWorkerError) else EXIT_INTERRUPTED
+    if args.quiet:  # where it went (without --out, runs/sweep-<kind>-K), as `sim --quiet` says
+        print(f"wrote {', '.join(str(out / name) for name in SWEEP_FILES)}")
     return 0
 
 

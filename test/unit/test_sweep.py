@@ -20,7 +20,7 @@ from helpers_processes import interrupt_after_progress
 import mstrack_world.sweep as sweep_module
 from mstrack_world.cli import main
 from mstrack_world.core.world import disc_graph_connected
-from mstrack_world.run_record import SWEEP_FILES
+from mstrack_world.run_record import PARTIAL_FILE, SWEEP_FILES, read_partial
 from mstrack_world.scenario import ScenarioError, load_scenario
 from mstrack_world.sweep import (
     SWEEPS,
@@ -262,11 +262,13 @@ def _sweep_command(out: Path, *extra: str) -> list[str]:
 
 
 @pytest.mark.parametrize("jobs", ["1", "2"])
-def test_ctrl_c_in_a_sweep_ends_it_with_130_and_keeps_the_sweep_held(jobs, tmp_path):
+def test_ctrl_c_in_a_sweep_ends_it_with_130_keeps_its_runs_and_resume_finishes_it(jobs, tmp_path):
     """Ctrl-C (SIGINT to the terminal's process group) in the middle of a sweep: exit 130
-    with one line saying how far it got, no traceback, the sweep the folder held kept.
-    With 2 workers the sweep used to hang for ever (the workers died of the SIGINT, and the
-    pool waited for their batches), and with 1 it ended in a traceback."""
+    with one line saying how far it got, no traceback, the sweep the folder held kept, and
+    the runs that ended kept in PARTIAL_FILE (they were lost). With 2 workers the sweep used
+    to hang for ever (the workers died of the SIGINT, and the pool waited for their
+    batches), and with 1 it ended in a traceback. `--resume` then runs only the others, and
+    its files are those of the sweep run in one go."""
     out = tmp_path / "sw"
     out.mkdir()
     held = {name: f"an earlier {name}".encode() for name in SWEEP_FILES}
@@ -282,8 +284,95 @@ def test_ctrl_c_in_a_sweep_ends_it_with_130_and_keeps_the_sweep_held(jobs, tmp_p
     err = interrupt_after_progress(proc, " runs ")  # once a tenth of the runs has ended
     assert proc.returncode == 130, err
     assert "Traceback" not in err
-    assert re.search(r"interrupted after \d+ of 20 runs; nothing written", err), err
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == held
+    said = re.search(
+        r"interrupted after (\d+) of 20 runs; sweep.csv, runs.csv, sweep.png not written to "
+        r".*\(the sweep.csv, runs.csv, sweep.png it held before unchanged\); the (\d+) runs "
+        r"that ended are kept in .*runs.partial.jsonl: the same command with --resume",
+        err,
+    )
+    assert said and said[1] == said[2], err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.name != PARTIAL_FILE} == held
+    kept = read_partial(out / PARTIAL_FILE)
+    assert 2 <= len(kept) == int(said[1]) < 20
+    assert main(_sweep_command(out, "--jobs", jobs, "--resume", "--quiet")[3:]) == 0
+    assert not (out / PARTIAL_FILE).exists()
+    whole = tmp_path / "whole"
+    assert main(_sweep_command(whole, "--jobs", jobs, "--quiet")[3:]) == 0
+    for name in ("sweep.csv", "runs.csv"):
+        assert (out / name).read_bytes() == (whole / name).read_bytes(), name
+
+
+def test_a_resumed_sweep_runs_only_the_runs_not_kept_and_skips_a_cut_line(tmp_path, monkeypatch):
+    """The kept runs of this scenario file, overrides, policy and seed are not run again; a
+    last line cut short by a kill is skipped (and dropped from the file, which the next
+    line would otherwise extend), and so is a run of another scenario file's content."""
+    args = ("noise", CONFIG, 2, ["paper"])
+    whole, out = tmp_path / "whole", tmp_path / "sw"
+    sweep(*args, whole, 1, {"steps": 5}, progress=False)
+    real = sweep_module.run_tasks
+    ran: list[int] = []
+
+    def interrupted(batch: list[Task]) -> list:  # Ctrl-C once 6 of the 10 runs have ended
+        if len(ran) >= 6:
+            raise KeyboardInterrupt
+        ran.extend(t.index for t in batch)
+        return real(batch)
+
+    monkeypatch.setattr(sweep_module, "run_tasks", interrupted)
+    with pytest.raises(sweep_module.SweepInterruptedError):
+        sweep(*args, out, 1, {"steps": 5}, progress=False)
+    kept = read_partial(out / PARTIAL_FILE)
+    assert len(kept) == len(ran) == 6
+    _, tasks = plan_tasks(*args, {"steps": 5})
+    foreign = sweep_module.task_key(tasks[9], "0" * 64)  # the same run of another file
+    with open(out / PARTIAL_FILE, "a") as f:
+        f.write(sweep_module.partial_line(foreign, {"rmse_m": 0.0}))
+        f.write('{"key": "cut sh')
+    ran.clear()
+
+    def counting(batch: list[Task]) -> list:
+        ran.extend(t.index for t in batch)
+        return real(batch)
+
+    monkeypatch.setattr(sweep_module, "run_tasks", counting)
+    sweep(*args, out, 1, {"steps": 5}, progress=False, resume=True)
+    assert len(ran) == 4 and not set(ran) & {t.index for t in tasks if _key(t) in kept}
+    for name in ("sweep.csv", "runs.csv"):
+        assert (out / name).read_bytes() == (whole / name).read_bytes(), name
+    assert not (out / PARTIAL_FILE).exists()
+
+
+def _key(task: Task) -> str:
+    return sweep_module.task_key(task, sweep_module.file_sha256(CONFIG))
+
+
+def test_resume_and_a_folder_with_an_interrupted_sweep_s_runs_are_checked(
+    tmp_path, capsys, monkeypatch
+):
+    """--resume needs --out, a folder holding PARTIAL_FILE and no --overwrite; a folder
+    that holds one is refused without --resume or --overwrite, and is not a free default."""
+    out = tmp_path / "sw"
+    out.mkdir()
+    base = ["sweep", "noise", CONFIG, "--seeds", "1", "--steps", "2", "--quiet"]
+    cases = [
+        ([], "--resume: name the folder of the interrupted sweep with --out DIR"),
+        (["--out", str(out)], f"--resume: {out} holds no interrupted sweep"),
+        (["--out", str(out), "--overwrite"], "--resume keeps the runs that ended and"),
+    ]
+    for extra, said in cases:
+        assert main([*base, "--resume", *extra]) == 2
+        assert said in capsys.readouterr().err
+    (out / PARTIAL_FILE).write_text("")
+    assert main([*base, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{out} holds the runs of an interrupted sweep (runs.partial.jsonl, 0 runs)" in err
+    assert main([*base, "--out", str(out), "--overwrite"]) == 0
+    assert not (out / PARTIAL_FILE).exists() and (out / "sweep.csv").exists()
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs" / "sweep-noise").mkdir(parents=True)
+    (tmp_path / "runs" / "sweep-noise" / PARTIAL_FILE).write_text("")
+    assert main(base) == 0
+    assert "runs/sweep-noise-2/sweep.csv" in capsys.readouterr().out
 
 
 def test_a_ctrl_c_while_the_files_are_written_leaves_the_earlier_sweep_whole(tmp_path, monkeypatch):
@@ -299,7 +388,8 @@ def test_a_ctrl_c_while_the_files_are_written_leaves_the_earlier_sweep_whole(tmp
     monkeypatch.setattr(sweep_module, "plot", interrupted_plot)
     with pytest.raises(KeyboardInterrupt):
         sweep("noise", CONFIG, 1, ["static"], tmp_path, 1, {"steps": 2}, progress=False)
-    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == held
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.name != PARTIAL_FILE} == held
+    assert len(read_partial(tmp_path / PARTIAL_FILE)) == 5  # every run ended: kept
 
 
 def test_a_policy_given_twice_is_refused(tmp_path, capsys):

@@ -21,10 +21,12 @@ with quiet_interrupt_while_starting("mstrack", 130):
     from mstrack_node.core.tracker import POLICIES
     from mstrack_world import cli_tools
     from mstrack_world.run_record import (
+        PARTIAL_FILE,
         RUN_FILES,
         SWEEP_FILES,
         ExistingRunError,
         check_run_dir,
+        read_partial,
         recorded_run_files,
     )
     from mstrack_world.scenario import ScenarioError, load_run_scenario, yaml_value
@@ -147,6 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--overwrite",
         action="store_true",
         help="replace the sweep the output folder holds (" + ", ".join(SWEEP_FILES) + ")",
+    )
+    sw.add_argument(
+        "--resume",
+        action="store_true",
+        help="finish the interrupted sweep in --out: keep the runs that ended (its "
+        "runs.partial.jsonl) and run only the others",
     )
     sw.add_argument("--jobs", type=int, help="worker processes (default: os.cpu_count())")
     sw.add_argument("--steps", type=int, help="steps per run (world.steps)")
@@ -291,12 +299,17 @@ def _output_dir(args: argparse.Namespace, mode: str) -> Path:
     if args.out is None:
         default = out = Path("runs") / name
         k = 2
-        while recorded_run_files(out, names) and not args.overwrite:
+        # a folder with an interrupted sweep's runs is not free either
+        held = (*names, PARTIAL_FILE) if sweep else names
+        while recorded_run_files(out, held) and not args.overwrite:
             out, k = default.with_name(f"{name}-{k}"), k + 1
     else:
         out = args.out
+        if sweep:
+            _check_partial_sweep(out, args.overwrite, args.resume)
         try:
-            check_run_dir(out, args.overwrite, names, what)
+            if not (sweep and args.resume):  # resuming replaces what the sweep began
+                check_run_dir(out, args.overwrite, names, what)
         except ExistingRunError as exc:
             raise ScenarioError(str(exc)) from None
     # the nearest existing place of `out`: mkdir said "File exists" of a file given as --out
@@ -314,6 +327,27 @@ def _output_dir(args: argparse.Namespace, mode: str) -> Path:
             f"--out {out}: cannot write there ({exc.strerror}); allowed: a writable folder"
         ) from None
     return out
+
+
+def _check_partial_sweep(out: Path, overwrite: bool, resume: bool) -> None:
+    """ScenarioError unless --resume goes with a folder that holds an interrupted sweep's
+    runs (PARTIAL_FILE), and a folder that holds them gets --resume or --overwrite."""
+    partial = out / PARTIAL_FILE
+    if resume and overwrite:
+        raise ScenarioError(
+            "--resume keeps the runs that ended and --overwrite starts again; allowed: one"
+        )
+    if resume and not partial.exists():
+        raise ScenarioError(
+            f"--resume: {out} holds no interrupted sweep ({PARTIAL_FILE}); allowed: the --out "
+            "of a sweep that was interrupted"
+        )
+    if partial.exists() and not (resume or overwrite):
+        raise ScenarioError(
+            f"{out} holds the runs of an interrupted sweep ({PARTIAL_FILE}, "
+            f"{len(read_partial(partial))} runs); allowed: --resume to keep them and run only "
+            "the others, --overwrite to start again, or another --out"
+        )
 
 
 # The figures of the one-line summary by target kind (README, "Metrics"): a source run's
@@ -487,6 +521,8 @@ def _sweep(args: argparse.Namespace) -> int:
                 )
         if args.jobs is not None and args.jobs < 1:
             raise ScenarioError(f"--jobs {args.jobs}: allowed: an integer >= 1")
+        if args.resume and args.out is None:
+            raise ScenarioError("--resume: name the folder of the interrupted sweep with --out DIR")
         overrides = _overrides(args)
         plan_tasks(args.kind, args.config, args.seeds, policies, overrides)
         out = _output_dir(args, "sweep")
@@ -495,13 +531,33 @@ def _sweep(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     try:
         sweep(
-            args.kind, args.config, args.seeds, policies, out, args.jobs, overrides, not args.quiet
+            args.kind,
+            args.config,
+            args.seeds,
+            policies,
+            out,
+            args.jobs,
+            overrides,
+            not args.quiet,
+            args.resume,
         )
     except (SweepInterruptedError, SweepWorkerError, KeyboardInterrupt) as exc:
         # KeyboardInterrupt: a Ctrl-C while the files are written
         what = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
-        kept = " (what it held before is unchanged)" if recorded_run_files(out, SWEEP_FILES) else ""
-        print(f"\nmstrack sweep: {what}; nothing written to {out}{kept}", file=sys.stderr)
+        held = recorded_run_files(out, SWEEP_FILES)
+        kept = f" (the {', '.join(held)} it held before unchanged)" if held else ""
+        ended = len(read_partial(out / PARTIAL_FILE))
+        again = "the same command with " + ("--resume" if args.out else f"--out {out} --resume")
+        tail = (
+            f"; the {ended} runs that ended are kept in {out / PARTIAL_FILE}: {again} runs "
+            "only the others"
+            if ended
+            else ""
+        )
+        print(
+            f"\nmstrack sweep: {what}; {', '.join(SWEEP_FILES)} not written to {out}{kept}{tail}",
+            file=sys.stderr,
+        )
         return EXIT_FAILED if isinstance(exc, SweepWorkerError) else EXIT_INTERRUPTED
     if args.quiet:  # where it went (without --out, runs/sweep-<kind>-K), as `sim --quiet` says
         print(f"wrote {', '.join(str(out / name) for name in SWEEP_FILES)}")

@@ -245,10 +245,32 @@ def obstacle_and_source_metrics(arrays: dict[str, np.ndarray], scenario: Scenari
 RUN_FILES = ("summary.json", "run.npz")  # what write_run writes: a recorded run
 SWEEP_FILES = ("sweep.csv", "runs.csv", "sweep.png")  # what `mstrack sweep` writes
 REPORT_FILES = ("snapshot.png", "metrics.png", "run.gif")  # what `mstrack report` draws
+# the runs of a sweep that have ended, one JSON line each, appended as they end: an
+# interrupted sweep keeps them, and `--resume` runs only the others; removed once the
+# sweep's files are written
+PARTIAL_FILE = "runs.partial.jsonl"
 
 
 class ExistingRunError(ValueError):
     """An output folder that already holds a recorded run, and no leave to replace it."""
+
+
+def read_partial(path: Path) -> dict[str, dict[str, Any]]:
+    """{key: measures} of the runs PARTIAL_FILE holds (none if it does not exist); a line
+    that is not a whole record (the last one, cut by a kill while it was written) is
+    skipped, and so is one of a key already read."""
+    kept: dict[str, dict[str, Any]] = {}
+    if not path.exists():
+        return kept
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            record = json.loads(line)
+            key, result = record["key"], record["result"]
+        except (json.JSONDecodeError, KeyError, TypeError):
+            continue
+        if isinstance(key, str) and isinstance(result, dict):
+            kept.setdefault(key, result)
+    return kept
 
 
 def recorded_run_files(out_dir: str | Path, names: tuple[str, ...] = RUN_FILES) -> list[str]:

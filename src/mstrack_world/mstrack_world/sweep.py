@@ -19,6 +19,8 @@ written, so the same seeds give the same files whatever J is.
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 import math
 import os
 import signal
@@ -35,7 +37,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import t as student_t
 
-from mstrack_world.run_record import SWEEP_FILES
+from mstrack_world.run_record import PARTIAL_FILE, SWEEP_FILES, read_partial
 from mstrack_world.scenario import Scenario, ScenarioError, load_run_scenario, load_scenario
 
 MEASURES: tuple[tuple[str, str], ...] = (
@@ -284,14 +286,16 @@ def execute(
     jobs: int,
     progress: bool = True,
     run: Callable[[list[Task]], list[tuple[int, Any]]] | None = None,
+    on_rows: Callable[[list[tuple[int, Any]]], None] | None = None,
 ) -> list[Any]:
     """Run the tasks on `jobs` worker processes (1: in this process), in batches of the
     same value and policy (`task_batches`), with `run` (default `run_tasks`: the summary's
-    measures); results in task order. SweepInterruptedError on Ctrl-C, once the workers have
-    been ended; SweepWorkerError if a worker dies (a multiprocessing.Pool waited for ever for
-    its batch, and at exit for the lock it held)."""
+    measures), handing each batch's (index, result) rows to `on_rows` as they come; results
+    in task order. SweepInterruptedError on Ctrl-C, once the workers have been ended;
+    SweepWorkerError if a worker dies (a multiprocessing.Pool waited for ever for its batch,
+    and at exit for the lock it held)."""
     run = run_tasks if run is None else run
-    results: list[Any] = [None] * len(tasks)
+    results: dict[int, Any] = {}
     start = time.monotonic()
     done = 0
     batches = task_batches(tasks, jobs)
@@ -306,6 +310,8 @@ def execute(
         for rows in stream:
             for index, row in rows:
                 results[index] = row
+            if on_rows is not None:
+                on_rows(rows)
             done += len(rows)
             if progress:
                 _progress(done, len(tasks), start, done - len(rows))
@@ -319,7 +325,37 @@ def execute(
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
-    return [r for r in results if r is not None]
+    return [results[t.index] for t in sorted(tasks, key=lambda t: t.index)]
+
+
+def task_key(task: Task, config_sha256: str) -> str:
+    """What a run's numbers depend on, as canonical JSON: the scenario file's content, the
+    overrides (with the swept value's), the policy and the seed."""
+    return json.dumps(
+        {
+            "config_sha256": config_sha256,
+            "overrides": task.overrides,
+            "policy": task.policy,
+            "seed": task.seed,
+        },
+        sort_keys=True,
+        default=_plain,
+    )
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 of a file's bytes, hex."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _plain(value: Any) -> Any:
+    """A result's value as JSON takes it (numpy scalars as Python's; floats round-trip)."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def partial_line(key: str, result: dict[str, Any]) -> str:
+    """One line of PARTIAL_FILE: a run's key (`task_key`) and its measures."""
+    return json.dumps({"key": key, "result": {k: _plain(v) for k, v in result.items()}}) + "\n"
 
 
 def _end_workers(pool: ProcessPoolExecutor) -> None:
@@ -462,18 +498,48 @@ def sweep(
     jobs: int | None = None,
     overrides: dict[str, Any] | None = None,
     progress: bool = True,
+    resume: bool = False,
 ) -> list[dict[str, Any]]:
-    """Run a sweep and write DIR/sweep.csv, DIR/runs.csv and DIR/sweep.png; SweepInterruptedError
-    on Ctrl-C before all runs have ended (then nothing is written)."""
+    """Run a sweep and write DIR/sweep.csv, DIR/runs.csv and DIR/sweep.png. Each run that
+    ends is appended to DIR/PARTIAL_FILE; with `resume` the runs that file holds for this
+    very scenario file, overrides, policy and seed are taken from it and not run again
+    (without, it is started afresh). SweepInterruptedError on Ctrl-C, SweepWorkerError when
+    a worker dies, before all runs have ended: then the three files are not written and
+    PARTIAL_FILE keeps the runs that ended. Once the files are written it is removed."""
     values, tasks = plan_tasks(kind, config, seeds, policies, overrides)
     jobs = jobs if jobs is not None else (os.cpu_count() or 1)
     start = time.monotonic()
-    results = execute(tasks, jobs, progress)
+    out.mkdir(parents=True, exist_ok=True)
+    partial = out / PARTIAL_FILE
+    kept = read_partial(partial) if resume else {}
+    digest = file_sha256(config)
+    keys = [task_key(t, digest) for t in tasks]
+    remaining = [t for t in tasks if keys[t.index] not in kept]
+    if kept:  # written anew without a line a kill cut short, which the next would extend
+        tmp = out / f".{PARTIAL_FILE}.tmp"
+        tmp.write_text("".join(partial_line(k, r) for k, r in kept.items()))
+        os.replace(tmp, partial)
+    with open(partial, "a" if resume else "w") as record:
+
+        def keep(rows: list[tuple[int, Any]]) -> None:
+            record.writelines(partial_line(keys[index], row) for index, row in rows)
+            record.flush()
+
+        fresh = dict(
+            zip(
+                (t.index for t in remaining),
+                execute(remaining, jobs, progress, on_rows=keep),
+                strict=True,
+            )
+        )
+    results = [fresh[t.index] if t.index in fresh else kept[keys[t.index]] for t in tasks]
     rows = aggregate(values, tasks, results)
     write_sweep_files(out, kind, values, tasks, results, rows)
+    partial.unlink(missing_ok=True)
     if progress:
+        reused = f" ({len(tasks) - len(remaining)} of them from {PARTIAL_FILE})" if kept else ""
         print(
-            f"sweep {kind}: {len(tasks)} runs on {jobs} workers in "
+            f"sweep {kind}: {len(tasks)} runs{reused} on {jobs} workers in "
             f"{time.monotonic() - start:.1f} s; wrote {out / 'sweep.csv'}, {out / 'sweep.png'}",
             file=sys.stderr,
         )

@@ -38,9 +38,11 @@ def _observation(step: float, x: float = 35.0, y: float = 35.0) -> Float64MultiA
     return wire.observation_msg(row)
 
 
-def _report(node_id: float, step: float, x: float = 35.0, y: float = 35.0) -> Float64MultiArray:
+def _report(
+    node_id: float, step: float, x: float = 35.0, y: float = 35.0, z: float = 0.0
+) -> Float64MultiArray:
     row = empty_reports(1)
-    row[0, [Rep.ID, Rep.STEP, Rep.X, Rep.Y, Rep.NOISE_VAR]] = node_id, step, x, y, 0.1
+    row[0, [Rep.ID, Rep.STEP, Rep.X, Rep.Y, Rep.Z, Rep.NOISE_VAR]] = node_id, step, x, y, z, 0.1
     return wire.reports_msg(row)
 
 
@@ -78,6 +80,7 @@ ROGUES = {
         "malformed downlink",
     ),
     "nan_uplink": ("up", lambda k: _report(2, k, np.nan, 1.0), "world", "invalid report"),
+    "huge_measurement_uplink": ("up", lambda k: _report(2, k, z=1e300), "world", "invalid report"),
     "unknown_id_uplink": ("up", lambda k: _report(99, k), "world", "unknown node id"),
     "future_uplink": ("up", lambda k: _report(2, k + 7), "world", "another step"),
     "forged_position_uplink": ("up", lambda k: _report(2, k, 1.0, 1.0), "world", "differs"),

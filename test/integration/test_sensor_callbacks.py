@@ -44,7 +44,7 @@ def _lone_node(**extra) -> Iterator:
 
 
 node = pytest.fixture(name="node")(_lone_node)
-scanning_node = contextmanager(_lone_node)
+scanning_node = lone_node = contextmanager(_lone_node)
 
 
 def _observation(step: int, xy=HOME, detected: float = 1.0) -> np.ndarray:
@@ -92,6 +92,44 @@ def test_a_neighbour_estimate_no_filter_can_take_is_dropped(node, cov):
     _take_step(node, 1)
     assert node.steps_done == 2
     assert np.isfinite(node.state.mean).all() and np.isfinite(node.state.cov).all()
+
+
+@pytest.mark.parametrize(
+    ("z", "noise_var", "update"),
+    [(1e300, 0.1, "grid"), (-1e160, 0.1, "grid"), (1e20, 1e-300, "iekf")],
+    ids=["huge", "huge-negative", "tiny-variance"],
+)
+def test_a_neighbour_measurement_no_filter_can_take_is_dropped(z, noise_var, update):
+    """An active neighbour's detection with a measurement beyond what a filter's arithmetic
+    takes is dropped and counted: it used to turn the node's track into NaN for good, and
+    the node's own reports were invalid from then on."""
+    with lone_node(measurement_update=update) as n:
+        for k in range(3):
+            _take_step(n, k)
+        forged = compose_reports(np.array([1]), _observation(3, (12.0, 10.0))[None, :], n.state)
+        forged[0, [Rep.Z, Rep.NOISE_VAR, Rep.ACTIVE]] = z, noise_var, 1.0
+        forged[0, Rep.MEAN] = [15.0, 12.0, 0.0, 0.0]
+        forged[0, Rep.COV] = np.eye(4).reshape(-1)
+        with np.errstate(all="ignore"):  # the old code's overflow is not what is tested
+            _take_step(n, 3, [forged[0]])
+            for k in range(4, 8):
+                _take_step(n, k)
+        assert n.dropped["invalid report rows"] == 1
+        assert n.steps_done == 8
+        assert np.isfinite(n.state.mean).all() and np.isfinite(n.state.cov).all()
+
+
+def test_an_observation_with_a_measurement_no_filter_can_take_is_dropped(node):
+    """The node's own observation meets the bounds of the reports it turns into."""
+    _take_step(node, 0)
+    node.get_clock().set_ros_time_override(Time(seconds=1 * node.params.dt))
+    for z, noise_var in ((1e300, 0.1), (5.0, 1e-300), (5.0, 1e300)):
+        row = _observation(1)
+        row[[Obs.Z, Obs.NOISE_VAR]] = z, noise_var
+        node._on_observation(wire.observation_msg(row))
+    assert node.dropped["invalid observation"] == 3 and node.pending is None
+    _take_step(node, 1)
+    assert node.steps_done == 2
 
 
 def test_scans_of_far_future_steps_and_second_scans_are_dropped():

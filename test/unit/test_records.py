@@ -3,6 +3,9 @@
 import numpy as np
 
 from mstrack_msgs_py.records import (
+    MAX_ABS_MEASUREMENT,
+    MAX_NOISE_VAR,
+    MIN_NOISE_VAR,
     NO_WAKE,
     ReportColumns,
     empty_reports,
@@ -46,6 +49,21 @@ def test_validate_reports_drops_malformed_rows():
     kept, dropped = validate_reports(rows, max_rows=10)
     assert dropped == 5
     np.testing.assert_array_equal(kept[:, C.ID], [0.0, 6.0])
+
+
+def test_validate_reports_drops_measurements_no_filter_can_take():
+    """|z| beyond MAX_ABS_MEASUREMENT or a noise variance outside [MIN_NOISE_VAR,
+    MAX_NOISE_VAR] is dropped; the bounds themselves are kept."""
+    rows = good_rows(7)
+    rows[1, C.Z] = 1e300
+    rows[2, C.Z] = -1e31
+    rows[3, C.NOISE_VAR] = 1e-300
+    rows[4, C.NOISE_VAR] = 1e13
+    rows[5, [C.Z, C.NOISE_VAR]] = MAX_ABS_MEASUREMENT, MIN_NOISE_VAR
+    rows[6, [C.Z, C.NOISE_VAR]] = -MAX_ABS_MEASUREMENT, MAX_NOISE_VAR
+    kept, dropped = validate_reports(rows, max_rows=10)
+    assert dropped == 4
+    np.testing.assert_array_equal(kept[:, C.ID], [0.0, 5.0, 6.0])
 
 
 def test_validate_reports_rejects_wrong_shape_or_too_many_rows():

@@ -16,6 +16,12 @@ MAX_WAKE = 8  # wake slots in one report; further wakes wait for the next step
 MAX_ABS_MEAN = 1e6
 MIN_COV_EIGENVALUE, MAX_COV_EIGENVALUE = 1e-12, 1e12
 MAX_COV_CONDITION = 1e12
+# what a measurement may be: |z| and its noise variance (the scenario's limits keep an
+# amplitude below 2e9 and noise_var in [1e-9, 1e6]; a neighbour's z of 1e155 overflowed
+# (z - h)^2 in the filter, and 1e20 with a variance of 1e-300 the iekf update: the
+# receiver's track became NaN for good)
+MAX_ABS_MEASUREMENT = 1e30
+MIN_NOISE_VAR, MAX_NOISE_VAR = 1e-12, 1e12
 
 
 class ReportColumns:
@@ -76,10 +82,20 @@ def valid_estimates(mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
     return ok & (hi <= MAX_COV_CONDITION * np.maximum(lo, 0.0))
 
 
+def valid_measurements(z: np.ndarray, noise_var: np.ndarray) -> np.ndarray:
+    """Which measurements a filter can take: |z| within MAX_ABS_MEASUREMENT and a noise
+    variance in [MIN_NOISE_VAR, MAX_NOISE_VAR] (NaN fails both)."""
+    return (
+        (np.abs(z) <= MAX_ABS_MEASUREMENT)
+        & (noise_var >= MIN_NOISE_VAR)
+        & (noise_var <= MAX_NOISE_VAR)
+    )
+
+
 def validate_reports(rows: np.ndarray, max_rows: int) -> tuple[np.ndarray, int]:
     """Keep only well-formed report rows: finite, integral non-negative id, 0/1 flags,
-    positive noise variance, and for an active row an estimate a filter can take
-    (`valid_estimates`).
+    a measurement a filter can take (`valid_measurements`), and for an active row an
+    estimate a filter can take (`valid_estimates`).
 
     Returns the kept rows and the number of rows dropped.
     """
@@ -92,7 +108,7 @@ def validate_reports(rows: np.ndarray, max_rows: int) -> tuple[np.ndarray, int]:
     ok &= rows[:, c.ID] == np.floor(rows[:, c.ID])
     ok &= np.isin(rows[:, c.DETECTED], (0.0, 1.0))
     ok &= np.isin(rows[:, c.ACTIVE], (0.0, 1.0))
-    ok &= rows[:, c.NOISE_VAR] > 0
+    ok &= valid_measurements(rows[:, c.Z], rows[:, c.NOISE_VAR])
     active = ok & (rows[:, c.ACTIVE] == 1.0)
     if active.any():
         est = rows[active]

@@ -34,7 +34,7 @@ with quiet_interrupt_while_starting("sensor_node", 0):
     from mstrack_msgs_py import wire
     from mstrack_msgs_py.records import ObservationColumns as Obs
     from mstrack_msgs_py.records import ReportColumns as Rep
-    from mstrack_msgs_py.records import validate_reports
+    from mstrack_msgs_py.records import valid_measurements, validate_reports
     from mstrack_node.core.tracker import (
         NodeState,
         Scans,
@@ -356,7 +356,7 @@ class SensorNode(Node):
             step != np.floor(step)
             or step < 0
             or row[Obs.DETECTED] not in (0.0, 1.0)
-            or row[Obs.NOISE_VAR] <= 0
+            or not valid_measurements(row[Obs.Z], row[Obs.NOISE_VAR])
         ):
             self._drop("invalid observation", f"step {step}")
             return

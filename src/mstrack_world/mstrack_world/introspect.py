@@ -150,19 +150,22 @@ def echo(
             print(f"mstrack echo: error: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT
         limit = 1 if once else count
-        printed = [0]
+        printed = 0
+        # printed here, not in the callback: a pipe closed early (`| head`) raised its
+        # BrokenPipeError inside it, which rclpy logged as a fatal exception with a trace
+        received: deque[Any] = deque()
 
         def on_message(msg: Any) -> None:
-            if limit and printed[0] >= limit:
-                return
-            sys.stdout.write(message_to_yaml(msg) + "---\n")
-            sys.stdout.flush()
-            printed[0] += 1
+            received.append(msg)
 
         s.node.create_subscription(cls, topic, on_message, subscription_qos(s.node, topic))
         try:
-            while s.stop.running() and not (limit and printed[0] >= limit):
+            while s.stop.running() and not (limit and printed >= limit):
                 s.executor.spin_once(timeout_sec=0.1)
+                while received and not (limit and printed >= limit):
+                    sys.stdout.write(message_to_yaml(received.popleft()) + "---\n")
+                    sys.stdout.flush()
+                    printed += 1
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
     return 0

@@ -10,13 +10,17 @@ import time
 import numpy as np
 import pytest
 from helpers_in_process import (
+    new_context_and_executor,
     nodes_in_process,
     report_msg,
+    ros_parameters,
     spin_until_done,
 )
 
 from mstrack_msgs_py import wire
+from mstrack_node.ros_parameters import ParameterError
 from mstrack_world.scenario import load_scenario
+from mstrack_world.world_node import WorldNode
 
 pytestmark = pytest.mark.integration
 
@@ -58,3 +62,19 @@ def test_the_world_counts_every_message_it_does_not_take_under_a_fixed_set_of_re
             "report from an unknown node id",
             "malformed absence line",
         }, dict(world.dropped)
+
+
+def test_a_world_that_could_not_write_its_output_dir_refuses_to_start(tmp_path):
+    """Checked at the start, as `mstrack run --out` is: a world started by hand with such an
+    output_dir ran the whole run and then died with a traceback, its record lost. A folder
+    that can be written is left as it was until the end of the run."""
+    (tmp_path / "file").write_text("x")
+    scenario = load_scenario("config/point_target.yaml", {"nodes": NODES})
+    values = {**scenario.world, **scenario.shared, "use_sim_time": False}
+    with new_context_and_executor() as (context, _):
+        bad = ros_parameters({**values, "output_dir": str(tmp_path / "file" / "run")})
+        with pytest.raises(ParameterError, match="parameter 'output_dir': cannot write into"):
+            WorldNode(context=context, parameter_overrides=bad)
+        good = ros_parameters({**values, "output_dir": str(tmp_path / "new" / "run")})
+        WorldNode(context=context, parameter_overrides=good).destroy_node()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -267,6 +268,27 @@ def check_run_dir(
             f"{out_dir} already holds {what} ({', '.join(held)}); choose another --out "
             "or pass --overwrite"
         )
+
+
+def unwritable_reason(out_dir: str | Path) -> str | None:
+    """Why a run could not be written into `out_dir` (the system's word for it), or None:
+    tried by making the folder and a file in it, then removing what was made."""
+    out = Path(out_dir)
+    made: list[Path] = []
+    try:
+        for folder in reversed([p for p in (out, *out.parents) if not p.exists()]):
+            folder.mkdir()
+            made.append(folder)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    finally:
+        for folder in reversed(made):
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+    return None
 
 
 def write_run(out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:

@@ -63,6 +63,7 @@ with quiet_interrupt_while_starting("world_node", 0):
         RunRecorder,
         recorded_run_files,
         summarize,
+        unwritable_reason,
         virtual_record,
         write_run,
     )
@@ -147,6 +148,13 @@ class WorldNode(Node):
             raise ParameterError(
                 f"parameter 'output_dir': {self.output_dir} already holds a run "
                 f"({', '.join(held)}); allowed: a folder without one, or -p overwrite:=true"
+            )
+        # checked now: at the end of the run the record would be lost with a traceback
+        problem = unwritable_reason(self.output_dir) if self.output_dir else None
+        if problem:
+            raise ParameterError(
+                f"parameter 'output_dir': cannot write into {self.output_dir} ({problem}); "
+                "allowed: a folder this user can create or write, or empty for no output"
             )
         self.progress = own["progress"]
         self.observers = int(own["observers"])

@@ -14,6 +14,7 @@ from helpers_in_process import (
     nodes_in_process,
     report_msg,
     ros_parameters,
+    sensor_node,
     spin_until_done,
 )
 
@@ -78,3 +79,17 @@ def test_a_world_that_could_not_write_its_output_dir_refuses_to_start(tmp_path):
         good = ros_parameters({**values, "output_dir": str(tmp_path / "new" / "run")})
         WorldNode(context=context, parameter_overrides=good).destroy_node()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_two_sensor_nodes_with_one_node_id_are_named():
+    """A node_id given to two processes by hand: every step brings two reports of that node,
+    which the world used to count only as 'duplicate report' (a warning every 5 s); it now
+    says once what is most likely wrong, naming the id."""
+    scenario = load_scenario(
+        "config/point_target.yaml", {"nodes": NODES, "steps": 20, "step_deadline_s": 30.0}
+    )
+    with nodes_in_process(scenario, NODES, max_nodes=NODES) as (world, _, executor, context):
+        executor.add_node(sensor_node(scenario, context, 1, max_nodes=NODES))
+        assert spin_until_done(executor, world.done, 60.0), "the run did not finish"
+        assert world.reported_twice == {1}
+        assert world.dropped["duplicate report"] > 0 and not world.failed

@@ -189,6 +189,7 @@ class WorldNode(Node):
             threading.Thread(target=self._read_absences, daemon=True).start()
         self.rejoined: set[int] = set()
         self.late_readmissions: Counter[int] = Counter()  # in a row, see _readmit_late
+        self.reported_twice: set[int] = set()  # told once: two processes with that id?
         self.sensor_drops: dict[int, dict[str, int]] = {}
         self.final_diagnostics: set[int] = set()
         self.last_reporters: set[int] = set()
@@ -293,7 +294,7 @@ class WorldNode(Node):
                 self._drop("report position differs from the world's")
                 return
             if i in self.reports:
-                self._drop("duplicate report")
+                self._drop_duplicate_report(i)
                 return
             if i in self.failed and not self.ready[i]:
                 self.get_logger().info(f"node {i} reports again at step {self.step}")
@@ -304,7 +305,7 @@ class WorldNode(Node):
             if all(j in self.reports for j in np.flatnonzero(self.live)):
                 self._close_reports()
         elif row[Rep.STEP] == current and i in self.reports:
-            self._drop("duplicate report")
+            self._drop_duplicate_report(i)
         elif row[Rep.STEP] <= self.step and i in self.catching_up:
             self.get_logger().info(
                 f"node {i} catches up: its report of step {int(row[Rep.STEP])} is late "
@@ -321,6 +322,20 @@ class WorldNode(Node):
             self._drop("report after its step's reports closed", detail)
         else:
             self._drop("report of another step")
+
+    def _drop_duplicate_report(self, i: int) -> None:
+        """Count a second report of node `i` in one step, and say once per node what most
+        likely sent it: a node reports once a step, so two processes run with its node_id
+        (started by hand twice), and the world takes whichever report comes first."""
+        self._drop("duplicate report", f"node {i}, step {self.step}")
+        if i in self.reported_twice:
+            return
+        self.reported_twice.add(i)
+        self.get_logger().warn(
+            f"node {i} reported twice in step {self.step}: are two sensor processes running "
+            f"with node_id {i}? The world takes the first report of each step; stop one of "
+            "them, or give it an id of its own"
+        )
 
     def _readmit_late(self, i: int, row: np.ndarray) -> None:
         """Wait again, from the next step, for a node no longer waited for whose report of

@@ -289,7 +289,9 @@ def test_record_teardown_is_bounded_and_the_watchdog_ends_with_record(tmp_path, 
     try:
         for proc in procs.values():
             _wait_line(proc, "recording")
-        time.sleep(1.0)
+        # the bag must hold a message: 1 s was once too short for the recorder's reader to
+        # match the talker's writer with make test and two other sessions on the 2 cores
+        time.sleep(4.0)
         codes = {how: _stop(proc, signal.SIGTERM, timeout=30) for how, proc in procs.items()}
     finally:
         for proc in procs.values():

@@ -105,6 +105,36 @@ def test_clearance_is_the_signed_distance_to_the_sampled_surface():
     assert field.inside(np.array([[75.0, 15.0], [70.0, 25.0]])).tolist() == [True, False]
 
 
+@pytest.mark.parametrize(
+    "text",
+    [
+        "disk(0, 35, 8) velocity(-0.4, 0)",  # across the west border, moving out
+        "polygon(-5,40, 20,40, 20,45, -5,45) velocity(-0.4, 0.1)",
+        "disk(60, 125, 12) velocity(0.3, 0.4)",  # across the north border, moving out
+        "disk(60, 60, 100) velocity(0.4, 0)",  # wider than the field
+    ],
+)
+def test_an_obstacle_across_a_border_never_moves_faster_than_its_velocity(text):
+    """A bouncing obstacle moves at most |v| dt a step, also one that starts across a field
+    border (it turned round by jumping back its whole part outside: 16.8 m in one step)."""
+    field = field_of(text)
+    speed = field.obstacles[0].max_speed
+    before = field.offsets[0].copy()
+    for _ in range(30):
+        field.advance()
+        assert np.hypot(*(field.offsets[0] - before)) <= speed * field.dt + 1e-12
+        before = field.offsets[0].copy()
+
+
+def test_an_obstacle_inside_the_field_bounces_off_its_borders():
+    """An obstacle that starts inside mirrors its overshoot, as before."""
+    field = field_of("disk(90, 50, 9) velocity(0.75, 0)")
+    field.advance()
+    field.advance()  # to x = 100.5: 0.5 m beyond the east border, mirrored to 99.5
+    assert field.offsets[0].tolist() == pytest.approx([0.5, 0.0])
+    assert field.velocities[0].tolist() == [-0.75, 0.0]
+
+
 def test_ray_casting_matches_marching_along_the_beam():
     field = field_of("disk(50, 50, 5); polygon(20,20, 30,20, 30,30, 25,24, 20,30)")
     origins = np.array([[40.0, 50.0], [25.0, 15.0], [10.0, 10.0]])

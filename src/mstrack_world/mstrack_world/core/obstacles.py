@@ -249,12 +249,16 @@ class ObstacleField:
             elif o.motion == "velocity":
                 self.offsets[i] = self.offsets[i] + self.dt * self.velocities[i]
                 b_lo, b_hi = o.bounds(self.offsets[i])
-                for axis in range(2):  # bounce off the field borders
+                # bounce off the field borders: the overshoot of this step, at most its own
+                # move (an obstacle that starts across a border turns round where it is
+                # instead of jumping back by all of its part outside the field)
+                moved = self.dt * np.abs(self.velocities[i])
+                for axis in range(2):
                     if b_lo[axis] < lo[axis] and self.velocities[i, axis] < 0:
-                        self.offsets[i, axis] += 2 * (lo[axis] - b_lo[axis])
+                        self.offsets[i, axis] += 2 * min(lo[axis] - b_lo[axis], moved[axis])
                         self.velocities[i, axis] *= -1
                     elif b_hi[axis] > hi[axis] and self.velocities[i, axis] > 0:
-                        self.offsets[i, axis] -= 2 * (b_hi[axis] - hi[axis])
+                        self.offsets[i, axis] -= 2 * min(b_hi[axis] - hi[axis], moved[axis])
                         self.velocities[i, axis] *= -1
         self._rebuild()
 

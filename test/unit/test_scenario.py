@@ -474,3 +474,16 @@ def test_the_plume_cell_a_refusal_suggests_is_taken(cell):
     suggested = float(message.rpartition("e.g. ")[2])
     assert abs(suggested - cell) < 0.1 * cell
     assert load_scenario(SOURCE, {"plume_cell": suggested}).shared["plume_cell"] == suggested
+
+
+@pytest.mark.parametrize("height", [100.5, 141.42135, 314.159265])
+def test_a_field_whose_sides_share_no_cell_near_the_plume_cell_is_told_one_they_share(height):
+    """A 200 m x 100.5 m field with plume_cell 2 was told "allowed: a plume_cell of 100.5 / n
+    m", which does not divide 200 m either; now it is told one that divides both (0.5)."""
+    field = [0.0, 0.0, 200.0, height]
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(SOURCE, {"field": field})
+    message = str(err.value)
+    assert f"200 / n m that also divides {height:g} m, e.g. " in message, message
+    suggested = float(message.rpartition("e.g. ")[2])
+    assert load_scenario(SOURCE, {"field": field, "plume_cell": suggested}).shared["field"] == field

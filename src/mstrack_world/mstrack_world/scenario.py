@@ -11,6 +11,7 @@ import math
 import re
 import reprlib
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -519,10 +520,18 @@ def _divides(cell: float, side: float) -> bool:
 
 def _dividing_cell(cell: float, sides: tuple[float, float]) -> float | None:
     """The plume_cell nearest `cell` that divides both sides, sides[0] / n for n within 100 of
-    sides[0] / cell (None if there is none: sides whose ratio is far from a simple fraction)."""
+    sides[0] / cell; else the one nearest `cell` among the divisors of the sides' largest
+    common cell, if their ratio is a fraction of terms up to 1000 (None if it is not)."""
     first = max(1, round(sides[0] / cell))
     counts = sorted(range(max(1, first - 100), first + 101), key=lambda n: abs(sides[0] / n - cell))
-    return next((sides[0] / n for n in counts if _divides(sides[0] / n, sides[1])), None)
+    near = next((sides[0] / n for n in counts if _divides(sides[0] / n, sides[1])), None)
+    if near is not None:
+        return near
+    ratio = Fraction(sides[0] / sides[1]).limit_denominator(1000)
+    common = sides[0] / ratio.numerator  # 200 m and 100.5 m (ratio 400 / 201): 0.5 m
+    if not _divides(common, sides[1]):
+        return None
+    return common / max(1, round(common / cell))
 
 
 def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
@@ -634,7 +643,10 @@ def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
         if not _divides(cell, side):
             # the example divides both sides, and is shown exactly enough to be taken as it is
             near = _dividing_cell(cell, sides)
-            allowed = f"{side:g} / n m"
+            allowed = (
+                f"one that divides both sides, {sides[0]:g} m and {sides[1]:g} m (they have "
+                "no common cell size: change the field)"
+            )
             if near is not None:
                 allowed = f"{sides[0]:g} / n m that also divides {sides[1]:g} m, e.g. {near:.12g}"
             raise ScenarioError(

@@ -487,3 +487,19 @@ def test_a_field_whose_sides_share_no_cell_near_the_plume_cell_is_told_one_they_
     assert f"200 / n m that also divides {height:g} m, e.g. " in message, message
     suggested = float(message.rpartition("e.g. ")[2])
     assert load_scenario(SOURCE, {"field": field, "plume_cell": suggested}).shared["field"] == field
+
+
+@pytest.mark.parametrize(
+    ("value", "complaint"),
+    [
+        (None, "None is empty (YAML null); write '' for an empty string"),
+        (["disk(47, 47, 6)", "disk(20, 100, 3)"], "is not a string"),
+    ],
+)
+def test_obstacles_that_are_not_a_string_are_told_so(value, complaint):
+    """`--set obstacles=` (YAML null) and a YAML list of obstacles were refused as "not an
+    allowed choice", although world.obstacles has no choices: it is one string."""
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(OBSTACLES, {"obstacles": value})
+    assert "world.obstacles: " in str(err.value) and complaint in str(err.value), err.value
+    assert "allowed: a string" in str(err.value)

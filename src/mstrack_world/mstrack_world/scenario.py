@@ -307,7 +307,11 @@ def _coerce(spec: ParamSpec, value: Any, where: str) -> Any:
             raise fail("is not a boolean")
         return value
     if spec.kind is str:
-        if not isinstance(value, str) or (spec.choices and value not in spec.choices):
+        if value is None and not spec.choices:  # `key:` or `--set key=` reads as YAML null
+            raise fail("is empty (YAML null); write '' for an empty string")
+        if not isinstance(value, str):
+            raise fail("is not a string")
+        if spec.choices and value not in spec.choices:
             raise fail("is not an allowed choice")
         return value
     if spec.kind is list:

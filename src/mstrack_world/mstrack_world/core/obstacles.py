@@ -11,6 +11,7 @@ Scenario syntax (`world.obstacles`, one string; obstacles separated by `;`):
 with the optional motion
 
     velocity(vx, vy)              constant velocity (m/s), bouncing off the field borders
+                                  (one across a border turns round where it is)
     path(speed, dx1, dy1, ...)    back and forth at `speed` (m/s) along the polyline of
                                   offsets (0, 0) -> (dx1, dy1) -> ... from the initial place
 

@@ -478,3 +478,28 @@ def test_a_worker_that_dies_ends_the_sweep_with_an_error():
     assert proc.returncode == 0, err
     expected = r"SweepWorkerError a worker process died \(killed, e\.g\. out of memory\) "
     assert re.fullmatch(expected + r"after \d of 4 runs\n", out), out
+
+
+def test_a_sweep_among_obstacles_writes_whether_its_nodes_kept_out_of_them(tmp_path):
+    """sweep.csv and runs.csv of config/point_obstacles.yaml carry collisions and
+    min_clearance_m (they had no column saying whether a node entered an obstacle); a sweep
+    without obstacles keeps its columns."""
+    obstacles = str(Path(CONFIG).parent / "point_obstacles.yaml")
+    rows = sweep(
+        "speed", obstacles, 1, ["paper"], tmp_path, jobs=1, overrides={"steps": 5}, progress=False
+    )
+    assert all(r["collisions_mean"] == 0 and r["min_clearance_m_mean"] >= 0.5 for r in rows)
+    header = next(csv.reader(open(tmp_path / "runs.csv")))
+    assert {"collisions", "min_clearance_m"} <= set(header)
+    sweep(
+        "speed",
+        CONFIG,
+        1,
+        ["paper"],
+        tmp_path / "free",
+        jobs=1,
+        overrides={"steps": 3},
+        progress=False,
+    )
+    header = next(csv.reader(open(tmp_path / "free" / "runs.csv")))
+    assert not {"collisions", "min_clearance_m"} & set(header)

@@ -50,6 +50,8 @@ MEASURES: tuple[tuple[str, str], ...] = (
 EXTRA = ("coverage", "connected", "nees_mean", "tracked")
 # a gas-source run's own figures (README, "Emission source"), in its sweep's files too
 SOURCE_EXTRA = ("source_error_m", "visible")
+# a run among obstacles: whether its nodes kept out of them (README, "Metrics")
+OBSTACLE_EXTRA = ("collisions", "min_clearance_m")
 # runs a worker steps together: stepping 20 seeds of config/point_target.yaml at once takes
 # half the CPU time of stepping them one by one (README, "Performance")
 BATCH_RUNS = 20
@@ -150,9 +152,13 @@ def run_tasks(tasks: list[Task]) -> list[tuple[int, dict[str, Any]]]:
         for t in tasks
     ]
     keys = [k for k, _ in MEASURES] + list(EXTRA) + list(SOURCE_EXTRA)
+    # collisions is in every summary (0 without obstacles): only a run among them has it here
+    keys_of = [
+        keys + list(OBSTACLE_EXTRA) if sc.world["obstacles"].strip() else keys for sc in scenarios
+    ]
     return [
-        (t.index, {k: summary[k] for k in keys if k in summary})
-        for t, (summary, _) in zip(tasks, simulate_batch(scenarios), strict=True)
+        (t.index, {k: summary[k] for k in run_keys if k in summary})
+        for t, run_keys, (summary, _) in zip(tasks, keys_of, simulate_batch(scenarios), strict=True)
     ]
 
 

@@ -324,7 +324,7 @@ def test_a_resumed_sweep_runs_only_the_runs_not_kept_and_skips_a_cut_line(tmp_pa
     kept = read_partial(out / PARTIAL_FILE)
     assert len(kept) == len(ran) == 6
     _, tasks = plan_tasks(*args, {"steps": 5})
-    foreign = sweep_module.task_key(tasks[9], "0" * 64)  # the same run of another file
+    foreign = sweep_module.task_key(tasks[9], "0" * 64, sweep_module.code_sha256())  # other file
     with open(out / PARTIAL_FILE, "a") as f:
         f.write(sweep_module.partial_line(foreign, {"rmse_m": 0.0}))
         f.write('{"key": "cut sh')
@@ -343,7 +343,26 @@ def test_a_resumed_sweep_runs_only_the_runs_not_kept_and_skips_a_cut_line(tmp_pa
 
 
 def _key(task: Task) -> str:
-    return sweep_module.task_key(task, sweep_module.file_sha256(CONFIG))
+    config = sweep_module.file_sha256(CONFIG)
+    return sweep_module.task_key(task, config, sweep_module.code_sha256())
+
+
+def test_the_code_fingerprint_changes_with_any_source_file(tmp_path, monkeypatch):
+    """A resumed sweep takes no run of other code: the fingerprint covers every source."""
+    import mstrack_world
+
+    before = sweep_module.code_sha256()
+    assert before == sweep_module.code_sha256() and len(before) == 64
+    copy = tmp_path / "mstrack_world"
+    copy.mkdir()
+    for path in Path(mstrack_world.__file__).parent.glob("*.py"):
+        (copy / path.name).write_bytes(path.read_bytes())
+    monkeypatch.setattr(mstrack_world, "__file__", str(copy / "__init__.py"))
+    assert sweep_module.code_sha256() != before  # the subpackages are not in the copy
+    (copy / "sweep.py").write_text((copy / "sweep.py").read_text() + "\n# a change\n")
+    changed = sweep_module.code_sha256()
+    (copy / "sweep.py").write_bytes(Path(sweep_module.__file__).read_bytes())
+    assert changed != sweep_module.code_sha256()
 
 
 def test_resume_and_a_folder_with_an_interrupted_sweep_s_runs_are_checked(

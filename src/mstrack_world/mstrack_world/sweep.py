@@ -334,11 +334,13 @@ def execute(
     return [results[t.index] for t in sorted(tasks, key=lambda t: t.index)]
 
 
-def task_key(task: Task, config_sha256: str) -> str:
-    """What a run's numbers depend on, as canonical JSON: the scenario file's content, the
-    overrides (with the swept value's), the policy and the seed."""
+def task_key(task: Task, config_sha256: str, code_sha256: str = "") -> str:
+    """What a run's numbers depend on, as canonical JSON: the code (`code_sha256`), the
+    scenario file's content, the overrides (with the swept value's), the policy and the
+    seed."""
     return json.dumps(
         {
+            "code_sha256": code_sha256,
             "config_sha256": config_sha256,
             "overrides": task.overrides,
             "policy": task.policy,
@@ -352,6 +354,23 @@ def task_key(task: Task, config_sha256: str) -> str:
 def file_sha256(path: str | Path) -> str:
     """SHA-256 of a file's bytes, hex."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def code_sha256() -> str:
+    """SHA-256 over the Python sources of mstrack_node, mstrack_msgs_py and mstrack_world
+    (paths and contents, in path order): the code a sweep's runs came from, so that a resumed
+    sweep takes no run of other code (which may have other numbers, or other columns)."""
+    import mstrack_msgs_py
+    import mstrack_node
+    import mstrack_world
+
+    digest = hashlib.sha256()
+    for package in (mstrack_msgs_py, mstrack_node, mstrack_world):
+        root = Path(package.__file__).parent
+        for path in sorted(root.rglob("*.py")):
+            digest.update(f"{package.__name__}/{path.relative_to(root).as_posix()}\0".encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
 
 
 def _plain(value: Any) -> Any:
@@ -518,8 +537,8 @@ def sweep(
     out.mkdir(parents=True, exist_ok=True)
     partial = out / PARTIAL_FILE
     kept = read_partial(partial) if resume else {}
-    digest = file_sha256(config)
-    keys = [task_key(t, digest) for t in tasks]
+    digest, code = file_sha256(config), code_sha256()
+    keys = [task_key(t, digest, code) for t in tasks]
     remaining = [t for t in tasks if keys[t.index] not in kept]
     if kept:  # written anew without a line a kill cut short, which the next would extend
         tmp = out / f".{PARTIAL_FILE}.tmp"

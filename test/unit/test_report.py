@@ -265,3 +265,31 @@ def test_ctrl_c_while_the_gif_is_drawn_exits_130_and_keeps_the_earlier_gif(
     assert "mstrack report: interrupted" in capsys.readouterr().err
     assert (run / "run.gif").read_bytes() == b"the earlier gif"
     assert not [p.name for p in run.iterdir() if p.name.startswith(".")]
+
+
+def _pixels_of(path, color):
+    """How many pixels of the picture at `path` have exactly the colour `color`."""
+    img = np.asarray(Image.open(path).convert("RGB"))
+    rgb = np.round(np.array(matplotlib_rgb(color)) * 255)
+    return int(np.all(img == rgb, axis=-1).sum())
+
+
+def test_the_metrics_of_a_one_step_run_show_its_values(tmp_path):
+    """A line through one point draws nothing: the four panels of a one-step run were empty
+    (only the RMSE line), and so was any step with an estimate between two without one."""
+    from mstrack_world.report import ACTIVE_COLOR, ESTIMATE_COLOR, IDLE_COLOR, RNG_COLOR
+
+    out = tmp_path / "run"
+    args = ["sim", "config/point_target.yaml", "--steps", "1", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    assert main(["report", str(out), "--no-gif"]) == 0
+    for color in (ESTIMATE_COLOR, RNG_COLOR, ACTIVE_COLOR, IDLE_COLOR):
+        assert _pixels_of(out / "metrics.png", color) > 5, color
+
+
+def test_isolated_values_are_those_without_a_finite_neighbour():
+    from mstrack_world.report import _isolated
+
+    values = np.array([np.nan, 1.0, np.nan, 2.0, 3.0, np.nan, 4.0])
+    assert _isolated(values).tolist() == [False, True, False, False, False, False, True]
+    assert _isolated(np.array([5.0])).tolist() == [True]

@@ -384,12 +384,29 @@ def _last_cov(a: dict[str, np.ndarray], i: int) -> np.ndarray:
     return np.array([[[s, 0.0], [0.0, s]]])
 
 
+def _isolated(values: np.ndarray) -> np.ndarray:
+    """The finite values without a finite neighbour, where a line draws nothing (the one
+    step of a one-step run, or a step between two without an estimate)."""
+    finite = np.isfinite(values)
+    before = np.concatenate([[False], finite[:-1]])
+    after = np.concatenate([finite[1:], [False]])
+    return finite & ~before & ~after
+
+
+def _mark_isolated(ax: plt.Axes, t: np.ndarray, values: np.ndarray, color: str) -> None:
+    """A dot at each isolated value of a series drawn as a line (see `_isolated`)."""
+    alone = _isolated(np.asarray(values, float))
+    ax.plot(t[alone], np.asarray(values)[alone], "o", color=color, ms=4)
+
+
 def metrics(run: RunData, path: Path) -> None:
-    """Error, det P, active nodes and cumulative distance over time."""
+    """Error, det P, active nodes and cumulative distance over time; a value that a line
+    cannot show (no neighbour) is a dot."""
     a = run.arrays
     t = a["t"]
     err = np.linalg.norm(a["estimate"] - a["target"], axis=1)
     dist = np.cumsum(np.linalg.norm(a["moves"], axis=2).sum(axis=1))
+    active = a["active"].sum(axis=1)
     fig, axes = plt.subplots(4, 1, figsize=(7.5, 8.0), dpi=110, sharex=True)
     axes[0].plot(t, err, color=ESTIMATE_COLOR, lw=1.2)
     axes[0].set_ylabel("error (m)")
@@ -405,9 +422,12 @@ def metrics(run: RunData, path: Path) -> None:
         axes[0].legend(fontsize=8, loc="upper right")
     axes[1].semilogy(t, a["det_p"], color=RNG_COLOR, lw=1.2)
     axes[1].set_ylabel("det P (m^4)")
-    axes[2].step(t, a["active"].sum(axis=1), where="post", color=ACTIVE_COLOR, lw=1.2)
+    axes[2].step(t, active, where="post", color=ACTIVE_COLOR, lw=1.2)
     axes[2].set_ylabel("active nodes")
     axes[3].plot(t, dist, color=IDLE_COLOR, lw=1.2)
+    series = ((err, ESTIMATE_COLOR), (a["det_p"], RNG_COLOR), (active, ACTIVE_COLOR))
+    for ax, (values, color) in zip(axes, (*series, (dist, IDLE_COLOR)), strict=True):
+        _mark_isolated(ax, t, values, color)
     axes[3].set_ylabel("distance (m)")
     axes[3].set_xlabel("time (s)")
     for ax in axes:

@@ -293,3 +293,21 @@ def test_isolated_values_are_those_without_a_finite_neighbour():
     values = np.array([np.nan, 1.0, np.nan, 2.0, 3.0, np.nan, 4.0])
     assert _isolated(values).tolist() == [False, True, False, False, False, False, True]
     assert _isolated(np.array([5.0])).tolist() == [True]
+
+
+def test_the_snapshot_ellipse_is_the_recorded_covariance_of_the_last_estimate(sim_run):
+    """The ellipse was the circle of the same area (run.npz once kept det P only), 2.9 times
+    longer one way than the other on the median step of config/point_target.yaml; run.npz
+    holds the network estimate's covariance (`estimate_cov`), and without it (an older
+    record) the circle is still drawn."""
+    from mstrack_world.report import _last_cov
+
+    arrays = dict(load_run(sim_run).arrays)
+    best = int(arrays["best_node"][-1])
+    assert best >= 0
+    arrays["estimate_cov"] = arrays["estimate_cov"].copy()
+    arrays["estimate_cov"][-1, :2, :2] = [[9.0, 2.0], [2.0, 1.0]]
+    np.testing.assert_array_equal(_last_cov(arrays, best), [[[9.0, 2.0], [2.0, 1.0]]])
+    del arrays["estimate_cov"]
+    det = float(arrays["node_det_p"][-1, best])
+    np.testing.assert_allclose(np.linalg.det(_last_cov(arrays, best)[0]), det)

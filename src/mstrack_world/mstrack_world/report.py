@@ -2,9 +2,10 @@
 
 - snapshot.png in the manner of the paper's Fig. 2: the field, every node as a circle of its
   sensing radius at its final position, the RNG edges at the end, the target's path, the
-  active nodes' trajectories and the network's estimates; with obstacles also the obstacles
-  (gray, where they stand at the end) and every virtual node of the run (red circles), and
-  with a gas source the last recorded density (gray shading);
+  active nodes' trajectories, the network's estimates and the 2-sigma ellipse of the last
+  one (its recorded covariance); with obstacles also the obstacles (gray, where they stand
+  at the end) and every virtual node of the run (red circles), and with a gas source the
+  last recorded density (gray shading);
 - metrics.png: estimation error, det P (log scale), number of active nodes and cumulative
   distance travelled over time;
 - run.gif: an animation of the run (with its obstacles), subsampled to at most `max_frames`
@@ -364,7 +365,7 @@ def snapshot(run: RunData, path: Path) -> None:
         ring = ellipse_points(a["node_estimate"][-1, best][None, :], _last_cov(a, best), sides=48)[
             0
         ]
-        ax.plot(ring[:, 0], ring[:, 1], color=ESTIMATE_COLOR, lw=1.2)
+        ax.plot(ring[:, 0], ring[:, 1], color=ESTIMATE_COLOR, lw=1.2, label="2-sigma ellipse (end)")
     ax.plot([], [], color=ACTIVE_COLOR, label="active nodes' paths")
     ax.plot([], [], color=RNG_COLOR, label="RNG edges (end)")
     ax.scatter([], [], s=30, color=ACTIVE_COLOR, edgecolors="black", label="active node")
@@ -377,8 +378,13 @@ def snapshot(run: RunData, path: Path) -> None:
 
 
 def _last_cov(a: dict[str, np.ndarray], i: int) -> np.ndarray:
-    """A 2x2 covariance for node i's last estimate: run.npz keeps det P only, so the
-    ellipse is the circle of the same area (radius (det P)^(1/4) per axis)."""
+    """The (1, 2, 2) position covariance of the last network estimate, node i's: the
+    recorded `estimate_cov`; a run.npz without it keeps det P only, and the ellipse is then
+    the circle of the same area (radius (det P)^(1/4) per axis)."""
+    if "estimate_cov" in a and a["estimate_cov"].shape[1:] == (4, 4):
+        cov = np.asarray(a["estimate_cov"][-1, :2, :2], float)
+        if np.isfinite(cov).all():
+            return cov[None]
     det = float(a["node_det_p"][-1, i])
     s = np.sqrt(max(det, 0.0))
     return np.array([[[s, 0.0], [0.0, s]]])

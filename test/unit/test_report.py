@@ -311,3 +311,27 @@ def test_the_snapshot_ellipse_is_the_recorded_covariance_of_the_last_estimate(si
     del arrays["estimate_cov"]
     det = float(arrays["node_det_p"][-1, best])
     np.testing.assert_allclose(np.linalg.det(_last_cov(arrays, best)[0]), det)
+
+
+def _snapshot_legend(run, path, monkeypatch):
+    """The legend texts of the snapshot of `run` (the figure kept from plt.close)."""
+    from mstrack_world import report
+
+    figures = []
+    monkeypatch.setattr(report.plt, "close", figures.append)
+    report.snapshot(run, path)
+    return [t.get_text() for t in figures[0].axes[0].get_legend().get_texts()]
+
+
+def test_the_snapshot_legend_names_the_dead_nodes_when_there_are_any(
+    sim_run, tmp_path, monkeypatch
+):
+    """A node whose process died is drawn gray; the legend named only active and idle."""
+    import dataclasses
+
+    run = load_run(sim_run)
+    assert "dead node" not in _snapshot_legend(run, tmp_path / "a.png", monkeypatch)
+    alive = run.arrays["alive"].copy()
+    alive[-5:, 3] = False
+    dead = dataclasses.replace(run, arrays={**run.arrays, "alive": alive})
+    assert "dead node" in _snapshot_legend(dead, tmp_path / "b.png", monkeypatch)

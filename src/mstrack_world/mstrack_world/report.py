@@ -370,6 +370,8 @@ def snapshot(run: RunData, path: Path) -> None:
     ax.plot([], [], color=RNG_COLOR, label="RNG edges (end)")
     ax.scatter([], [], s=30, color=ACTIVE_COLOR, edgecolors="black", label="active node")
     ax.scatter([], [], s=30, color=IDLE_COLOR, edgecolors="black", label="idle node")
+    if not alive[-1].all():
+        ax.scatter([], [], s=30, color=DEAD_COLOR, edgecolors="black", label="dead node")
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
     ax.set_title(f"{run.title}: step {len(a['t']) - 1}, sensing radius {run.sensing_radius:g} m")
     fig.tight_layout()

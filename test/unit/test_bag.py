@@ -237,3 +237,27 @@ def test_reindex_does_not_overwrite_a_kept_original(tmp_path):
     assert (bag / "crashed.mcap.truncated").read_bytes() == b"an earlier original"
     assert (bag / "crashed.mcap").read_bytes() == data
     assert not (bag / ".reindex").exists()
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        lambda bag: (bag / "bag.mcap").write_bytes((bag / "bag.mcap").read_bytes()[:-300]),
+        lambda bag: (bag / "metadata.yaml").write_text(""),
+    ],
+    ids=["mcap-cut-short", "metadata-emptied"],
+)
+def test_a_damaged_bag_with_metadata_is_named_with_the_reindex_that_recovers_it(
+    tmp_path, capsys, damage
+):
+    """`mstrack bag info` and `play` said only "cannot read the bag ...: File end magic is
+    invalid." of a bag whose .mcap was cut short (a disk that filled, a copy that stopped),
+    though `mstrack bag reindex` recovers it."""
+    bag = tmp_path / "bag"
+    _write(bag, 20)
+    damage(bag)
+    assert main(["bag", "info", str(bag)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"`mstrack bag reindex {bag}` recovers" in err[0], err
+    assert main(["bag", "reindex", str(bag)]) == 0
+    assert bag_info(bag).message_count > 0

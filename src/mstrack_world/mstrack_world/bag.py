@@ -257,20 +257,25 @@ class BagInfo:
 
 
 def open_reader(path: Path) -> Reader:
-    """An open rosbags Reader of the bag at `path` (BagError if it is not a readable bag)."""
+    """An open rosbags Reader of the bag at `path` (BagError if it is not a readable bag;
+    with an MCAP file there, the message says that `mstrack bag reindex` recovers it)."""
     path = Path(path)
+    mcap = any(path.glob("*.mcap"))
     if not (path / "metadata.yaml").exists():
-        hint = (
-            f"; if its recorder was killed, run `mstrack bag reindex {path}`"
-            if any(path.glob("*.mcap"))
-            else ""
-        )
+        hint = f"; if its recorder was killed, run `mstrack bag reindex {path}`" if mcap else ""
         raise BagError(f"{path} is not a bag: it has no metadata.yaml{hint}")
     try:
         reader = Reader(path)
         reader.open()
     except ReaderError as exc:
-        raise BagError(f"cannot read the bag {path}: {exc}") from None
+        hint = (
+            f"; if its recorder was killed or a file was cut short or its metadata.yaml "
+            f"damaged, `mstrack bag reindex {path}` recovers every complete message (the old "
+            "files are kept)"
+            if mcap
+            else ""
+        )
+        raise BagError(f"cannot read the bag {path}: {str(exc).rstrip('.')}{hint}") from None
     return reader
 
 

@@ -335,3 +335,22 @@ def test_the_snapshot_legend_names_the_dead_nodes_when_there_are_any(
     alive[-5:, 3] = False
     dead = dataclasses.replace(run, arrays={**run.arrays, "alive": alive})
     assert "dead node" in _snapshot_legend(dead, tmp_path / "b.png", monkeypatch)
+
+
+def test_a_run_folder_without_a_record_says_why_and_a_file_is_named(sim_run, tmp_path, capsys):
+    """The folder of a `mstrack run` whose world died, or that was interrupted before its
+    first step (params.yaml, logs/, bag/, no run.npz), was refused with "allowed: the
+    output folder of mstrack run/sim", which it is; a file given as DIR was taken as a
+    folder ("summary.json/run.npz does not exist")."""
+    run = tmp_path / "run"
+    (run / "logs").mkdir(parents=True)
+    (run / "logs" / "world.log").write_text("")
+    (run / "bag").mkdir()
+    shutil.copy(sim_run / "params.yaml", run)
+    assert main(["report", str(run)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ended before its world wrote a record" in err[0], err
+    assert f"see {run / 'logs' / 'world.log'}" in err[0] and f"the bag {run / 'bag'}" in err[0]
+    assert main(["report", str(sim_run / "summary.json")]) == 2
+    err = capsys.readouterr().err
+    assert f"{sim_run / 'summary.json'} is a file; allowed: the output folder" in err

@@ -94,7 +94,7 @@ def load_run(run_dir: Path) -> RunData:
     run_dir = Path(run_dir)
     npz = run_dir / "run.npz"
     if not npz.exists():
-        raise ReportError(f"{npz} does not exist; allowed: the output folder of mstrack run/sim")
+        raise ReportError(_no_record(run_dir))
     arrays = _run_arrays(npz)
     summary = _summary(run_dir / "summary.json")
     shared = _shared_parameters(run_dir, summary)
@@ -107,6 +107,25 @@ def load_run(run_dir: Path) -> RunData:
         title,
         shared.get("obstacles", ()),
         shared.get("dt", 1.0),
+    )
+
+
+def _no_record(run_dir: Path) -> str:
+    """Why `run_dir` has no run.npz to draw, and what would be right."""
+    allowed = "allowed: the output folder of mstrack run/sim, which holds run.npz"
+    if run_dir.is_file():
+        return f"{run_dir} is a file; {allowed}"
+    npz = run_dir / "run.npz"
+    if not ((run_dir / "params.yaml").exists() or (run_dir / "logs").is_dir()):
+        return f"{npz} does not exist; {allowed}"
+    # mstrack run writes params.yaml and logs/ at the start, the world run.npz at the end
+    log = run_dir / "logs" / "world.log"
+    bag = run_dir / "bag"
+    return (
+        f"{npz} does not exist: the run in {run_dir} is still running, or it ended before "
+        f"its world wrote a record (interrupted before its first step, or the world died"
+        f"{f'; see {log}' if log.exists() else ''}), so there is nothing to draw"
+        f"{f'; the messages it sent are in the bag {bag}' if bag.is_dir() else ''}; {RERUN}"
     )
 
 

@@ -261,3 +261,12 @@ def test_a_damaged_bag_with_metadata_is_named_with_the_reindex_that_recovers_it(
     assert len(err) == 1 and f"`mstrack bag reindex {bag}` recovers" in err[0], err
     assert main(["bag", "reindex", str(bag)]) == 0
     assert bag_info(bag).message_count > 0
+
+
+def test_the_folder_of_a_run_given_as_a_bag_names_the_bag_inside(tmp_path, capsys):
+    """`mstrack bag info runs/demo` (the run, not runs/demo/bag) said only "is not a bag: it
+    has no metadata.yaml"."""
+    _write(tmp_path / "bag", 3)
+    assert main(["bag", "info", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path} is not a bag" in err and f"is {tmp_path / 'bag'}" in err

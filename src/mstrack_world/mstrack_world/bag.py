@@ -263,6 +263,8 @@ def open_reader(path: Path) -> Reader:
     mcap = any(path.glob("*.mcap"))
     if not (path / "metadata.yaml").exists():
         hint = f"; if its recorder was killed, run `mstrack bag reindex {path}`" if mcap else ""
+        if (path / "bag" / "metadata.yaml").exists():  # the folder of a `mstrack run --bag`
+            hint = f"; the bag of the run in {path} is {path / 'bag'}"
         raise BagError(f"{path} is not a bag: it has no metadata.yaml{hint}")
     try:
         reader = Reader(path)

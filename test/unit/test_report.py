@@ -354,3 +354,14 @@ def test_a_run_folder_without_a_record_says_why_and_a_file_is_named(sim_run, tmp
     assert main(["report", str(sim_run / "summary.json")]) == 2
     err = capsys.readouterr().err
     assert f"{sim_run / 'summary.json'} is a file; allowed: the output folder" in err
+
+
+def test_the_pictures_of_an_interrupted_run_say_so(sim_run, tmp_path):
+    """A run ended by Ctrl-C (summary.json `complete: false`) was titled as one that ran to
+    its end, "config/point_target.yaml (sim): step 25"."""
+    run = tmp_path / "run"
+    shutil.copytree(sim_run, run)
+    assert load_run(run).title == "config/point_target.yaml (sim)"
+    summary = json.loads((run / "summary.json").read_text())
+    (run / "summary.json").write_text(json.dumps({**summary, "complete": False}))
+    assert load_run(run).title == "config/point_target.yaml (sim, interrupted)"

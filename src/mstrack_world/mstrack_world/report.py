@@ -98,7 +98,8 @@ def load_run(run_dir: Path) -> RunData:
     arrays = _run_arrays(npz)
     summary = _summary(run_dir / "summary.json")
     shared = _shared_parameters(run_dir, summary)
-    title = f"{summary.get('scenario', run_dir.name)} ({summary.get('mode', '?')})"
+    ended = ", interrupted" if summary.get("complete") is False else ""  # (Ctrl-C)
+    title = f"{summary.get('scenario', run_dir.name)} ({summary.get('mode', '?')}{ended})"
     return RunData(
         arrays,
         tuple(shared["field"]),

@@ -265,3 +265,103 @@ def test_ctrl_c_while_the_gif_is_drawn_exits_130_and_keeps_the_earlier_gif(
     assert "mstrack report: interrupted" in capsys.readouterr().err
     assert (run / "run.gif").read_bytes() == b"the earlier gif"
     assert not [p.name for p in run.iterdir() if p.name.startswith(".")]
+
+
+def _pixels_of(path, color):
+    """How many pixels of the picture at `path` have exactly the colour `color`."""
+    img = np.asarray(Image.open(path).convert("RGB"))
+    rgb = np.round(np.array(matplotlib_rgb(color)) * 255)
+    return int(np.all(img == rgb, axis=-1).sum())
+
+
+def test_the_metrics_of_a_one_step_run_show_its_values(tmp_path):
+    """A line through one point draws nothing: the four panels of a one-step run were empty
+    (only the RMSE line), and so was any step with an estimate between two without one."""
+    from mstrack_world.report import ACTIVE_COLOR, ESTIMATE_COLOR, IDLE_COLOR, RNG_COLOR
+
+    out = tmp_path / "run"
+    args = ["sim", "config/point_target.yaml", "--steps", "1", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    assert main(["report", str(out), "--no-gif"]) == 0
+    for color in (ESTIMATE_COLOR, RNG_COLOR, ACTIVE_COLOR, IDLE_COLOR):
+        assert _pixels_of(out / "metrics.png", color) > 5, color
+
+
+def test_isolated_values_are_those_without_a_finite_neighbour():
+    from mstrack_world.report import _isolated
+
+    values = np.array([np.nan, 1.0, np.nan, 2.0, 3.0, np.nan, 4.0])
+    assert _isolated(values).tolist() == [False, True, False, False, False, False, True]
+    assert _isolated(np.array([5.0])).tolist() == [True]
+
+
+def test_the_snapshot_ellipse_is_the_recorded_covariance_of_the_last_estimate(sim_run):
+    """The ellipse was the circle of the same area (run.npz once kept det P only), 2.9 times
+    longer one way than the other on the median step of config/point_target.yaml; run.npz
+    holds the network estimate's covariance (`estimate_cov`), and without it (an older
+    record) the circle is still drawn."""
+    from mstrack_world.report import _last_cov
+
+    arrays = dict(load_run(sim_run).arrays)
+    best = int(arrays["best_node"][-1])
+    assert best >= 0
+    arrays["estimate_cov"] = arrays["estimate_cov"].copy()
+    arrays["estimate_cov"][-1, :2, :2] = [[9.0, 2.0], [2.0, 1.0]]
+    np.testing.assert_array_equal(_last_cov(arrays, best), [[[9.0, 2.0], [2.0, 1.0]]])
+    del arrays["estimate_cov"]
+    det = float(arrays["node_det_p"][-1, best])
+    np.testing.assert_allclose(np.linalg.det(_last_cov(arrays, best)[0]), det)
+
+
+def _snapshot_legend(run, path, monkeypatch):
+    """The legend texts of the snapshot of `run` (the figure kept from plt.close)."""
+    from mstrack_world import report
+
+    figures = []
+    monkeypatch.setattr(report.plt, "close", figures.append)
+    report.snapshot(run, path)
+    return [t.get_text() for t in figures[0].axes[0].get_legend().get_texts()]
+
+
+def test_the_snapshot_legend_names_the_dead_nodes_when_there_are_any(
+    sim_run, tmp_path, monkeypatch
+):
+    """A node whose process died is drawn gray; the legend named only active and idle."""
+    import dataclasses
+
+    run = load_run(sim_run)
+    assert "dead node" not in _snapshot_legend(run, tmp_path / "a.png", monkeypatch)
+    alive = run.arrays["alive"].copy()
+    alive[-5:, 3] = False
+    dead = dataclasses.replace(run, arrays={**run.arrays, "alive": alive})
+    assert "dead node" in _snapshot_legend(dead, tmp_path / "b.png", monkeypatch)
+
+
+def test_a_run_folder_without_a_record_says_why_and_a_file_is_named(sim_run, tmp_path, capsys):
+    """The folder of a `mstrack run` whose world died, or that was interrupted before its
+    first step (params.yaml, logs/, bag/, no run.npz), was refused with "allowed: the
+    output folder of mstrack run/sim", which it is; a file given as DIR was taken as a
+    folder ("summary.json/run.npz does not exist")."""
+    run = tmp_path / "run"
+    (run / "logs").mkdir(parents=True)
+    (run / "logs" / "world.log").write_text("")
+    (run / "bag").mkdir()
+    shutil.copy(sim_run / "params.yaml", run)
+    assert main(["report", str(run)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ended before its world wrote a record" in err[0], err
+    assert f"see {run / 'logs' / 'world.log'}" in err[0] and f"the bag {run / 'bag'}" in err[0]
+    assert main(["report", str(sim_run / "summary.json")]) == 2
+    err = capsys.readouterr().err
+    assert f"{sim_run / 'summary.json'} is a file; allowed: the output folder" in err
+
+
+def test_the_pictures_of_an_interrupted_run_say_so(sim_run, tmp_path):
+    """A run ended by Ctrl-C (summary.json `complete: false`) was titled as one that ran to
+    its end, "config/point_target.yaml (sim): step 25"."""
+    run = tmp_path / "run"
+    shutil.copytree(sim_run, run)
+    assert load_run(run).title == "config/point_target.yaml (sim)"
+    summary = json.loads((run / "summary.json").read_text())
+    (run / "summary.json").write_text(json.dumps({**summary, "complete": False}))
+    assert load_run(run).title == "config/point_target.yaml (sim, interrupted)"

@@ -2,9 +2,10 @@
 
 - snapshot.png in the manner of the paper's Fig. 2: the field, every node as a circle of its
   sensing radius at its final position, the RNG edges at the end, the target's path, the
-  active nodes' trajectories and the network's estimates; with obstacles also the obstacles
-  (gray, where they stand at the end) and every virtual node of the run (red circles), and
-  with a gas source the last recorded density (gray shading);
+  active nodes' trajectories, the network's estimates and the 2-sigma ellipse of the last
+  one (its recorded covariance); with obstacles also the obstacles (gray, where they stand
+  at the end) and every virtual node of the run (red circles), and with a gas source the
+  last recorded density (gray shading);
 - metrics.png: estimation error, det P (log scale), number of active nodes and cumulative
   distance travelled over time;
 - run.gif: an animation of the run (with its obstacles), subsampled to at most `max_frames`
@@ -93,11 +94,12 @@ def load_run(run_dir: Path) -> RunData:
     run_dir = Path(run_dir)
     npz = run_dir / "run.npz"
     if not npz.exists():
-        raise ReportError(f"{npz} does not exist; allowed: the output folder of mstrack run/sim")
+        raise ReportError(_no_record(run_dir))
     arrays = _run_arrays(npz)
     summary = _summary(run_dir / "summary.json")
     shared = _shared_parameters(run_dir, summary)
-    title = f"{summary.get('scenario', run_dir.name)} ({summary.get('mode', '?')})"
+    ended = ", interrupted" if summary.get("complete") is False else ""  # (Ctrl-C)
+    title = f"{summary.get('scenario', run_dir.name)} ({summary.get('mode', '?')}{ended})"
     return RunData(
         arrays,
         tuple(shared["field"]),
@@ -106,6 +108,25 @@ def load_run(run_dir: Path) -> RunData:
         title,
         shared.get("obstacles", ()),
         shared.get("dt", 1.0),
+    )
+
+
+def _no_record(run_dir: Path) -> str:
+    """Why `run_dir` has no run.npz to draw, and what would be right."""
+    allowed = "allowed: the output folder of mstrack run/sim, which holds run.npz"
+    if run_dir.is_file():
+        return f"{run_dir} is a file; {allowed}"
+    npz = run_dir / "run.npz"
+    if not ((run_dir / "params.yaml").exists() or (run_dir / "logs").is_dir()):
+        return f"{npz} does not exist; {allowed}"
+    # mstrack run writes params.yaml and logs/ at the start, the world run.npz at the end
+    log = run_dir / "logs" / "world.log"
+    bag = run_dir / "bag"
+    return (
+        f"{npz} does not exist: the run in {run_dir} is still running, or it ended before "
+        f"its world wrote a record (interrupted before its first step, or the world died"
+        f"{f'; see {log}' if log.exists() else ''}), so there is nothing to draw"
+        f"{f'; the messages it sent are in the bag {bag}' if bag.is_dir() else ''}; {RERUN}"
     )
 
 
@@ -364,11 +385,13 @@ def snapshot(run: RunData, path: Path) -> None:
         ring = ellipse_points(a["node_estimate"][-1, best][None, :], _last_cov(a, best), sides=48)[
             0
         ]
-        ax.plot(ring[:, 0], ring[:, 1], color=ESTIMATE_COLOR, lw=1.2)
+        ax.plot(ring[:, 0], ring[:, 1], color=ESTIMATE_COLOR, lw=1.2, label="2-sigma ellipse (end)")
     ax.plot([], [], color=ACTIVE_COLOR, label="active nodes' paths")
     ax.plot([], [], color=RNG_COLOR, label="RNG edges (end)")
     ax.scatter([], [], s=30, color=ACTIVE_COLOR, edgecolors="black", label="active node")
     ax.scatter([], [], s=30, color=IDLE_COLOR, edgecolors="black", label="idle node")
+    if not alive[-1].all():
+        ax.scatter([], [], s=30, color=DEAD_COLOR, edgecolors="black", label="dead node")
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
     ax.set_title(f"{run.title}: step {len(a['t']) - 1}, sensing radius {run.sensing_radius:g} m")
     fig.tight_layout()
@@ -377,19 +400,41 @@ def snapshot(run: RunData, path: Path) -> None:
 
 
 def _last_cov(a: dict[str, np.ndarray], i: int) -> np.ndarray:
-    """A 2x2 covariance for node i's last estimate: run.npz keeps det P only, so the
-    ellipse is the circle of the same area (radius (det P)^(1/4) per axis)."""
+    """The (1, 2, 2) position covariance of the last network estimate, node i's: the
+    recorded `estimate_cov`; a run.npz without it keeps det P only, and the ellipse is then
+    the circle of the same area (radius (det P)^(1/4) per axis)."""
+    if "estimate_cov" in a and a["estimate_cov"].shape[1:] == (4, 4):
+        cov = np.asarray(a["estimate_cov"][-1, :2, :2], float)
+        if np.isfinite(cov).all():
+            return cov[None]
     det = float(a["node_det_p"][-1, i])
     s = np.sqrt(max(det, 0.0))
     return np.array([[[s, 0.0], [0.0, s]]])
 
 
+def _isolated(values: np.ndarray) -> np.ndarray:
+    """The finite values without a finite neighbour, where a line draws nothing (the one
+    step of a one-step run, or a step between two without an estimate)."""
+    finite = np.isfinite(values)
+    before = np.concatenate([[False], finite[:-1]])
+    after = np.concatenate([finite[1:], [False]])
+    return finite & ~before & ~after
+
+
+def _mark_isolated(ax: plt.Axes, t: np.ndarray, values: np.ndarray, color: str) -> None:
+    """A dot at each isolated value of a series drawn as a line (see `_isolated`)."""
+    alone = _isolated(np.asarray(values, float))
+    ax.plot(t[alone], np.asarray(values)[alone], "o", color=color, ms=4)
+
+
 def metrics(run: RunData, path: Path) -> None:
-    """Error, det P, active nodes and cumulative distance over time."""
+    """Error, det P, active nodes and cumulative distance over time; a value that a line
+    cannot show (no neighbour) is a dot."""
     a = run.arrays
     t = a["t"]
     err = np.linalg.norm(a["estimate"] - a["target"], axis=1)
     dist = np.cumsum(np.linalg.norm(a["moves"], axis=2).sum(axis=1))
+    active = a["active"].sum(axis=1)
     fig, axes = plt.subplots(4, 1, figsize=(7.5, 8.0), dpi=110, sharex=True)
     axes[0].plot(t, err, color=ESTIMATE_COLOR, lw=1.2)
     axes[0].set_ylabel("error (m)")
@@ -405,9 +450,12 @@ def metrics(run: RunData, path: Path) -> None:
         axes[0].legend(fontsize=8, loc="upper right")
     axes[1].semilogy(t, a["det_p"], color=RNG_COLOR, lw=1.2)
     axes[1].set_ylabel("det P (m^4)")
-    axes[2].step(t, a["active"].sum(axis=1), where="post", color=ACTIVE_COLOR, lw=1.2)
+    axes[2].step(t, active, where="post", color=ACTIVE_COLOR, lw=1.2)
     axes[2].set_ylabel("active nodes")
     axes[3].plot(t, dist, color=IDLE_COLOR, lw=1.2)
+    series = ((err, ESTIMATE_COLOR), (a["det_p"], RNG_COLOR), (active, ACTIVE_COLOR))
+    for ax, (values, color) in zip(axes, (*series, (dist, IDLE_COLOR)), strict=True):
+        _mark_isolated(ax, t, values, color)
     axes[3].set_ylabel("distance (m)")
     axes[3].set_xlabel("time (s)")
     for ax in axes:

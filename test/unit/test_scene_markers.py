@@ -14,6 +14,7 @@ from mstrack_world.core.scene import (
     circle_segments,
     comm_links,
     ellipse_points,
+    obstacle_segments,
     rng_edges,
 )
 from mstrack_world.visualization import LAYERS, scene_markers
@@ -73,8 +74,10 @@ def test_markers_have_every_layer_in_the_fixed_frame():
         "estimates",
         "covariance",
         "best_estimate",
+        "obstacles",
+        "virtual_nodes",
     } <= names
-    assert len(LAYERS) == 6
+    assert len(LAYERS) == 8
     assert all(m.header.frame_id == FIXED_FRAME for m in arr.markers)
     nodes = next(m for m in arr.markers if m.ns == "nodes")
     assert nodes.type == Marker.SPHERE_LIST and len(nodes.colors) == 4
@@ -116,3 +119,19 @@ def test_a_long_target_path_is_thinned_to_max_path_points_keeping_its_ends():
     xs = [p.x for p in strip.points]
     assert len(xs) == MAX_PATH_POINTS and xs[0] == 0.0 and xs[-1] == 4999.0
     assert xs == sorted(xs)
+
+
+def test_obstacle_outlines_are_closed_and_on_each_obstacle_s_boundary():
+    disks = np.array([[10.0, 20.0, 3.0, 0.0], [0.0, 0.0, 1.0, 1.0]])
+    square = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 2.0], [0.0, 2.0]])
+    segs = obstacle_segments(disks, [square], sides=16)
+    assert segs.shape == (2 * 16 + 4, 2, 2)
+    for d, (cx, cy, r, _) in enumerate(disks):  # each circle: on its radius, and closed
+        ring = segs[16 * d : 16 * (d + 1)]
+        assert np.allclose(np.hypot(*(ring.reshape(-1, 2) - (cx, cy)).T), r)
+        assert np.allclose(ring[1:, 0], ring[:-1, 1]) and np.allclose(ring[0, 0], ring[-1, 1])
+    np.testing.assert_array_equal(segs[32:, 0], square)
+    np.testing.assert_array_equal(segs[32:, 1], np.roll(square, -1, axis=0))
+    assert obstacle_segments(np.zeros((0, 4)), []).shape == (0, 2, 2)
+    arr = scene_markers(_scene(), viz.header(step_time(3, 1.0)))  # no obstacles: empty
+    assert all(not m.points for m in arr.markers if m.ns in ("obstacles", "virtual_nodes"))

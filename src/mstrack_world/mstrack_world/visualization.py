@@ -2,7 +2,7 @@
 layer by layer from a `Scene`, plus the network's estimate and the true target.
 
 Each layer is a function (scene, header) -> markers, listed in `LAYERS`; a new layer
-(obstacles, virtual nodes, the plume) is one more function there.
+(the plume, say) is one more function there.
 """
 
 from __future__ import annotations
@@ -45,6 +45,9 @@ RNG_COLOR: RGBA = (0.10, 0.65, 0.25, 0.9)
 TARGET_COLOR: RGBA = (0.90, 0.10, 0.10, 1.0)
 ESTIMATE_COLOR: RGBA = (0.70, 0.10, 0.80, 1.0)
 BEST_COLOR: RGBA = (0.0, 0.0, 0.0, 1.0)
+OBSTACLE_COLOR: RGBA = (0.35, 0.35, 0.35, 1.0)
+VIRTUAL_COLOR: RGBA = (0.90, 0.10, 0.10, 0.8)
+VIRTUAL_DIAMETER_M = 1.0
 NODE_DIAMETER_M = 3.0
 TARGET_DIAMETER_M = 3.0
 ESTIMATE_DIAMETER_M = 1.5
@@ -107,13 +110,27 @@ def estimate_layer(scene: Scene, hdr: Header) -> list[Marker]:
     return markers
 
 
+def obstacle_layer(scene: Scene, hdr: Header) -> list[Marker]:
+    """The obstacles' outlines where they stand in the step (none without obstacles)."""
+    return [segments_marker(hdr, "obstacles", scene.obstacles, OBSTACLE_COLOR, 0.4)]
+
+
+def virtual_layer(scene: Scene, hdr: Header) -> list[Marker]:
+    """The virtual nodes every node derived from its range scan in the step (eq. 19)."""
+    return [
+        spheres_marker(hdr, "virtual_nodes", scene.virtual_nodes, VIRTUAL_COLOR, VIRTUAL_DIAMETER_M)
+    ]
+
+
 LAYERS: tuple[Layer, ...] = (
+    obstacle_layer,
     sensing_layer,
     link_layer,
     rng_layer,
     node_layer,
     target_layer,
     estimate_layer,
+    virtual_layer,
 )
 
 

@@ -57,7 +57,7 @@ with quiet_interrupt_while_starting("world_node", 0):
     from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor, spin_until
     from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
     from mstrack_world.core.planner import apply_plan, fisher_plan
-    from mstrack_world.core.scene import Scene
+    from mstrack_world.core.scene import Scene, obstacle_segments
     from mstrack_world.core.world import World
     from mstrack_world.reference_sim import node_exits, planner_clearance, world_scans
     from mstrack_world.run_record import (
@@ -640,6 +640,13 @@ class WorldNode(Node):
         alive = np.zeros(self.n, bool)
         alive[list(self.reports)] = True
         positions, target = self.world.positions.copy(), self.world.target_state
+        outlines = (  # where the obstacles stand in this step, before the world moves them
+            obstacle_segments(
+                self.world.obstacles.disks, [v for _, v in self.world.obstacles.polygons]
+            )
+            if self.viz is not None
+            else np.zeros((0, 2, 2))
+        )
         before = self.world.collisions
         moves = self.world.advance(u)
         extras = {
@@ -647,7 +654,7 @@ class WorldNode(Node):
             "clearance": self.world.last_clearance.copy(),
             "collisions": np.int64(self.world.collisions - before),
         }
-        self.pending = (self.step * self.dt, target, positions, moves, alive, extras)
+        self.pending = (self.step * self.dt, target, positions, moves, alive, extras, outlines)
         self.step += 1
         if self.progress:
             self._print_progress()
@@ -676,7 +683,7 @@ class WorldNode(Node):
         """Record step k-1: its reports of step k carry the posteriors of step k-1."""
         if self.pending is None:
             return
-        t, target, positions, moves, alive, extras = self.pending
+        t, target, positions, moves, alive, extras, outlines = self.pending
         state = NodeState.initial(self.n)
         for j, row in self.reports.items():
             if alive[j] and row[Rep.ACTIVE] > 0:
@@ -700,6 +707,8 @@ class WorldNode(Node):
                     best=self.recorder.rows["best_node"][-1].item(),
                     comm_radius=self.scenario.shared["comm_radius"],
                     sensing_radius=self.scenario.shared["sensing_radius"],
+                    obstacles=outlines,
+                    virtual_nodes=_finite_rows(extras["virtual"].reshape(-1, 2)),
                 ),
                 wire.step_time(int(round(t / self.dt)), self.dt),
             )
@@ -802,6 +811,11 @@ class WorldNode(Node):
             },
         )
         write_run(self.output_dir, summary, arrays)
+
+
+def _finite_rows(points: np.ndarray) -> np.ndarray:
+    """The rows of (P, 2) `points` that are finite (a virtual-node record is NaN where none)."""
+    return points[np.isfinite(points).all(axis=1)]
 
 
 def _invalid(counts: dict[str, int]) -> int:

@@ -1,11 +1,13 @@
 """The geometry of what a viewer shows, computed with numpy from one recorded step: node
-roles, communication links, RNG edges, sensing-range circles and covariance ellipses.
+roles, communication links, RNG edges, sensing-range circles, covariance ellipses, obstacle
+outlines and virtual nodes.
 Pure numpy (no rclpy); `mstrack_world.visualization` turns it into marker messages and
 `mstrack_world.report` into figures."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,6 +33,9 @@ class Scene:
     best: int  # index of the node with the best estimate, -1 if none
     comm_radius: float
     sensing_radius: float
+    # (S, 2, 2) outline segments of the obstacles as they stood (`obstacle_segments`)
+    obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))
+    virtual_nodes: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (V, 2)
 
     def __post_init__(self) -> None:
         n = self.nodes.shape[0]
@@ -78,6 +83,19 @@ def circle_segments(centres: np.ndarray, radius: float, sides: int = 32) -> np.n
     ring = radius * np.stack([np.cos(a), np.sin(a)], axis=-1)  # (sides+1, 2)
     pts = centres[:, None, :] + ring[None, :, :]
     return np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 2, 2)
+
+
+def obstacle_segments(
+    disks: np.ndarray, polygons: Sequence[np.ndarray], sides: int = 32
+) -> np.ndarray:
+    """(S, 2, 2) outline segments of disks (D, 3+: cx, cy, r, ...) and of polygons (each
+    (M, 2) vertices, closed here)."""
+    a = np.linspace(0.0, 2.0 * np.pi, sides + 1)
+    unit = np.stack([np.cos(a), np.sin(a)], axis=-1)  # (sides+1, 2)
+    rings = disks[:, None, :2] + disks[:, None, 2:3] * unit[None, :, :]  # (D, sides+1, 2)
+    parts = [np.stack([rings[:, :-1], rings[:, 1:]], axis=2).reshape(-1, 2, 2)]
+    parts += [np.stack([v, np.roll(v, -1, axis=0)], axis=1) for v in polygons]
+    return np.concatenate(parts).reshape(-1, 2, 2)
 
 
 def ellipse_points(

@@ -103,3 +103,29 @@ def test_clock_ticks_from_the_bags_timeline_and_is_refused_for_a_bag_with_its_ow
     writer.close()
     assert play(own, None, rate=1.0, delay_s=0.0, clock_hz=40.0) == 2
     assert "records /clock itself" in capfd.readouterr().err
+
+
+def test_a_bag_whose_pass_reads_fewer_messages_than_its_index_is_said_to_be_damaged(
+    tmp_path, capfd
+):
+    """4 KiB zeroed inside a chunk: the reader skips the damaged messages without a word, and
+    the play said "1 whole pass" and exited 0 having played fewer than the bag holds."""
+    string = "std_msgs/msg/String"
+    bag = BagWriter(tmp_path / "bag")
+    bag.add_topic(TopicSpec("/text", string, "", (offered_qos(),)))
+    data = bytes(STORE.serialize_cdr(STORE.types[string](data="x" * 2000), string))
+    for k in range(3000):
+        bag.write("/text", 1_000_000 * k, data)
+    bag.close()
+    capfd.readouterr()
+    assert play(tmp_path / "bag", None, rate=100.0, delay_s=0.0) == 0  # whole: fine
+    assert "error" not in capfd.readouterr().err
+    mcap = next((tmp_path / "bag").glob("*.mcap"))
+    damaged = bytearray(mcap.read_bytes())
+    damaged[len(damaged) // 3 : len(damaged) // 3 + 4096] = bytes(4096)
+    mcap.write_bytes(bytes(damaged))
+    assert play(tmp_path / "bag", None, rate=100.0, delay_s=0.0) == 1
+    out, err = capfd.readouterr()
+    assert "played " in out
+    assert "of the 3000 messages its index counts for these topics: the bag is damaged" in err
+    assert "mstrack bag reindex" in err

@@ -66,6 +66,7 @@ class PlayResult:
     messages: int = 0
     passes: int = 0  # whole passes over the bag
     wall_s: float = 0.0
+    short_pass: int | None = None  # the messages a whole pass read, if fewer than indexed
 
 
 def play(
@@ -83,7 +84,9 @@ def play(
     environment lacks is left out with a warning. `delay_s` is waited after the publishers
     are made, so that subscribers that are already running match them before the first
     message. With `clock_hz`, `/clock` is published that often from the bag's timeline; a
-    bag whose played topics include `/clock` already is then exit code 2."""
+    bag whose played topics include `/clock` already is then exit code 2. A whole pass that
+    reads fewer messages than the bag's index counts (a damaged chunk, which the reader
+    skips without a word) is said, and the exit code is then 1."""
     if not rate > 0:
         return _bad(f"--rate {rate}: allowed: a number > 0")
     if clock_hz is not None and not 0 < clock_hz <= MAX_CLOCK_HZ:
@@ -136,10 +139,14 @@ def play(
             start = time.monotonic()
             try:
                 session.spin_for(delay_s)
+                indexed = sum(c.msgcount for c in chosen)
                 while session.stop.running():
+                    before = result.messages
                     if not _play_once(session, reader, chosen, publishers, rate, result, clock):
                         break
                     result.passes += 1
+                    if result.messages - before < indexed and result.short_pass is None:
+                        result.short_pass = result.messages - before
                     if not loop:
                         break
             except (KeyboardInterrupt, ExternalShutdownException):
@@ -156,7 +163,15 @@ def play(
             )
             for pub in publishers.values():
                 session.node.destroy_publisher(pub)
-        return 130 if stopped else 0
+        if result.short_pass is not None:
+            print(
+                f"mstrack bag play: error: a pass over {bag_dir} read {result.short_pass} of "
+                f"the {indexed} messages its index counts for these topics: the bag is damaged "
+                f"(`mstrack bag reindex {bag_dir}` rewrites what can be read, keeping the old "
+                "files)",
+                file=sys.stderr,
+            )
+        return 130 if stopped else 1 if result.short_pass is not None else 0
     finally:
         reader.close()
 

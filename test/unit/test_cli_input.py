@@ -315,3 +315,20 @@ def test_an_out_that_is_a_file_exits_2_saying_so(command, below, tmp_path, capsy
         f"--out {out}: {what} is a file; allowed: a folder (made if new)"
     )
     assert taken.read_text() == "mine"
+
+
+def test_an_overwrite_that_would_leave_the_replaced_run_s_bag_behind_exits_2(tmp_path, capsys):
+    """`sim --overwrite` (or `run` without --bag) over a run recorded with --bag left that
+    bag beside the new record, as if it were the new run's; the bag is never deleted."""
+    out = tmp_path / "r"
+    assert main(["sim", CONFIG, "--steps", "2", "--out", str(out), "--quiet"]) == 0
+    (out / "bag").mkdir()
+    (out / "bag" / "metadata.yaml").write_text("the earlier run's")
+    before = (out / "summary.json").read_bytes()
+    assert main(["sim", CONFIG, "--steps", "3", "--out", str(out), "--overwrite", "--quiet"]) == 2
+    assert "is the bag of the run it would replace" in _error_line(capsys)
+    assert (out / "summary.json").read_bytes() == before
+    assert (out / "bag" / "metadata.yaml").read_text() == "the earlier run's"
+    (out / "bag" / "metadata.yaml").unlink()
+    (out / "bag").rmdir()
+    assert main(["sim", CONFIG, "--steps", "3", "--out", str(out), "--overwrite", "--quiet"]) == 0

@@ -312,6 +312,15 @@ def _output_dir(args: argparse.Namespace, mode: str) -> Path:
                 check_run_dir(out, args.overwrite, names, what)
         except ExistingRunError as exc:
             raise ScenarioError(str(exc)) from None
+        replaced = not sweep and args.overwrite and recorded_run_files(out)
+        if replaced and (out / "bag").exists() and not getattr(args, "bag", False):
+            # a bag is never deleted, and left there it would pass for the new run's own (a
+            # run with --bag is refused for it by the launcher: "exists already")
+            raise ScenarioError(
+                f"--overwrite: {out / 'bag'} is the bag of the run it would replace, and would "
+                "stay beside the new run as if it were its own; allowed: move or remove that "
+                "bag first, or another --out"
+            )
     # the nearest existing place of `out`: mkdir said "File exists" of a file given as --out
     held_by = next((place for place in (out, *out.parents) if place.exists()), None)
     if held_by is not None and not held_by.is_dir():

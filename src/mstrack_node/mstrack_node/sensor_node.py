@@ -632,20 +632,26 @@ def _serve(argv: list[str], stop: StopRequest) -> int:
 def _group_from_argv(argv: list[str]) -> range | None:
     """The ids of `--group FIRST:COUNT`, or None; ParameterError names what is wrong."""
     parser = argparse.ArgumentParser(prog="sensor_node", add_help=False)
-    parser.add_argument("--group", default=None)
+    parser.add_argument("--group", action="append", default=[])
     known, rest = parser.parse_known_args(argv)
     if rest:
         raise ParameterError(f"unknown arguments {rest}; allowed: --group FIRST:COUNT")
-    if known.group is None:
+    if not known.group:
         return None
-    first, sep, count = known.group.partition(":")
+    if len(known.group) > 1:  # the last one used to win silently
+        raise ParameterError(
+            f"--group given {len(known.group)} times ({', '.join(known.group)}); allowed: "
+            "one --group FIRST:COUNT a process (another process for another group)"
+        )
+    (group,) = known.group
+    first, sep, count = group.partition(":")
     try:
         lo, n = int(first), int(count)
     except ValueError:
         lo, n = -1, -1
     if not sep or lo < 0 or n < 1:
         raise ParameterError(
-            f"--group {known.group!r}; allowed: FIRST:COUNT with FIRST >= 0 and COUNT >= 1"
+            f"--group {group!r}; allowed: FIRST:COUNT with FIRST >= 0 and COUNT >= 1"
         )
     return range(lo, lo + n)
 

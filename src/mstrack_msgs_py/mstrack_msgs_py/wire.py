@@ -28,6 +28,7 @@ MAX_WORLD_PARAMETERS = 256  # a world parameters message with more entries is dr
 RADIO_LOST_KEY = "radio_lost"  # diagnostics key: reports lost by the lossy radio (--drop)
 FINAL_KEY = "end_of_run"  # diagnostics key: "1" in a node's last diagnostics of the run
 MAX_DIAGNOSTIC_VALUES = 64  # a status with more key/value pairs is dropped
+MAX_DIAGNOSTIC_KEY_CHARS = 100  # and so is one with a longer key (the keys reach summary.json)
 MAX_SCAN_BEAMS = 100_000  # the most beams a range scan may have (scenario `scan_beams`)
 WORLD_NODE_NAME = "world"
 END_OF_RUN_STEP = -1.0  # an observation with this step tells the node the run is over
@@ -357,7 +358,8 @@ def diagnostics_msg(
 
 def diagnostics_from_msg(msg: DiagnosticArray, max_id: int) -> list[tuple[int, dict[str, int]]]:
     """(node id, {reason: count}) of each status; WireError if any does not follow the
-    contract (id not an integer in [0, max_id), a count not a non-negative integer)."""
+    contract (id not an integer in [0, max_id), a count not a non-negative integer, a key
+    longer than MAX_DIAGNOSTIC_KEY_CHARS)."""
     out = []
     if len(msg.status) > max_id:
         raise WireError(f"{len(msg.status)} statuses for {max_id} nodes")
@@ -371,5 +373,7 @@ def diagnostics_from_msg(msg: DiagnosticArray, max_id: int) -> list[tuple[int, d
             raise WireError(f"unknown node id {node_id}")
         if len(counts) > MAX_DIAGNOSTIC_VALUES or any(v < 0 for v in counts.values()):
             raise WireError(f"status of node {node_id} has bad counts")
+        if any(len(key) > MAX_DIAGNOSTIC_KEY_CHARS for key in counts):
+            raise WireError(f"status of node {node_id} has a key of over 100 characters")
         out.append((node_id, counts))
     return out

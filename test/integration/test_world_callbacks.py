@@ -5,6 +5,7 @@ reasons however many ids and lines a sender makes up."""
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -93,3 +94,29 @@ def test_two_sensor_nodes_with_one_node_id_are_named():
         assert spin_until_done(executor, world.done, 60.0), "the run did not finish"
         assert world.reported_twice == {1}
         assert world.dropped["duplicate report"] > 0 and not world.failed
+
+
+def test_a_record_that_cannot_be_written_at_the_end_goes_to_a_new_folder(
+    tmp_path, monkeypatch, capfd
+):
+    """A folder that became unwritable during the run (removed, a full disk): the world died
+    in write_run with a traceback and the whole record was lost. Now it writes the record
+    into a new folder, says where, and ends with code 1."""
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    out = tmp_path / "run"
+    scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": 5})
+    values = {**scenario.world, **scenario.shared, "use_sim_time": False, "output_dir": str(out)}
+    with new_context_and_executor() as (context, executor):
+        world = WorldNode(context=context, parameter_overrides=ros_parameters(values))
+        for node in (world, *(sensor_node(scenario, context, i) for i in range(NODES))):
+            executor.add_node(node)
+        out.write_text("in the way")  # the folder cannot be made now
+        assert spin_until_done(executor, world.done, 60.0), "the run did not finish"
+        assert world.write_failed
+    (rescue,) = (tmp_path / "tmp").iterdir()
+    assert json.loads((rescue / "summary.json").read_text())["steps"] == 5
+    assert (rescue / "run.npz").exists() and out.read_text() == "in the way"
+    assert f"it is in {rescue} instead" in capfd.readouterr().err

@@ -25,6 +25,7 @@ with quiet_interrupt_while_starting("world_node", 0):
     import os
     import queue
     import sys
+    import tempfile
     import threading
     import time
     from collections import Counter, deque
@@ -144,6 +145,7 @@ class WorldNode(Node):
             raise ParameterError(str(exc)) from None
         self.tracker = self.scenario.tracker
         self.output_dir = own["output_dir"]
+        self.write_failed = False  # the record went elsewhere (write_outputs): exit code 1
         held = recorded_run_files(self.output_dir) if self.output_dir else []
         if held and not own["overwrite"]:  # nothing recorded is replaced unless asked for
             raise ParameterError(
@@ -810,7 +812,17 @@ class WorldNode(Node):
                 "complete": self.phase == "done" and len(arrays["t"]) == self.steps,
             },
         )
-        write_run(self.output_dir, summary, arrays)
+        try:
+            write_run(self.output_dir, summary, arrays)
+        except OSError as exc:  # a full disk, the folder removed during the run
+            # nothing recorded is lost: the record goes to a new folder, and the exit code is 1
+            self.write_failed = True
+            rescue = tempfile.mkdtemp(prefix="mstrack-record-")
+            write_run(rescue, summary, arrays)
+            self.get_logger().error(
+                f"could not write the record into {self.output_dir} ({exc.strerror or exc}): "
+                f"it is in {rescue} instead (summary.json, run.npz)"
+            )
 
 
 def _finite_rows(points: np.ndarray) -> np.ndarray:
@@ -844,7 +856,7 @@ def _serve(argv: list[str], stop: StopRequest) -> int:
         executor = make_executor()
         executor.add_node(node)
         spin_until(executor, node.done, stop=stop)
-        if not node.started:  # no sensor node came up: nothing ran, nothing is written
+        if not node.started or node.write_failed:  # nothing ran; or the record went elsewhere
             code = 1
     except ParameterError as exc:
         print(f"world_node: {exc}", file=sys.stderr)

@@ -332,3 +332,31 @@ def test_an_overwrite_that_would_leave_the_replaced_run_s_bag_behind_exits_2(tmp
     (out / "bag" / "metadata.yaml").unlink()
     (out / "bag").rmdir()
     assert main(["sim", CONFIG, "--steps", "3", "--out", str(out), "--overwrite", "--quiet"]) == 0
+
+
+def test_a_sim_whose_folder_goes_during_the_run_writes_its_record_elsewhere(
+    tmp_path, monkeypatch, capsys
+):
+    """The folder removed (or the disk full) by the end of the run: the record was lost
+    with a traceback; it now goes to a new folder, said, with exit code 1."""
+    import tempfile
+
+    from mstrack_world import reference_sim
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    out = tmp_path / "r"
+    real = reference_sim.simulate
+
+    def simulate_then_take_the_folder(*args, **kwargs):
+        result = real(*args, **kwargs)
+        out.rmdir()
+        out.write_text("in the way")
+        return result
+
+    monkeypatch.setattr(reference_sim, "simulate", simulate_then_take_the_folder)
+    assert main(["sim", CONFIG, "--steps", "3", "--out", str(out), "--quiet"]) == 1
+    (rescue,) = (tmp_path / "tmp").iterdir()
+    assert {"summary.json", "run.npz", "params.yaml"} <= {p.name for p in rescue.iterdir()}
+    assert f"it is in {rescue} instead" in capsys.readouterr().err
+    assert out.read_text() == "in the way"

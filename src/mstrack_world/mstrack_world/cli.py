@@ -455,7 +455,7 @@ def _main(argv: list[str] | None) -> int:
         return EXIT_BAD_INPUT
     if args.command == "sim":
         from mstrack_world.reference_sim import simulate
-        from mstrack_world.run_record import write_parameters, write_run
+        from mstrack_world.run_record import write_parameters, write_run_or_rescue
 
         def progress(k: int, total: int) -> None:
             if k == total:  # every step is recorded: a Ctrl-C must not lose the summary now
@@ -466,13 +466,20 @@ def _main(argv: list[str] | None) -> int:
         previous = signal.signal(signal.SIGINT, _interrupt_once)
         try:
             summary, arrays = simulate(scenario, progress, interruptible=True)
-            write_run(out, summary, arrays)
-            write_parameters(out, scenario)  # what `mstrack report` draws the run with
+            where, why_not = write_run_or_rescue(out, summary, arrays)
+            write_parameters(where, scenario)  # what `mstrack report` draws the run with
         except KeyboardInterrupt:  # before the first step ended, or while summarizing
             print(f"\nmstrack sim: interrupted; nothing written to {out}", file=sys.stderr)
             return EXIT_INTERRUPTED
         finally:
             signal.signal(signal.SIGINT, previous)
+        if why_not is not None:  # the folder went away during the run, the disk is full
+            print(
+                f"mstrack sim: error: could not write the record into {out} ({why_not}): it "
+                f"is in {where} instead (summary.json, run.npz, params.yaml)",
+                file=sys.stderr,
+            )
+            return 1
         _print_summary(out)
         if summary.get("complete") is False:
             print(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -311,6 +312,21 @@ def unwritable_reason(out_dir: str | Path) -> str | None:
             with contextlib.suppress(OSError):
                 folder.rmdir()
     return None
+
+
+def write_run_or_rescue(
+    out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np.ndarray]
+) -> tuple[Path, str | None]:
+    """`write_run` into `out_dir`, or, if that fails (the folder removed during the run, a
+    full disk), into a new folder `$TMPDIR/mstrack-record-*`, so that nothing recorded is
+    lost; (where it went, why not into `out_dir`, or None)."""
+    try:
+        write_run(out_dir, summary, arrays)
+        return Path(out_dir), None
+    except OSError as exc:
+        rescue = Path(tempfile.mkdtemp(prefix="mstrack-record-"))
+        write_run(rescue, summary, arrays)
+        return rescue, str(exc.strerror or exc)
 
 
 def write_run(out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:

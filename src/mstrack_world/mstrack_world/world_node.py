@@ -25,7 +25,6 @@ with quiet_interrupt_while_starting("world_node", 0):
     import os
     import queue
     import sys
-    import tempfile
     import threading
     import time
     from collections import Counter, deque
@@ -67,7 +66,7 @@ with quiet_interrupt_while_starting("world_node", 0):
         summarize,
         unwritable_reason,
         virtual_record,
-        write_run,
+        write_run_or_rescue,
     )
     from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency
     from mstrack_world.visualization import WorldVisualization
@@ -812,16 +811,12 @@ class WorldNode(Node):
                 "complete": self.phase == "done" and len(arrays["t"]) == self.steps,
             },
         )
-        try:
-            write_run(self.output_dir, summary, arrays)
-        except OSError as exc:  # a full disk, the folder removed during the run
-            # nothing recorded is lost: the record goes to a new folder, and the exit code is 1
+        where, why_not = write_run_or_rescue(self.output_dir, summary, arrays)
+        if why_not is not None:  # nothing recorded is lost, and the exit code is 1
             self.write_failed = True
-            rescue = tempfile.mkdtemp(prefix="mstrack-record-")
-            write_run(rescue, summary, arrays)
             self.get_logger().error(
-                f"could not write the record into {self.output_dir} ({exc.strerror or exc}): "
-                f"it is in {rescue} instead (summary.json, run.npz)"
+                f"could not write the record into {self.output_dir} ({why_not}): it is in "
+                f"{where} instead (summary.json, run.npz)"
             )
 
 

@@ -4,6 +4,7 @@ target kind."""
 from __future__ import annotations
 
 import json
+import math
 
 from mstrack_world.cli import _print_summary
 
@@ -57,3 +58,16 @@ def test_a_source_run_shows_the_source_figures_and_not_the_point_targets(tmp_pat
     run.update(source_error_m=None, rejoined_nodes=[])  # never tracked after the burn-in
     line = _printed(tmp_path, capsys, run)
     assert line == "visible=0.7857  mean_det_p=26.1  connected=1  collisions=0  failed_nodes=[2]"
+
+
+def test_a_run_without_any_estimate_is_neither_inside_nor_outside_the_nees_band(tmp_path):
+    """No step with an estimate has no NEES mean: `nees_inside` said false, as if the
+    filter were inconsistent; it is null."""
+    from mstrack_world.reference_sim import simulate
+    from mstrack_world.scenario import load_scenario
+
+    summary, _ = simulate(load_scenario("config/point_target.yaml", {"nodes": 3, "steps": 5}))
+    assert summary["tracked"] == 0.0 and math.isnan(summary["nees_mean"])
+    assert summary["nees_inside"] is None
+    summary, _ = simulate(load_scenario("config/point_target.yaml", {"steps": 5}))
+    assert summary["tracked"] > 0 and isinstance(summary["nees_inside"], bool)

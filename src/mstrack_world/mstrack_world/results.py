@@ -179,7 +179,7 @@ def consistency_study(config: str, seeds: int, jobs: int) -> list[dict[str, Any]
                 "pcrlb_rmse_m_mean": mean_ci(r["summary"]["pcrlb_rmse_m"] for r in rs)[0],
                 "coverage_mean": mean_ci(r["summary"]["coverage"] for r in rs)[0],
                 "connected_mean": mean_ci(r["summary"]["connected"] for r in rs)[0],
-                "runs_nees_inside": int(sum(r["summary"]["nees_inside"] for r in rs)),
+                "runs_nees_inside": sum(1 for r in rs if r["summary"]["nees_inside"]),
                 "nees_median": float(np.median(x)),
                 "nees_q99": float(np.quantile(x, 0.99)),
                 "nees_lag1_autocorrelation": float(np.mean(lag1)),

@@ -206,7 +206,8 @@ def summarize(
         "nees_mean": nees_mean,
         "nees_ess": ess,
         "nees_band": list(band),
-        "nees_inside": bool(band[0] <= nees_mean <= band[1]),
+        # null, not false, when no step has an estimate: there is no mean to be outside
+        "nees_inside": bool(band[0] <= nees_mean <= band[1]) if np.isfinite(nees_mean) else None,
         "nees_band_iid": list(nees_band(int(has.sum()))),
         "nees_step_inside": float(inside_steps.mean()) if has.any() else float("nan"),
         "wall_s": round(wall_s, 4),

@@ -360,3 +360,14 @@ def test_a_sim_whose_folder_goes_during_the_run_writes_its_record_elsewhere(
     assert {"summary.json", "run.npz", "params.yaml"} <= {p.name for p in rescue.iterdir()}
     assert f"it is in {rescue} instead" in capsys.readouterr().err
     assert out.read_text() == "in the way"
+
+
+@pytest.mark.parametrize("command", [["sim", CONFIG], ["sweep", "noise", CONFIG], ["run", CONFIG]])
+def test_an_empty_out_exits_2_and_writes_nothing(command, tmp_path, monkeypatch, capsys):
+    """`--out ''` (an unset shell variable) was read as the current folder: the run went there."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        main([*command, "--steps", "2", "--out", "", "--quiet"])
+    assert exc.value.code == 2
+    assert "argument --out: '' is an empty folder name" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())

@@ -36,6 +36,17 @@ EXIT_INTERRUPTED = 130  # 128 + SIGINT, as `mstrack run` ends on Ctrl-C
 EXIT_FAILED = 1  # a sweep whose worker process died
 
 
+def output_folder(text: str) -> Path:
+    """An --out argument: any folder but an empty name, which Path reads as the current
+    folder (`--out ''`, an unset shell variable, wrote the run into it)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is an empty folder name; allowed: a folder, e.g. runs/mine (or . for "
+            "this one)"
+        )
+    return Path(text)
+
+
 def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "config", help="scenario file (ROS 2 parameter file), e.g. config/point_target.yaml"
@@ -43,7 +54,9 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--nodes", type=int, help="number of sensor nodes (world.nodes)")
     p.add_argument("--steps", type=int, help="number of steps (world.steps)")
     p.add_argument("--seed", type=int, help="random seed (world.seed)")
-    p.add_argument("--out", type=Path, help="output folder (default runs/<scenario>-<mode>)")
+    p.add_argument(
+        "--out", type=output_folder, help="output folder (default runs/<scenario>-<mode>)"
+    )
     p.add_argument(
         "--overwrite",
         action="store_true",
@@ -144,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="policies to compare (default: paper); any of " + ", ".join(POLICIES),
     )
-    sw.add_argument("--out", type=Path, help="output folder (default runs/sweep-<kind>)")
+    sw.add_argument("--out", type=output_folder, help="output folder (default runs/sweep-<kind>)")
     sw.add_argument(
         "--overwrite",
         action="store_true",

@@ -3,11 +3,14 @@ each run alone, the many-seed check's statistics, and bad arguments."""
 
 from __future__ import annotations
 
+import csv
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from mstrack_node.core.tracker import POLICIES
 from mstrack_world.reference_sim import simulate
 from mstrack_world.results import (
     SPEED_PRIOR_POLICIES,
@@ -24,7 +27,7 @@ from mstrack_world.results import (
     wide_seed_check,
 )
 from mstrack_world.scenario import load_scenario
-from mstrack_world.sweep import speed_values
+from mstrack_world.sweep import SWEEPS, speed_values
 
 CONFIG = str(Path(__file__).resolve().parents[2] / "config" / "point_target.yaml")
 
@@ -271,3 +274,26 @@ def test_cell_average_table_marks_the_sweeps_average():
         "| 3.90-4.10 | no | 196.40 | 1.000 |"
     )
     assert second.startswith("| 0.316 | greedy | joint | 0.666 | ")
+
+
+def test_readme_counts_the_runs_of_make_results_in_its_committed_files():
+    """README's Performance row says how many runs `make results` makes: the sweeps' runs
+    (runs.csv) and each study's rows times the seeds they were run on, as committed under
+    docs/results (the consistency study's rows are of seeds 1-20, like the sweeps')."""
+    root = Path(__file__).resolve().parents[2]
+    res = root / "docs" / "results"
+    runs = sum(len(list(csv.DictReader(open(res / k / "runs.csv")))) for k in SWEEPS)
+    seeds = 20
+    assert runs == len(SWEEPS) * 5 * len(POLICIES) * seeds
+    runs += len(json.loads((res / "consistency.json").read_text())) * seeds
+    for name in (
+        "process_noise_scan",
+        "nees_by_nearest_node",
+        "speed_prior_study",
+        "cell_average_study",
+    ):
+        rows = json.loads((res / f"{name}.json").read_text())
+        runs += sum(r["seeds"][1] - r["seeds"][0] + 1 for r in rows)
+    wide = json.loads((res / "wide_seed_check.json").read_text())
+    runs += wide["seeds"][1] - wide["seeds"][0] + 1
+    assert f"cell-average study: {runs:,} runs" in (root / "README.md").read_text()

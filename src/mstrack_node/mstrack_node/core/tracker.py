@@ -57,8 +57,10 @@ decide between the two; roles, hand-off and motion are otherwise those of the po
   differs.
 - `all-active`: no idle nodes. Every node without a track adopts the best neighbour's
   whenever there is one (detecting or not, woken or not) and keeps it however far the
-  estimate is (only a track whose variance exceeds `lost_variance` is dropped, and is
-  re-adopted from a neighbour); every active node runs the filter and the max-J step.
+  estimate is (no release radius: only a track whose variance exceeds `lost_variance`,
+  or one contradicted that cannot restart (step 3b, as under every policy), is dropped,
+  and is re-adopted from a neighbour); every active node runs the filter and the max-J
+  step.
 - `fisher`: the nodes run the paper's roles and filter but do not move themselves; the
   world's centralized planner (mstrack_world/core/planner.py) moves the active nodes.
 """

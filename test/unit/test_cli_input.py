@@ -3,6 +3,7 @@ one line naming the bad item and what would be right."""
 
 from __future__ import annotations
 
+import csv
 import json
 import socket
 from pathlib import Path
@@ -371,3 +372,17 @@ def test_an_empty_out_exits_2_and_writes_nothing(command, tmp_path, monkeypatch,
     assert exc.value.code == 2
     assert "argument --out: '' is an empty folder name" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_a_policy_given_twice_is_refused_by_sim_and_both_are_swept_by_sweep(tmp_path, capsys):
+    """`sim --policy greedy --policy fisher` ran fisher, and `sweep --policy paper --policy
+    static` swept static alone: the last --policy won silently."""
+    base = ["--steps", "2", "--quiet"]
+    argv = ["sim", CONFIG, "--policy", "greedy", "--policy", "fisher", *base]
+    assert main([*argv, "--out", str(tmp_path / "s")]) == 2
+    assert "--policy given 2 times (greedy, fisher); allowed: one" in _error_line(capsys)
+    out = tmp_path / "w"
+    sweep = ["sweep", "noise", CONFIG, "--seeds", "1", "--policy", "paper", "--policy", "static"]
+    assert main([*sweep, *base, "--out", str(out)]) == 0
+    with open(out / "sweep.csv") as f:
+        assert {row["policy"] for row in csv.DictReader(f)} == {"paper", "static"}

@@ -65,6 +65,7 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--policy",
+        action="append",
         help="motion policy: " + ", ".join(POLICIES) + " (default: the scenario's, paper)",
     )
     p.add_argument("--static", action="store_true", help="alias of --policy static")
@@ -154,6 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--policy",
         nargs="+",
+        action="extend",  # --policy a b and --policy a --policy b alike (the last one won)
         default=None,
         help="policies to compare (default: paper); any of " + ", ".join(POLICIES),
     )
@@ -212,8 +214,15 @@ def _overrides(args: argparse.Namespace) -> dict:
         if value is not None:
             from_option(key, value, f"--{key} {value}")
     policy = getattr(args, "policy", None)
-    if isinstance(policy, list):  # sweep: the policies are swept, not overridden
+    if args.command == "sweep":  # the policies are swept, not overridden
         policy = None
+    elif policy is not None:
+        if len(policy) > 1:  # the last one used to win silently
+            raise ScenarioError(
+                f"--policy given {len(policy)} times ({', '.join(policy)}); allowed: one "
+                "(mstrack sweep compares several)"
+            )
+        (policy,) = policy
     if policy is not None and policy not in POLICIES:
         raise ScenarioError(f"--policy {policy!r}: unknown policy; allowed: {', '.join(POLICIES)}")
     if getattr(args, "static", False):

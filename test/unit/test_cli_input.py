@@ -71,6 +71,24 @@ def test_a_rejoin_of_a_node_the_plan_never_kills_is_accepted():
     assert plan.rejoins == {5: [3]} and not plan.kills
 
 
+@pytest.mark.parametrize(
+    ("fault", "allowed"),
+    [
+        ("--rejoin=-1@5", "ID in [0, 24] and STEP"),
+        ("--kill=-1@5", "ID in [0, 24] or world and STEP"),
+    ],
+)
+def test_a_negative_node_id_exits_2(fault, allowed, tmp_path, capsys):
+    """-1 is no node: `--rejoin=-1@5` restarted the last sensor process (a list index) or
+    said "the process of node -1 is running", and `--kill=-1@5` killed the world."""
+    out = tmp_path / "out"
+    assert main(["run", CONFIG, "--nodes", "25", fault, "--out", str(out), "--quiet"]) == 2
+    line = _error_line(capsys)
+    option = fault.partition("=")[0]
+    assert line.startswith(f"mstrack run: error: {option} '-1@5'; allowed: "), line
+    assert allowed in line, line
+
+
 def _a_recorded_run(out) -> dict[str, bytes]:
     """Put a recorded run's files into `out`; returns their contents."""
     out.mkdir(parents=True, exist_ok=True)

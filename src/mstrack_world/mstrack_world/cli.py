@@ -244,6 +244,10 @@ def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
                 step = int(at)
             except ValueError:
                 node, step = -2, -1
+            # -1 is the world's id in the plan, not a node id: `--rejoin=-1@5` restarted the
+            # last sensor process (a list index) and `--kill=-1@5` killed the world
+            if node == -1 and who != "world":
+                node = -2
             if not sep or not (-1 <= node < nodes) or not (0 <= step <= steps):
                 raise ScenarioError(
                     f"{option} {item!r}; allowed: ID@STEP with ID in [0, {nodes - 1}]"

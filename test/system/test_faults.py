@@ -25,7 +25,7 @@ from helpers_processes import (
     wait_for_text,
 )
 
-from mstrack_world.launcher import FaultPlan, orphan_port_files
+from mstrack_world.launcher import FaultPlan, clean_shared_memory, orphan_port_files
 
 pytestmark = pytest.mark.system
 
@@ -392,3 +392,42 @@ def test_a_stalled_sensor_process_is_left_out_and_waited_for_again_once_it_goes_
     assert not alive.all(), "node 3 was left out while it was stopped"
     last_out = int(np.flatnonzero(~alive)[-1])
     assert alive.size - last_out > 50, f"node 3 out until step {last_out} of {alive.size}"
+
+
+def test_a_sensor_process_left_without_launcher_and_world_ends_by_itself(run_dir):
+    """SIGKILL of `mstrack run` just after it started node 2's process again near the end
+    of the run: that process comes up after the world has ended, so no end of the run
+    reaches it. It waited for a world for ever; now (--stop-with-parent) it ends once its
+    launcher has gone and no world has been up for ORPHAN_WORLDLESS_S."""
+    from mstrack_node.sensor_node import ORPHAN_WORLDLESS_S
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
+         "--steps", "60", "--set", "step_period_s=0.05", "--kill", "2@5", "--rejoin", "2@55",
+         "--out", str(run_dir)],
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        for line in proc.stderr:
+            if "starting the process of node 2 again" in line:
+                break
+        deadline = time.monotonic() + 30  # said before the process is started
+        restarted: set[int] = set()  # the first process of node 2 was killed at step 5
+        while not restarted and time.monotonic() < deadline:
+            restarted = set(processes_mentioning(str(run_dir)))
+            restarted &= set(processes_mentioning("node_id:=2"))
+            time.sleep(0.01)
+        assert restarted, "node 2's process was not started again"
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert wait_for_text(run_dir / "summary.json", '"complete": true', timeout_s=60)
+    deadline = time.monotonic() + ORPHAN_WORLDLESS_S + 40  # its import, discovery, the wait
+    while processes_mentioning(str(run_dir)) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    left = processes_mentioning(str(run_dir))
+    restarted_log = (run_dir / "logs" / "sensor_2.1.log").read_text()
+    assert not left, f"processes of the run still alive: {left}; node 2's log: {restarted_log}"
+    assert "has gone and no world has been up" in restarted_log, restarted_log
+    clean_shared_memory()  # what the killed launcher would have done for its killed node

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from mstrack_node.stop_signal import STOP_SIGNALS, StopRequest
+from mstrack_node.stop_signal import STOP_SIGNALS, StopRequest, followed_parent, parent_alive
 
 
 def _deliver(sig: int) -> None:
@@ -94,3 +94,22 @@ def test_refused_ros_arguments_are_named_without_rcl_source_locations():
         "Error: Error opening YAML file; allowed: --ros-args"
     ), text
     assert "/project" not in text
+
+
+def test_the_launcher_names_itself_as_the_parent_its_processes_end_with(tmp_path):
+    """mstrack run passes its own pid with --stop-with-parent: a recorder, bridge or sensor
+    process that took os.getppid() once it had imported found init there if the launcher
+    had been killed in between, and never ended (seen: a recorder left recording for ever)."""
+    from mstrack_world.launcher import foxglove_command, recorder_command, sensor_command
+
+    for command in (
+        recorder_command(tmp_path / "bag"),
+        foxglove_command(0),
+        sensor_command(0, tmp_path / "params.yaml", 4),
+    ):
+        at = command.index("--stop-with-parent")
+        assert command[at + 1] == str(os.getpid()), command
+    assert followed_parent(12345) == 12345  # the pid given
+    assert followed_parent(0) == os.getppid()  # the flag alone: this process's parent
+    assert followed_parent(None) is None
+    assert not parent_alive(12345) and parent_alive(os.getppid()) and parent_alive(None)

@@ -56,7 +56,13 @@ with quiet_interrupt_while_starting("sensor_node", 0):
         refuse_unknown_parameters,
         shadowed_command_line_parameters,
     )
-    from mstrack_node.stop_signal import StopRequest, run_stopped_by_signals
+    from mstrack_node.stop_signal import (
+        StopRequest,
+        add_stop_with_parent_argument,
+        followed_parent,
+        parent_alive,
+        run_stopped_by_signals,
+    )
 
 POSITION_TOLERANCE_M = 1e-6  # rounding allowed beyond the field box and the speed limit
 LINGER_S = 0.3  # a node keeps spinning this long after the end of the run
@@ -74,6 +80,10 @@ WORLD_WATCH_PERIOD_S = 0.5  # how often a node checks that its world is still th
 # a world that is up (its downlink matched) without this node's observation topic this
 # long: the node says so (node_id not among the world's nodes?) instead of waiting silently
 NOT_IN_WORLD_WARN_S = 10.0
+# with --stop-with-parent (mstrack run's): once the launcher has gone (SIGKILLed, it cannot
+# stop anything) a node with no world matched this long ends, as at the end of a run; one
+# that came up after its world had ended, or missed the end, otherwise waited for ever
+ORPHAN_WORLDLESS_S = 10.0
 
 NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
@@ -107,9 +117,11 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
 class SensorNode(Node):
     """One sensor node; see the module docstring."""
 
-    def __init__(self, node_id: int | None = None, **kwargs) -> None:
+    def __init__(self, node_id: int | None = None, parent_pid: int | None = None, **kwargs) -> None:
         """`node_id` names the node before its parameters are read; the `node_id` parameter,
-        when given, takes precedence (as with `ros2 run ... -p node_id:=N`)."""
+        when given, takes precedence (as with `ros2 run ... -p node_id:=N`). With
+        `parent_pid` (--stop-with-parent) the node ends once that process has gone and no
+        world has been up for ORPHAN_WORLDLESS_S."""
         fallback = node_id if node_id is not None else _node_id_from_argv(sys.argv)
         name = wire.sensor_node_name(max(fallback, 0))
         # a -p that the parameter file's own section of this node would override wins
@@ -137,6 +149,8 @@ class SensorNode(Node):
         self.last_step = -1
         self.late_hellos = 0  # hellos sent after the first observation (LATE_HELLOS)
         self.done = Future()  # completed when the world announces the end of the run
+        self.parent_pid = parent_pid
+        self._worldless_since: float | None = None  # orphaned and no world matched: since
         self.dropped: Counter[str] = Counter()
         self.steps_done = 0
         self.last_xy: np.ndarray | None = None
@@ -212,6 +226,7 @@ class SensorNode(Node):
         startup_timeout_s for nodes that were running all along. The writers are told apart
         by their GIDs: a world that was killed stays matched until its lease ends (20 s), by
         when a new one may well be matched too."""
+        self._end_if_orphaned()
         if not self.world_writers or self.world_writers & self._observation_writers():
             return
         self.world_writers = set()
@@ -222,6 +237,25 @@ class SensorNode(Node):
             "start again, with a fresh state"
         )
         self._start_afresh()
+
+    def _end_if_orphaned(self) -> None:
+        """With `parent_pid`: end as at the end of a run once that process (mstrack run) has
+        gone and no world has been matched for ORPHAN_WORLDLESS_S. While a world is up the
+        node takes part to its end, as after any SIGKILL of the launcher."""
+        if parent_alive(self.parent_pid) or self.done.done():
+            return
+        if self.downlink_sub.get_publisher_count() > 0:
+            self._worldless_since = None
+            return
+        now = time.monotonic()
+        if self._worldless_since is None:
+            self._worldless_since = now
+        elif now - self._worldless_since >= ORPHAN_WORLDLESS_S:
+            self.get_logger().warn(
+                f"mstrack run (pid {self.parent_pid}) has gone and no world has been up for "
+                f"{ORPHAN_WORLDLESS_S:g} s: ending"
+            )
+            self.done.set_result(self.steps_done)
 
     def _start_afresh(self) -> None:
         """Fresh state and radio, no step taken, hellos again: ready for the next world."""
@@ -603,12 +637,16 @@ def _serve(argv: list[str], stop: StopRequest) -> int:
     nodes: list[SensorNode] = []
     code = 0
     try:
-        group = _group_from_argv(rclpy.utilities.remove_ros_args(argv)[1:])
+        group, parent = _process_arguments(rclpy.utilities.remove_ros_args(argv)[1:])
         if group is None:
-            nodes.append(SensorNode())
+            nodes.append(SensorNode(parent_pid=parent))
         else:
             nodes.extend(
-                SensorNode(node_id=i, parameter_overrides=[Parameter("node_id", value=i)])
+                SensorNode(
+                    node_id=i,
+                    parent_pid=parent,
+                    parameter_overrides=[Parameter("node_id", value=i)],
+                )
                 for i in group
             )
         executor = make_executor()
@@ -629,23 +667,31 @@ def _serve(argv: list[str], stop: StopRequest) -> int:
     return code
 
 
-def _group_from_argv(argv: list[str]) -> range | None:
-    """The ids of `--group FIRST:COUNT`, or None; ParameterError names what is wrong."""
+def _process_arguments(argv: list[str]) -> tuple[range | None, int | None]:
+    """The ids of `--group FIRST:COUNT` (or None) and the pid of `--stop-with-parent [PID]`
+    (mstrack run's: end once it has gone and no world is up; or None); ParameterError names
+    what is wrong."""
     parser = argparse.ArgumentParser(prog="sensor_node", add_help=False)
     parser.add_argument("--group", default=None)
+    add_stop_with_parent_argument(parser)
     known, rest = parser.parse_known_args(argv)
     if rest:
         raise ParameterError(f"unknown arguments {rest}; allowed: --group FIRST:COUNT")
-    if known.group is None:
+    return _group_ids(known.group), followed_parent(known.stop_with_parent)
+
+
+def _group_ids(text: str | None) -> range | None:
+    """The ids of `--group` `text` (FIRST:COUNT), or None without one."""
+    if text is None:
         return None
-    first, sep, count = known.group.partition(":")
+    first, sep, count = text.partition(":")
     try:
         lo, n = int(first), int(count)
     except ValueError:
         lo, n = -1, -1
     if not sep or lo < 0 or n < 1:
         raise ParameterError(
-            f"--group {known.group!r}; allowed: FIRST:COUNT with FIRST >= 0 and COUNT >= 1"
+            f"--group {text!r}; allowed: FIRST:COUNT with FIRST >= 0 and COUNT >= 1"
         )
     return range(lo, lo + n)
 

@@ -10,6 +10,7 @@ handlers, these instead, and rclpy shut down only by the main thread.
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import signal
@@ -64,6 +65,24 @@ class StopRequest:
     def running(self) -> bool:
         """Neither a stop signal nor an rclpy shutdown so far."""
         return not self.requested and rclpy.ok()
+
+
+def add_stop_with_parent_argument(parser: argparse.ArgumentParser) -> None:
+    """`--stop-with-parent [PID]` (hidden; mstrack run's): end once process PID, by default
+    this one's parent, has ended. `followed_parent` turns the value into that pid."""
+    parser.add_argument(
+        "--stop-with-parent", nargs="?", type=int, const=0, default=None, help=argparse.SUPPRESS
+    )
+
+
+def followed_parent(stop_with_parent: int | None) -> int | None:
+    """The pid `--stop-with-parent [PID]` names: PID, without one this process's parent,
+    None without the option. mstrack run passes its own pid: killed while the process was
+    still importing, it left it an orphan whose parent (init) never ends, so os.getppid()
+    taken then named a parent that is alive for ever."""
+    if stop_with_parent is None:
+        return None
+    return stop_with_parent or os.getppid()
 
 
 def parent_alive(parent_pid: int | None) -> bool:

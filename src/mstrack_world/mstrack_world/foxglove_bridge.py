@@ -15,7 +15,6 @@ from mstrack_node.start_interrupt import quiet_interrupt_while_starting
 
 with quiet_interrupt_while_starting("foxglove_bridge", 0):
     import argparse
-    import os
     import sys
     import time
 
@@ -23,7 +22,12 @@ with quiet_interrupt_while_starting("foxglove_bridge", 0):
     from rclpy.executors import ExternalShutdownException
 
     from mstrack_node.sensor_node import make_executor
-    from mstrack_node.stop_signal import parent_alive, rclpy_stopped_by_signals
+    from mstrack_node.stop_signal import (
+        add_stop_with_parent_argument,
+        followed_parent,
+        parent_alive,
+        rclpy_stopped_by_signals,
+    )
     from mstrack_world.bag import message_definition
     from mstrack_world.graph import RawTopicFollower
     from mstrack_world.launcher import FOXGLOVE_HOST as HOST
@@ -48,10 +52,9 @@ class FoxgloveBridge(RawTopicFollower):
         self.channels[topic].log(bytes(data), log_time=time.time_ns())
 
 
-def serve(port: int = DEFAULT_PORT, stop_with_parent: bool = False) -> int:
-    """Serve until SIGINT/SIGTERM, with `stop_with_parent` also until the process that
-    started this one ends (mstrack run killed); returns an exit code."""
-    parent = os.getppid() if stop_with_parent else None
+def serve(port: int = DEFAULT_PORT, parent_pid: int | None = None) -> int:
+    """Serve until SIGINT/SIGTERM, with `parent_pid` also until that process ends (mstrack
+    run killed); returns an exit code."""
     try:
         server = foxglove.start_server(name="mstrack", host=HOST, port=port)
     except Exception as exc:  # the SDK raises its own error types for bind failures
@@ -63,7 +66,7 @@ def serve(port: int = DEFAULT_PORT, stop_with_parent: bool = False) -> int:
         node = FoxgloveBridge()
         executor.add_node(node)
         try:
-            while stop.running() and parent_alive(parent):
+            while stop.running() and parent_alive(parent_pid):
                 executor.spin_once(timeout_sec=0.2)
         except ExternalShutdownException:
             pass
@@ -77,9 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the bridge process."""
     p = argparse.ArgumentParser(prog="mstrack_world.foxglove_bridge")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help="TCP port (0: any free one)")
-    p.add_argument("--stop-with-parent", action="store_true", help=argparse.SUPPRESS)
+    add_stop_with_parent_argument(p)
     args = p.parse_args(argv)
-    return serve(args.port, args.stop_with_parent)
+    return serve(args.port, followed_parent(args.stop_with_parent))
 
 
 if __name__ == "__main__":

@@ -82,10 +82,18 @@ def write_parameter_file(
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
 
 
+def stop_with_launcher() -> list[str]:
+    """`--stop-with-parent PID` with this process's pid: a child that looked up its parent
+    itself, once it had imported, found init if the launcher was killed before that."""
+    return ["--stop-with-parent", str(os.getpid())]
+
+
 def sensor_command(node_id: int, params_file: Path, n_nodes: int, group: int = 1) -> list[str]:
     """Command line of the sensor process of `node_id` (as `ros2 run mstrack_node
     sensor_node`); with `group` > 1 the process runs nodes node_id .. node_id+group-1."""
-    cmd = [sys.executable, "-m", "mstrack_node.sensor_node"]
+    # --stop-with-parent: if mstrack run is killed (SIGKILL), a process that has no world
+    # (restarted after its world ended, or it missed the end) ends instead of waiting for ever
+    cmd = [sys.executable, "-m", "mstrack_node.sensor_node", *stop_with_launcher()]
     if group > 1:
         cmd += ["--group", f"{node_id}:{group}"]
     cmd += ["--ros-args"]
@@ -117,7 +125,7 @@ def recorder_command(bag_dir: Path) -> list[str]:
     # ends instead of recording for ever (world and sensor nodes end with the run)
     return [
         *(sys.executable, "-m", "mstrack_world.recorder", "--all", "-o", str(bag_dir)),
-        "--stop-with-parent",
+        *stop_with_launcher(),
     ]
 
 
@@ -129,7 +137,7 @@ def foxglove_command(port: int) -> list[str]:
     """Command line of the Foxglove bridge process of `mstrack run --foxglove`."""
     return [
         *(sys.executable, "-m", "mstrack_world.foxglove_bridge", "--port", str(port)),
-        "--stop-with-parent",  # ends with mstrack run, also a killed one
+        *stop_with_launcher(),  # ends with mstrack run, also a killed one
     ]
 
 

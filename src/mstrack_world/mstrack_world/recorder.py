@@ -18,7 +18,6 @@ from mstrack_node.start_interrupt import quiet_interrupt_while_starting
 with quiet_interrupt_while_starting("recorder", 0):
     import argparse
     import faulthandler
-    import os
     import sys
     import time
     from pathlib import Path
@@ -27,7 +26,12 @@ with quiet_interrupt_while_starting("recorder", 0):
     from rclpy.node import Node
 
     from mstrack_node.sensor_node import TEARDOWN_LIMIT_S, make_executor
-    from mstrack_node.stop_signal import parent_alive, rclpy_stopped_by_signals
+    from mstrack_node.stop_signal import (
+        add_stop_with_parent_argument,
+        followed_parent,
+        parent_alive,
+        rclpy_stopped_by_signals,
+    )
     from mstrack_world.bag import BagError, BagWriter, TopicSpec, check_new_bag_dir, qos_from_rclpy
     from mstrack_world.graph import (
         DISCOVERY_TIMEOUT_S,
@@ -74,11 +78,11 @@ def record(
     all_topics: bool,
     discovery_timeout_s: float = DISCOVERY_TIMEOUT_S,
     announce: bool = True,
-    stop_with_parent: bool = False,
+    parent_pid: int | None = None,
 ) -> int:
-    """Record until SIGINT/SIGTERM (or the context shuts down), with `stop_with_parent` also
-    until the process that started this one ends (`mstrack run --bag` killed: the recorder
-    never ends by itself); returns an exit code.
+    """Record until SIGINT/SIGTERM (or the context shuts down), with `parent_pid` also until
+    that process ends (`mstrack run --bag` killed: the recorder never ends by itself);
+    returns an exit code.
 
     Bad input (a bag folder that exists, an unwritable place, a topic without publishers)
     is reported on stderr with exit code 2 before anything is written. Once the bag is
@@ -86,8 +90,7 @@ def record(
     every thread's stack (Fast DDS's teardown deadlock, README "One node by hand").
     """
     try:
-        parent = os.getppid() if stop_with_parent else None
-        return _record(out, topics, all_topics, discovery_timeout_s, announce, parent)
+        return _record(out, topics, all_topics, discovery_timeout_s, announce, parent_pid)
     finally:
         faulthandler.cancel_dump_traceback_later()  # _record's executor is gone by now
 
@@ -182,14 +185,14 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the recorder process; `--stop-with-parent` (mstrack run's) closes the
     bag and ends it when the process that started it ends."""
     p = build_parser("mstrack_world.recorder")
-    p.add_argument("--stop-with-parent", action="store_true", help=argparse.SUPPRESS)
+    add_stop_with_parent_argument(p)
     args = p.parse_args(argv)
     return record(
         args.output,
         args.topics,
         args.all,
         args.discovery_timeout,
-        stop_with_parent=args.stop_with_parent,
+        parent_pid=followed_parent(args.stop_with_parent),
     )
 
 

@@ -39,9 +39,29 @@ NESTED = [
 ]
 
 
+# a real SIGINT whose KeyboardInterrupt compiled import code turns into another error, as
+# numpy's C extension does when it lands while it imports datetime (seen when `mstrack run`
+# stopped sensor processes still starting: an ImportError traceback and exit code 1)
+SIGINT_AS_IMPORT_ERROR = """
+import os, runpy, signal, sys, time
+class ImportErrorAt:
+    def find_spec(self, name, path=None, target=None):
+        if name == {trigger!r}:
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(5)
+            except KeyboardInterrupt:
+                raise ImportError('PyCapsule_Import could not import module "datetime"') from None
+sys.meta_path.insert(0, ImportErrorAt())
+sys.argv = [{module!r}]
+runpy.run_module({module!r}, run_name="__main__", alter_sys=True)
+"""
+
+
 @pytest.mark.parametrize(("program", "module", "trigger", "code"), PROGRAMS + NESTED)
-def test_a_ctrl_c_while_starting_ends_with_one_line(program, module, trigger, code):
-    script = INTERRUPT_AT_IMPORT.format(trigger=trigger, module=module)
+@pytest.mark.parametrize("how", [INTERRUPT_AT_IMPORT, SIGINT_AS_IMPORT_ERROR])
+def test_a_ctrl_c_while_starting_ends_with_one_line(program, module, trigger, code, how):
+    script = how.format(trigger=trigger, module=module)
     done = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -380,3 +381,39 @@ def test_real_time_run_keeps_its_period_and_matches_sim(run_dir, tmp_path):
     assert a_ros["moves"].any()
     np.testing.assert_array_equal(a_ros["active"], a_sim["active"])
     assert np.nanmax(np.abs(a_ros["nodes"] - a_sim["nodes"])) <= 1e-6
+
+
+@pytest.mark.parametrize("second", [signal.SIGINT, signal.SIGTERM])
+def test_a_second_stop_signal_does_not_cut_the_stop_short(second, run_dir):
+    """Ctrl-C, then Ctrl-C (or SIGTERM) again while `mstrack run` stops its processes, one
+    of which is stalled (SIGSTOP): the second signal cut the stop short ("mstrack:
+    interrupted", or death by SIGTERM), so the stalled process was never SIGKILLed and
+    stayed behind, and no summary line was printed. Now the stop goes on to its end."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
+         "--steps", "100000", "--out", str(run_dir)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    stalled = None
+    try:
+        assert wait_for_text(run_dir / "logs" / "world.log", "starting", timeout_s=120)
+        time.sleep(1.0)
+        (stalled,) = set(processes_mentioning(str(run_dir))) & set(
+            processes_mentioning("node_id:=3")
+        )
+        os.kill(stalled, signal.SIGSTOP)
+        proc.send_signal(signal.SIGINT)
+        time.sleep(1.0)  # the stop waits for the stalled process (STOP_GRACE_S)
+        proc.send_signal(second)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, err
+    assert "already stopping every process" in err, err
+    assert f"(pid {stalled}) did not stop within 10 s of SIGINT and was killed" in err, err
+    assert not processes_mentioning(str(run_dir)), "processes of the run survived"
+    assert f"wrote {run_dir / 'summary.json'}" in out, out

@@ -455,7 +455,17 @@ def launch(
     say = (lambda text: None) if quiet else (lambda text: print(f"\r{text}", file=sys.stderr))
 
     def on_signal(signum, frame):  # noqa: ARG001
+        for s in old:  # from now on a stop is under way
+            signal.signal(s, while_stopping)
         raise InterruptedRunError
+
+    def while_stopping(signum, frame):  # noqa: ARG001
+        # a second Ctrl-C (or a SIGTERM) used to cut the stop short: no SIGKILL for a
+        # process that hangs, no clean-up, no summary line
+        print(
+            f"\rmstrack run: already stopping every process (SIGKILL after {STOP_GRACE_S:g} s)",
+            file=sys.stderr,
+        )
 
     def start_sensor(first: int, count: int, attempt: int) -> subprocess.Popen:
         suffix = f".{attempt}" if attempt else ""
@@ -510,15 +520,19 @@ def launch(
         print(f"mstrack run: {exc}", file=sys.stderr)
         code = 1
     finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
-        group.note_port_files()
-        group.stop()  # every process of the run has ended after it
-        unclean = exited_uncleanly(group.all() + group.observers)
-        if group.killed or faults.kills or unclean:
-            clean_shared_memory(group.port_files)
-        for line in late_exits(group, per, n):
-            print(f"mstrack run: {line}", file=sys.stderr)
+        for s in old:
+            signal.signal(s, while_stopping)
+        try:
+            group.note_port_files()
+            group.stop()  # every process of the run has ended after it
+            unclean = exited_uncleanly(group.all() + group.observers)
+            if group.killed or faults.kills or unclean:
+                clean_shared_memory(group.port_files)
+            for line in late_exits(group, per, n):
+                print(f"mstrack run: {line}", file=sys.stderr)
+        finally:
+            for s, handler in old.items():
+                signal.signal(s, handler)
     return code
 
 

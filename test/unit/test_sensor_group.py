@@ -5,12 +5,13 @@ from __future__ import annotations
 import pytest
 
 from mstrack_node.ros_parameters import ParameterError
-from mstrack_node.sensor_node import _group_from_argv
+from mstrack_node.sensor_node import _process_arguments
 
 
 def test_a_group_names_its_ids_and_none_is_none():
-    assert _group_from_argv(["--group", "3:4"]) == range(3, 7)
-    assert _group_from_argv([]) is None
+    assert _process_arguments(["--group", "3:4"]) == (range(3, 7), None)
+    assert _process_arguments([]) == (None, None)
+    assert _process_arguments(["--group", "0:2", "--stop-with-parent", "123"]) == (range(2), 123)
 
 
 @pytest.mark.parametrize(
@@ -26,4 +27,4 @@ def test_a_group_names_its_ids_and_none_is_none():
 def test_a_bad_group_is_refused_naming_it(argv, said):
     """Two --group used to run the last one only, silently."""
     with pytest.raises(ParameterError, match=said):
-        _group_from_argv(argv)
+        _process_arguments(argv)

@@ -42,3 +42,20 @@ def test_wall_time_ends_at_the_last_step_and_a_node_that_ended_is_not_waited_for
             world.obs_pubs[i].wait_for_all_acked = lambda timeout: False
         world.final_diagnostics = {0, 2}
         assert world._end_unacknowledged() == [1]
+
+
+def test_a_world_interrupted_in_the_drain_after_every_step_is_complete(tmp_path):
+    """A Ctrl-C while the world waits for the final diagnostics, every step recorded: the
+    summary said complete: false (mstrack sim counts a Ctrl-C after the last step as
+    complete)."""
+    scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": 8})
+    with nodes_in_process(scenario, NODES, max_nodes=NODES) as (world, _, executor, _):
+        world._drained = lambda: False  # the drain never ends by itself
+        guard = time.monotonic() + 60.0
+        while world.phase != "draining":
+            assert time.monotonic() < guard, f"no drain; phase {world.phase}"
+            executor.spin_once(timeout_sec=0.02)
+        world.output_dir = str(tmp_path)
+        world.write_outputs()  # what the world node does on a Ctrl-C
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["steps"] == 8 and summary["complete"] is True

@@ -808,7 +808,8 @@ class WorldNode(Node):
                 **(
                     {"behind_real_time_s": round(self.behind_real_time_s, 4)} if self.period else {}
                 ),
-                "complete": self.phase == "done" and len(arrays["t"]) == self.steps,
+                # every step recorded: also after a Ctrl-C in the drain that follows
+                "complete": len(arrays["t"]) == self.steps,
             },
         )
         where, why_not = write_run_or_rescue(self.output_dir, summary, arrays)

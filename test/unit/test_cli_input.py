@@ -404,3 +404,33 @@ def test_a_policy_given_twice_is_refused_by_sim_and_both_are_swept_by_sweep(tmp_
     assert main([*sweep, *base, "--out", str(out)]) == 0
     with open(out / "sweep.csv") as f:
         assert {row["policy"] for row in csv.DictReader(f)} == {"paper", "static"}
+
+
+@pytest.mark.parametrize(
+    ("faults", "said"),
+    [
+        (
+            ["--kill", "2@5", "--kill", "2@10"],
+            "--kill 2@10: node 2 is killed already (--kill 2@5) and not started again before "
+            "step 10, so this kill would do nothing; allowed: a --rejoin 2@S in between, or one",
+        ),
+        (
+            ["--kill", "world@3", "--kill", "world@8"],
+            "the world is killed already (--kill world@3)",
+        ),
+    ],
+)
+def test_a_kill_of_a_node_killed_already_exits_2(faults, said, tmp_path, capsys):
+    """The second kill did nothing, silently; with a rejoin between the two it is fine."""
+    args = ["run", CONFIG, "--nodes", "4", "--steps", "20", *faults]
+    assert main([*args, "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert said in _error_line(capsys)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_kill_after_a_rejoin_is_planned():
+    args = build_parser().parse_args(
+        ["run", CONFIG, "--kill", "2@5", "--rejoin", "2@8", "--kill", "2@10"]
+    )
+    plan = _fault_plan(args, 4, 20)
+    assert plan.kills == {5: [2], 10: [2]} and plan.rejoins == {8: [2]}

@@ -281,7 +281,27 @@ def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
             )
             events.append((step, node, option.lstrip("-"), f"{option} {item}"))
     _check_rejoins(events)
+    _check_kills(events)
     return plan
+
+
+def _check_kills(events: list[tuple[int, int, str, str]]) -> None:
+    """ScenarioError if a kill finds its node (or the world, id -1) killed already by an
+    earlier one that no rejoin undid: it would do nothing (it was silently ignored)."""
+    for node in sorted({i for _, i, what, _ in events if what == "kill"}):
+        name = "the world" if node == -1 else f"node {node}"
+        # at one step a rejoin counts before a kill, as in _check_rejoins
+        timeline = sorted((k, what == "kill", by) for k, i, what, by in events if i == node)
+        killed_by = ""
+        for step, is_kill, by in timeline:
+            if is_kill and killed_by:
+                again = "" if node == -1 else f" a --rejoin {node}@S in between, or"
+                raise ScenarioError(
+                    f"{by}: {name} is killed already ({killed_by}) and not started again "
+                    f"before step {step}, so this kill would do nothing; allowed:{again} one "
+                    "kill"
+                )
+            killed_by = by if is_kill else ""
 
 
 def _check_rejoins(events: list[tuple[int, int, str, str]]) -> None:

@@ -30,6 +30,23 @@ def processes_mentioning(text: str) -> list[int]:
     return pids
 
 
+def start_endless_run(run_dir: Path, *extra: str, **popen) -> subprocess.Popen:
+    """`mstrack run` of config/point_target.yaml, 4 nodes and 100000 steps, into `run_dir`
+    (with `extra` arguments, stderr piped as text), that the test stops itself."""
+    config = str(Path(__file__).resolve().parents[1] / "config" / "point_target.yaml")
+    command = [sys.executable, "-m", "mstrack_world.cli", "run", config, "--nodes", "4"]
+    command += ["--steps", "100000", "--out", str(run_dir), *extra]
+    return subprocess.Popen(command, stderr=subprocess.PIPE, text=True, **popen)
+
+
+def node_process(run_dir: Path, node_id: int) -> int:
+    """The pid of the sensor process of `node_id` in the run into `run_dir`."""
+    (pid,) = set(processes_mentioning(str(run_dir))) & set(
+        processes_mentioning(f"node_id:={node_id}")
+    )
+    return pid
+
+
 def kill_leftovers(text: str) -> list[int]:
     """SIGKILL every process mentioning `text`, clean Fast DDS shared memory; returns PIDs."""
     pids = processes_mentioning(text)

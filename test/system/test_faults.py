@@ -19,8 +19,10 @@ from helpers_processes import (
     VENV_BIN,
     kill_leftovers,
     mstrack,
+    node_process,
     orphan_shm_segments,
     processes_mentioning,
+    start_endless_run,
     wait_for_stop_handlers,
     wait_for_text,
 )
@@ -364,18 +366,12 @@ def test_a_stalled_sensor_process_is_left_out_and_waited_for_again_once_it_goes_
     it after one deadline and takes it back once it answers again. Across processes its
     report often wins the race with the others' anyway; test_world_pacing holds the case
     where it never does."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
-         "--steps", "100000", "--set", "step_deadline_s=0.5", "--out", str(run_dir),
-         "--quiet"],
-        stderr=subprocess.PIPE,
-        text=True,
-    )  # fmt: skip
+    proc = start_endless_run(run_dir, "--set", "step_deadline_s=0.5", "--quiet")
     pid = None
     try:
         assert wait_for_text(run_dir / "logs" / "world.log", "starting", timeout_s=120)
         time.sleep(1.5)  # well into the run
-        (pid,) = set(processes_mentioning(str(run_dir))) & set(processes_mentioning("node_id:=3"))
+        pid = node_process(run_dir, 3)
         os.kill(pid, signal.SIGSTOP)
         time.sleep(2.0)
         os.kill(pid, signal.SIGCONT)

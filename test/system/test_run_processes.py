@@ -14,7 +14,9 @@ import pytest
 from helpers_processes import (
     kill_leftovers,
     mstrack,
+    node_process,
     processes_mentioning,
+    start_endless_run,
     wait_for_stop_handlers,
     wait_for_text,
 )
@@ -389,20 +391,12 @@ def test_a_second_stop_signal_does_not_cut_the_stop_short(second, run_dir):
     of which is stalled (SIGSTOP): the second signal cut the stop short ("mstrack:
     interrupted", or death by SIGTERM), so the stalled process was never SIGKILLed and
     stayed behind, and no summary line was printed. Now the stop goes on to its end."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mstrack_world.cli", "run", CONFIG, "--nodes", "4",
-         "--steps", "100000", "--out", str(run_dir)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )  # fmt: skip
+    proc = start_endless_run(run_dir, stdout=subprocess.PIPE)
     stalled = None
     try:
         assert wait_for_text(run_dir / "logs" / "world.log", "starting", timeout_s=120)
         time.sleep(1.0)
-        (stalled,) = set(processes_mentioning(str(run_dir))) & set(
-            processes_mentioning("node_id:=3")
-        )
+        stalled = node_process(run_dir, 3)
         os.kill(stalled, signal.SIGSTOP)
         proc.send_signal(signal.SIGINT)
         time.sleep(1.0)  # the stop waits for the stalled process (STOP_GRACE_S)

@@ -114,6 +114,23 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
 )
 
 
+class HeldFor:
+    """How long a condition has held (steady clock): `seconds()` starts the count at its
+    first call since `clear()` and returns the time since."""
+
+    def __init__(self) -> None:
+        self.start: float | None = None
+
+    def seconds(self) -> float:
+        now = time.monotonic()
+        if self.start is None:
+            self.start = now
+        return now - self.start
+
+    def clear(self) -> None:
+        self.start = None
+
+
 class SensorNode(Node):
     """One sensor node; see the module docstring."""
 
@@ -150,7 +167,7 @@ class SensorNode(Node):
         self.late_hellos = 0  # hellos sent after the first observation (LATE_HELLOS)
         self.done = Future()  # completed when the world announces the end of the run
         self.parent_pid = parent_pid
-        self._worldless_since: float | None = None  # orphaned and no world matched: since
+        self._worldless = HeldFor()  # orphaned and no world matched
         self.dropped: Counter[str] = Counter()
         self.steps_done = 0
         self.last_xy: np.ndarray | None = None
@@ -165,12 +182,12 @@ class SensorNode(Node):
         # GIDs of the observation writers there were when this node took the world's first
         # observation (the world's among them); empty before, and after the world has gone
         self.world_writers: set[bytes] = set()
-        self._unobserved_since: float | None = None  # world up, own observations unmatched
+        self._unobserved = HeldFor()  # world up, own observations unmatched
         # the shared parameters in which the world's latest parameters message differs from
         # this node's (name, here, world); None before any: the node says hello only when []
         self.world_differences: list[tuple[str, object, object]] | None = None
         self.world_name = ""  # the node that sent that message
-        self._unparametrised_since: float | None = None  # world up, no parameters from it
+        self._unparametrised = HeldFor()  # world up, no parameters from it
 
         self.uplink = self.create_publisher(Float64MultiArray, wire.UPLINK_TOPIC, wire.UPLINK_QOS)
         self.diagnostics = self.create_publisher(
@@ -245,12 +262,9 @@ class SensorNode(Node):
         if parent_alive(self.parent_pid) or self.done.done():
             return
         if self.downlink_sub.get_publisher_count() > 0:
-            self._worldless_since = None
+            self._worldless.clear()
             return
-        now = time.monotonic()
-        if self._worldless_since is None:
-            self._worldless_since = now
-        elif now - self._worldless_since >= ORPHAN_WORLDLESS_S:
+        if self._worldless.seconds() >= ORPHAN_WORLDLESS_S:
             self.get_logger().warn(
                 f"mstrack run (pid {self.parent_pid}) has gone and no world has been up for "
                 f"{ORPHAN_WORLDLESS_S:g} s: ending"
@@ -370,18 +384,16 @@ class SensorNode(Node):
         (an error every NOT_IN_WORLD_WARN_S while they differ, a warning when the world has
         sent none for that long)."""
         if self.world_differences == []:
-            self._unparametrised_since = None
+            self._unparametrised.clear()
             return True
         if self.world_differences:
             self._log_declined()
             return False
-        now = time.monotonic()
-        if self._unparametrised_since is None:
-            self._unparametrised_since = now
-        if now - self._unparametrised_since >= NOT_IN_WORLD_WARN_S:
+        waited = self._unparametrised.seconds()
+        if waited >= NOT_IN_WORLD_WARN_S:
             self.get_logger().warn(
                 f"a world is running but has not sent its parameters on "
-                f"{wire.WORLD_PARAMETERS_TOPIC} for {now - self._unparametrised_since:.0f} s "
+                f"{wire.WORLD_PARAMETERS_TOPIC} for {waited:.0f} s "
                 "(a world of another mstrack version?): this node waits for them before it "
                 "says hello",
                 throttle_duration_sec=NOT_IN_WORLD_WARN_S,
@@ -393,12 +405,10 @@ class SensorNode(Node):
         NOT_IN_WORLD_WARN_S but nothing publishes this node's observations: most often a
         node_id that is not one of the world's nodes, which used to wait silently for ever."""
         if observed or not world_up:
-            self._unobserved_since = None
+            self._unobserved.clear()
             return
-        now = time.monotonic()
-        if self._unobserved_since is None:
-            self._unobserved_since = now
-        if now - self._unobserved_since < NOT_IN_WORLD_WARN_S:
+        waited = self._unobserved.seconds()
+        if waited < NOT_IN_WORLD_WARN_S:
             return
         topic = self.obs_sub.topic_name
         names = (name for name, _ in self.get_topic_names_and_types())  # this reader's too
@@ -419,7 +429,7 @@ class SensorNode(Node):
             why = "no observation topic of any node exists yet"
         self.get_logger().warn(
             f"a world is running (the downlink is matched) but nothing has published {topic} "
-            f"for {now - self._unobserved_since:.0f} s: {why}",
+            f"for {waited:.0f} s: {why}",
             throttle_duration_sec=NOT_IN_WORLD_WARN_S,
         )
 

@@ -331,7 +331,7 @@ def test_record_bad_input_exits_2_and_overwrites_nothing(tmp_path, talker):
             ["/systest/nope", "-o", str(tmp_path / "new"), "--discovery-timeout", "1"],
             "does not exist",
         ),
-        (["/systest/data", "-o", str(tmp_path / "file" / "bag")], "cannot create"),
+        (["/systest/data", "-o", str(tmp_path / "file" / "bag")], "is a file, so"),
         (["-o", str(tmp_path / "none")], "--all"),
     ]
     for args, message in cases:

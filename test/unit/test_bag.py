@@ -16,6 +16,7 @@ from mstrack_world.bag import (
     BagWriter,
     TopicSpec,
     bag_info,
+    check_new_bag_dir,
     format_info,
     read_messages,
     reindex,
@@ -66,18 +67,21 @@ def test_bag_info_and_messages(tmp_path):
     assert secs == [0, 1, 2, 3]
 
 
+@pytest.mark.parametrize("below", ["bag", "sub/bag"])
+def test_a_bag_folder_under_a_file_is_refused_naming_the_file(below, tmp_path):
+    """`record -o FILE/bag` said "cannot create FILE (File exists)", mkdir's words."""
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(BagError, match=r"notes\.txt is a file, so .* cannot be made"):
+        check_new_bag_dir(tmp_path / "notes.txt" / below)
+    assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
 def test_existing_bag_folder_is_refused_and_kept(tmp_path):
     _write(tmp_path / "bag", 2)
     before = (tmp_path / "bag" / "bag.mcap").read_bytes()
     with pytest.raises(BagError, match="exists already"):
         BagWriter(tmp_path / "bag")
     assert (tmp_path / "bag" / "bag.mcap").read_bytes() == before
-
-
-def test_unwritable_place_is_refused(tmp_path):
-    (tmp_path / "file").write_text("not a folder")
-    with pytest.raises(BagError, match="cannot create"):
-        BagWriter(tmp_path / "file" / "bag")
 
 
 def test_unknown_type_is_refused(tmp_path):

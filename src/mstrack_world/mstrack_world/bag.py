@@ -109,6 +109,10 @@ def check_new_bag_dir(path: Path) -> None:
             "(nothing already recorded is overwritten)"
         )
     parent = path.parent
+    # the nearest existing place above: a file there made mkdir say "File exists"
+    held_by = next((place for place in path.parents if place.exists()), None)
+    if held_by is not None and not held_by.is_dir():
+        raise BagError(f"{held_by} is a file, so {path} cannot be made; allowed: a folder path")
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -1,5 +1,8 @@
 """Messages as YAML, in the manner of ros2 topic echo."""
 
+import re
+
+import pytest
 import yaml
 from geometry_msgs.msg import TwistStamped
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -56,3 +59,21 @@ def test_endpoints_of_unnamed_nodes_counts_publishers_and_subscriptions_not_yet_
     assert endpoints_of_unnamed_nodes(node) == 2
     graph["/a"] = ([info("talker")], [info("listener")])
     assert endpoints_of_unnamed_nodes(node) == 0
+
+
+@pytest.mark.parametrize(
+    ("name", "said"),
+    [
+        ("/bad topic", "must not contain characters other than alphanumerics"),
+        ("clock", "must be absolute, it must lead with a '/'); allowed: a full name, e.g. /clock"),
+        ("/a//b", "repeated '/'"),
+        ("", "must not be empty"),
+    ],
+)
+def test_a_topic_name_that_is_not_one_is_refused_saying_why(name, said):
+    """`mstrack echo "/bad topic"` waited its timeout and said the topic "does not exist"."""
+    from mstrack_world.graph import GraphError, check_topic_name
+
+    with pytest.raises(GraphError, match=re.escape(said)):
+        check_topic_name(name)
+    check_topic_name("/mstrack/sensor_0/observation")

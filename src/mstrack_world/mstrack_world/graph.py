@@ -10,8 +10,10 @@ import time
 from typing import Any
 
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.validate_full_topic_name import validate_full_topic_name
 
 DISCOVERY_TIMEOUT_S = 5.0
 DISCOVERY_PERIOD_S = 0.1
@@ -67,6 +69,18 @@ def published_topics(node: Node) -> dict[str, str]:
     }
 
 
+def check_topic_name(topic: str) -> None:
+    """GraphError unless `topic` is a valid full topic name, saying what is wrong with it."""
+    try:
+        validate_full_topic_name(topic)
+    except InvalidTopicNameException as exc:
+        why = str(exc).splitlines()[0].removeprefix("Invalid topic name: ").rstrip(":")
+        hint = f", e.g. /{topic}" if not topic.startswith("/") and topic.strip() else ""
+        raise GraphError(
+            f"{topic!r} is not a topic name ({why}); allowed: a full name{hint or ', e.g. /clock'}"
+        ) from None
+
+
 def wait_for_topics(
     node: Node, executor: Any, topics: list[str], timeout_s: float = DISCOVERY_TIMEOUT_S
 ) -> dict[str, str]:
@@ -75,6 +89,8 @@ def wait_for_topics(
     that is not a finite number >= 0 (nan would wait forever)."""
     if not (math.isfinite(timeout_s) and timeout_s >= 0):
         raise GraphError(f"discovery timeout {timeout_s} s: allowed: a finite number >= 0")
+    for topic in topics:  # else an invalid name was waited for and said "does not exist"
+        check_topic_name(topic)
     deadline = time.monotonic() + timeout_s
     while True:
         found = published_topics(node)

@@ -434,3 +434,18 @@ def test_a_kill_after_a_rejoin_is_planned():
     )
     plan = _fault_plan(args, 4, 20)
     assert plan.kills == {5: [2], 10: [2]} and plan.rejoins == {8: [2]}
+
+
+def test_a_rejoin_the_run_does_not_show_is_named():
+    """A --rejoin too close to the end came to nothing, and nothing said so."""
+    from mstrack_world.cli import rejoins_not_taken
+
+    args = build_parser().parse_args(
+        ["run", CONFIG, "--kill", "1@5", "--rejoin", "1@8", "--kill", "2@5", "--rejoin", "2@19",
+         "--rejoin", "3@10"]
+    )  # fmt: skip
+    plan = _fault_plan(args, 4, 20)
+    summary = {"rejoined_nodes": [1], "joined_late": []}
+    assert rejoins_not_taken(plan, summary) == [(2, 19)]  # 3 was never killed: not counted
+    assert rejoins_not_taken(plan, {"rejoined_nodes": [1, 2]}) == []
+    assert rejoins_not_taken(plan, {"rejoined_nodes": [], "joined_late": [1, 2]}) == []

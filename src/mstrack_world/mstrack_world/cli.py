@@ -15,6 +15,7 @@ with quiet_interrupt_while_starting("mstrack", 130):
     import sys
     from dataclasses import replace
     from pathlib import Path
+    from typing import TYPE_CHECKING, Any
 
     import yaml
 
@@ -30,6 +31,9 @@ with quiet_interrupt_while_starting("mstrack", 130):
         recorded_run_files,
     )
     from mstrack_world.scenario import ScenarioError, load_run_scenario, yaml_value
+
+if TYPE_CHECKING:
+    from mstrack_world.launcher import FaultPlan
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as `mstrack run` ends on Ctrl-C
@@ -283,6 +287,20 @@ def _fault_plan(args: argparse.Namespace, nodes: int, steps: int):
     _check_rejoins(events)
     _check_kills(events)
     return plan
+
+
+def rejoins_not_taken(plan: FaultPlan, summary: dict[str, Any]) -> list[tuple[int, int]]:
+    """(node, step) of each --rejoin of a node the plan kills that the run's summary does not
+    show back (neither in `rejoined_nodes` nor in `joined_late`): one too close to the end
+    came to nothing, silently."""
+    back = set(summary.get("rejoined_nodes") or []) | set(summary.get("joined_late") or [])
+    killed = {i for ids in plan.kills.values() for i in ids}
+    return [
+        (i, step)
+        for step, ids in sorted(plan.rejoins.items())
+        for i in ids
+        if i in killed and i not in back
+    ]
 
 
 def _check_kills(events: list[tuple[int, int, str, str]]) -> None:
@@ -551,6 +569,15 @@ def _main(argv: list[str] | None) -> int:
     )
     code = launch(scenario, out, quiet=args.quiet, options=options)
     _print_summary(out)
+    summary_path = out / "summary.json"
+    if summary_path.exists():
+        for node, step in rejoins_not_taken(faults, json.loads(summary_path.read_text())):
+            print(
+                f"mstrack run: --rejoin {node}@{step}: node {node} did not take part again "
+                "before the run ended (a process started again needs seconds to come up and "
+                "join); allowed: an earlier rejoin, or more steps",
+                file=sys.stderr,
+            )
     if options.bag and (out / "bag" / "metadata.yaml").exists():
         print(f"wrote the bag {out / 'bag'}")
     return code

@@ -274,3 +274,16 @@ def test_the_folder_of_a_run_given_as_a_bag_names_the_bag_inside(tmp_path, capsy
     assert main(["bag", "info", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert f"{tmp_path} is not a bag" in err and f"is {tmp_path / 'bag'}" in err
+
+
+def test_bag_play_of_a_folder_that_is_no_bag_says_so_before_it_asks_for_a_domain(
+    tmp_path, capsys, monkeypatch
+):
+    """`mstrack bag play /no/such/bag` without a domain was told to pass --domain-id."""
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    assert main(["bag", "play", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert "is not a bag" in err and "domain" not in err
+    _write(tmp_path / "bag", 2)
+    assert main(["bag", "play", str(tmp_path / "bag")]) == 2  # a bag: now the domain
+    assert "no domain: pass --domain-id N" in capsys.readouterr().err

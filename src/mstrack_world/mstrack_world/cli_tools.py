@@ -211,6 +211,12 @@ def dispatch(args: argparse.Namespace) -> int:
             return 130
         return 0
     if args.command == "bag" and args.bag_command == "play":
+        from mstrack_world.bag import BagError, open_reader
+
+        try:  # the bag first: a missing one was told to give a domain
+            open_reader(args.bag_dir).close()
+        except BagError as exc:
+            return _error("bag play", str(exc))
         problem = apply_domain(args)
         if problem:
             return _error("bag play", problem)

@@ -12,6 +12,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterType, ParameterValue
+from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -25,6 +26,13 @@ DOWNLINK_TOPIC = "/mstrack/radio/downlink"
 DIAGNOSTICS_TOPIC = "/mstrack/diagnostics"
 WORLD_PARAMETERS_TOPIC = "/mstrack/world_parameters"
 MAX_WORLD_PARAMETERS = 256  # a world parameters message with more entries is dropped
+WORLD_PARAMETER_TYPES = (  # the types of the shared parameters (ParamSpec.kind)
+    ParameterType.PARAMETER_BOOL,
+    ParameterType.PARAMETER_INTEGER,
+    ParameterType.PARAMETER_DOUBLE,
+    ParameterType.PARAMETER_STRING,
+    ParameterType.PARAMETER_DOUBLE_ARRAY,
+)
 RADIO_LOST_KEY = "radio_lost"  # diagnostics key: reports lost by the lossy radio (--drop)
 FINAL_KEY = "end_of_run"  # diagnostics key: "1" in a node's last diagnostics of the run
 MAX_DIAGNOSTIC_VALUES = 64  # a status with more key/value pairs is dropped
@@ -306,22 +314,11 @@ def world_parameters_from_msg(
         raise WireError(f"{len(msg.new_parameters)} parameters (at most {MAX_WORLD_PARAMETERS})")
     values: dict[str, bool | int | float | str | list[float]] = {}
     for param in msg.new_parameters:
-        v = param.value
         if param.name in values:
             raise WireError(f"parameter {param.name!r} twice")
-        if v.type == ParameterType.PARAMETER_BOOL:
-            values[param.name] = bool(v.bool_value)
-        elif v.type == ParameterType.PARAMETER_INTEGER:
-            values[param.name] = int(v.integer_value)
-        elif v.type == ParameterType.PARAMETER_DOUBLE:
-            values[param.name] = float(v.double_value)
-        elif v.type == ParameterType.PARAMETER_STRING:
-            values[param.name] = str(v.string_value)
-        elif v.type == ParameterType.PARAMETER_DOUBLE_ARRAY:
-            values[param.name] = [float(x) for x in v.double_array_value]
-        else:
-            raise WireError(f"parameter {param.name!r} has type {v.type}")
-        value = values[param.name]
+        if param.value.type not in WORLD_PARAMETER_TYPES:
+            raise WireError(f"parameter {param.name!r} has type {param.value.type}")
+        value = values[param.name] = parameter_value_to_python(param.value)
         numbers = value if isinstance(value, list) else [] if isinstance(value, str) else [value]
         if not all(math.isfinite(x) for x in numbers):
             raise WireError(f"parameter {param.name!r} is not finite")

@@ -29,6 +29,7 @@ with quiet_interrupt_while_starting("mstrack", 130):
         check_run_dir,
         read_partial,
         recorded_run_files,
+        unwritable_reason,
     )
     from mstrack_world.scenario import ScenarioError, load_run_scenario, yaml_value
 
@@ -390,15 +391,12 @@ def _output_dir(args: argparse.Namespace, mode: str) -> Path:
     if held_by is not None and not held_by.is_dir():
         what = "it" if held_by == out else str(held_by)
         raise ScenarioError(f"--out {out}: {what} is a file; allowed: a folder (made if new)")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
+    problem = unwritable_reason(out)
+    if problem:
         raise ScenarioError(
-            f"--out {out}: cannot write there ({exc.strerror}); allowed: a writable folder"
-        ) from None
+            f"--out {out}: cannot write there ({problem}); allowed: a writable folder"
+        )
+    out.mkdir(parents=True, exist_ok=True)
     return out
 
 

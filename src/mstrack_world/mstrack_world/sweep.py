@@ -334,7 +334,7 @@ def execute(
     return [results[t.index] for t in sorted(tasks, key=lambda t: t.index)]
 
 
-def task_key(task: Task, config_sha256: str, code_sha256: str = "") -> str:
+def task_key(task: Task, config_sha256: str, code_sha256: str) -> str:
     """What a run's numbers depend on, as canonical JSON: the code (`code_sha256`), the
     scenario file's content, the overrides (with the swept value's), the policy and the
     seed."""
@@ -540,23 +540,20 @@ def sweep(
     digest, code = file_sha256(config), code_sha256()
     keys = [task_key(t, digest, code) for t in tasks]
     remaining = [t for t in tasks if keys[t.index] not in kept]
-    if kept:  # written anew without a line a kill cut short, which the next would extend
-        tmp = out / f".{PARTIAL_FILE}.tmp"
-        tmp.write_text("".join(partial_line(k, r) for k, r in kept.items()))
-        os.replace(tmp, partial)
-    with open(partial, "a" if resume else "w") as record:
+    # written anew with the kept runs alone: without a line a kill cut short, which the
+    # next one appended would extend
+    tmp = out / f".{PARTIAL_FILE}.tmp"
+    tmp.write_text("".join(partial_line(k, r) for k, r in kept.items()))
+    os.replace(tmp, partial)
+    fresh: dict[int, dict[str, Any]] = {}
+    with open(partial, "a") as record:
 
         def keep(rows: list[tuple[int, Any]]) -> None:
+            fresh.update(rows)
             record.writelines(partial_line(keys[index], row) for index, row in rows)
             record.flush()
 
-        fresh = dict(
-            zip(
-                (t.index for t in remaining),
-                execute(remaining, jobs, progress, on_rows=keep),
-                strict=True,
-            )
-        )
+        execute(remaining, jobs, progress, on_rows=keep)
     results = [fresh[t.index] if t.index in fresh else kept[keys[t.index]] for t in tasks]
     rows = aggregate(values, tasks, results)
     write_sweep_files(out, kind, values, tasks, results, rows)

@@ -955,3 +955,32 @@ def test_mixture_moments_match_samples_of_the_mixture():
     m0, c0 = mixture_moments(mean_a[None], cov_a[None], mean_b[None], cov_b[None], 0.0)
     np.testing.assert_array_equal(m0[0], mean_a)
     np.testing.assert_array_equal(c0[0], cov_a)
+
+
+def test_bounded_covariance_moves_only_the_eigenvalues_outside_the_band():
+    """Each clamped covariance is one a neighbour takes; eigenvalues inside the band and the
+    eigenvectors stay; one below the floor is raised, never lowered."""
+    from mstrack_msgs_py.records import valid_estimates
+
+    rng = np.random.default_rng(5)
+    q, _ = np.linalg.qr(rng.normal(size=(200, 4, 4)))
+    w = np.stack(
+        [
+            10.0 ** rng.uniform(-16, -13, 200),
+            np.full(200, 0.3),
+            np.ones(200),
+            10.0 ** rng.uniform(-1, 13, 200),
+        ],
+        axis=1,
+    )
+    cov = np.einsum("bij,bj,bkj->bik", q, w, q)
+    out = estimation.bounded_covariance(cov)
+    assert valid_estimates(np.zeros((200, 4)), out).all()
+    got_w = np.einsum("bji,bjk,bki->bi", q, out, q)  # out's spectrum in cov's eigenvectors
+    off = np.einsum("bji,bjk,bkl->bil", q, out, q) - got_w[..., None] * np.eye(4)
+    assert np.abs(off).max() <= 1e-9 * np.abs(out).max(axis=(1, 2)).max()
+    hi = np.clip(w.max(axis=1), 1e-9, 1e9)  # BAND_MARGIN inside [1e-12, 1e12], condition 1e12
+    want = np.clip(w, np.maximum(1e-9, 1e-9 * hi)[:, None], hi[:, None])
+    # the input's own eigenvalues are known to ~1e-16 of its largest, not better
+    assert (np.abs(got_w - want) <= 1e-6 * want + 1e-14 * w.max(axis=1)[:, None]).all()
+    assert (got_w[:, 0] >= w[:, 0]).all()

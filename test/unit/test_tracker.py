@@ -6,7 +6,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
+from mstrack_msgs_py.records import (
+    MAX_WAKE,
+    MIN_COV_EIGENVALUE,
+    NO_WAKE,
+    ObservationColumns,
+    ReportColumns,
+    valid_estimates,
+    validate_reports,
+)
 from mstrack_node.core.connectivity import rng_neighbours
 from mstrack_node.core.estimation import mixture_moments, predict
 from mstrack_node.core.tracker import (
@@ -564,3 +572,69 @@ def test_a_track_a_neighbours_contradicts_takes_their_mixture_as_prior(gap):
             want = mixture_moments(*pred_own, *pred_theirs, w)
         np.testing.assert_array_equal(new.mean[0], want[0][0])
         np.testing.assert_array_equal(new.cov[0], want[1][0])
+
+
+def borderline_handoff():
+    """Node 0, idle, detects the target and adopts node 1's estimate at node 0's own position
+    whose x variance is 1e-12, the smallest a neighbour takes."""
+    ids = np.array([0.0, 1.0])
+    target = (65.0, 62.0)
+    obs = np.stack([sensed(60.0, 60.0, target), sensed(70.0, 60.0, target)])
+    tight = np.diag([1e-12, 1.0, 1.0, 1.0])
+    state = states(
+        [False, True], [np.zeros(4), [60.0, 60.0, 0.0, 0.0]], [np.eye(4), tight], [[], [0.0]]
+    )
+    return ids, obs, state
+
+
+def test_a_track_is_always_one_a_neighbour_takes():
+    """A neighbour's estimate at the very edge of what the wire takes (x variance 1e-12),
+    adopted and fused, left the posterior at 5e-13 and, with no process noise, there for
+    good: every report of the node, its reading too, was refused. The posterior is clamped
+    into the band instead (its eigenvalues raised, never lowered) and the report passes."""
+    scenario = load_scenario(CONFIG, {})
+    params = scenario.tracker
+    assert params.accel_psd == 0.0  # the scenario's: nothing lifts a collapsed variance
+    ids, obs, state = borderline_handoff()
+    for _ in range(3):
+        new, _ = step_node(0, ids, obs, state, params)
+        assert new.has_estimate[0]
+        assert valid_estimates(new.mean, new.cov)[0]
+        assert np.linalg.eigvalsh(new.cov[0])[0] >= 1e3 * MIN_COV_EIGENVALUE
+        report = compose_reports(ids[:1], obs[:1], new)
+        kept, dropped = validate_reports(report, 10)
+        assert dropped == 0 and kept.shape[0] == 1
+        state = states(
+            [True, True], [new.mean[0], state.mean[1]], [new.cov[0], state.cov[1]], [[], []]
+        )
+
+
+def test_a_track_that_is_not_finite_is_dropped():
+    """A held track whose mean has become NaN is dropped, not reported (a neighbour would
+    refuse it) nor carried along."""
+    ids = np.array([0.0, 1.0])
+    obs = np.stack([observation(40.0, 60.0), observation(60.0, 60.0)])
+    state = states(
+        [True, False], [[np.nan, 60.0, 0.0, 0.0], np.zeros(4)], [np.eye(4)] * 2, [[], []]
+    )
+    new, u = step_node(0, ids, obs, state)
+    assert not new.has_estimate[0]
+    assert np.isfinite(new.mean).all() and np.isfinite(new.cov).all()
+    assert np.isfinite(u).all()
+
+
+def test_the_cheap_screen_never_passes_an_estimate_a_neighbour_refuses():
+    """`_may_be_refused` only skips the eigenvalues where its bound proves them inside the
+    band: brute force over covariances from far inside to beyond each edge."""
+    from mstrack_node.core.tracker import _may_be_refused
+
+    rng = np.random.default_rng(11)
+    count = 4000
+    q, _ = np.linalg.qr(rng.normal(size=(count, 4, 4)))
+    w = 10.0 ** (rng.uniform(-14, 14, size=(count, 1)) + rng.uniform(-3, 3, size=(count, 4)))
+    cov = np.einsum("bij,bj,bkj->bik", q, w, q)
+    cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+    mean = rng.normal(size=(count, 4)) * 10.0 ** rng.uniform(0, 7, size=(count, 1))
+    skipped = ~_may_be_refused(mean, cov)
+    assert skipped.sum() > 100 and (~skipped).sum() > 100
+    assert valid_estimates(mean[skipped], cov[skipped]).all()

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
+from mstrack_msgs_py.records import MAX_COV_CONDITION, MAX_COV_EIGENVALUE, MIN_COV_EIGENVALUE
 from mstrack_node.core.linalg import (
     det2,
     inv2,
@@ -106,6 +107,23 @@ def mixture_moments(
     mean = mean_a + weight_b * d
     cov = (1.0 - weight_b) * cov_a + weight_b * cov_b + weight_b * (1.0 - weight_b) * outer(d, d)
     return mean, symmetrize(cov)
+
+
+# how far inside the band a neighbour takes (records.valid_estimates) a clamped covariance
+# lands: rounding V diag(w) V^T errs by ~1e-16 of the largest eigenvalue, far less than that
+BAND_MARGIN = 1e3
+
+
+def bounded_covariance(cov: np.ndarray) -> np.ndarray:
+    """Covariances (B,n,n) with each eigenvalue moved into the band a neighbour takes, BAND_MARGIN
+    inside it: the largest into [MIN_COV_EIGENVALUE, MAX_COV_EIGENVALUE], the others up to
+    the largest / MAX_COV_CONDITION and to MIN_COV_EIGENVALUE. Raising an eigenvalue only
+    widens the estimate (never overconfident). Beyond the paper, whose filter has no floor."""
+    w, v = np.linalg.eigh(symmetrize(cov))
+    hi = np.clip(w[..., -1], MIN_COV_EIGENVALUE * BAND_MARGIN, MAX_COV_EIGENVALUE / BAND_MARGIN)
+    lo = np.maximum(MIN_COV_EIGENVALUE * BAND_MARGIN, hi * BAND_MARGIN / MAX_COV_CONDITION)
+    w = np.clip(w, lo[..., None], hi[..., None])
+    return symmetrize(matmul(v * w[..., None, :], np.swapaxes(v, -1, -2)))
 
 
 def predict(

@@ -72,10 +72,22 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from scipy.special import chdtri
 
-from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE, ObservationColumns, ReportColumns
+from mstrack_msgs_py.records import (
+    MAX_ABS_MEAN,
+    MAX_COV_CONDITION,
+    MAX_COV_EIGENVALUE,
+    MAX_WAKE,
+    MIN_COV_EIGENVALUE,
+    NO_WAKE,
+    ObservationColumns,
+    ReportColumns,
+    valid_estimates,
+)
 from mstrack_node.core.connectivity import feasible_fraction, rng_neighbours
 from mstrack_node.core.estimation import (
+    BAND_MARGIN,
     Readings,
+    bounded_covariance,
     grid_initial_estimate,
     grid_update,
     information_update,
@@ -442,8 +454,20 @@ def node_step(
 
     `scans` (the nodes' range scans) enables obstacle avoidance; without it there are no
     obstacles."""
-    if p.target_kind == "source":
-        return _source_step(p, ids, observations, state, nbrs, scans)
+    step = _source_step if p.target_kind == "source" else _point_step
+    new, u = step(p, ids, observations, state, nbrs, scans)
+    return _reportable_tracks(new), u
+
+
+def _point_step(
+    p: TrackerParams,
+    ids: np.ndarray,
+    observations: np.ndarray,
+    state: NodeState,
+    nbrs: Neighbours,
+    scans: Scans | None,
+) -> tuple[NodeState, np.ndarray]:
+    """node_step for a point target (module docstring)."""
     o = ObservationColumns
     b = ids.shape[0]
     own = observations[:, o.X : o.Y + 1]
@@ -1008,6 +1032,48 @@ def _residual_outlier(
     count = det.sum(axis=1)
     limit = np.where(count > 0, chdtri(np.maximum(count, 1), 1.0 - RESIDUAL_GATE_PROB), np.inf)
     return total > limit
+
+
+def _may_be_refused(mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Which estimates (B,4), (B,4,4) may fail records.valid_estimates: all but those a cheap
+    sufficient bound clears (lambda_max <= g, the largest absolute row sum, so lambda_min >=
+    det / g^3 and the condition number <= g^4 / det), BAND_MARGIN inside the band."""
+    g = np.abs(cov).sum(axis=-1).max(axis=-1)
+    det = np.linalg.det(cov)
+    clear = (
+        (np.abs(mean).max(axis=-1) <= MAX_ABS_MEAN)
+        & (g <= MAX_COV_EIGENVALUE / BAND_MARGIN)
+        & (det >= MIN_COV_EIGENVALUE * BAND_MARGIN * g**3)
+        & (g**4 <= MAX_COV_CONDITION / BAND_MARGIN * det)
+        & (cov == np.swapaxes(cov, -1, -2)).all(axis=(-2, -1))
+    )
+    return ~clear
+
+
+def _reportable_tracks(state: NodeState) -> NodeState:
+    """Beyond the paper: every track held is one a neighbour takes (records.valid_estimates).
+    A covariance outside the band is clamped into it (`bounded_covariance`): a neighbour's
+    estimate of variance 1e-12, adopted, left the posterior at 5e-13, and with no process
+    noise it stayed there, so that every report of the node, its reading too, was refused.
+    A track that is still refused (a mean beyond MAX_ABS_MEAN, not finite) is dropped."""
+    check = state.has_estimate & _may_be_refused(state.mean, state.cov)
+    if not np.any(check):
+        return state
+    rows = np.flatnonzero(check)
+    rows = rows[~valid_estimates(state.mean[rows], state.cov[rows])]
+    if not rows.size:
+        return state
+    has, mean, cov = state.has_estimate.copy(), state.mean.copy(), state.cov.copy()
+    finite = rows[np.isfinite(cov[rows]).all(axis=(-2, -1))]
+    cov[finite] = bounded_covariance(cov[finite])
+    lost = rows[~valid_estimates(mean[rows], cov[rows])]
+    has[lost], mean[lost], cov[lost] = False, 0.0, np.eye(4)
+    new = replace(state, has_estimate=has, mean=mean, cov=cov)
+    if state.particles is not None and lost.size:
+        particles, log_w = state.particles.copy(), state.log_weights.copy()
+        particles[lost], log_w[lost] = 0.0, 0.0
+        new = replace(new, particles=particles, log_weights=log_w)
+    return new
 
 
 def network_estimate(state: NodeState) -> tuple[np.ndarray, float, int]:

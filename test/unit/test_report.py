@@ -104,6 +104,14 @@ def _params(text):
             "sensing_radius is 'x'; allowed: a number > 0",
         ),
         (_png_folder, "snapshot.png", "cannot write"),
+        (
+            _params(
+                "/**:\n  ros__parameters:\n    field: [0, 0, 9, 9]\n    sensing_radius: 5\n"
+                "    comm_radius: 5\n    target_kind: gas\n"
+            ),
+            "params.yaml",
+            "target_kind is 'gas'; allowed: point or source",
+        ),
     ],
     ids=[
         "truncated",
@@ -118,6 +126,7 @@ def _params(text):
         "no-field",
         "bad-radius",
         "unwritable",
+        "bad-target-kind",
     ],
 )
 def test_a_damaged_run_folder_is_an_error_naming_the_file(
@@ -300,17 +309,17 @@ def test_the_snapshot_ellipse_is_the_recorded_covariance_of_the_last_estimate(si
     longer one way than the other on the median step of config/point_target.yaml; run.npz
     holds the network estimate's covariance (`estimate_cov`), and without it (an older
     record) the circle is still drawn."""
-    from mstrack_world.report import _last_cov
+    from mstrack_world.report import _estimate_cov
 
     arrays = dict(load_run(sim_run).arrays)
     best = int(arrays["best_node"][-1])
     assert best >= 0
     arrays["estimate_cov"] = arrays["estimate_cov"].copy()
     arrays["estimate_cov"][-1, :2, :2] = [[9.0, 2.0], [2.0, 1.0]]
-    np.testing.assert_array_equal(_last_cov(arrays, best), [[[9.0, 2.0], [2.0, 1.0]]])
+    np.testing.assert_array_equal(_estimate_cov(arrays, -1, best), [[[9.0, 2.0], [2.0, 1.0]]])
     del arrays["estimate_cov"]
     det = float(arrays["node_det_p"][-1, best])
-    np.testing.assert_allclose(np.linalg.det(_last_cov(arrays, best)[0]), det)
+    np.testing.assert_allclose(np.linalg.det(_estimate_cov(arrays, -1, best)[0]), det)
 
 
 def _snapshot_legend(run, path, monkeypatch):
@@ -365,3 +374,192 @@ def test_the_pictures_of_an_interrupted_run_say_so(sim_run, tmp_path):
     summary = json.loads((run / "summary.json").read_text())
     (run / "summary.json").write_text(json.dumps({**summary, "complete": False}))
     assert load_run(run).title == "config/point_target.yaml (sim, interrupted)"
+
+
+def _kept_figures(monkeypatch):
+    """The figures the report draws, kept from plt.close (a list, filled as they are drawn)."""
+    from mstrack_world import report
+
+    figures = []
+    monkeypatch.setattr(report.plt, "close", figures.append)
+    return figures
+
+
+@pytest.fixture(scope="module")
+def source_run(tmp_path_factory):
+    """A short run of config/source_obstacles.yaml past its 10-step burn-in (few particles,
+    a density field every 5 steps)."""
+    out = tmp_path_factory.mktemp("source")
+    sets = ["--set", "source_particles=300", "--set", "density_every=5"]
+    args = ["sim", "config/source_obstacles.yaml", "--steps", "14", "--out", str(out), "--quiet"]
+    assert main([*args, *sets]) == 0
+    return out
+
+
+def _error_panel(run_dir, tmp_path, monkeypatch):
+    """The error panel of the metrics of `run_dir`: (ylabel, legend texts, dashed level)."""
+    from mstrack_world import report
+
+    figures = _kept_figures(monkeypatch)
+    report.metrics(load_run(run_dir), tmp_path / "metrics.png")
+    ax = figures[0].axes[0]
+    levels = [line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == "--"]
+    return ax.get_ylabel(), [t.get_text() for t in ax.get_legend().get_texts()], levels
+
+
+def test_the_error_panel_of_a_source_run_shows_its_source_error(
+    source_run, sim_run, tmp_path, monkeypatch
+):
+    """The panel of a source run drew rmse_m as "RMSE" (over every step, 1.74 m in this
+    run), not the source error the summary reports (source_error_m, the RMS after the
+    burn-in, 1.22 m); a point run's panel still shows rmse_m as RMSE."""
+    summary = json.loads((source_run / "summary.json").read_text())
+    assert abs(summary["source_error_m"] - summary["rmse_m"]) > 0.01  # the two differ here
+    ylabel, legend, levels = _error_panel(source_run, tmp_path, monkeypatch)
+    assert ylabel == "source error (m)"
+    assert levels == [pytest.approx(summary["source_error_m"], rel=1e-12)]
+    assert legend == [
+        "burn-in (10 steps)",
+        f"source error {summary['source_error_m']:.2f} m (RMS after the burn-in)",
+    ]
+    point = json.loads((sim_run / "summary.json").read_text())
+    ylabel, legend, levels = _error_panel(sim_run, tmp_path, monkeypatch)
+    assert (ylabel, legend) == ("error (m)", [f"RMSE {point['rmse_m']:.2f} m"])
+    assert levels == [pytest.approx(point["rmse_m"], rel=1e-12)]
+
+
+def _composited_over_white(image):
+    """The RGB (0-1) of each cell of a drawn AxesImage over a white background."""
+    rgba = image.to_rgba(image.get_array())
+    alpha = rgba[..., 3:] * (1.0 if image.get_alpha() is None else image.get_alpha())
+    return rgba[..., :3] * alpha + (1.0 - alpha)
+
+
+def test_the_plume_is_clearly_visible_and_under_everything_else(source_run, tmp_path, monkeypatch):
+    """The density was shaded gray on a linear scale up to its peak at alpha 0.6: a cell a
+    node detects (gas_threshold 0.5, peak 25) came out 99.4 % white, so that the plume was
+    all but invisible. Now every cell at or above the threshold is at least 15 % off white
+    and none is opaque, and the shading is below every other artist (nodes, paths,
+    obstacles)."""
+    from mstrack_world import report
+
+    figures = _kept_figures(monkeypatch)
+    run = load_run(source_run)
+    report.snapshot(run, tmp_path / "snapshot.png")
+    ax = figures[0].axes[0]
+    (plume,) = ax.get_images()
+    density = np.asarray(run.arrays["density"][-1], float).T
+    shaded = _composited_over_white(plume)
+    import yaml
+
+    params = yaml.safe_load((source_run / "params.yaml").read_text())
+    detected = density >= params["/**"]["ros__parameters"]["gas_threshold"]
+    assert detected.sum() > 10
+    assert (1.0 - shaded[detected]).max(axis=-1).min() > 0.15
+    assert plume.to_rgba(plume.get_array())[..., 3].max() < 0.9
+    others = [*ax.get_lines(), *ax.collections, *ax.patches]
+    assert min(a.get_zorder() for a in others) > plume.get_zorder()
+    assert "gas density" in figures[0].axes[-1].get_xlabel()  # its colour bar
+
+
+def test_the_gif_shows_the_plume_of_its_step_and_each_steps_ellipse(
+    source_run, tmp_path, monkeypatch
+):
+    """The gif drew neither the plume nor any ellipse; each frame now has the density last
+    recorded at or before its step (the snapshot's scale) and the 2-sigma ellipse of that
+    step's network estimate, drawn by the snapshot's own function."""
+    import dataclasses
+
+    from mstrack_world import report
+    from mstrack_world.core.scene import ellipse_points
+
+    run = load_run(source_run)
+    for steps in (8, 12):  # the gif's last frame is the run's last step
+        arrays = {k: v[:steps] for k, v in run.arrays.items() if k not in ("density_steps",)}
+        kept = run.arrays["density_steps"] < steps
+        arrays["density"], arrays["density_steps"] = (
+            run.arrays["density"][kept],
+            run.arrays["density_steps"][kept],
+        )
+        cut = dataclasses.replace(run, arrays=arrays)
+        figures = _kept_figures(monkeypatch)
+        report.animation(cut, tmp_path / "run.gif", max_frames=5)
+        report.snapshot(cut, tmp_path / "snapshot.png")
+        gif_ax, snapshot_ax = figures[0].axes[0], figures[1].axes[0]
+        (plume,) = gif_ax.get_images()
+        last = int(np.flatnonzero(arrays["density_steps"] <= steps - 1)[-1])
+        np.testing.assert_array_equal(
+            plume.get_array().filled(0),
+            np.where(arrays["density"][last] >= run.gas_threshold, arrays["density"][last], 0).T,
+        )
+        assert plume.norm.vmin == snapshot_ax.get_images()[0].norm.vmin
+        best = int(arrays["best_node"][-1])
+        want = ellipse_points(
+            arrays["node_estimate"][-1, best][None, :],
+            arrays["estimate_cov"][-1, :2, :2][None],
+            sides=48,
+        )[0]
+
+        def rings(ax):
+            return [
+                line.get_xydata()
+                for line in ax.get_lines()
+                if line.get_color() == report.ESTIMATE_COLOR and len(line.get_xydata()) == 49
+            ]
+
+        (gif_ring,) = rings(gif_ax)
+        (snapshot_ring,) = rings(snapshot_ax)
+        np.testing.assert_allclose(gif_ring, want)
+        np.testing.assert_array_equal(gif_ring, snapshot_ring)
+
+
+def test_the_snapshot_ellipse_is_drawn_over_the_target_star(sim_run, tmp_path, monkeypatch):
+    """The ellipse of the last estimate (0.4 m across in config/point_target.yaml) was drawn
+    under the target's star, which hid it whole: the legend named a line the picture
+    did not show."""
+    from mstrack_world import report
+
+    figures = _kept_figures(monkeypatch)
+    report.snapshot(load_run(sim_run), tmp_path / "snapshot.png")
+    lines = figures[0].axes[0].get_lines()
+    (star,) = [line for line in lines if line.get_marker() == "*"]
+    (ring,) = [line for line in lines if line.get_label() == "2-sigma ellipse (end)"]
+    assert ring.get_zorder() > star.get_zorder()
+
+
+def test_the_active_nodes_axis_has_integer_ticks(tmp_path, monkeypatch):
+    """A count was ticked 4.950, 4.975, ... 5.050 (a run whose count stays 5): now integer
+    ticks, from 0."""
+    from mstrack_world import report
+
+    out = tmp_path / "run"
+    args = ["sim", "config/point_target.yaml", "--steps", "1", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    figures = _kept_figures(monkeypatch)
+    report.metrics(load_run(out), tmp_path / "metrics.png")
+    ax = figures[0].axes[2]
+    low, high = ax.get_ylim()
+    ticks = [v for v in ax.get_yticks() if low <= v <= high]
+    assert len(ticks) >= 2 and all(float(v).is_integer() for v in ticks), ticks
+    assert low < 0 <= ticks[0]
+
+
+def test_the_gif_of_a_wide_field_is_wide(source_run, tmp_path):
+    """The gif was square whatever the field: the 200 x 100 m field of
+    config/source_obstacles.yaml a strip across the middle of a 281 x 281 frame."""
+    from mstrack_world import report
+
+    report.animation(load_run(source_run), tmp_path / "run.gif", max_frames=2)
+    width, height = Image.open(tmp_path / "run.gif").size
+    assert 1.4 < width / height < 1.9
+
+
+def test_the_snapshot_of_a_wide_field_has_no_white_bands(source_run, tmp_path):
+    """The snapshot of the 200 x 100 m field was a 9.5 x 7 in picture whose top fifth and
+    bottom sixth were blank; it is now cut to what is drawn."""
+    from mstrack_world import report
+
+    report.snapshot(load_run(source_run), tmp_path / "snapshot.png")
+    img = np.asarray(Image.open(tmp_path / "snapshot.png").convert("L"))
+    drawn = np.flatnonzero((img < 250).any(axis=1))
+    assert drawn[0] < 0.03 * img.shape[0] and drawn[-1] > 0.97 * img.shape[0]

@@ -30,7 +30,7 @@ from mstrack_world.core.evaluation import (
     pcrlb_cv,
     step_interval,
 )
-from mstrack_world.core.metrics import run_metrics
+from mstrack_world.core.metrics import run_metrics, source_error_m
 from mstrack_world.scenario import Scenario
 
 
@@ -230,9 +230,8 @@ def obstacle_and_source_metrics(arrays: dict[str, np.ndarray], scenario: Scenari
         arrays["source"] = arrays["target"]
         arrays["source_estimate"] = arrays["estimate"]
         burn = scenario.world["source_burn_in_steps"]
-        err2 = np.sum((arrays["estimate"] - arrays["target"]) ** 2, axis=1)[burn:]
-        ok = np.isfinite(err2)
-        out["source_error_m"] = float(np.sqrt(err2[ok].mean())) if ok.any() else None
+        out["source_error_m"] = source_error_m(arrays["estimate"], arrays["target"], burn)
+        ok = np.isfinite(arrays["estimate"][burn:]).all(axis=1)
         out["source_burn_in_steps"] = burn
         # null when the run ends within the burn-in: there is no such step to be tracked
         out["source_tracked_after_burn_in"] = float(ok.mean()) if ok.size else None

@@ -43,3 +43,12 @@ def run_metrics(
         "moved_nodes": int(np.count_nonzero(per_node > 1e-9)),
         "distance_m": float(per_node.sum()),
     }
+
+
+def source_error_m(estimate: np.ndarray, target: np.ndarray, burn_in_steps: int) -> float | None:
+    """The error of a source run (README, "Metrics"): the RMS distance between the network's
+    estimate (K,2) and the source (K,2) over the steps after the first `burn_in_steps`
+    that have an estimate; None if there is no such step."""
+    err2 = np.sum((estimate - target) ** 2, axis=1)[burn_in_steps:]
+    ok = np.isfinite(err2)
+    return float(np.sqrt(err2[ok].mean())) if ok.any() else None

@@ -231,6 +231,22 @@ def test_sensor_node_rejects_out_of_range_parameter():
             ["--params-file", CONFIG, "-p", "node_id:=1", "-p", "nois_var:=0.2"],
             "parameter 'nois_var': unknown to node 'sensor_1' (did you mean noise_var?)",
         ),
+        (
+            # the node keeps obstacle_margin from every scan point: no virtual node, ever
+            "mstrack_node.sensor_node",
+            ["-p", "node_id:=1", "-p", "range_sensor:=true", "-p", "safe_distance:=0.5"],
+            "parameter 'safe_distance': 0.5 m is not above obstacle_margin 0.5 m",
+        ),
+        (
+            "mstrack_world.world_node",
+            ["--params-file", "config/source_obstacles.yaml", "-p", "target_path_gain:=0.0"],
+            "world.target_path_gain: 0 with a target_path of 2 waypoints",
+        ),
+        (
+            "mstrack_world.world_node",
+            ["--params-file", "config/source_obstacles.yaml", "-p", "nodes:=5"],
+            "world.positions: 20 numbers for 5 nodes",
+        ),
     ],
     ids=[
         "no_node_id",
@@ -244,6 +260,9 @@ def test_sensor_node_rejects_out_of_range_parameter():
         "p_over_the_world_section",
         "misspelt_world_parameter",
         "misspelt_sensor_parameter",
+        "safe_distance_within_the_margin",
+        "path_without_gain",
+        "positions_beyond_the_nodes",
     ],
 )
 def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(

@@ -222,14 +222,65 @@ def test_node_outside_field_is_reported():
 
 
 def test_explicit_positions_layout():
-    """layout 'positions' reads x0, y0, x1, y1, ... and needs 2 numbers per node; numbers
-    beyond 2 * nodes (even an odd count) are ignored."""
+    """layout 'positions' reads x0, y0, x1, y1, ... and needs exactly 2 numbers per node:
+    those beyond 2 * nodes (even an odd one) were cut off silently."""
     s = load_scenario(
-        CONFIG, {"nodes": 2, "layout": "positions", "positions": [10.0, 10.0, 30.0, 10.0, 99.0]}
+        CONFIG, {"nodes": 2, "layout": "positions", "positions": [10.0, 10.0, 30.0, 10.0]}
     )
     np.testing.assert_allclose(s.initial_positions(), [[10.0, 10.0], [30.0, 10.0]])
-    with pytest.raises(ScenarioError, match="world.positions: 3 numbers for 2 nodes"):
-        load_scenario(CONFIG, {"nodes": 2, "layout": "positions", "positions": [10.0, 10.0, 30.0]})
+    for numbers in ([10.0, 10.0, 30.0], [10.0, 10.0, 30.0, 10.0, 99.0]):
+        with pytest.raises(ScenarioError, match=f"world.positions: {len(numbers)} numbers for 2"):
+            load_scenario(CONFIG, {"nodes": 2, "layout": "positions", "positions": numbers})
+
+
+SOURCE_FILE = Path(__file__).resolve().parents[2] / "config" / "source_obstacles.yaml"
+OBSTACLES_FILE = Path(__file__).resolve().parents[2] / "config" / "point_obstacles.yaml"
+SHARED_NAMES = {spec.name for spec in SHARED_PARAMETERS}
+
+
+@pytest.mark.parametrize(
+    ("config", "settings", "said"),
+    [
+        # the nodes keep obstacle_margin from every scan point: no virtual node ever
+        (OBSTACLES_FILE, {"safe_distance": 0.5}, "/**.safe_distance: 0.5 m is not above "),
+        (OBSTACLES_FILE, {"safe_distance": 0.3}, "obstacle_margin 0.5 m"),
+        (SOURCE_FILE, {"target_path_gain": 0.0}, "target_path_gain: 0 with a target_path of 2 "),
+        (CONFIG, {"target_path": [100.0, 100.0]}, "target_path_gain: 0 with a target_path of 1 "),
+        (SOURCE_FILE, {"target_path": []}, "world.target_path_gain: 0.2 without a target_path"),
+        (CONFIG, {"target_path_gain": 0.5}, "world.target_path_gain: 0.5 without a target_path"),
+        (SOURCE_FILE, {"nodes": 5}, "world.positions: 20 numbers for 5 nodes (the positions "),
+        (SOURCE_FILE, {"layout": "grid"}, "world.positions: 20 numbers with layout grid"),
+    ],
+)
+def test_a_setting_that_would_have_no_effect_is_refused_from_the_file_and_from_set(
+    config, settings, said, tmp_path, capsys
+):
+    """Each of these ran as if it were not there (measured: the same summary.json as without
+    it): refused with one message naming both values and what is allowed, whether the
+    values come from --set or from the scenario file."""
+    with pytest.raises(ScenarioError, match=re.escape(said)) as err:
+        load_scenario(config, settings)
+    assert "allowed: " in str(err.value)
+    doc = yaml.safe_load(Path(config).read_text())
+    for key, value in settings.items():
+        doc["/**" if key in SHARED_NAMES else "world"]["ros__parameters"][key] = value
+    with pytest.raises(ScenarioError, match=re.escape(said)):
+        load_scenario(write(tmp_path, doc))
+    code, err = run_sim(config, capsys, *(f"--set={k}={v}" for k, v in settings.items()))
+    assert code == 2 and len(err) == 1 and said in err[0], err
+
+
+def test_settings_that_act_are_still_accepted():
+    """The neighbours of the refused settings: safe_distance just above obstacle_margin,
+    a gain with its path, positions one pair per node, no range sensor (where neither
+    safe_distance nor obstacle_margin is used)."""
+    load_scenario(OBSTACLES_FILE, {"safe_distance": 0.51})
+    load_scenario(CONFIG, {"safe_distance": 0.5, "range_sensor": False})
+    load_scenario(CONFIG, {"target_path": [100.0, 100.0], "target_path_gain": 0.1})
+    positions = yaml.safe_load(SOURCE_FILE.read_text())["world"]["ros__parameters"]["positions"]
+    load_scenario(SOURCE_FILE, {"nodes": 5, "positions": positions[:10]})
+    grid = {"layout": "grid", "positions": [], "nodes": 4, "layout_origin": [40.0, 40.0]}
+    load_scenario(SOURCE_FILE, {**grid, "layout_spacing": 20.0})
 
 
 def test_target_outside_field_is_reported():

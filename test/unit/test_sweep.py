@@ -110,7 +110,11 @@ def test_a_sweep_value_that_makes_the_scenario_invalid_is_named():
     [
         ("noise", "noise_var=0.5", "sets noise_var itself"),
         ("speed", "target_speed=6", "sets target_speed itself"),
-        ("density", "nodes=9", "sets layout, layout_columns, layout_origin, layout_spacing, nodes"),
+        (
+            "density",
+            "nodes=9",
+            "sets layout, layout_columns, layout_origin, layout_spacing, nodes, positions",
+        ),
         ("density", "layout_spacing=20", "sets layout, layout_columns"),
         ("noise", "seed=4", "--seeds N"),
         ("noise", "policy=static", "--policy P"),

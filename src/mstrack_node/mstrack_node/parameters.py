@@ -328,6 +328,24 @@ def parameter_differences(own: dict[str, Any], world: dict[str, Any]) -> list[tu
     return out
 
 
+def void_shared_parameter(values: dict[str, Any]) -> tuple[str, str] | None:
+    """(name, why) of a shared parameter that validated `values` leave without any effect,
+    `why` naming both values and what is allowed; None if there is none. The scenario, the
+    world node and the sensor node refuse it alike."""
+    safe, margin = values["safe_distance"], values["obstacle_margin"]
+    if values["range_sensor"] and safe <= margin:
+        # a path keeps obstacle_margin from every scan point and its end obstacle_margin +
+        # obstacle_max_speed dt, which an obstacle closes by at most obstacle_max_speed dt
+        return "safe_distance", (
+            f"{safe:g} m is not above obstacle_margin {margin:g} m: every node keeps "
+            "obstacle_margin from every scan point, so no range it reads is below "
+            "safe_distance, no virtual node appears and the obstacles' potential (eq. 19-21) "
+            f"never acts; allowed: safe_distance above obstacle_margin {margin:g} m (the "
+            "configs: 3 m beside 0.5 m), or a smaller obstacle_margin"
+        )
+    return None
+
+
 def effective_policy(values: dict[str, Any]) -> str:
     """The motion policy of validated shared values: `static` when `mobile` is false."""
     return "static" if not values.get("mobile", True) else str(values.get("policy", "paper"))

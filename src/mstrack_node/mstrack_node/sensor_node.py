@@ -48,6 +48,7 @@ with quiet_interrupt_while_starting("sensor_node", 0):
         ParamSpec,
         parameter_differences,
         tracker_params,
+        void_shared_parameter,
     )
     from mstrack_node.radio import LossyReceiver, capped_params
     from mstrack_node.ros_parameters import (
@@ -148,6 +149,9 @@ class SensorNode(Node):
         shared = declare_parameters(self, SHARED_PARAMETERS)
         own = declare_parameters(self, NODE_PARAMETERS)
         refuse_unknown_parameters(self, sys.argv)
+        void = void_shared_parameter(shared)
+        if void is not None:
+            raise ParameterError(f"parameter '{void[0]}': {void[1]}")
         self.node_id = int(own["node_id"]) if own["node_id"] >= 0 else fallback
         if self.node_id < 0:
             raise ParameterError(

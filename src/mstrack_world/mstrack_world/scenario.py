@@ -19,7 +19,12 @@ import numpy as np
 import yaml
 
 from mstrack_node.core.tracker import TrackerParams
-from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec, tracker_params
+from mstrack_node.parameters import (
+    SHARED_PARAMETERS,
+    ParamSpec,
+    tracker_params,
+    void_shared_parameter,
+)
 from mstrack_world.core.obstacles import ObstacleField, ObstacleSyntaxError, parse_obstacles
 from mstrack_world.core.plume import PlumeParams, substeps, wind_problem
 from mstrack_world.core.world import WorldParams, disc_graph_connected, grid_layout
@@ -44,7 +49,12 @@ WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
         length=2,
     ),
     ParamSpec("layout_columns", int, 0, 0, 1000, "grid columns; 0 takes ceil(sqrt(nodes))"),
-    ParamSpec("positions", list, [], description="layout 'positions': [x0, y0, x1, y1, ...] (m)"),
+    ParamSpec(
+        "positions",
+        list,
+        [],
+        description="layout 'positions': [x0, y0, x1, y1, ...], one pair per node (m)",
+    ),
     ParamSpec(
         "target_start", list, [60.0, 60.0], description="initial target position (m)", length=2
     ),
@@ -470,17 +480,36 @@ def load_run_scenario(path: str | Path, overrides: dict[str, Any] | None = None)
 MIN_STEP_PERIOD_S = 0.01  # a real-time step holds two rounds of messages between processes
 
 
+def check_positions(w: dict[str, Any]) -> None:
+    """ScenarioError unless `positions` holds one x, y pair per node with layout
+    'positions', and nothing with layout 'grid' (which ignores it)."""
+    given, nodes = len(w["positions"]), w["nodes"]
+    if w["layout"] == "positions" and given != 2 * nodes:
+        # more used to be cut to the first nodes silently, an odd one out included
+        left_out = " (the positions beyond them would be left out)" if given > 2 * nodes else ""
+        raise ScenarioError(
+            f"world.positions: {given} numbers for {nodes} nodes{left_out}; allowed: exactly "
+            f"2 * nodes = {2 * nodes} numbers, an x, y pair per node (or nodes "
+            f"{given // 2} for these {given // 2} pairs)"
+        )
+    if w["layout"] == "grid" and given:
+        raise ScenarioError(
+            f"world.positions: {given} numbers with layout grid, which places the nodes on "
+            "its grid (layout_spacing, layout_origin, layout_columns) and ignores them; "
+            "allowed: layout positions to place the nodes there, or positions [] with grid"
+        )
+
+
 def check_consistency(s: Scenario) -> None:
     """ScenarioError unless the layout, field and target start make a runnable scenario."""
     f = s.shared["field"]
     if not (f[0] < f[2] and f[1] < f[3]):
         raise ScenarioError(f"/**.field: {f} is empty; allowed: xmin < xmax and ymin < ymax")
     w = s.world
-    if w["layout"] == "positions" and len(w["positions"]) < 2 * w["nodes"]:
-        raise ScenarioError(
-            f"world.positions: {len(w['positions'])} numbers for {w['nodes']} nodes; "
-            f"allowed: at least 2 * nodes = {2 * w['nodes']} numbers"
-        )
+    check_positions(w)
+    void = void_shared_parameter(s.shared)
+    if void is not None:
+        raise ScenarioError(f"/**.{void[0]}: {void[1]}")
     pos = s.initial_positions()
     lo, hi = np.array(f[:2]), np.array(f[2:])
     outside = np.flatnonzero(np.any((pos < lo) | (pos > hi), axis=1))
@@ -598,6 +627,20 @@ def check_obstacles_and_plume(s: Scenario, pos: np.ndarray) -> None:
     if len(w["target_path"]) % 2:
         raise ScenarioError(
             f"world.target_path: {len(w['target_path'])} numbers; allowed: x, y pairs"
+        )
+    waypoints, gain = len(w["target_path"]) // 2, w["target_path_gain"]
+    if waypoints and gain == 0.0:
+        raise ScenarioError(
+            f"world.target_path_gain: 0 with a target_path of {waypoints} "
+            f"waypoint{'s' if waypoints > 1 else ''}, which then never pulls the target (it "
+            "runs as without them); allowed: a gain in (0, 1] with waypoints "
+            "(config/source_obstacles.yaml: 0.2), or target_path []"
+        )
+    if gain > 0.0 and not waypoints:
+        raise ScenarioError(
+            f"world.target_path_gain: {gain:g} without a target_path pulls the target towards "
+            "nothing; allowed: 0 without waypoints, or target_path [x0, y0, x1, y1, ...] "
+            "for the gain to pull it along"
         )
     f = sh["field"]
     for k, point in enumerate(np.array(w["target_path"], float).reshape(-1, 2)):

@@ -99,6 +99,7 @@ def density_values(base: Scenario) -> list[SweepValue]:
                 {
                     "nodes": c * c,
                     "layout": "grid",
+                    "positions": [],  # a scenario's own layout 'positions' (the grid refuses it)
                     "layout_spacing": s,
                     "layout_columns": c,
                     "layout_origin": [f[0] + s / 2.0, f[1] + s / 2.0],

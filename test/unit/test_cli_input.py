@@ -307,6 +307,61 @@ def test_a_run_that_replaces_another_removes_the_earlier_runs_pictures(tmp_path,
     ]
 
 
+def _a_run_folder_of_four_nodes(out: Path) -> None:
+    """What `mstrack run --nodes 4 --transport udp` and `mstrack report` leave in `out`,
+    and a file of the user's in it and in its logs/."""
+    _a_recorded_run(out)
+    (out / "logs").mkdir()
+    for name in ("world", "sensor_0", "sensor_1", "sensor_2", "sensor_3", "sensor_3.1"):
+        (out / "logs" / f"{name}.log").write_text("the earlier run's")
+    for name in ("params.yaml", "fastdds_udp.xml", "snapshot.png"):
+        (out / name).write_text("the earlier run's")
+    (out / "notes.txt").write_text("mine")
+    (out / "logs" / "notes.txt").write_text("mine")
+
+
+def test_a_sim_over_a_run_s_folder_leaves_only_its_own_files(tmp_path, capsys):
+    """`sim --overwrite` over a folder of `mstrack run` kept its logs/ (and the Fast DDS
+    profile) beside the new record, as if they were the sim's; a file of the user's stays."""
+    out = tmp_path / "r"
+    _a_run_folder_of_four_nodes(out)
+    assert main(["sim", CONFIG, "--steps", "2", "--out", str(out), "--overwrite", "--quiet"]) == 0
+    names = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
+    assert names == [
+        "logs",
+        "logs/notes.txt",
+        "notes.txt",
+        "params.yaml",
+        "run.npz",
+        "summary.json",
+    ]
+    assert "the earlier run's" not in (out / "params.yaml").read_text()
+    (out / "logs" / "notes.txt").unlink()
+    (out / "logs" / "world.log").write_text("the earlier run's")
+    assert main(["sim", CONFIG, "--steps", "2", "--out", str(out), "--overwrite", "--quiet"]) == 0
+    assert not (out / "logs").exists()  # emptied of the earlier run's logs, it goes too
+
+
+def test_a_run_with_fewer_nodes_over_another_leaves_none_of_its_logs(tmp_path, monkeypatch):
+    """`run --overwrite --nodes 2` over a run of 4 nodes kept logs/sensor_2.log and
+    sensor_3.log (and the profile, the pictures) beside the new run's: the launcher removes
+    the earlier run's files before it starts a process, not only summary.json and run.npz."""
+    out = tmp_path / "r"
+    _a_run_folder_of_four_nodes(out)
+
+    def no_process(*args, **kwargs):
+        raise RuntimeError("the test starts no process")
+
+    monkeypatch.setattr("mstrack_world.launcher.subprocess.Popen", no_process)
+    options = RunOptions(overwrite=True, transport="shm")
+    with pytest.raises(RuntimeError, match="the test starts no process"):
+        launch(load_scenario(CONFIG, {"nodes": 2}), out, quiet=True, options=options)
+    names = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
+    # world.log: the new run's, opened for the world process that did not start
+    assert names == ["logs", "logs/notes.txt", "logs/world.log", "notes.txt", "params.yaml"]
+    assert (out / "logs" / "world.log").read_text() == ""
+
+
 @pytest.mark.parametrize("command", [["sim", CONFIG], ["sweep", "noise", CONFIG, "--seeds", "1"]])
 def test_a_key_given_by_two_sets_exits_2(command, tmp_path, capsys):
     """`--set steps=3.5 --set steps=4` ran 4 steps: the last --set won silently, and the

@@ -517,7 +517,12 @@ def _main(argv: list[str] | None) -> int:
         return EXIT_BAD_INPUT
     if args.command == "sim":
         from mstrack_world.reference_sim import simulate
-        from mstrack_world.run_record import write_parameters, write_run_or_rescue
+        from mstrack_world.run_record import (
+            PARAMETERS_FILE,
+            remove_earlier_run_files,
+            write_parameters,
+            write_run_or_rescue,
+        )
 
         def progress(k: int, total: int) -> None:
             if k == total:  # every step is recorded: a Ctrl-C must not lose the summary now
@@ -530,6 +535,8 @@ def _main(argv: list[str] | None) -> int:
             summary, arrays = simulate(scenario, progress, interruptible=True)
             where, why_not = write_run_or_rescue(out, summary, arrays)
             write_parameters(where, scenario)  # what `mstrack report` draws the run with
+            if why_not is None:  # a run's logs/ beside this record would pass for its own
+                remove_earlier_run_files(out, keep=(*RUN_FILES, PARAMETERS_FILE))
         except KeyboardInterrupt:  # before the first step ended, or while summarizing
             print(f"\nmstrack sim: interrupted; nothing written to {out}", file=sys.stderr)
             return EXIT_INTERRUPTED

@@ -30,7 +30,13 @@ import yaml
 
 from mstrack_msgs_py import wire
 from mstrack_world.domains import free_domain_id
-from mstrack_world.run_record import check_run_dir, recorded_run_files
+from mstrack_world.run_record import (
+    FASTDDS_PROFILE_FILE,
+    LOGS_FOLDER,
+    PARAMETERS_FILE,
+    check_run_dir,
+    remove_earlier_run_files,
+)
 from mstrack_world.scenario import Scenario
 
 STOP_GRACE_S = 10.0
@@ -415,7 +421,7 @@ def transport_environment(env: dict[str, str], transport: str, out_dir: Path) ->
     if transport == "udp" and not any(
         k in env for k in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
     ):
-        profile = out_dir / "fastdds_udp.xml"
+        profile = out_dir / FASTDDS_PROFILE_FILE
         profile.write_text(fastdds_udp_profile(["127.0.0.1"], ["127.0.0.1"]))
         env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile.resolve())
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
@@ -444,11 +450,10 @@ def launch(
     faults = options.faults or FaultPlan()
     check_run_dir(out_dir, options.overwrite)
     out_dir.mkdir(parents=True, exist_ok=True)
-    logs = out_dir / "logs"
+    remove_earlier_run_files(out_dir)  # a run held there: with options.overwrite
+    logs = out_dir / LOGS_FOLDER
     logs.mkdir(exist_ok=True)
-    for replaced in recorded_run_files(out_dir):  # with options.overwrite
-        (out_dir / replaced).unlink()
-    params_file = out_dir / "params.yaml"
+    params_file = out_dir / PARAMETERS_FILE
     write_parameter_file(scenario, params_file, out_dir, options)
     env = transport_environment(ros_environment(), transport, out_dir)
     group = ProcessGroup()

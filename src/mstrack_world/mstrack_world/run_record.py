@@ -248,6 +248,9 @@ def obstacle_and_source_metrics(arrays: dict[str, np.ndarray], scenario: Scenari
 RUN_FILES = ("summary.json", "run.npz")  # what write_run writes: a recorded run
 SWEEP_FILES = ("sweep.csv", "runs.csv", "sweep.png")  # what `mstrack sweep` writes
 REPORT_FILES = ("snapshot.png", "metrics.png", "run.gif")  # what `mstrack report` draws
+PARAMETERS_FILE = "params.yaml"  # the scenario a run ran (write_parameters; mstrack run)
+FASTDDS_PROFILE_FILE = "fastdds_udp.xml"  # mstrack run --transport udp's Fast DDS profile
+LOGS_FOLDER = "logs"  # mstrack run's process logs, one `*.log` each
 # the runs of a sweep that have ended, one JSON line each, appended as they end: an
 # interrupted sweep keeps them, and `--resume` runs only the others; removed once the
 # sweep's files are written
@@ -292,6 +295,29 @@ def check_run_dir(
             f"{out_dir} already holds {what} ({', '.join(held)}); choose another --out "
             "or pass --overwrite"
         )
+
+
+def remove_earlier_run_files(out_dir: str | Path, keep: tuple[str, ...] = ()) -> list[str]:
+    """Remove the files an earlier run left in `out_dir` but `keep` (the new run's, already
+    written): RUN_FILES, PARAMETERS_FILE, REPORT_FILES, FASTDDS_PROFILE_FILE and
+    LOGS_FOLDER/*.log (and LOGS_FOLDER once empty), so that they do not stand beside the
+    new run's files as if they were of it (an `--overwrite` with fewer nodes kept the extra
+    nodes' logs; `mstrack sim` over a run's folder kept its logs/). Never a bag (a run over
+    one is refused before) nor a file mstrack does not write. The names removed, in order."""
+    out = Path(out_dir)
+    removed = []
+    for name in (*RUN_FILES, PARAMETERS_FILE, *REPORT_FILES, FASTDDS_PROFILE_FILE):
+        if name not in keep and (out / name).is_file():
+            (out / name).unlink()
+            removed.append(name)
+    logs = out / LOGS_FOLDER
+    if LOGS_FOLDER not in keep and logs.is_dir():
+        for log in sorted(logs.glob("*.log")):
+            log.unlink()
+            removed.append(f"{LOGS_FOLDER}/{log.name}")
+        with contextlib.suppress(OSError):  # it holds something else
+            logs.rmdir()
+    return removed
 
 
 def unwritable_reason(out_dir: str | Path) -> str | None:
@@ -350,9 +376,9 @@ def write_parameters(out_dir: str | Path, scenario: Scenario) -> None:
     """DIR/params.yaml: the scenario the run ran, overrides applied (`mstrack run` writes
     one for its processes; `mstrack report` takes the field, radii and obstacles from it)."""
     out = Path(out_dir)
-    tmp = out / ".params.yaml.tmp"
+    tmp = out / f".{PARAMETERS_FILE}.tmp"
     tmp.write_text(yaml.safe_dump(scenario.ros_parameters(), sort_keys=False))
-    os.replace(tmp, out / "params.yaml")
+    os.replace(tmp, out / PARAMETERS_FILE)
 
 
 def _jsonable(value: Any) -> Any:

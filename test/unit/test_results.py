@@ -20,13 +20,14 @@ from mstrack_world.results import (
     _study_map,
     _study_record,
     cell_average_study,
+    check_study_seeds,
     main,
     nearest_node_bins,
     nees_by_nearest_node,
     speed_prior_study,
     wide_seed_check,
 )
-from mstrack_world.scenario import load_scenario
+from mstrack_world.scenario import ScenarioError, load_scenario
 from mstrack_world.sweep import SWEEPS, speed_values
 
 CONFIG = str(Path(__file__).resolve().parents[2] / "config" / "point_target.yaml")
@@ -297,3 +298,43 @@ def test_readme_counts_the_runs_of_make_results_in_its_committed_files():
     wide = json.loads((res / "wide_seed_check.json").read_text())
     runs += wide["seeds"][1] - wide["seeds"][0] + 1
     assert f"cell-average study: {runs:,} runs" in (root / "README.md").read_text()
+
+
+@pytest.mark.parametrize(
+    ("args", "free", "said"),
+    [
+        # seeds 1..2N and 2N+1..2N+W: 2N + W at most 2**31 - 1
+        (["--seeds", "1073741800"], None, "up to 2147483800, beyond the largest seed a run "),
+        (["--seeds", "1073741800"], None, "(world.seed); allowed: 2 x --seeds + --wide-seeds "),
+        (["--wide-seeds", "2147483640"], None, "--seeds 20 --wide-seeds 2147483640: its runs' "),
+        # 30 cases x 100 seeds at 256 x 200 steps + 4096 bytes a run: 165,888,000 bytes
+        (["--seeds", "100"], 160_000_000, "--seeds 100: 3000 runs (the largest study's 30 "),
+        (["--seeds", "100"], 160_000_000, "available now; allowed: at most 96 here"),
+    ],
+)
+def test_results_refuses_seeds_beyond_the_seed_range_or_the_memory(
+    args, free, said, tmp_path, monkeypatch, capsys
+):
+    """`make results SEEDS=N` ran the sweeps for hours before a study that cannot hold its
+    runs (30 N records of about 54 KB) or takes seeds beyond 2**31 - 1 failed; both are
+    refused before any run now, with exit 2."""
+    monkeypatch.setattr("mstrack_world.sweep.available_memory", lambda: free)
+    monkeypatch.setattr("mstrack_world.results.sweep", None)  # nothing may run
+    with pytest.raises(SystemExit) as stop:
+        main([*args, "--docs", str(tmp_path)])
+    assert stop.value.code == 2
+    assert said in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+def test_the_largest_study_counted_is_the_largest_study_run(monkeypatch):
+    """check_study_seeds counts 30 cases a seed, at 55,296 bytes a run of 200 steps: the
+    committed studies' largest (the cell-average and speed-prior studies' rows)."""
+    res = Path(__file__).resolve().parents[2] / "docs" / "results"
+    names = ("consistency", "process_noise_scan", "speed_prior_study", "cell_average_study")
+    assert max(len(json.loads((res / f"{n}.json").read_text())) for n in names) == 30
+    monkeypatch.setattr("mstrack_world.sweep.available_memory", lambda: 30 * 55_296)
+    check_study_seeds(CONFIG, 1, 2)
+    monkeypatch.setattr("mstrack_world.sweep.available_memory", lambda: 30 * 55_296 - 1)
+    with pytest.raises(ScenarioError, match=r"--seeds 1: 30 runs \(the largest study's 30 "):
+        check_study_seeds(CONFIG, 1, 2)

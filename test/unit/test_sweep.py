@@ -18,6 +18,7 @@ import pytest
 from helpers_processes import interrupt_after_progress
 
 import mstrack_world.sweep as sweep_module
+from mstrack_node.core.tracker import POLICIES
 from mstrack_world.cli import main
 from mstrack_world.core.world import disc_graph_connected
 from mstrack_world.run_record import PARTIAL_FILE, SWEEP_FILES, read_partial
@@ -285,7 +286,8 @@ def test_ctrl_c_in_a_sweep_ends_it_with_130_keeps_its_runs_and_resume_finishes_i
         start_new_session=True,
         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
     )
-    err = interrupt_after_progress(proc, " runs ")  # once a tenth of the runs has ended
+    assert proc.stderr.readline().startswith("sweep noise: 20 runs (5 values")  # its size
+    err = interrupt_after_progress(proc, "/20 runs ")  # once a tenth of the runs has ended
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     said = re.search(
@@ -526,3 +528,53 @@ def test_a_sweep_among_obstacles_writes_whether_its_nodes_kept_out_of_them(tmp_p
     )
     header = next(csv.reader(open(tmp_path / "free" / "runs.csv")))
     assert not {"collisions", "min_clearance_m"} & set(header)
+
+
+class _FewTasks(Task):
+    """Task, refusing to be made more than 10,000 times: a sweep that plans the tasks of a
+    seed count it should have refused fails at once instead of filling the memory."""
+
+    made = 0
+
+    def __post_init__(self) -> None:
+        type(self).made += 1
+        if type(self).made > 10_000:
+            raise AssertionError("the sweep planned its tasks before checking --seeds")
+
+
+@pytest.mark.parametrize(
+    ("seeds", "free", "said"),
+    [
+        # seeds 1..N: beyond 2**31 - 1 no run could take its seed
+        ("3000000000", None, "--seeds 3000000000: its runs' seeds would go up to 3000000000, "),
+        ("2147483648", None, "beyond the largest seed a run takes, 2147483647 (world.seed)"),
+        # 5 values x 2 policies x 1000 seeds at 2 KiB a run need 20,480,000 bytes
+        ("1000", 20_000_000, "--seeds 1000: 10000 runs (5 values x 2 policies x 1000 seeds) "),
+        ("1000", 20_000_000, "more than the 0.0186 GiB available now; allowed: at most 976 here"),
+    ],
+)
+def test_a_seed_count_beyond_the_seeds_or_the_memory_exits_2_before_planning(
+    seeds, free, said, tmp_path, monkeypatch, capsys
+):
+    """`--seeds 3000000000` planned its 15e9 tasks before the first run and said nothing
+    (under a 3 GB limit: a MemoryError traceback after 104 s; without one, the machine's
+    memory filled); now a count the seed range or the memory cannot hold is refused."""
+    monkeypatch.setattr(sweep_module, "Task", _FewTasks)
+    monkeypatch.setattr(sweep_module, "available_memory", lambda: free)
+    args = ["--seeds", seeds, "--policy", "paper", "static", "--out", str(tmp_path / "sw")]
+    assert main(["sweep", "noise", CONFIG, *args]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("mstrack sweep: error: --seeds ") and said in line, line
+    assert not (tmp_path / "sw").exists()
+    # what it says fits does (`make results` sweeps 240 seeds of 5 policies)
+    sweep_module.plan_values("noise", CONFIG, 976, ["paper", "static"])
+    monkeypatch.setattr(sweep_module, "available_memory", lambda: None)  # unknown: not refused
+    sweep_module.plan_values("noise", CONFIG, 240, list(POLICIES))
+
+
+def test_a_sweep_says_how_many_runs_it_makes_before_it_plans_them(tmp_path, capsys):
+    """A long sweep was silent until its first batch ended (1e6 seeds: minutes of
+    planning); it now says its size first."""
+    sweep("noise", CONFIG, 1, ["paper"], tmp_path, jobs=1, overrides={"steps": 2})
+    first = capsys.readouterr().err.splitlines()[0]
+    assert first == "sweep noise: 5 runs (5 values x 1 policy x 1 seed) on 1 worker", first

@@ -600,7 +600,7 @@ def _sweep(args: argparse.Namespace) -> int:
         SWEEPS,
         SweepInterruptedError,
         SweepWorkerError,
-        plan_tasks,
+        plan_values,
         sweep,
     )
 
@@ -618,7 +618,7 @@ def _sweep(args: argparse.Namespace) -> int:
         if args.resume and args.out is None:
             raise ScenarioError("--resume: name the folder of the interrupted sweep with --out DIR")
         overrides = _overrides(args)
-        plan_tasks(args.kind, args.config, args.seeds, policies, overrides)
+        plan_values(args.kind, args.config, args.seeds, policies, overrides)
         out = _output_dir(args, "sweep")
     except ScenarioError as exc:
         print(f"mstrack sweep: error: {exc}", file=sys.stderr)

@@ -36,8 +36,18 @@ from mstrack_world.core.evaluation import (
     pooled_mean_interval,
     step_interval,
 )
-from mstrack_world.scenario import Scenario, load_scenario
-from mstrack_world.sweep import SWEEPS, Task, execute, mean_ci, speed_values, sweep
+from mstrack_world.scenario import Scenario, ScenarioError, load_scenario
+from mstrack_world.sweep import (
+    LARGEST_SEED,
+    SWEEPS,
+    Task,
+    check_seed_memory,
+    check_seed_range,
+    execute,
+    mean_ci,
+    speed_values,
+    sweep,
+)
 
 START = "<!-- GENERATED:START (make results) -->"
 END = "<!-- GENERATED:END -->"
@@ -67,6 +77,37 @@ PROCESS_NOISE_SCAN = (0.0, 0.001, 0.003, 0.005, 0.01, 0.02, 0.05)
 NEAREST_NODE_BINS_M = (0.0, 2.0, 4.0, 7.0, 12.0, float("inf"))
 # the policies of the speed-prior study: the three that the fast-target claim compares
 SPEED_PRIOR_POLICIES = ("paper", "static", "greedy")
+# what a study holds of each run until it is tabulated (`_study_record`): 8 lists of a
+# float a step (32 bytes each in a list) and the summary's figures (measured: 54,169 bytes
+# for 200 steps of config/point_target.yaml)
+STUDY_BYTES_PER_STEP = 8 * 32
+STUDY_BYTES_PER_RUN = 4096
+
+
+def check_study_seeds(config: str, seeds: int, wide_seeds: int) -> None:
+    """ScenarioError unless the studies' seeds (1..2N, then 2N+1..2N+W) stay within the
+    seed range and the runs of the largest study (and of the many-seed check) fit into
+    the memory available."""
+    base = load_scenario(config)
+    record = STUDY_BYTES_PER_STEP * base.world["steps"] + STUDY_BYTES_PER_RUN
+    arms = len(speed_values(base)) * len(SPEED_PRIOR_POLICIES) * max(2, len(CELL_AVERAGES))
+    per_seed = max(len(POLICIES) + len(FILTER_VARIANTS), 2 * len(PROCESS_NOISE_SCAN), arms)
+    both = f"--seeds {seeds} --wide-seeds {wide_seeds}"
+    check_seed_range(
+        f"--seeds {seeds}" if 2 * seeds > LARGEST_SEED - 2 else both,
+        2 * seeds + wide_seeds,
+        f"2 x --seeds + --wide-seeds at most {LARGEST_SEED}",
+    )
+    check_seed_memory(
+        f"--seeds {seeds}",
+        per_seed * seeds,
+        per_seed,
+        record,
+        f"the largest study's {per_seed} cases x {seeds} seed{'s' * (seeds != 1)}, of {both}",
+    )
+    check_seed_memory(
+        f"--wide-seeds {wide_seeds}", wide_seeds, 1, record, f"the many-seed check of {both}"
+    )
 
 
 def _study_runs(tasks: list[Task]) -> list[tuple[int, dict[str, Any]]]:
@@ -555,6 +596,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.seeds < 2 or args.wide_seeds < 2:
         ap.error(f"--seeds {args.seeds} --wide-seeds {args.wide_seeds}: both must be at least 2")
+    try:
+        check_study_seeds(args.config, args.seeds, args.wide_seeds)
+    except ScenarioError as exc:
+        ap.error(str(exc))
     start = time.monotonic()
     res = args.docs / "results"
     res.mkdir(parents=True, exist_ok=True)

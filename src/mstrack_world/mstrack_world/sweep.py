@@ -38,7 +38,13 @@ import numpy as np
 from scipy.stats import t as student_t
 
 from mstrack_world.run_record import PARTIAL_FILE, SWEEP_FILES, read_partial
-from mstrack_world.scenario import Scenario, ScenarioError, load_run_scenario, load_scenario
+from mstrack_world.scenario import (
+    WORLD_PARAMETERS,
+    Scenario,
+    ScenarioError,
+    load_run_scenario,
+    load_scenario,
+)
 
 MEASURES: tuple[tuple[str, str], ...] = (
     ("active_nodes_mean", "active nodes (mean per step)"),
@@ -55,6 +61,11 @@ OBSTACLE_EXTRA = ("collisions", "min_clearance_m")
 # runs a worker steps together: stepping 20 seeds of config/point_target.yaml at once takes
 # half the CPU time of stepping them one by one (README, "Performance")
 BATCH_RUNS = 20
+# the largest seed a run takes (world.seed's range): seeds 1..N need N at most this
+LARGEST_SEED = int(next(spec.high for spec in WORLD_PARAMETERS if spec.name == "seed"))
+# what a sweep holds of each run until its files are written: its task, its key and its
+# measures (measured: 0.9-1.2 KiB a run of config/point_target.yaml, 100,000 seeds)
+SWEEP_BYTES_PER_RUN = 2048
 
 
 @dataclass(frozen=True)
@@ -187,16 +198,57 @@ def task_batches(tasks: list[Task], jobs: int, largest: int = BATCH_RUNS) -> lis
     return [b for _, b in sorted(batches, key=lambda cb: cb[0])]
 
 
-def plan_tasks(
+def available_memory() -> int | None:
+    """Bytes of memory a process can still take without swapping (MemAvailable of
+    /proc/meminfo, else the free physical pages), or None where neither is known."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def check_seed_range(option: str, last_seed: int, allowed: str) -> None:
+    """ScenarioError naming `option` (and what is `allowed`) if its runs' seeds, the highest
+    `last_seed`, go beyond LARGEST_SEED."""
+    if last_seed > LARGEST_SEED:
+        raise ScenarioError(
+            f"{option}: its runs' seeds would go up to {last_seed}, beyond the largest seed "
+            f"a run takes, {LARGEST_SEED} (world.seed); allowed: {allowed}"
+        )
+
+
+def check_seed_memory(
+    option: str, runs: int, runs_per_seed: int, bytes_per_run: int, what: str
+) -> None:
+    """ScenarioError naming `option` if its `runs` runs (`what` they are), at
+    `bytes_per_run` each until their results are written, need more memory than is
+    available; the message gives the most seeds that fit."""
+    free = available_memory()
+    need = runs * bytes_per_run
+    if free is not None and need > free:
+        gib = 2.0**30
+        raise ScenarioError(
+            f"{option}: {runs} runs ({what}) need about {need / gib:.3g} GiB of memory until "
+            f"their results are written ({bytes_per_run} bytes a run), more than the "
+            f"{free / gib:.3g} GiB available now; allowed: at most "
+            f"{free // (runs_per_seed * bytes_per_run)} here"
+        )
+
+
+def plan_values(
     kind: str,
     config: str,
     seeds: int,
     policies: list[str],
     overrides: dict[str, Any] | None = None,
-) -> tuple[list[SweepValue], list[Task]]:
-    """The values and tasks of a sweep; ScenarioError on a bad kind, an override of what the
-    sweep sets itself (the swept parameters, seed, policy) or a scenario any value makes
-    invalid (checked before anything runs)."""
+) -> list[SweepValue]:
+    """The values of a sweep, with every check `plan_tasks` makes, without its tasks."""
     if kind not in SWEEPS:
         raise ScenarioError(f"sweep kind {kind!r}: unknown; allowed: {', '.join(SWEEPS)}")
     if seeds < 1:
@@ -230,20 +282,66 @@ def plan_tasks(
             raise ScenarioError(
                 f"--set {key}: a sweep sets the {key} of each run itself; allowed: {own}"
             )
-    tasks = []
-    for vi, value in enumerate(values):
-        merged = {**(overrides or {}), **value.overrides}
+    for value in values:
         for policy in policies:
             try:  # validates before running
-                load_scenario(config, {**merged, "policy": policy})
+                load_scenario(config, {**(overrides or {}), **value.overrides, "policy": policy})
             except ScenarioError as exc:
                 sets = ", ".join(f"{k}={v}" for k, v in value.overrides.items())
                 raise ScenarioError(
                     f"{kind} sweep, value {value.x:g} ({sets}), policy {policy}: {exc}"
                 ) from None
+    # a count beyond these used to be taken: the tasks filled the memory (3e9 seeds: a
+    # MemoryError after 104 s under a 3 GB limit) before any run or any word
+    per_seed = len(values) * len(policies)
+    check_seed_range(f"--seeds {seeds}", seeds, f"at most {LARGEST_SEED}")
+    check_seed_memory(
+        f"--seeds {seeds}",
+        per_seed * seeds,
+        per_seed,
+        SWEEP_BYTES_PER_RUN,
+        sweep_size(values, policies, seeds),
+    )
+    return values
+
+
+def sweep_size(values: list[SweepValue], policies: list[str], seeds: int) -> str:
+    """'V values x P policies x N seeds'."""
+    return (
+        f"{len(values)} value{'s' * (len(values) != 1)} x {len(policies)} "
+        f"polic{'ies' if len(policies) != 1 else 'y'} x {seeds} seed{'s' * (seeds != 1)}"
+    )
+
+
+def plan_tasks(
+    kind: str,
+    config: str,
+    seeds: int,
+    policies: list[str],
+    overrides: dict[str, Any] | None = None,
+) -> tuple[list[SweepValue], list[Task]]:
+    """The values and tasks of a sweep; ScenarioError on a bad kind, an override of what the
+    sweep sets itself (the swept parameters, seed, policy), a scenario any value makes
+    invalid, or a seed count beyond the seeds or the memory (checked before anything runs)."""
+    values = plan_values(kind, config, seeds, policies, overrides)
+    return values, sweep_tasks(config, values, policies, seeds, overrides)
+
+
+def sweep_tasks(
+    config: str,
+    values: list[SweepValue],
+    policies: list[str],
+    seeds: int,
+    overrides: dict[str, Any] | None = None,
+) -> list[Task]:
+    """The tasks of checked values (`plan_values`): every value, policy and seed 1..N."""
+    tasks = []
+    for vi, value in enumerate(values):
+        merged = {**(overrides or {}), **value.overrides}
+        for policy in policies:
             for seed in range(1, seeds + 1):
                 tasks.append(Task(len(tasks), config, merged, vi, policy, seed))
-    return values, tasks
+    return tasks
 
 
 def _progress(done: int, total: int, start: float, before: int) -> None:
@@ -532,9 +630,18 @@ def sweep(
     (without, it is started afresh). SweepInterruptedError on Ctrl-C, SweepWorkerError when
     a worker dies, before all runs have ended: then the three files are not written and
     PARTIAL_FILE keeps the runs that ended. Once the files are written it is removed."""
-    values, tasks = plan_tasks(kind, config, seeds, policies, overrides)
+    values = plan_values(kind, config, seeds, policies, overrides)
     jobs = jobs if jobs is not None else (os.cpu_count() or 1)
     start = time.monotonic()
+    if progress:  # a long sweep takes a while to plan before its first run ends
+        runs = len(values) * len(policies) * seeds
+        print(
+            f"sweep {kind}: {runs} runs ({sweep_size(values, policies, seeds)}) on {jobs} "
+            f"worker{'s' * (jobs != 1)}",
+            file=sys.stderr,
+            flush=True,
+        )
+    tasks = sweep_tasks(config, values, policies, seeds, overrides)
     out.mkdir(parents=True, exist_ok=True)
     partial = out / PARTIAL_FILE
     kept = read_partial(partial) if resume else {}

@@ -504,3 +504,48 @@ def test_a_rejoin_the_run_does_not_show_is_named():
     assert rejoins_not_taken(plan, summary) == [(2, 19)]  # 3 was never killed: not counted
     assert rejoins_not_taken(plan, {"rejoined_nodes": [1, 2]}) == []
     assert rejoins_not_taken(plan, {"rejoined_nodes": [], "joined_late": [1, 2]}) == []
+
+
+@pytest.mark.parametrize("command", ["run", "sim"])
+def test_the_logs_of_a_run_that_recorded_nothing_are_kept_without_overwrite(
+    command, tmp_path, capsys, monkeypatch
+):
+    """A run that failed leaves only its logs, its one account of what went wrong: a new
+    run there without --overwrite is refused (they were removed, or overwritten name by
+    name), with --overwrite they go; a default folder holding them is passed over."""
+    out = tmp_path / "failed"
+    (out / "logs").mkdir(parents=True)
+    for name in ("world", "sensor_0", "sensor_5"):
+        (out / "logs" / f"{name}.log").write_text("why it failed")
+    code = main([command, CONFIG, "--nodes", "4", "--steps", "2", "--out", str(out), "--quiet"])
+    assert code == 2
+    assert _error_line(capsys) == (
+        f"mstrack {command}: error: {out} already holds a run (logs/: 3 logs of an earlier "
+        "run); choose another --out or pass --overwrite"
+    )
+    assert sorted(p.name for p in (out / "logs").iterdir()) == [
+        "sensor_0.log",
+        "sensor_5.log",
+        "world.log",
+    ]
+    config = str(Path(CONFIG).resolve())
+    monkeypatch.chdir(tmp_path)
+    default = Path("runs") / f"{Path(CONFIG).stem}-{command}"
+    (default / "logs").mkdir(parents=True)
+    (default / "logs" / "world.log").write_text("why it failed")
+    if command == "run":
+        monkeypatch.setattr(
+            "mstrack_world.launcher.launch",
+            lambda scenario, out_dir, quiet, options: seen.append(out_dir) or 0,
+        )
+    seen = []
+    assert main([command, config, "--nodes", "4", "--steps", "2", "--quiet"]) == 0
+    chosen = seen[0] if seen else default.with_name(default.name + "-2")
+    assert Path(chosen) == default.with_name(default.name + "-2")
+    assert (default / "logs" / "world.log").read_text() == "why it failed"
+    if command == "sim":
+        assert (chosen / "summary.json").exists()
+        assert (
+            main(["sim", config, "--steps", "2", "--out", str(out), "--overwrite", "--quiet"]) == 0
+        )
+        assert not (out / "logs").exists()

@@ -27,6 +27,7 @@ with quiet_interrupt_while_starting("mstrack", 130):
         SWEEP_FILES,
         ExistingRunError,
         check_run_dir,
+        held_run_files,
         read_partial,
         recorded_run_files,
         unwritable_reason,
@@ -364,9 +365,17 @@ def _output_dir(args: argparse.Namespace, mode: str) -> Path:
     if args.out is None:
         default = out = Path("runs") / name
         k = 2
-        # a folder with an interrupted sweep's runs is not free either
-        held = (*names, PARTIAL_FILE) if sweep else names
-        while recorded_run_files(out, held) and not args.overwrite:
+
+        def holds(folder: Path) -> list[str]:
+            # a folder with an interrupted sweep's runs is not free either, nor one with
+            # the logs of a run that recorded nothing
+            return (
+                recorded_run_files(folder, (*names, PARTIAL_FILE))
+                if sweep
+                else held_run_files(folder)
+            )
+
+        while holds(out) and not args.overwrite:
             out, k = default.with_name(f"{name}-{k}"), k + 1
     else:
         out = args.out

@@ -283,12 +283,31 @@ def recorded_run_files(out_dir: str | Path, names: tuple[str, ...] = RUN_FILES) 
     return [name for name in names if (Path(out_dir) / name).exists()]
 
 
+def earlier_run_logs(out_dir: str | Path) -> list[str]:
+    """The process logs (LOGS_FOLDER/*.log) an earlier `mstrack run` left in `out_dir`."""
+    logs = Path(out_dir) / LOGS_FOLDER
+    return [f"{LOGS_FOLDER}/{p.name}" for p in sorted(logs.glob("*.log"))] if logs.is_dir() else []
+
+
+def held_run_files(out_dir: str | Path) -> list[str]:
+    """What of an earlier run `out_dir` holds that a new run would replace: its RUN_FILES,
+    and the logs of one that recorded nothing (a run that failed: its only account)."""
+    held = recorded_run_files(out_dir)
+    logs = earlier_run_logs(out_dir)
+    if logs:
+        held.append(
+            f"{LOGS_FOLDER}/: {len(logs)} log{'s' if len(logs) > 1 else ''} of an earlier run"
+        )
+    return held
+
+
 def check_run_dir(
     out_dir: str | Path, overwrite: bool, names: tuple[str, ...] = RUN_FILES, what: str = "a run"
 ) -> None:
-    """ExistingRunError if `out_dir` holds any of `names` (`what` they are) and `overwrite`
-    is false: nothing recorded is replaced unless asked for."""
-    held = recorded_run_files(out_dir, names)
+    """ExistingRunError if `out_dir` holds any of `names` (`what` they are; for a run, also
+    an earlier run's logs) and `overwrite` is false: nothing recorded is replaced unless
+    asked for."""
+    held = held_run_files(out_dir) if names == RUN_FILES else recorded_run_files(out_dir, names)
     if held and not overwrite:
         raise ExistingRunError(
             f"{out_dir} already holds {what} ({', '.join(held)}); choose another --out "
@@ -309,13 +328,12 @@ def remove_earlier_run_files(out_dir: str | Path, keep: tuple[str, ...] = ()) ->
         if name not in keep and (out / name).is_file():
             (out / name).unlink()
             removed.append(name)
-    logs = out / LOGS_FOLDER
-    if LOGS_FOLDER not in keep and logs.is_dir():
-        for log in sorted(logs.glob("*.log")):
-            log.unlink()
-            removed.append(f"{LOGS_FOLDER}/{log.name}")
-        with contextlib.suppress(OSError):  # it holds something else
-            logs.rmdir()
+    if LOGS_FOLDER not in keep:
+        for log in earlier_run_logs(out):
+            (out / log).unlink()
+            removed.append(log)
+        with contextlib.suppress(OSError):  # it holds something else, or is not there
+            (out / LOGS_FOLDER).rmdir()
     return removed
 
 

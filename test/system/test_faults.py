@@ -27,7 +27,14 @@ from helpers_processes import (
     wait_for_text,
 )
 
-from mstrack_world.launcher import FaultPlan, clean_shared_memory, orphan_port_files
+from mstrack_node.sensor_node import TEARDOWN_LIMIT_S
+from mstrack_world.launcher import (
+    FaultPlan,
+    ProcessGroup,
+    clean_shared_memory,
+    late_exits,
+    orphan_port_files,
+)
 
 pytestmark = pytest.mark.system
 
@@ -186,7 +193,7 @@ def test_bad_scenario_files_exit_2_with_one_message(command, text, named, tmp_pa
 STUCK_TEARDOWN = """
 import sys, time
 import {module} as process
-process.TEARDOWN_LIMIT_S = 1.0
+process.TEARDOWN_LIMIT_S = {limit_s}
 process.{node_class}.destroy_node = lambda self: time.sleep(120)  # a teardown that never ends
 sys.exit(process.main(sys.argv))
 # {marker}
@@ -200,7 +207,7 @@ def _stop_a_stuck_teardown(
     SIGINT it once it catches the stop signals and 2 s later, once it is up (a stop before
     that is torn down the same way): (exit code, stderr, seconds from the SIGINT to the exit)."""
     marker = f"stuck-teardown-{tmp_path.name}"
-    script = STUCK_TEARDOWN.format(module=module, node_class=node_class, marker=marker)
+    script = STUCK_TEARDOWN.format(module=module, node_class=node_class, marker=marker, limit_s=1.0)
     proc = subprocess.Popen(
         [sys.executable, "-c", script, "--ros-args", "--params-file", CONFIG, *ros_args],
         stderr=subprocess.PIPE,
@@ -230,6 +237,40 @@ def test_a_stuck_teardown_ends_the_sensor_process_with_its_stacks(tmp_path):
     assert "<lambda>" in err and "Timeout" in err, err
     assert waited < 20.0
     assert not orphan_shm_segments(), "the test cleans the segments the exit leaves"
+
+
+def test_the_launchers_stop_lets_a_stuck_teardown_print_its_stacks_before_any_sigkill(tmp_path):
+    """mstrack run stops its processes with SIGINT and SIGKILLs those still alive
+    STOP_GRACE_S later. A sensor process whose teardown hangs ends itself TEARDOWN_LIMIT_S
+    (15 s) after its teardown began, with every thread's stack in its log, and is told of
+    as a watchdog's exit. With STOP_GRACE_S 10 s the SIGKILL came first: no stacks."""
+    marker = f"stuck-teardown-{tmp_path.name}"
+    script = STUCK_TEARDOWN.format(
+        module="mstrack_node.sensor_node",
+        node_class="SensorNode",
+        marker=marker,
+        limit_s=TEARDOWN_LIMIT_S,  # the real one
+    )
+    log = tmp_path / "sensor_0.log"
+    command = [sys.executable, "-c", script, "--ros-args", "--params-file", CONFIG]
+    try:
+        with open(log, "w") as out:
+            proc = subprocess.Popen(
+                [*command, "-p", "node_id:=0"], stdout=out, stderr=subprocess.STDOUT
+            )
+        group = ProcessGroup(sensors=[proc], owners=[0], log_paths={proc.pid: log})
+        assert wait_for_stop_handlers(proc, timeout_s=60), "it never caught SIGINT and SIGTERM"
+        time.sleep(2.0)
+        group.stop()  # as mstrack run stops its processes
+    finally:
+        kill_leftovers(marker)
+        subprocess.run([str(VENV_BIN / "fastdds"), "shm", "clean"], capture_output=True)
+    assert proc not in group.forced, "SIGKILLed before its watchdog printed the stacks"
+    assert proc.returncode == 1
+    text = log.read_text()
+    assert "<lambda>" in text and "Timeout (0:00:15)" in text, text[-3000:]
+    (line,) = late_exits(group, per=1, n=1)
+    assert "exited with code 1 (as a node's teardown watchdog ends it" in line, line
 
 
 # the process started again says hello once it has discovered the world, which takes up to

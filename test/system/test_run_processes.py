@@ -21,6 +21,8 @@ from helpers_processes import (
     wait_for_text,
 )
 
+from mstrack_world.launcher import STOP_GRACE_S
+
 pytestmark = pytest.mark.system
 
 CONFIG = "config/point_target.yaml"
@@ -408,6 +410,7 @@ def test_a_second_stop_signal_does_not_cut_the_stop_short(second, run_dir):
             proc.communicate()
     assert proc.returncode == 130, err
     assert "already stopping every process" in err, err
-    assert f"(pid {stalled}) did not stop within 10 s of SIGINT and was killed" in err, err
+    killed = f"(pid {stalled}) did not stop within {STOP_GRACE_S:g} s of SIGINT and was killed"
+    assert killed in err, err
     assert not processes_mentioning(str(run_dir)), "processes of the run survived"
     assert f"wrote {run_dir / 'summary.json'}" in out, out

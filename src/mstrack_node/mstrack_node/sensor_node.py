@@ -57,6 +57,7 @@ with quiet_interrupt_while_starting("sensor_node", 0):
         shadowed_command_line_parameters,
     )
     from mstrack_node.stop_signal import (
+        TEARDOWN_LIMIT_S,
         StopRequest,
         add_stop_with_parent_argument,
         followed_parent,
@@ -70,12 +71,6 @@ LINGER_S = 0.3  # a node keeps spinning this long after the end of the run
 # puts it back in the world's wait set, so one too slow to ever be in time costs at most
 # this many deadlines
 LATE_HELLOS = 5
-# longest teardown (nodes destroyed, rclpy shut down, interpreter exit) once the process
-# stops; past it the process prints every thread's stack to stderr and exits with code 1
-# rather than hang (one CI run saw a group of sensor nodes in a network namespace not exit
-# within 30 s of the end of its run; Fast DDS 2.14 can deadlock at teardown, README "One node
-# by hand"); the world node and the recorder use it too
-TEARDOWN_LIMIT_S = 15.0
 WORLD_WATCH_PERIOD_S = 0.5  # how often a node checks that its world is still there
 # a world that is up (its downlink matched) without this node's observation topic this
 # long: the node says so (node_id not among the world's nodes?) instead of waiting silently

@@ -24,6 +24,13 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.signals import SignalHandlerOptions
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+# longest teardown (nodes destroyed, rclpy shut down, interpreter exit) once the process
+# stops; past it the process prints every thread's stack to stderr and exits with code 1
+# rather than hang (one CI run saw a group of sensor nodes in a network namespace not exit
+# within 30 s of the end of its run; Fast DDS 2.14 can deadlock at teardown, README "One node
+# by hand"); the sensor and world nodes, the recorder and the introspection tools use it, and
+# mstrack run waits longer than this before it SIGKILLs a process (launcher.STOP_GRACE_S)
+TEARDOWN_LIMIT_S = 15.0
 
 
 class RosArgumentsError(ValueError):

@@ -29,11 +29,18 @@ import numpy as np
 import yaml
 
 from mstrack_msgs_py import wire
+from mstrack_node.stop_signal import TEARDOWN_LIMIT_S
 from mstrack_world.domains import free_domain_id
 from mstrack_world.run_record import check_run_dir, recorded_run_files
 from mstrack_world.scenario import Scenario
 
-STOP_GRACE_S = 10.0
+# how long a process may take to end after the launcher's SIGINT before it is SIGKILLed: a
+# process whose teardown hangs ends itself TEARDOWN_LIMIT_S after its teardown began,
+# printing every thread's stack into its log first (the only trace of the hang); 5 s more
+# for what comes before the teardown (a sensor's last spin slice and linger, the world
+# writing its record) on a loaded machine. At 10 s the SIGKILL came first and the log had
+# no stacks.
+STOP_GRACE_S = TEARDOWN_LIMIT_S + 5.0
 
 
 def ros_environment(base: dict[str, str] | None = None) -> dict[str, str]:

@@ -76,7 +76,7 @@ def test_ten_percent_killed_at_random_steps_and_an_active_node_restarted(run_dir
     np.testing.assert_array_equal(arrays["nodes"][back, 12], arrays["nodes"][dead[0], 12])
     for i in random_kills:
         assert not alive[-1, i]
-    assert "killing sensor process of node 12" not in res.stderr  # --quiet
+    assert "sensor process of node 12 (SIGKILL)" not in res.stderr  # --quiet
 
 
 def test_lossy_radio_keeps_connectivity_and_matches_sim(run_dir, tmp_path):
@@ -118,24 +118,43 @@ def test_the_end_of_a_run_does_not_wait_for_a_killed_nodes_acknowledgement(run_d
 def test_world_killed_mid_run_exits_non_zero_naming_the_world(run_dir):
     """SIGKILL of the world at step 10: the sensors get no more downlinks (they hold still),
     `mstrack run` stops them and exits 1 with a message naming the world process; once they
-    have all ended it removes the Fast DDS port files they left, young as they are."""
+    have all ended it removes the Fast DDS port files they left, young as they are. The kill
+    and the world's end name one step, the one the world died in (they said "killing the
+    world at step 10", then "killed by signal SIGKILL at step 13")."""
     res = mstrack(
         "run", CONFIG, "--nodes", "9", "--steps", "100000", "--kill", "world@10",
         "--out", str(run_dir),
     )  # fmt: skip
     assert res.returncode == 1, res.stderr
     assert "the world process" in res.stderr and "SIGKILL" in res.stderr, res.stderr
-    killed = re.search(r"killing the world \(SIGKILL\) at step (\d+)\n", res.stderr)
+    killed = re.search(r"killed the world \(SIGKILL\) at step (\d+)", res.stderr)
     ended = re.search(r"the world process \(pid \d+\) killed by signal SIGKILL at step (\d+) of "
                       r"100000;", res.stderr)  # fmt: skip
     assert killed and ended, res.stderr
-    assert 10 <= int(killed.group(1)) <= int(ended.group(1)), res.stderr  # not before step 10
+    assert 10 <= int(killed.group(1)) == int(ended.group(1)), res.stderr  # not before step 10
     for log in (run_dir / "logs").glob("sensor_*.log"):
         assert "Traceback" not in log.read_text(), log
     first_port = 7400 + 250 * int(os.environ["ROS_DOMAIN_ID"])
     domain_ports = [f"fastrtps_port{port}" for port in range(first_port, first_port + 250)]
     left = orphan_port_files(min_age_s=float("inf"), ended=domain_ports)  # unmapped, any age
     assert not left, f"Fast DDS port files of the run's domain left: {sorted(left)}"
+
+
+def test_the_fault_plan_names_every_node_of_a_process_it_kills_or_starts_again(run_dir):
+    """With --nodes-per-process 2, --kill 3@5 kills the process of nodes 2 and 3 and
+    --rejoin 3@10 starts it again; a --rejoin of node 0, whose process runs, does nothing.
+    Each message named node 3 (or 0) alone, as if the other node of the process lived on."""
+    res = mstrack(
+        "run", CONFIG, "--nodes", "4", "--nodes-per-process", "2", "--steps", "200",
+        "--kill", "3@5", "--rejoin", "3@10", "--rejoin", "0@12", "--out", str(run_dir),
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert re.search(r"killed the sensor process of nodes 2-3 \(SIGKILL\) at step \d+", res.stderr)
+    assert re.search(r"starting the process of nodes 2-3 again at step \d+", res.stderr)
+    assert "--rejoin 0@12: the process of nodes 0-1 is running at step " in res.stderr
+    assert "of node 3 " not in res.stderr and "of node 0 " not in res.stderr, res.stderr
+    summary, _ = _load(run_dir)
+    assert {2, 3} <= set(summary["failed_nodes"]), summary["failed_nodes"]
 
 
 @pytest.mark.parametrize(

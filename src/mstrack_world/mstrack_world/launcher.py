@@ -431,6 +431,7 @@ def transport_environment(env: dict[str, str], transport: str, out_dir: Path) ->
 
 OBSERVER_LINGER_S = 0.5  # after the world ends, for its last messages to reach the observers
 CLEAN_EXIT_SETTLE_S = 0.2  # for the world's line of its last step, when a sensor exits with 0
+WORLD_EOF_WAIT_S = 2.0  # for the last lines of a world the fault plan killed
 
 
 def launch(
@@ -610,7 +611,9 @@ def _process_nodes(first: int, per: int, n: int) -> range:
 
 
 def _node_ids(first: int, per: int, n: int) -> str:
-    return f"node {first}" if per == 1 else f"nodes {first}-{_process_nodes(first, per, n)[-1]}"
+    """`node 3`, or `nodes 2-3`: the ids of the sensor process whose first node is `first`."""
+    last = _process_nodes(first, per, n)[-1]
+    return f"node {first}" if last == first else f"nodes {first}-{last}"
 
 
 def _start_observers(
@@ -734,37 +737,49 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
         except queue.Empty:
             pass
 
+    def planned(at: int) -> str:
+        return "" if step == at else f" (planned for step {at})"
+
     while True:
         take_lines(0.1)
         _check_observers(group, step)
         for at in sorted(k for k in faults.kills if k <= step and k not in done_kills):
             done_kills.add(at)
             for i in faults.kills[at]:
-                group.note_port_files()
                 if i < 0:
-                    say(f"mstrack run: killing the world (SIGKILL) at step {step}")
-                    group.world.kill()
+                    _kill(group, group.world)
+                    # told once the lines it printed before the signal landed are read, with
+                    # the step it died in: the step seen before the kill was told, and the
+                    # world's end one or more steps later ("at step 10", then "at step 13")
+                    end = time.monotonic() + WORLD_EOF_WAIT_S
+                    while not eof and time.monotonic() < end:
+                        take_lines(0.1)
+                    say(f"mstrack run: killed the world (SIGKILL) at step {step}{planned(at)}")
                     continue
                 p = i // per
                 if group.sensors[p].poll() is None:
-                    say(f"mstrack run: killing sensor process of node {i} (SIGKILL) at step {step}")
-                    group.sensors[p].kill()
-                    group.sensors[p].wait()
+                    _kill(group, group.sensors[p])
+                    ids = _node_ids(group.owners[p], per, n)
+                    say(
+                        f"mstrack run: killed the sensor process of {ids} (SIGKILL) at step "
+                        f"{step}{planned(at)}"
+                    )
                     reported.add(p)
                     group.tell_world_absent(_process_nodes(group.owners[p], per, n))
         for at in sorted(k for k in faults.rejoins if k <= step and k not in done_rejoins):
             done_rejoins.add(at)
             for i in faults.rejoins[at]:
                 p = i // per
+                ids = _node_ids(group.owners[p], per, n)
                 if group.sensors[p].poll() is not None:
                     attempts[p] = attempts.get(p, 0) + 1
                     first = group.owners[p]
-                    say(f"mstrack run: starting the process of node {i} again at step {step}")
+                    say(f"mstrack run: starting the process of {ids} again at step {step}")
                     group.sensors[p] = start_sensor(first, min(per, n - first), attempts[p])
                     reported.discard(p)
                 else:  # the plan did not do what it says: told even with --quiet
                     print(
-                        f"\rmstrack run: --rejoin {i}@{at}: the process of node {i} is running "
+                        f"\rmstrack run: --rejoin {i}@{at}: the process of {ids} is running "
                         f"at step {step}; nothing to start again",
                         file=sys.stderr,
                     )
@@ -822,6 +837,16 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                 file=sys.stderr,
             )
             return 1
+
+
+def _kill(group: ProcessGroup, proc: subprocess.Popen) -> None:
+    """SIGKILL `proc` for the fault plan: stopped (SIGSTOP) first, so that it is killed in the
+    step it is in while the shared memory it maps is noted for the clean-up."""
+    with contextlib.suppress(ProcessLookupError):
+        proc.send_signal(signal.SIGSTOP)
+    group.note_port_files()
+    proc.kill()
+    proc.wait()
 
 
 def _show_progress(k: int, steps: int, start: float) -> None:

@@ -169,7 +169,8 @@ def test_run_with_overwrite_hands_the_leave_to_the_launcher(tmp_path, monkeypatc
 
 
 def test_a_foxglove_port_in_use_exits_2_before_anything_starts(tmp_path, capsys):
-    """--foxglove-port P with P taken: exit 2 naming the port and why, no process started."""
+    """--foxglove-port P with P taken: exit 2 naming the port and why, no process started,
+    and no --out folder made (it was, before the port was refused)."""
     out = tmp_path / "out"
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
@@ -181,7 +182,7 @@ def test_a_foxglove_port_in_use_exits_2_before_anything_starts(tmp_path, capsys)
     line = _error_line(capsys)
     assert f"--foxglove-port {port}: cannot listen on 127.0.0.1:{port}" in line, line
     assert "in use" in line and "allowed" in line, line
-    assert not (out / "logs").exists()
+    assert not out.exists()
 
 
 @pytest.mark.parametrize(

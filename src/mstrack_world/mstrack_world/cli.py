@@ -511,6 +511,9 @@ def _main(argv: list[str] | None) -> int:
                 plan_processes(scenario.world["nodes"], args.nodes_per_process, args.transport)
             except LaunchError as exc:
                 raise ScenarioError(str(exc)) from None
+            port_taken = cli_tools.foxglove_port_problem(args)  # a refused run makes no --out
+            if port_taken:
+                raise ScenarioError(port_taken)
         out = _output_dir(args, args.command)
     except ScenarioError as exc:
         print(f"mstrack {args.command}: error: {exc}", file=sys.stderr)

@@ -170,8 +170,9 @@ def apply_domain(args: argparse.Namespace) -> str | None:
     return None
 
 
-def run_options(args: argparse.Namespace, out: Path) -> RunOptions | str:
-    """RunOptions of `mstrack run`, or an error message naming what is wrong."""
+def foxglove_port_problem(args: argparse.Namespace) -> str | None:
+    """Why `mstrack run --foxglove` could not serve on --foxglove-port now, or None. Asked
+    before the output folder is made: a refused start leaves no new folder."""
     problem = port_problem(args.foxglove_port) if args.foxglove else None
     if problem:
         return (
@@ -179,6 +180,12 @@ def run_options(args: argparse.Namespace, out: Path) -> RunOptions | str:
             f"{FOXGLOVE_HOST}:{args.foxglove_port} ({problem}); allowed: a port no other "
             "program uses, or 0 for any free one"
         )
+    return None
+
+
+def run_options(args: argparse.Namespace, out: Path) -> RunOptions | str:
+    """RunOptions of `mstrack run`, or an error message naming what is wrong (the Foxglove
+    port is `foxglove_port_problem`'s)."""
     if args.bag:
         from mstrack_world.bag import BagError, check_new_bag_dir
 

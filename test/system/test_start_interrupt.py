@@ -26,7 +26,7 @@ class InterruptAt:
         if name == {trigger!r}:
             raise KeyboardInterrupt
 sys.meta_path.insert(0, InterruptAt())
-sys.argv = [{module!r}]
+sys.argv = [{module!r}, *{argv!r}]
 runpy.run_module({module!r}, run_name="__main__", alter_sys=True)
 """
 
@@ -53,18 +53,53 @@ class ImportErrorAt:
             except KeyboardInterrupt:
                 raise ImportError('PyCapsule_Import could not import module "datetime"') from None
 sys.meta_path.insert(0, ImportErrorAt())
-sys.argv = [{module!r}]
+sys.argv = [{module!r}, *{argv!r}]
+runpy.run_module({module!r}, run_name="__main__", alter_sys=True)
+"""
+
+
+# a real SIGTERM at the import of `trigger` (`argv`: the program's command line): Python
+# leaves SIGTERM to the system, which killed the program (exit code -15) where a Ctrl-C
+# ended it with one line
+SIGTERM_AT_IMPORT = """
+import os, runpy, signal, sys, time
+class TerminateAt:
+    def find_spec(self, name, path=None, target=None):
+        if name == {trigger!r}:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)
+sys.meta_path.insert(0, TerminateAt())
+sys.argv = [{module!r}, *{argv!r}]
 runpy.run_module({module!r}, run_name="__main__", alter_sys=True)
 """
 
 
 @pytest.mark.parametrize(("program", "module", "trigger", "code"), PROGRAMS + NESTED)
-@pytest.mark.parametrize("how", [INTERRUPT_AT_IMPORT, SIGINT_AS_IMPORT_ERROR])
+@pytest.mark.parametrize("how", [INTERRUPT_AT_IMPORT, SIGINT_AS_IMPORT_ERROR, SIGTERM_AT_IMPORT])
 def test_a_ctrl_c_while_starting_ends_with_one_line(program, module, trigger, code, how):
-    script = how.format(trigger=trigger, module=module)
+    script = how.format(trigger=trigger, module=module, argv=[])
     done = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
     )
     assert "Traceback" not in done.stderr, done.stderr
     assert done.stderr.strip() == f"{program}: interrupted while starting"
     assert done.returncode == code
+
+
+def test_a_stop_signal_while_mstrack_run_imports_after_its_start_ends_it_with_one_line(tmp_path):
+    """`mstrack run` imports the recorder's module (for its parser), and with it the bag
+    module, after its own start and before the launcher's signal handling is in place. A
+    SIGTERM or a Ctrl-C there ends it with `mstrack: interrupted` and 130 (a run stopped by
+    either exits 130 too): the SIGTERM killed it (-15), and the Ctrl-C met the recorder
+    module's own guard, which said `recorder: interrupted while starting` and exited 0."""
+    out = tmp_path / "out"
+    argv = ["run", "config/point_target.yaml", "--nodes", "4", "--bag", "--out", str(out)]
+    for how in (SIGTERM_AT_IMPORT, INTERRUPT_AT_IMPORT):
+        script = how.format(trigger="mstrack_world.bag", module="mstrack_world.cli", argv=argv)
+        done = subprocess.run(
+            [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+        )
+        assert "Traceback" not in done.stderr, done.stderr
+        assert done.stderr.strip() == "mstrack: interrupted", done.stderr
+        assert done.returncode == 130
+        assert not (out / "logs").exists(), "no process was started"

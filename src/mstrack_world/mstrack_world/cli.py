@@ -4,7 +4,7 @@ the tools around a run (`record`, `bag`, `topics`, `nodes`, `echo`, `hz`, `repor
 
 from __future__ import annotations
 
-from mstrack_node.start_interrupt import quiet_interrupt_while_starting
+from mstrack_node.start_interrupt import quiet_interrupt_while_starting, started_program
 
 with quiet_interrupt_while_starting("mstrack", 130):
     import argparse
@@ -13,6 +13,7 @@ with quiet_interrupt_while_starting("mstrack", 130):
     import os
     import signal
     import sys
+    import threading
     from dataclasses import replace
     from pathlib import Path
     from typing import TYPE_CHECKING, Any
@@ -481,9 +482,15 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `mstrack` console script. Output into a pipe that closes early
-    (`mstrack bag info B | head`) ends the command quietly with 141, as SIGPIPE would."""
+    (`mstrack bag info B | head`) ends the command quietly with 141, as SIGPIPE would. A
+    Ctrl-C or a SIGTERM before a command's own signal handling is in place (the modules
+    `mstrack run --bag` or a tool imports after mstrack's start) ends it with `mstrack:
+    interrupted` and exit code 130, the code of a run stopped by either; the SIGTERM killed
+    it (-15), and the Ctrl-C in the recorder module's import said `recorder: interrupted
+    while starting` and exited 0."""
     try:
-        code = _main(argv)
+        with started_program():
+            code = _main(argv)
         sys.stdout.flush()  # here, not at the interpreter's exit, where it cannot be caught
         return code
     except BrokenPipeError:
@@ -495,8 +502,17 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
+def _sigterm_kills() -> None:
+    """SIGTERM as the system's default again (death by the signal), for `sim` and `sweep`,
+    whose own handling is for SIGINT alone and whose workers must die by it."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _main(argv: list[str] | None) -> int:
     args = _parse(argv)
+    if args.command in ("sim", "sweep"):
+        _sigterm_kills()
     if args.command == "sweep":
         return _sweep(args)
     if args.command in cli_tools.TOOL_COMMANDS:

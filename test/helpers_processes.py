@@ -74,14 +74,33 @@ def wait_for_text(path: Path, text: str, timeout_s: float) -> bool:
     return False
 
 
+def has_dds_participant(pid: int) -> bool:
+    """Whether process `pid` runs a Fast DDS participant (its event thread, `dds.ev.N`):
+    rclpy creates it with the first node."""
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return False
+    for task in tasks:
+        try:
+            if (task / "comm").read_text().startswith("dds.ev."):
+                return True
+        except OSError:
+            continue
+    return False
+
+
 def catches_stop_signals(pid: int) -> bool:
     """Whether process `pid` has handlers of its own for both SIGINT and SIGTERM (the
-    SigCgt mask of /proc/PID/status). Python leaves SIGTERM to the system (death by the
-    signal), so a caught SIGTERM means the process's StopRequest (stop_signal.py) is in
-    place."""
+    SigCgt mask of /proc/PID/status) and has made its first node (`has_dds_participant`).
+    A caught SIGTERM alone no longer tells: the start guard (start_interrupt.py) and
+    mstrack's main catch it too, before the process's StopRequest (stop_signal.py) is in
+    place, which it is before the first node."""
     try:
         status = Path(f"/proc/{pid}/status").read_text()
     except OSError:
+        return False
+    if not has_dds_participant(pid):
         return False
     caught = next(
         (int(line.split()[1], 16) for line in status.splitlines() if line.startswith("SigCgt:")),
@@ -92,8 +111,9 @@ def catches_stop_signals(pid: int) -> bool:
 
 def wait_for_stop_handlers(proc: subprocess.Popen, timeout_s: float) -> bool:
     """Wait until `proc` catches SIGINT and SIGTERM itself; False if it ends first or after
-    `timeout_s`. A stop signal sent before that meets Python's or the system's default
-    handler (a traceback, or death by the signal), however long the test slept."""
+    `timeout_s`. A stop signal sent before that meets the start guard or Python's default
+    handler (`interrupted while starting`, or a traceback), not the process's own stop,
+    however long the test slept."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and proc.poll() is None:
         if catches_stop_signals(proc.pid):

@@ -1,13 +1,23 @@
 """Integration: `mstrack bag play` in this process, on a bag with a topic whose type this
-environment does not have (tf2_msgs is not among the pip-installed interfaces)."""
+environment does not have (tf2_msgs is not among the pip-installed interfaces), and into a
+domain where a run is live."""
 
 from __future__ import annotations
 
 import importlib.util
+import os
+import signal
 import time
 
 import pytest
 from helpers_bags import CLOCK, STORE, clock_bytes, offered_qos
+from helpers_processes import (
+    kill_leftovers,
+    mstrack,
+    node_process,
+    start_endless_run,
+    wait_for_text,
+)
 
 from mstrack_world.bag import BagWriter, TopicSpec
 from mstrack_world.player import play
@@ -129,3 +139,50 @@ def test_a_bag_whose_pass_reads_fewer_messages_than_its_index_is_said_to_be_dama
     assert "played " in out
     assert "of the 3000 messages its index counts for these topics: the bag is damaged" in err
     assert "mstrack bag reindex" in err
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_a_bag_is_not_played_onto_the_topics_of_a_live_run(tmp_path, capfd):
+    """A complete bag of a run played into the domain of another, live, run: the live
+    sensor nodes took the bag's end-of-run observation and ended (and would have taken its
+    other observations). The play is refused (exit 2) naming topics that the live world
+    publishes, and the live run goes on; --allow-live-publishers plays anyway."""
+    recorded = tmp_path / "recorded"
+    r = mstrack("run", "config/point_target.yaml", "--nodes", "4", "--steps", "20", "--bag",
+                "--out", str(recorded), "--quiet")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    live = tmp_path / "live"
+    run = start_endless_run(live, "--quiet")
+    try:
+        assert wait_for_text(live / "logs" / "world.log", "starting", timeout_s=120)
+        sensors = [node_process(live, i) for i in range(4)]
+        capfd.readouterr()
+        assert play(recorded / "bag", None, rate=10.0, delay_s=0.0) == 2
+        err = capfd.readouterr().err
+        assert err.startswith("mstrack bag play: error: /clock, "), err  # the world's clock
+        assert "more already have a live publisher on ROS domain" in err, err
+        assert "--allow-live-publishers to play onto them anyway" in err, err
+        time.sleep(2.0)  # an end of run would have ended the sensor processes by now
+        assert all(_alive(pid) for pid in sensors), "a live sensor process ended"
+        # a topic the live world publishes too, harmless to its nodes
+        assert play(recorded / "bag", ["/mstrack/target"], rate=10.0, delay_s=0.0) == 2
+        assert "/mstrack/target already has a live publisher" in capfd.readouterr().err
+        played = play(
+            recorded / "bag", ["/mstrack/target"], rate=10.0, delay_s=0.0,
+            allow_live_publishers=True,
+        )  # fmt: skip
+        assert played == 0
+        assert "played 20 messages of 1 topic" in capfd.readouterr().out
+        run.send_signal(signal.SIGINT)
+        _, run_err = run.communicate(timeout=60)
+    finally:
+        kill_leftovers(str(tmp_path))
+    assert run.returncode == 130, run_err
+    assert "the sensor process" not in run_err, run_err  # none ended before the stop

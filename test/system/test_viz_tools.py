@@ -21,6 +21,7 @@ from helpers_processes import processes_mentioning, wait_for_stop_handlers, wait
 
 from mstrack_world.bag import BagError, BagWriter, TopicSpec, bag_info, open_reader, read_messages
 from mstrack_world.launcher import RunOptions, launch
+from mstrack_world.player import LIVE_PUBLISHERS_WAIT_S
 from mstrack_world.scenario import load_scenario
 
 pytestmark = pytest.mark.system
@@ -563,10 +564,10 @@ def test_bag_play_publishes_the_recorded_bytes_at_the_recorded_pace(tmp_path):
     looping = _start([*MSTRACK, "bag", "play", str(tmp_path / "bag"), "--rate", "10",
                       "--loop", "--delay", "0"])  # fmt: skip
     try:
-        # past the start-up (a Ctrl-C before it is "interrupted while starting"), then
-        # passes of about 0.09 s each
+        # past the start-up (a Ctrl-C before it is "interrupted while starting") and the
+        # look for live publishers of the bag's topics, then passes of about 0.09 s each
         assert wait_for_stop_handlers(looping, timeout_s=60), "it never caught SIGINT"
-        time.sleep(2.0)
+        time.sleep(LIVE_PUBLISHERS_WAIT_S + 2.0)
         code = _stop(looping)
         out = looping.stdout.read()
     finally:

@@ -6,7 +6,14 @@ import pytest
 from helpers_bags import BEST_EFFORT, RELIABLE, TRANSIENT_LOCAL, VOLATILE, offered_qos
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
-from mstrack_world.player import due_s, playback_qos
+from mstrack_world.player import (
+    ALLOW_LIVE_OPTION,
+    SHARED_TOPICS,
+    due_s,
+    live_publishers,
+    live_publishers_problem,
+    playback_qos,
+)
 
 
 def test_messages_are_due_at_their_recorded_offset_divided_by_the_rate():
@@ -30,3 +37,54 @@ def test_playback_qos_follows_what_every_recorded_publisher_offered():
     unknown = playback_qos([])  # a bag without offered profiles
     assert unknown.reliability == ReliabilityPolicy.RELIABLE
     assert unknown.durability == DurabilityPolicy.VOLATILE and unknown.depth == 10
+
+
+class _Endpoint:
+    def __init__(self, node_name: str, node_namespace: str = "/") -> None:
+        self.node_name, self.node_namespace = node_name, node_namespace
+
+
+class _Graph:
+    """The part of rclpy's Node that `live_publishers` asks: publishers by topic."""
+
+    def __init__(self, publishers: dict[str, list[_Endpoint]]) -> None:
+        self.publishers = publishers
+
+    def get_publishers_info_by_topic(self, topic: str) -> list[_Endpoint]:
+        return self.publishers.get(topic, [])
+
+
+def test_live_publishers_are_the_played_topics_that_others_publish_but_rosout():
+    graph = _Graph(
+        {
+            "/mstrack/sensor_0/observation": [_Endpoint("world")],
+            "/clock": [_Endpoint("world"), _Endpoint("other", "/ns")],
+            "/rosout": [_Endpoint("world"), _Endpoint("rviz")],  # every node publishes it
+            "/mstrack/markers": [_Endpoint("world")],  # not played
+            "/mstrack/target": [_Endpoint("_NODE_NAME_UNKNOWN_", "_NODE_NAMESPACE_UNKNOWN_")],
+        }
+    )
+    played = ["/mstrack/sensor_0/observation", "/clock", "/mstrack/estimate", "/mstrack/target"]
+    assert live_publishers(graph, [*played, *SHARED_TOPICS]) == {
+        "/mstrack/sensor_0/observation": ["/world"],
+        "/clock": ["/ns/other", "/world"],
+        "/mstrack/target": ["a node whose name has not arrived"],
+    }
+
+
+def test_the_refusal_names_the_topics_their_nodes_and_the_way_round():
+    live = {f"/mstrack/sensor_{i}/observation": ["/world"] for i in range(5)}
+    live["/clock"] = ["/world"]
+    text = live_publishers_problem(live, "42")
+    assert text.startswith(
+        "/clock, /mstrack/sensor_0/observation, /mstrack/sensor_1/observation and 3 more "
+        "already have a live publisher on ROS domain 42 (/world): "
+    ), text
+    assert "a running sensor node takes the bag's end of run" in text
+    assert text.endswith(
+        f"allowed: another --domain-id, --topics without them, or {ALLOW_LIVE_OPTION} to play "
+        "onto them anyway"
+    ), text
+    one = live_publishers_problem({"/clock": ["/world"]}, "3")
+    assert one.startswith("/clock already has a live publisher on ROS domain 3 (/world)")
+    assert one.endswith(f"--topics without it, or {ALLOW_LIVE_OPTION} to play onto it anyway")

@@ -101,6 +101,13 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
         help="seconds between making the publishers and the first message, for running "
         "subscribers to match them (default 1)",
     )
+    play.add_argument(
+        "--allow-live-publishers",
+        action="store_true",
+        help="play also onto topics that a live publisher already publishes (a running "
+        "world's, say), whose subscribers then take the bag's messages as their own; without "
+        f"it such topics are refused (exit 2), looked for during {GRAPH_SETTLE_S:g} s",
+    )
     _domain_argument(play)
 
     topics = sub.add_parser("topics", help="topics with type and publisher/subscriber counts")
@@ -229,7 +236,15 @@ def dispatch(args: argparse.Namespace) -> int:
             return _error("bag play", problem)
         from mstrack_world.player import play
 
-        return play(args.bag_dir, args.topics, args.rate, args.loop, args.delay, args.clock)
+        return play(
+            args.bag_dir,
+            args.topics,
+            args.rate,
+            args.loop,
+            args.delay,
+            args.clock,
+            allow_live_publishers=args.allow_live_publishers,
+        )
     if args.command == "bag":
         from mstrack_world.bag import BagError, bag_info, format_info, reindex
 

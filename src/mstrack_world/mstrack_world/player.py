@@ -7,10 +7,16 @@ each at its recorded time offset from the bag's first message divided by `rate`.
 recorded `/clock` is published like any topic, so that nodes with `use_sim_time` follow the
 run's simulated time. For a bag without one, `clock_hz` publishes `/clock` at that rate
 from the playback position in the bag's own timeline, as `ros2 bag play --clock` does.
+
+Before it makes its publishers, the player watches the ROS graph and refuses to publish onto
+a topic that a live publisher already publishes (`live_publishers`): a running world's
+observations, say, whose subscribers would take the bag's as their own (a live sensor node
+takes the bag's end of run and ends), unless asked to (`allow_live_publishers`).
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections.abc import Iterable
@@ -19,17 +25,29 @@ from pathlib import Path
 
 from builtin_interfaces.msg import Time
 from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability
 from rosgraph_msgs.msg import Clock
 
 from mstrack_world.bag import BagError, open_reader
-from mstrack_world.graph import GraphError, message_class
-from mstrack_world.introspect import EXIT_BAD_INPUT, ToolSession
+from mstrack_world.cli_tools import GRAPH_SETTLE_S
+from mstrack_world.graph import DISCOVERY_PERIOD_S, GraphError, message_class
+from mstrack_world.introspect import EXIT_BAD_INPUT, UNKNOWN_NODE_NAME, ToolSession
 
 WAIT_SLICE_S = 0.05  # longest sleep between two checks for a stop signal
 CLOCK_TOPIC = "/clock"
 MAX_CLOCK_HZ = 1000.0
+# topics every ROS node publishes onto, its messages naming their sender (an RViz that a bag
+# is played to publishes them too): played beside their live publishers
+SHARED_TOPICS = ("/rosout", "/parameter_events")
+# how long the graph is watched for live publishers of the topics to be played: Fast DDS
+# announces a participant every 3 s (a new process first saw a running one after 0.06-3.1 s)
+LIVE_PUBLISHERS_WAIT_S = GRAPH_SETTLE_S
+# once a live publisher is seen, for the rest of its system's endpoints and the names of
+# their nodes to arrive (a name came 82 ms after its endpoint in one trace)
+SIGHTED_SETTLE_S = 1.0
+ALLOW_LIVE_OPTION = "--allow-live-publishers"
 
 
 def playback_qos(offered: Iterable[Qos]) -> QoSProfile:
@@ -59,6 +77,58 @@ def due_s(timestamp_ns: int, first_ns: int, rate: float) -> float:
     return max(0, timestamp_ns - first_ns) / 1e9 / rate
 
 
+def live_publishers(node: Node, topics: Iterable[str]) -> dict[str, list[str]]:
+    """{topic: the names of the nodes that publish it} of `topics` (SHARED_TOPICS aside)
+    that have a publisher in the graph as `node` sees it now."""
+    live = {}
+    for topic in topics:
+        if topic in SHARED_TOPICS:
+            continue
+        infos = node.get_publishers_info_by_topic(topic)
+        if infos:
+            live[topic] = sorted({_node_name(i.node_namespace, i.node_name) for i in infos})
+    return live
+
+
+def _node_name(namespace: str, name: str) -> str:
+    if name == UNKNOWN_NODE_NAME:
+        return "a node whose name has not arrived"
+    return f"{namespace.rstrip('/')}/{name}"
+
+
+def live_publishers_problem(live: dict[str, list[str]], domain: str) -> str:
+    """Why the topics of `live` ({topic: publishing nodes}, not empty) are not played onto,
+    and what would be allowed."""
+    topics = sorted(live)
+    shown = ", ".join(topics[:3]) + (f" and {len(topics) - 3} more" if len(topics) > 3 else "")
+    nodes = sorted({name for names in live.values() for name in names})
+    by = ", ".join(nodes[:3]) + (f" and {len(nodes) - 3} more" if len(nodes) > 3 else "")
+    return (
+        f"{shown} already {'have' if len(topics) > 1 else 'has'} a live publisher on ROS "
+        f"domain {domain} ({by}): the bag's messages would reach that system's subscribers as "
+        "their own (a running sensor node takes the bag's end of run and ends); allowed: "
+        f"another --domain-id, --topics without {'them' if len(topics) > 1 else 'it'}, or "
+        f"{ALLOW_LIVE_OPTION} to play onto {'them' if len(topics) > 1 else 'it'} anyway"
+    )
+
+
+def _wait_for_live_publishers(
+    session: ToolSession, topics: list[str], wait_s: float
+) -> dict[str, list[str]]:
+    """The live publishers of `topics` (`live_publishers`) SIGHTED_SETTLE_S after the first
+    is seen, else after `wait_s` of discovery (or a stop signal): empty."""
+    end = time.monotonic() + wait_s
+    sighted = False
+    while session.stop.running():
+        live = live_publishers(session.node, topics)
+        if live and not sighted:
+            sighted, end = True, time.monotonic() + SIGHTED_SETTLE_S
+        if time.monotonic() >= end:
+            return live
+        session.spin_for(min(DISCOVERY_PERIOD_S, max(0.0, end - time.monotonic())))
+    return {}
+
+
 @dataclass
 class PlayResult:
     """What one playback published."""
@@ -76,6 +146,7 @@ def play(
     loop: bool = False,
     delay_s: float = 1.0,
     clock_hz: float | None = None,
+    allow_live_publishers: bool = False,
 ) -> int:
     """Publish the bag's messages (of `topics`, or all) until the end, or forever with
     `loop`, or until SIGINT/SIGTERM; returns the exit code. Bad input (no bag, a topic the
@@ -84,9 +155,12 @@ def play(
     environment lacks is left out with a warning. `delay_s` is waited after the publishers
     are made, so that subscribers that are already running match them before the first
     message. With `clock_hz`, `/clock` is published that often from the bag's timeline; a
-    bag whose played topics include `/clock` already is then exit code 2. A whole pass that
-    reads fewer messages than the bag's index counts (a damaged chunk, which the reader
-    skips without a word) is said, and the exit code is then 1."""
+    bag whose played topics include `/clock` already is then exit code 2. A topic to be
+    played (or `/clock` with `clock_hz`) that a live publisher already publishes, found
+    within LIVE_PUBLISHERS_WAIT_S of discovery, is exit code 2 before any publisher is made,
+    unless `allow_live_publishers`. A whole pass that reads fewer messages than the bag's
+    index counts (a damaged chunk, which the reader skips without a word) is said, and the
+    exit code is then 1."""
     if not rate > 0:
         return _bad(f"--rate {rate}: allowed: a number > 0")
     if clock_hz is not None and not 0 < clock_hz <= MAX_CLOCK_HZ:
@@ -124,6 +198,14 @@ def play(
             print(f"mstrack bag play: {bag_dir} has no messages to play", file=sys.stderr)
             return 0
         with ToolSession("mstrack_player") as session:
+            if not allow_live_publishers:
+                played = [*classes, *([CLOCK_TOPIC] if clock_hz is not None else [])]
+                live = _wait_for_live_publishers(session, played, LIVE_PUBLISHERS_WAIT_S)
+                if live:
+                    return _bad(live_publishers_problem(live, os.environ.get("ROS_DOMAIN_ID", "0")))
+                if not session.stop.running():
+                    print("mstrack bag play: stopped before playing", file=sys.stderr)
+                    return 130
             offered: dict[str, list[Qos]] = {}
             for c in chosen:
                 offered.setdefault(c.topic, []).extend(c.ext.offered_qos_profiles)

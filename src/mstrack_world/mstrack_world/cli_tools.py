@@ -101,6 +101,13 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
         help="seconds between making the publishers and the first message, for running "
         "subscribers to match them (default 1)",
     )
+    play.add_argument(
+        "--allow-live-publishers",
+        action="store_true",
+        help="play also onto topics that a live publisher already publishes (a running "
+        "world's, say), whose subscribers then take the bag's messages as their own; without "
+        f"it such topics are refused (exit 2), looked for during {GRAPH_SETTLE_S:g} s",
+    )
     _domain_argument(play)
 
     topics = sub.add_parser("topics", help="topics with type and publisher/subscriber counts")
@@ -170,8 +177,9 @@ def apply_domain(args: argparse.Namespace) -> str | None:
     return None
 
 
-def run_options(args: argparse.Namespace, out: Path) -> RunOptions | str:
-    """RunOptions of `mstrack run`, or an error message naming what is wrong."""
+def foxglove_port_problem(args: argparse.Namespace) -> str | None:
+    """Why `mstrack run --foxglove` could not serve on --foxglove-port now, or None. Asked
+    before the output folder is made: a refused start leaves no new folder."""
     problem = port_problem(args.foxglove_port) if args.foxglove else None
     if problem:
         return (
@@ -179,6 +187,12 @@ def run_options(args: argparse.Namespace, out: Path) -> RunOptions | str:
             f"{FOXGLOVE_HOST}:{args.foxglove_port} ({problem}); allowed: a port no other "
             "program uses, or 0 for any free one"
         )
+    return None
+
+
+def run_options(args: argparse.Namespace, out: Path) -> RunOptions | str:
+    """RunOptions of `mstrack run`, or an error message naming what is wrong (the Foxglove
+    port is `foxglove_port_problem`'s)."""
     if args.bag:
         from mstrack_world.bag import BagError, check_new_bag_dir
 
@@ -222,7 +236,15 @@ def dispatch(args: argparse.Namespace) -> int:
             return _error("bag play", problem)
         from mstrack_world.player import play
 
-        return play(args.bag_dir, args.topics, args.rate, args.loop, args.delay, args.clock)
+        return play(
+            args.bag_dir,
+            args.topics,
+            args.rate,
+            args.loop,
+            args.delay,
+            args.clock,
+            allow_live_publishers=args.allow_live_publishers,
+        )
     if args.command == "bag":
         from mstrack_world.bag import BagError, bag_info, format_info, reindex
 

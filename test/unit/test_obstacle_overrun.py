@@ -181,3 +181,19 @@ def test_a_wall_that_runs_over_a_node_at_the_border_lets_it_out_within_two_steps
     assert summary["collisions"] <= 3
     final = arrays["nodes"][-1, 0]
     assert final[0] > 4.0  # east of where the wall was: it went through
+
+
+def test_a_node_not_taking_part_that_an_obstacle_runs_over_is_no_collision():
+    """A dead node's last position stays in the world; a wall that passes over it is not a
+    collision of the run, and its clearance is NaN (before: counted every step it was
+    inside, and min_clearance_m went to the depth of the wall). Node 1, taking part, is."""
+    world = World(wall_scenario().world_params, np.array([[3.0, 30.0], [5.0, 30.0]]))
+    world.obstacles = ObstacleField(parse_obstacles("disk(1, 30, 1) velocity(1, 0)"), FIELD, 1.0)
+    for _ in range(2):
+        world.advance(np.zeros((2, 2)), np.array([False, True]))
+    assert world.obstacles.clearance(world.positions[:1])[0] == pytest.approx(-1.0)  # run over
+    assert np.isnan(world.last_clearance[0])
+    assert world.collisions == 0
+    for _ in range(2):
+        world.advance(np.zeros((2, 2)), np.array([False, True]))
+    assert world.collisions == 2 and world.last_clearance[1] == pytest.approx(-1.0)

@@ -224,7 +224,7 @@ def _record(run: _Run, k: int, params: TrackerParams, scans: Scans | None, u: np
         recorder.add_density(k, world.plume.rho)
     virtual = virtual_record(params, positions, scans)
     before = world.collisions
-    moves = world.advance(u)
+    moves = world.advance(u, run.alive)
     extras = {
         "virtual": virtual,
         "clearance": world.last_clearance.copy(),

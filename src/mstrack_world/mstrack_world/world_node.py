@@ -649,7 +649,7 @@ class WorldNode(Node):
             else np.zeros((0, 2, 2))
         )
         before = self.world.collisions
-        moves = self.world.advance(u)
+        moves = self.world.advance(u, alive)  # a dead node's frozen place is no collision
         extras = {
             "virtual": self.virtual,
             "clearance": self.world.last_clearance.copy(),

@@ -7,7 +7,9 @@ obstacles, and checks every move: a node's path may not enter an obstacle as it 
 at step k and its end point may not lie in one at step k+1. A move that would is cut
 short 1 mm before the contact (so no node is ever integrated into an obstacle) and counted
 in `collisions`, as is a node that a moving obstacle runs into; the node's own hard
-constraint (mstrack_node/core/obstacles.py) is what keeps the count at zero.
+constraint (mstrack_node/core/obstacles.py) is what keeps the count at zero. Only the nodes
+taking part in a step are counted: a dead or absent node's last position stays in the world,
+but an obstacle that passes over it is no collision, and its clearance is NaN.
 
 With `target_kind: source` (Section IV) the target is an emission source (a gas tank car)
 leaking into the plume of `core/plume.py`, and a node measures the density at its
@@ -151,10 +153,14 @@ class World:
         rows[:, o.NOISE_VAR] = p.noise_var
         return rows
 
-    def advance(self, controls: np.ndarray) -> np.ndarray:
+    def advance(self, controls: np.ndarray, taking_part: np.ndarray | None = None) -> np.ndarray:
         """Apply displacements u (N,2), clipped to the speed limit and the field; move the
-        target; return the displacements actually applied."""
+        target; return the displacements actually applied. `taking_part` (N,) bool says which
+        nodes take part in the step (default: all); the others' collisions are not counted
+        and their `last_clearance` is NaN."""
         p = self.params
+        n = self.positions.shape[0]
+        taking_part = np.ones(n, bool) if taking_part is None else np.asarray(taking_part, bool)
         u = np.nan_to_num(np.asarray(controls, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
         limit = p.max_speed * p.dt
         norm = np.linalg.norm(u, axis=1)
@@ -163,12 +169,14 @@ class World:
         lo, hi = np.array(p.field[:2]), np.array(p.field[2:])
         new = np.clip(self.positions + u, lo, hi)
         if self.has_obstacles:
-            new = self._stop_at_obstacles(self.positions, new)
+            new = self._stop_at_obstacles(self.positions, new, taking_part)
             self.obstacles.advance()
             end = self.obstacles.clearance(new)
-            hit = end <= 0.0
+            hit = (end <= 0.0) & taking_part
             self.collisions += int(np.count_nonzero(hit))  # a moving obstacle ran into it
-            self.last_clearance = np.minimum(self.last_clearance, end)
+            self.last_clearance = np.where(
+                taking_part, np.minimum(self.last_clearance, end), np.nan
+            )
         applied = new - self.positions
         self.positions = new
         self._move_target()
@@ -180,8 +188,11 @@ class World:
         self.step += 1
         return applied
 
-    def _stop_at_obstacles(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-        """Cut short every move whose path enters an obstacle (counted as a collision).
+    def _stop_at_obstacles(
+        self, start: np.ndarray, end: np.ndarray, taking_part: np.ndarray
+    ) -> np.ndarray:
+        """Cut short every move whose path enters an obstacle (counted as a collision of the
+        nodes `taking_part`, (N,) bool).
 
         A node that a moving obstacle has run over (it starts the step inside one) may move
         out: its path is checked only from where it leaves the obstacles (`_leave`). The
@@ -198,9 +209,9 @@ class World:
         start_clear = self.obstacles.clearance(start[bad])
         held = bad[start_clear <= 0.0]
         if held.size:
-            out[held] = self._leave(start[held], end[held])
+            out[held] = self._leave(start[held], end[held], taking_part[held])
             bad = bad[start_clear > 0.0]
-        self.collisions += int(bad.size)
+        self.collisions += int(np.count_nonzero(taking_part[bad]))
         for i in bad:
             lo_t, hi_t = 0.0, 1.0  # the largest fraction whose path stays clear (bisection)
             for _ in range(40):
@@ -213,11 +224,11 @@ class World:
             self.last_clearance[bad] = self.obstacles.segment_clearance(start[bad], out[bad])
         return out
 
-    def _leave(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    def _leave(self, start: np.ndarray, end: np.ndarray, counted: np.ndarray) -> np.ndarray:
         """The moves start -> end (P,2) of nodes inside an obstacle: the part of a path
         inside the obstacles is not judged (the node is in them already; the end-of-step
         count has it while it stays), the part after it has left them is: a path that
-        enters an obstacle again stops where it left (counted)."""
+        enters an obstacle again stops where it left (counted if `counted`, (P,) bool)."""
         move = end - start
         length = np.hypot(move[:, 0], move[:, 1])
         unit = move / np.where(length > 0, length, 1.0)[:, None]
@@ -228,7 +239,7 @@ class World:
             again = self.obstacles.segment_clearance(exit_point[None], end[j : j + 1])[0]
             if again <= 0.0:
                 res[j] = exit_point
-                self.collisions += 1
+                self.collisions += int(counted[j])
         return res
 
     def _move_target(self) -> None:

@@ -307,6 +307,19 @@ class ObstacleField:
             d = np.minimum(d, np.where(inside_poly, -de, de))
         return d
 
+    def holding(self, point: np.ndarray) -> list[int]:
+        """Indices of the obstacles that hold `point` (2,), their surface included."""
+        p = np.asarray(point, float).reshape(1, 2)
+        out = [int(i) for cx, cy, r, i in self.disks if np.hypot(p[0, 0] - cx, p[0, 1] - cy) <= r]
+        if self.polygons:
+            crosses = self._crossings(p)[0]
+            _, dist = _nearest_on_segments(p, self.edges)
+            for i, _ in self.polygons:
+                mine = self.edge_owner == i
+                if crosses[mine].sum() % 2 == 1 or dist[0, mine].min() <= 0.0:
+                    out.append(i)
+        return sorted(out)
+
     def _crossings(self, pts: np.ndarray) -> np.ndarray:
         """(P,E) whether the ray from each point towards +x crosses each polygon edge."""
         a, b = self.edges[None, :, 0], self.edges[None, :, 1]

@@ -17,7 +17,8 @@ position, plus noise, everywhere.
 
 The target's heading is a random walk; with `target_path` it is also pulled towards the
 next waypoint (a road) until it comes within two steps of it or passes it, and it reflects
-off the field borders and off the obstacles (keeping `target_clearance` from them).
+off the field borders and off the obstacles (keeping `target_clearance` from them). A moving
+obstacle that runs over it pushes it out ahead of itself (`_push_target`).
 
 Random draws happen in a fixed order every step (all nodes' noise, then the target's turn),
 whether or not a node is alive, so a run is reproducible from its seed.
@@ -170,7 +171,9 @@ class World:
         new = np.clip(self.positions + u, lo, hi)
         if self.has_obstacles:
             new = self._stop_at_obstacles(self.positions, new, taking_part)
+            placed = self.obstacles.offsets.copy()
             self.obstacles.advance()
+            self._push_target(self.obstacles.offsets - placed)
             end = self.obstacles.clearance(new)
             hit = (end <= 0.0) & taking_part
             self.collisions += int(np.count_nonzero(hit))  # a moving obstacle ran into it
@@ -241,6 +244,40 @@ class World:
                 res[j] = exit_point
                 self.collisions += int(counted[j])
         return res
+
+    def _push_target(self, shifts: np.ndarray) -> None:
+        """A moving obstacle that has run over the target pushes it ahead of itself: along
+        the obstacle's move of this step (`shifts`, (O,2), the fastest of those holding it)
+        to where it leaves the obstacles, at most that move (the target lay outside before
+        it). A push that would cross the field border takes instead the shortest way out
+        along the scan beams' directions that ends in the field; without one the target
+        stays where it is."""
+        if self.obstacles.clearance(self.target[None])[0] > 0.0:
+            return
+        pushers = [i for i in self.obstacles.holding(self.target) if np.hypot(*shifts[i]) > 0]
+        if not pushers:
+            return
+        shift = shifts[max(pushers, key=lambda i: float(np.hypot(*shifts[i])))]
+        directions = np.vstack(
+            [
+                shift / np.hypot(*shift),
+                np.stack([np.cos(self.beam_angles), np.sin(self.beam_angles)], axis=1),
+            ]
+        )
+        f = self.params.field
+        reach = float(np.hypot(f[2] - f[0], f[3] - f[1]))
+        origins = np.broadcast_to(self.target, directions.shape)
+        out_at = self.obstacles.leave_distance(origins, directions, reach)
+        ends = self.target + np.where(np.isfinite(out_at), out_at, 0.0)[:, None] * directions
+        in_field = (
+            np.isfinite(out_at)
+            & np.all(ends >= np.array(f[:2]), axis=1)
+            & np.all(ends <= np.array(f[2:]), axis=1)
+        )
+        if in_field[0]:  # along the obstacle's motion
+            self.target = ends[0]
+        elif in_field.any():
+            self.target = ends[np.flatnonzero(in_field)[np.argmin(out_at[in_field])]]
 
     def _move_target(self) -> None:
         p = self.params

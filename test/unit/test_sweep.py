@@ -75,6 +75,25 @@ def test_sweep_values_cover_the_papers_ranges_and_stay_valid():
         assert v.x == pytest.approx(len(pos) / 120.0**2)
 
 
+@pytest.mark.parametrize("field", [[0.0, 0.0, 240.0, 120.0], [0.0, 0.0, 120.0, 200.0]])
+def test_a_density_grid_covers_the_whole_of_a_field_that_is_not_square(field):
+    """The grid reaches every border of the field, within 3/4 of its spacing, at the one
+    spacing of both axes (before: c x c nodes over the square of the shorter side, the
+    rest of the field empty, and the density counted over the whole field)."""
+    base = load_scenario(CONFIG, {"field": field})
+    for v in SWEEPS["density"][1](base):
+        s = load_scenario(CONFIG, {"field": field, **v.overrides})
+        pos = s.initial_positions()
+        spacing = v.overrides["layout_spacing"]
+        lo, hi = np.array(field[:2]), np.array(field[2:])
+        assert np.all(pos.min(axis=0) - lo <= 0.75 * spacing + 1e-9), (v.x, pos.min(axis=0))
+        assert np.all(hi - pos.max(axis=0) <= 0.75 * spacing + 1e-9), (v.x, pos.max(axis=0))
+        assert np.all(pos.min(axis=0) - lo >= 0.25 * spacing - 1e-9)
+        assert np.all(hi - pos.max(axis=0) >= 0.25 * spacing - 1e-9)
+        assert disc_graph_connected(pos, s.shared["comm_radius"])
+        assert v.x == pytest.approx(len(pos) / ((hi - lo).prod()))
+
+
 def test_same_seeds_give_the_same_numbers_on_any_number_of_workers():
     """A short sweep run on 1 and on 2 workers gives identical aggregate rows."""
     values, tasks = plan_tasks("noise", CONFIG, 2, ["paper", "greedy"], {"steps": 6})

@@ -84,28 +84,48 @@ def speed_values(base: Scenario) -> list[SweepValue]:
 
 
 def density_values(base: Scenario) -> list[SweepValue]:
-    """Fig. 5: node density (nodes per m^2), c x c nodes on a cell-centred grid over the same
-    field (spacing = field side / c); c starts where the grid is connected (spacing <= r_c)."""
+    """Fig. 5: node density (nodes per m^2), a grid of nodes with spacing s = shorter field
+    side / c over the whole field: c nodes along the shorter side and round(longer side / s)
+    along the longer (c x c on a square field), cell-centred, the margins of the longer
+    side between s / 4 and 3 s / 4; c starts where the grid is connected (s <= r_c)."""
     f = base.shared["field"]
-    side = min(f[2] - f[0], f[3] - f[1])
-    area = (f[2] - f[0]) * (f[3] - f[1])
+    width, height = f[2] - f[0], f[3] - f[1]
+    side = min(width, height)
+    area = width * height
     first = math.ceil(side / base.shared["comm_radius"] - 1e-9)
     out = []
     for c in sorted({max(first, 2), first + 1, first + 2, first + 4, first + 6}):
         s = side / c
+        columns, rows = _grid_counts(width, s, c), _grid_counts(height, s, c)
         out.append(
             SweepValue(
-                c * c / area,
+                columns * rows / area,
                 {
-                    "nodes": c * c,
+                    "nodes": columns * rows,
                     "layout": "grid",
                     "layout_spacing": s,
-                    "layout_columns": c,
-                    "layout_origin": [f[0] + s / 2.0, f[1] + s / 2.0],
+                    "layout_columns": columns,
+                    "layout_origin": [
+                        _grid_start(f[0], width, s, columns),
+                        _grid_start(f[1], height, s, rows),
+                    ],
                 },
             )
         )
     return out
+
+
+def _grid_counts(length: float, spacing: float, shorter: int) -> int:
+    """Nodes along a field side of `length` at `spacing`: `shorter` on the shorter side (the
+    one spacing was made from), else the nearest whole number of spacings."""
+    return max(shorter, math.floor(length / spacing + 0.5))
+
+
+def _grid_start(low: float, length: float, spacing: float, count: int) -> float:
+    """The first node of `count` nodes `spacing` apart centred on a side from `low` of
+    `length` (half a spacing in when they fill it, as on the shorter side)."""
+    margin = (length - count * spacing) / 2.0
+    return low + spacing / 2.0 + (margin if abs(margin) > 1e-9 * length else 0.0)
 
 
 SWEEPS: dict[str, tuple[str, Callable[[Scenario], list[SweepValue]]]] = {

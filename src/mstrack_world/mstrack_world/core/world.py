@@ -7,7 +7,9 @@ obstacles, and checks every move: a node's path may not enter an obstacle as it 
 at step k and its end point may not lie in one at step k+1. A move that would is cut
 short 1 mm before the contact (so no node is ever integrated into an obstacle) and counted
 in `collisions`, as is a node that a moving obstacle runs into; the node's own hard
-constraint (mstrack_node/core/obstacles.py) is what keeps the count at zero.
+constraint (mstrack_node/core/obstacles.py) is what keeps the count at zero. Only the nodes
+taking part in a step are counted: a dead or absent node's last position stays in the world,
+but an obstacle that passes over it is no collision, and its clearance is NaN.
 
 With `target_kind: source` (Section IV) the target is an emission source (a gas tank car)
 leaking into the plume of `core/plume.py`, and a node measures the density at its
@@ -15,7 +17,8 @@ position, plus noise, everywhere.
 
 The target's heading is a random walk; with `target_path` it is also pulled towards the
 next waypoint (a road) until it comes within two steps of it or passes it, and it reflects
-off the field borders and off the obstacles (keeping `target_clearance` from them).
+off the field borders and off the obstacles (keeping `target_clearance` from them). A moving
+obstacle that runs over it pushes it out ahead of itself (`_push_target`).
 
 Random draws happen in a fixed order every step (all nodes' noise, then the target's turn),
 whether or not a node is alive, so a run is reproducible from its seed.
@@ -151,10 +154,14 @@ class World:
         rows[:, o.NOISE_VAR] = p.noise_var
         return rows
 
-    def advance(self, controls: np.ndarray) -> np.ndarray:
+    def advance(self, controls: np.ndarray, taking_part: np.ndarray | None = None) -> np.ndarray:
         """Apply displacements u (N,2), clipped to the speed limit and the field; move the
-        target; return the displacements actually applied."""
+        target; return the displacements actually applied. `taking_part` (N,) bool says which
+        nodes take part in the step (default: all); the others' collisions are not counted
+        and their `last_clearance` is NaN."""
         p = self.params
+        n = self.positions.shape[0]
+        taking_part = np.ones(n, bool) if taking_part is None else np.asarray(taking_part, bool)
         u = np.nan_to_num(np.asarray(controls, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
         limit = p.max_speed * p.dt
         norm = np.linalg.norm(u, axis=1)
@@ -163,12 +170,16 @@ class World:
         lo, hi = np.array(p.field[:2]), np.array(p.field[2:])
         new = np.clip(self.positions + u, lo, hi)
         if self.has_obstacles:
-            new = self._stop_at_obstacles(self.positions, new)
+            new = self._stop_at_obstacles(self.positions, new, taking_part)
+            placed = self.obstacles.offsets.copy()
             self.obstacles.advance()
+            self._push_target(self.obstacles.offsets - placed)
             end = self.obstacles.clearance(new)
-            hit = end <= 0.0
+            hit = (end <= 0.0) & taking_part
             self.collisions += int(np.count_nonzero(hit))  # a moving obstacle ran into it
-            self.last_clearance = np.minimum(self.last_clearance, end)
+            self.last_clearance = np.where(
+                taking_part, np.minimum(self.last_clearance, end), np.nan
+            )
         applied = new - self.positions
         self.positions = new
         self._move_target()
@@ -180,8 +191,11 @@ class World:
         self.step += 1
         return applied
 
-    def _stop_at_obstacles(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-        """Cut short every move whose path enters an obstacle (counted as a collision).
+    def _stop_at_obstacles(
+        self, start: np.ndarray, end: np.ndarray, taking_part: np.ndarray
+    ) -> np.ndarray:
+        """Cut short every move whose path enters an obstacle (counted as a collision of the
+        nodes `taking_part`, (N,) bool).
 
         A node that a moving obstacle has run over (it starts the step inside one) may move
         out: its path is checked only from where it leaves the obstacles (`_leave`). The
@@ -198,9 +212,9 @@ class World:
         start_clear = self.obstacles.clearance(start[bad])
         held = bad[start_clear <= 0.0]
         if held.size:
-            out[held] = self._leave(start[held], end[held])
+            out[held] = self._leave(start[held], end[held], taking_part[held])
             bad = bad[start_clear > 0.0]
-        self.collisions += int(bad.size)
+        self.collisions += int(np.count_nonzero(taking_part[bad]))
         for i in bad:
             lo_t, hi_t = 0.0, 1.0  # the largest fraction whose path stays clear (bisection)
             for _ in range(40):
@@ -213,11 +227,11 @@ class World:
             self.last_clearance[bad] = self.obstacles.segment_clearance(start[bad], out[bad])
         return out
 
-    def _leave(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    def _leave(self, start: np.ndarray, end: np.ndarray, counted: np.ndarray) -> np.ndarray:
         """The moves start -> end (P,2) of nodes inside an obstacle: the part of a path
         inside the obstacles is not judged (the node is in them already; the end-of-step
         count has it while it stays), the part after it has left them is: a path that
-        enters an obstacle again stops where it left (counted)."""
+        enters an obstacle again stops where it left (counted if `counted`, (P,) bool)."""
         move = end - start
         length = np.hypot(move[:, 0], move[:, 1])
         unit = move / np.where(length > 0, length, 1.0)[:, None]
@@ -228,8 +242,42 @@ class World:
             again = self.obstacles.segment_clearance(exit_point[None], end[j : j + 1])[0]
             if again <= 0.0:
                 res[j] = exit_point
-                self.collisions += 1
+                self.collisions += int(counted[j])
         return res
+
+    def _push_target(self, shifts: np.ndarray) -> None:
+        """A moving obstacle that has run over the target pushes it ahead of itself: along
+        the obstacle's move of this step (`shifts`, (O,2), the fastest of those holding it)
+        to where it leaves the obstacles, at most that move (the target lay outside before
+        it). A push that would cross the field border takes instead the shortest way out
+        along the scan beams' directions that ends in the field; without one the target
+        stays where it is."""
+        if self.obstacles.clearance(self.target[None])[0] > 0.0:
+            return
+        pushers = [i for i in self.obstacles.holding(self.target) if np.hypot(*shifts[i]) > 0]
+        if not pushers:
+            return
+        shift = shifts[max(pushers, key=lambda i: float(np.hypot(*shifts[i])))]
+        directions = np.vstack(
+            [
+                shift / np.hypot(*shift),
+                np.stack([np.cos(self.beam_angles), np.sin(self.beam_angles)], axis=1),
+            ]
+        )
+        f = self.params.field
+        reach = float(np.hypot(f[2] - f[0], f[3] - f[1]))
+        origins = np.broadcast_to(self.target, directions.shape)
+        out_at = self.obstacles.leave_distance(origins, directions, reach)
+        ends = self.target + np.where(np.isfinite(out_at), out_at, 0.0)[:, None] * directions
+        in_field = (
+            np.isfinite(out_at)
+            & np.all(ends >= np.array(f[:2]), axis=1)
+            & np.all(ends <= np.array(f[2:]), axis=1)
+        )
+        if in_field[0]:  # along the obstacle's motion
+            self.target = ends[0]
+        elif in_field.any():
+            self.target = ends[np.flatnonzero(in_field)[np.argmin(out_at[in_field])]]
 
     def _move_target(self) -> None:
         p = self.params

@@ -456,7 +456,7 @@ def test_a_source_track_starts_on_gas_not_on_a_noise_peak(monkeypatch, z, last, 
     obs[:, OBS.STEP], obs[:, POS], obs[:, OBS.NOISE_VAR] = 30, pos, 0.05
     obs[:, OBS.Z] = [z, 0.1, -0.2, 0.05, 0.15]
     obs[:, OBS.DETECTED] = obs[:, OBS.Z] >= 0.5
-    state = replace(NodeState.initial(5), last_z=np.array([last, 0.1, -0.1, 0.0, 0.1]))
+    state = replace(NodeState.initial(5), recent_z=np.array([[last], [0.1], [-0.1], [0.0], [0.1]]))
     nbrs = neighbours_from_reports(ids, pos, compose_reports(ids, obs, state), 30.0)
     new, _ = node_step(params, ids, obs, state, nbrs)
     assert new.has_estimate.tolist() == [starts, False, False, False, False]
@@ -564,3 +564,53 @@ def test_a_track_a_neighbours_contradicts_takes_their_mixture_as_prior(gap):
             want = mixture_moments(*pred_own, *pred_theirs, w)
         np.testing.assert_array_equal(new.mean[0], want[0][0])
         np.testing.assert_array_equal(new.cov[0], want[1][0])
+
+
+def _standing_source_starts(source: tuple[float, float], steps: int) -> list[int]:
+    """Four static nodes (config/source_obstacles.yaml's west end) read the world's plume of
+    a source that stands at `source` and their own noise; the steps at which a node holds
+    a source track."""
+    from mstrack_world.core.plume import Plume, PlumeParams
+
+    field = (0.0, 0.0, 200.0, 100.0)
+    params = TrackerParams(
+        target_kind="source", field=field, dt=1.0, sensing_radius=10.0, source_particles=300,
+        model_puffs=60, model_rel_error=0.3, gas_threshold=0.5, accel_psd=0.1,
+        speed_prior_sd=2.0, wake_radius=15.0, release_radius=25.0, min_detections=1,
+        mobile=False,
+    )  # fmt: skip
+    plume = Plume(PlumeParams(field, 2.0, 1.0, 100.0), 1.0)
+    plume.emit(np.array(source))
+    ids = np.arange(4.0)
+    pos = np.array([[46.0, 50.0], [58.0, 38.0], [58.0, 62.0], [70.0, 50.0]])
+    rng = np.random.default_rng(5)
+    state, held = NodeState.initial(4), []
+    for k in range(steps):
+        obs = np.zeros((4, OBS.WIDTH))
+        obs[:, OBS.STEP], obs[:, POS], obs[:, OBS.NOISE_VAR] = k, pos, 0.05
+        obs[:, OBS.Z] = plume.sample(pos) + np.sqrt(0.05) * rng.normal(size=4)
+        obs[:, OBS.DETECTED] = obs[:, OBS.Z] >= 0.5
+        nbrs = neighbours_from_reports(ids, pos, compose_reports(ids, obs, state), 30.0)
+        state, _ = node_step(params, ids, obs, state, nbrs)
+        if state.has_estimate.any():
+            held.append(k)
+        plume.diffuse()
+        plume.emit(np.array(source))
+    return held
+
+
+def test_a_standing_source_starts_a_track_once_its_plume_has_risen_for_two_windows():
+    """A source standing 8 m from node 0: its plume at the node rises by at most 0.18 a
+    step, below the one-step test's 3 sd (0.95), so the old rule never started a track (not
+    in 60 steps here). The slow-rise test compares two RISE_WINDOW means and starts one at
+    the first step that has them both, step 2 RISE_WINDOW - 1."""
+    from mstrack_node.core.tracker import RISE_WINDOW
+
+    held = _standing_source_starts((38.0, 50.0), 60)
+    assert held and held[0] == 2 * RISE_WINDOW - 1, held
+
+
+def test_a_field_without_gas_in_reach_starts_no_source_track():
+    """The source 110 m away (no gas reaches the nodes in 200 steps): noise alone passes
+    neither rise test together with the detection and no-gas tests."""
+    assert _standing_source_starts((180.0, 50.0), 200) == []

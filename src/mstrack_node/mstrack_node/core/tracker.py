@@ -42,10 +42,13 @@ density reaches `gas_threshold`, and Q is eq. (24)-(26) plus, beyond the paper,
 `information_weight` times the information a reading at the candidate position would give
 on the node's source hypotheses (`source.information_gain`); a track starts around the
 node whose own reading rose, if the readings in reach show gas beyond noise, and is lost
-when its main mode's position variance exceeds `lost_variance`. Beyond the paper, with
-`neighbour_mix` a node whose track an active neighbour's contradicts keeps that share of
-its prior near the neighbour's track (`source.mix_in_hypothesis`), so that the readings
-decide between the two; roles, hand-off and motion are otherwise those of the point target.
+when its main mode's position variance exceeds `lost_variance`. Rose: by RISE_SD sd since
+the last step (a source that approaches), or over the last 2 RISE_WINDOW steps, the mean
+of the newer half above the older's (a source that stands still: its plume accumulates,
+but by less than noise a step); an old trail thins where it lies, and starts none there.
+Beyond the paper, with `neighbour_mix` a node whose track an active neighbour's
+contradicts keeps that share of its prior near the neighbour's track
+(`source.mix_in_hypothesis`), so that the readings decide between the two; roles, hand-off and motion are otherwise those of the point target.
 
 `TrackerParams.policy` selects the motion of step 5 (the baselines of issue 5):
 - `paper`: as above.
@@ -247,7 +250,8 @@ class NodeState:
     cov: np.ndarray  # (B,4,4)
     wake: np.ndarray  # (B,MAX_WAKE) ids named for waking, NO_WAKE where unused
     home: np.ndarray | None = None  # (B,2) deployment position; NaN (or None) before the first step
-    last_z: np.ndarray | None = None  # (B,) own measurement of the last step (NaN before)
+    # (B,H) own measurements of the last H <= RISE_HISTORY steps, newest last (NaN before)
+    recent_z: np.ndarray | None = None
     particles: np.ndarray | None = None  # (B,N,4) source filter particles (source targets)
     log_weights: np.ndarray | None = None  # (B,N) their log weights (up to a constant)
 
@@ -261,7 +265,7 @@ class NodeState:
             cov,
             np.full((count, MAX_WAKE), NO_WAKE),
             np.full((count, 2), np.nan),
-            np.full(count, np.nan),
+            np.full((count, RISE_HISTORY), np.nan),
         )
 
     @staticmethod
@@ -284,7 +288,7 @@ class NodeState:
             self.cov[index],
             self.wake[index],
             None if self.home is None else self.home[index],
-            None if self.last_z is None else self.last_z[index],
+            None if self.recent_z is None else self.recent_z[index],
             None if self.particles is None else self.particles[index],
             None if self.log_weights is None else self.log_weights[index],
         )
@@ -663,6 +667,44 @@ def _wake_list(
 
 
 RISE_SD = 3.0  # a track starts on a rise of the own density by this many sd (false: 1e-3)
+RISE_WINDOW = 10  # steps of each of the two means the slow-rise test compares
+RISE_HISTORY = 2 * RISE_WINDOW - 1  # own readings a node keeps for the rise tests
+
+
+def _padded_history(recent_z: np.ndarray | None, count: int) -> np.ndarray:
+    """The own readings (B,RISE_HISTORY) of the last steps, newest last, NaN where a node
+    has none (before its first step, or a shorter `recent_z`)."""
+    history = np.full((count, RISE_HISTORY), np.nan)
+    if recent_z is not None:
+        kept = recent_z[:, -RISE_HISTORY:]
+        history[:, RISE_HISTORY - kept.shape[1] :] = kept
+    return history
+
+
+def _density_rising(history: np.ndarray, z: np.ndarray, var: np.ndarray) -> np.ndarray:
+    """Whether the own density (B,) has risen beyond noise: by RISE_SD sd of the difference
+    of two readings since the last step (a source that approaches), or, the mean of the
+    last RISE_WINDOW readings (z the newest) over that of the RISE_WINDOW before, by RISE_SD
+    sd of the difference of two such means (a source that stands: its plume accumulates
+    by about rate dt / (4 pi sigma t) a step, 0.08 at step 100 in config/source_obstacles,
+    slower than a one-step test sees; a rise of 0.03 a step passes this one at var 0.05).
+    Where an old trail lies its gas thins: it passes neither but by noise (1.3e-3 each)."""
+    # beyond the paper, which does not say how a source track starts
+    last = history[:, -1]
+    sudden = np.isfinite(last) & (
+        z - np.where(np.isfinite(last), last, 0.0) > RISE_SD * np.sqrt(2.0 * var)
+    )
+    window = np.concatenate([history, z[:, None]], axis=1)
+    before, recent = np.zeros(z.shape[0]), np.zeros(z.shape[0])
+    for m in range(RISE_WINDOW):  # fixed order: results do not depend on the batch
+        before = before + window[:, m]
+        recent = recent + window[:, RISE_WINDOW + m]
+    mean_rise = (recent - before) / RISE_WINDOW
+    slow = np.isfinite(mean_rise) & (
+        np.where(np.isfinite(mean_rise), mean_rise, 0.0)
+        > RISE_SD * np.sqrt(2.0 * var / RISE_WINDOW)
+    )
+    return sudden | slow
 
 
 def _source_step(
@@ -727,13 +769,10 @@ def _source_step(
     all_var = np.concatenate([own_var[:, None], nbrs.noise_var], axis=1)
     all_present = np.concatenate([np.ones((b, 1), bool), nbrs.mask], axis=1)
     all_det = np.concatenate([detected[:, None], nbr_detected], axis=1)
-    # a track starts only where the gas is fresh: the own density rose since the last step
-    # by RISE_SD sd of the difference of two readings (the source approaches), not in the
-    # old trail it left behind, where noise alone makes 3 sd rises every few dozen steps
-    last = np.full(b, np.nan) if state.last_z is None else state.last_z
-    rising = np.isfinite(last) & (
-        z - np.where(np.isfinite(last), last, 0.0) > RISE_SD * np.sqrt(2.0 * own_var)
-    )
+    # a track starts only where the gas rises at the own sensor (the source approaches, or
+    # stands and its plume accumulates), not in the old trail it left behind, which thins
+    history = _padded_history(state.recent_z, b)
+    rising = _density_rising(history, z, own_var)
     # (a neighbour's track elsewhere does not stop it: that track may be a wrong one)
     start = ~has & ~adopt & ~(has_donor & donor_near) & detected & rising
     # and only where the readings in reach show gas beyond noise: a reading of 0.69 after
@@ -835,7 +874,8 @@ def _source_step(
     particles = np.where(active[:, None, None], particles, 0.0)
     log_w = np.where(active[:, None], log_w, 0.0)
     new = replace(state, has_estimate=active, mean=mean, cov=cov, wake=wake, home=home)
-    return replace(new, last_z=z.copy(), particles=particles, log_weights=log_w), u
+    recent_z = np.concatenate([history[:, 1:], z[:, None]], axis=1)
+    return replace(new, recent_z=recent_z, particles=particles, log_weights=log_w), u
 
 
 CONTRADICTION_GATE = float(chdtri(2, 1.0 - 0.999))  # tracks whose positions differ beyond it

@@ -614,3 +614,31 @@ def test_a_field_without_gas_in_reach_starts_no_source_track():
     """The source 110 m away (no gas reaches the nodes in 200 steps): noise alone passes
     neither rise test together with the detection and no-gas tests."""
     assert _standing_source_starts((180.0, 50.0), 200) == []
+
+
+@pytest.mark.parametrize("neighbour_tracks", [False, True])
+def test_a_slow_rise_starts_a_source_track_only_where_no_neighbour_holds_one(neighbour_tracks):
+    """Node 0's reading rose by 0.1 a step for 20 steps (the one-step test needs 0.95):
+    it starts a track; beside the trail of a car that neighbour 1 tracks far off, the gas
+    spreads in as slowly, and the slow rise starts none (the sudden rise still would)."""
+    params = TrackerParams(
+        target_kind="source", field=(0.0, 0.0, 200.0, 100.0), sensing_radius=10.0,
+        source_particles=300, gas_threshold=0.5, min_detections=1, mobile=False,
+    )  # fmt: skip
+    ids = np.arange(3.0)
+    pos = np.array([[100.0, 50.0], [112.0, 50.0], [88.0, 50.0]])
+    obs = np.zeros((3, OBS.WIDTH))
+    obs[:, OBS.STEP], obs[:, POS], obs[:, OBS.NOISE_VAR] = 40, pos, 0.05
+    obs[:, OBS.Z] = [3.0, 0.1, -0.1]
+    obs[:, OBS.DETECTED] = obs[:, OBS.Z] >= 0.5
+    history = np.zeros((3, 19))
+    history[0] = 3.0 - 0.1 * np.arange(19, 0, -1)
+    far = [160.0, 50.0, 0.0, 0.0]  # beyond wake_radius of node 0
+    state = replace(
+        states([False, neighbour_tracks, False], [[0.0] * 4, far, [0.0] * 4],
+               [np.eye(4)] * 3, [[], [], []]),
+        recent_z=history,
+    )  # fmt: skip
+    nbrs = neighbours_from_reports(ids, pos, compose_reports(ids, obs, state), 30.0)
+    new, _ = node_step(params, ids, obs, state, nbrs)
+    assert new.has_estimate[0] == (not neighbour_tracks)

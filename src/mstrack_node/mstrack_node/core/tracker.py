@@ -43,12 +43,13 @@ density reaches `gas_threshold`, and Q is eq. (24)-(26) plus, beyond the paper,
 on the node's source hypotheses (`source.information_gain`); a track starts around the
 node whose own reading rose, if the readings in reach show gas beyond noise, and is lost
 when its main mode's position variance exceeds `lost_variance`. Rose: by RISE_SD sd since
-the last step (a source that approaches), or over the last 2 RISE_WINDOW steps, the mean
-of the newer half above the older's (a source that stands still: its plume accumulates,
-but by less than noise a step); an old trail thins where it lies, and starts none there.
-Beyond the paper, with `neighbour_mix` a node whose track an active neighbour's
-contradicts keeps that share of its prior near the neighbour's track
-(`source.mix_in_hypothesis`), so that the readings decide between the two; roles, hand-off and motion are otherwise those of the point target.
+the last step (a source that approaches), or, where no neighbour holds a track, over the
+last 2 RISE_WINDOW steps, the mean of the newer half above the older's (a source that
+stands still: its plume accumulates, but by less than noise a step); an old trail thins
+where it lies, and starts none there. Beyond the paper, with `neighbour_mix` a node whose
+track an active neighbour's contradicts keeps that share of its prior near the
+neighbour's track (`source.mix_in_hypothesis`), so that the readings decide between the
+two; roles, hand-off and motion are otherwise those of the point target.
 
 `TrackerParams.policy` selects the motion of step 5 (the baselines of issue 5):
 - `paper`: as above.
@@ -681,14 +682,17 @@ def _padded_history(recent_z: np.ndarray | None, count: int) -> np.ndarray:
     return history
 
 
-def _density_rising(history: np.ndarray, z: np.ndarray, var: np.ndarray) -> np.ndarray:
-    """Whether the own density (B,) has risen beyond noise: by RISE_SD sd of the difference
-    of two readings since the last step (a source that approaches), or, the mean of the
-    last RISE_WINDOW readings (z the newest) over that of the RISE_WINDOW before, by RISE_SD
-    sd of the difference of two such means (a source that stands: its plume accumulates
-    by about rate dt / (4 pi sigma t) a step, 0.08 at step 100 in config/source_obstacles,
-    slower than a one-step test sees; a rise of 0.03 a step passes this one at var 0.05).
-    Where an old trail lies its gas thins: it passes neither but by noise (1.3e-3 each)."""
+def _density_rising(
+    history: np.ndarray, z: np.ndarray, var: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Whether the own density (B,) has risen beyond noise, suddenly and slowly. Sudden: by
+    RISE_SD sd of the difference of two readings since the last step (a source that
+    approaches). Slow: the mean of the last RISE_WINDOW readings (z the newest) over that
+    of the RISE_WINDOW before, by RISE_SD sd of the difference of two such means (a source
+    that stands: its plume accumulates by about rate dt / (4 pi sigma t) a step, 0.08 at
+    step 100 in config/source_obstacles, below one step's noise; a rise of 0.03 a step
+    passes at var 0.05). Where an old trail lies its gas thins: it passes neither but by
+    noise (1.3e-3 each)."""
     # beyond the paper, which does not say how a source track starts
     last = history[:, -1]
     sudden = np.isfinite(last) & (
@@ -704,7 +708,7 @@ def _density_rising(history: np.ndarray, z: np.ndarray, var: np.ndarray) -> np.n
         np.where(np.isfinite(mean_rise), mean_rise, 0.0)
         > RISE_SD * np.sqrt(2.0 * var / RISE_WINDOW)
     )
-    return sudden | slow
+    return sudden, slow
 
 
 def _source_step(
@@ -771,8 +775,11 @@ def _source_step(
     all_det = np.concatenate([detected[:, None], nbr_detected], axis=1)
     # a track starts only where the gas rises at the own sensor (the source approaches, or
     # stands and its plume accumulates), not in the old trail it left behind, which thins
+    # (the slow rise only where no neighbour holds a track: beside a trail that track's car
+    # has just passed, the gas spreads in as slowly; measured, seed 1 went from 4.7 to 8.4 m)
     history = _padded_history(state.recent_z, b)
-    rising = _density_rising(history, z, own_var)
+    sudden, slow = _density_rising(history, z, own_var)
+    rising = sudden | (slow & ~has_donor)
     # (a neighbour's track elsewhere does not stop it: that track may be a wrong one)
     start = ~has & ~adopt & ~(has_donor & donor_near) & detected & rising
     # and only where the readings in reach show gas beyond noise: a reading of 0.69 after

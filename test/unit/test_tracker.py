@@ -464,7 +464,7 @@ def test_a_source_track_starts_on_gas_not_on_a_noise_peak(monkeypatch, z, last, 
     obs[:, OBS.STEP], obs[:, POS], obs[:, OBS.NOISE_VAR] = 30, pos, 0.05
     obs[:, OBS.Z] = [z, 0.1, -0.2, 0.05, 0.15]
     obs[:, OBS.DETECTED] = obs[:, OBS.Z] >= 0.5
-    state = replace(NodeState.initial(5), last_z=np.array([last, 0.1, -0.1, 0.0, 0.1]))
+    state = replace(NodeState.initial(5), recent_z=np.array([[last], [0.1], [-0.1], [0.0], [0.1]]))
     nbrs = neighbours_from_reports(ids, pos, compose_reports(ids, obs, state), 30.0)
     new, _ = node_step(params, ids, obs, state, nbrs)
     assert new.has_estimate.tolist() == [starts, False, False, False, False]
@@ -638,3 +638,81 @@ def test_the_cheap_screen_never_passes_an_estimate_a_neighbour_refuses():
     skipped = ~_may_be_refused(mean, cov)
     assert skipped.sum() > 100 and (~skipped).sum() > 100
     assert valid_estimates(mean[skipped], cov[skipped]).all()
+
+
+def _standing_source_starts(source: tuple[float, float], steps: int) -> list[int]:
+    """Four static nodes (config/source_obstacles.yaml's west end) read the world's plume of
+    a source that stands at `source` and their own noise; the steps at which a node holds
+    a source track."""
+    from mstrack_world.core.plume import Plume, PlumeParams
+
+    field = (0.0, 0.0, 200.0, 100.0)
+    params = TrackerParams(
+        target_kind="source", field=field, dt=1.0, sensing_radius=10.0, source_particles=300,
+        model_puffs=60, model_rel_error=0.3, gas_threshold=0.5, accel_psd=0.1,
+        speed_prior_sd=2.0, wake_radius=15.0, release_radius=25.0, min_detections=1,
+        mobile=False,
+    )  # fmt: skip
+    plume = Plume(PlumeParams(field, 2.0, 1.0, 100.0), 1.0)
+    plume.emit(np.array(source))
+    ids = np.arange(4.0)
+    pos = np.array([[46.0, 50.0], [58.0, 38.0], [58.0, 62.0], [70.0, 50.0]])
+    rng = np.random.default_rng(5)
+    state, held = NodeState.initial(4), []
+    for k in range(steps):
+        obs = np.zeros((4, OBS.WIDTH))
+        obs[:, OBS.STEP], obs[:, POS], obs[:, OBS.NOISE_VAR] = k, pos, 0.05
+        obs[:, OBS.Z] = plume.sample(pos) + np.sqrt(0.05) * rng.normal(size=4)
+        obs[:, OBS.DETECTED] = obs[:, OBS.Z] >= 0.5
+        nbrs = neighbours_from_reports(ids, pos, compose_reports(ids, obs, state), 30.0)
+        state, _ = node_step(params, ids, obs, state, nbrs)
+        if state.has_estimate.any():
+            held.append(k)
+        plume.diffuse()
+        plume.emit(np.array(source))
+    return held
+
+
+def test_a_standing_source_starts_a_track_once_its_plume_has_risen_for_two_windows():
+    """A source standing 8 m from node 0: its plume at the node rises by at most 0.18 a
+    step, below the one-step test's 3 sd (0.95), so the old rule never started a track (not
+    in 60 steps here). The slow-rise test compares two RISE_WINDOW means and starts one at
+    the first step that has them both, step 2 RISE_WINDOW - 1."""
+    from mstrack_node.core.tracker import RISE_WINDOW
+
+    held = _standing_source_starts((38.0, 50.0), 60)
+    assert held and held[0] == 2 * RISE_WINDOW - 1, held
+
+
+def test_a_field_without_gas_in_reach_starts_no_source_track():
+    """The source 110 m away (no gas reaches the nodes in 200 steps): noise alone passes
+    neither rise test together with the detection and no-gas tests."""
+    assert _standing_source_starts((180.0, 50.0), 200) == []
+
+
+@pytest.mark.parametrize("neighbour_tracks", [False, True])
+def test_a_slow_rise_starts_a_source_track_only_where_no_neighbour_holds_one(neighbour_tracks):
+    """Node 0's reading rose by 0.1 a step for 20 steps (the one-step test needs 0.95):
+    it starts a track; beside the trail of a car that neighbour 1 tracks far off, the gas
+    spreads in as slowly, and the slow rise starts none (the sudden rise still would)."""
+    params = TrackerParams(
+        target_kind="source", field=(0.0, 0.0, 200.0, 100.0), sensing_radius=10.0,
+        source_particles=300, gas_threshold=0.5, min_detections=1, mobile=False,
+    )  # fmt: skip
+    ids = np.arange(3.0)
+    pos = np.array([[100.0, 50.0], [112.0, 50.0], [88.0, 50.0]])
+    obs = np.zeros((3, OBS.WIDTH))
+    obs[:, OBS.STEP], obs[:, POS], obs[:, OBS.NOISE_VAR] = 40, pos, 0.05
+    obs[:, OBS.Z] = [3.0, 0.1, -0.1]
+    obs[:, OBS.DETECTED] = obs[:, OBS.Z] >= 0.5
+    history = np.zeros((3, 19))
+    history[0] = 3.0 - 0.1 * np.arange(19, 0, -1)
+    far = [160.0, 50.0, 0.0, 0.0]  # beyond wake_radius of node 0
+    state = replace(
+        states([False, neighbour_tracks, False], [[0.0] * 4, far, [0.0] * 4],
+               [np.eye(4)] * 3, [[], [], []]),
+        recent_z=history,
+    )  # fmt: skip
+    nbrs = neighbours_from_reports(ids, pos, compose_reports(ids, obs, state), 30.0)
+    new, _ = node_step(params, ids, obs, state, nbrs)
+    assert new.has_estimate[0] == (not neighbour_tracks)

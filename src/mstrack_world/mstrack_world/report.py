@@ -207,7 +207,7 @@ def _shared_parameters(run_dir: Path, summary: dict) -> dict:
     """field, sensing_radius and comm_radius from params.yaml or the summary's scenario."""
     params = run_dir / "params.yaml"
     if params.exists():
-        shared, world = _params_file(params), _world_section(params)
+        shared, world = _params_file(params)
         out = _geometry(shared, str(params))
         out.update(_run_obstacles(shared, world, params))
         out.update(_source_parameters(shared, world, str(params)))
@@ -230,16 +230,6 @@ def _shared_parameters(run_dir: Path, summary: dict) -> dict:
         f"{run_dir} has neither params.yaml nor a summary.json naming a readable scenario; "
         "the field and the radii are unknown"
     )
-
-
-def _world_section(path: Path) -> dict[str, Any]:
-    """The 'world: ros__parameters' of the parameter file `path` ({} if it has none)."""
-    doc = yaml.safe_load(path.read_text())
-    try:
-        world = doc["world"]["ros__parameters"]
-    except (KeyError, TypeError):
-        return {}
-    return world if isinstance(world, dict) else {}
 
 
 def _source_parameters(shared: dict, world: dict, source: str) -> dict[str, Any]:
@@ -382,19 +372,25 @@ def _density_and_obstacles(ax: plt.Axes, run: RunData) -> AxesImage | None:
     return plume
 
 
-def _params_file(path: Path) -> Any:
-    """The '/**' parameters of the parameter file `path` as written by mstrack run."""
+def _params_file(path: Path) -> tuple[Any, dict[str, Any]]:
+    """The '/**' parameters of the parameter file `path` as written by mstrack run, and its
+    'world' ones ({} if it has none)."""
     try:
         doc = yaml.safe_load(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError, RecursionError, yaml.YAMLError) as exc:
         problem = getattr(exc, "problem", None) or _reason(exc)
         raise ReportError(f"{path}: not a readable parameter file ({problem}); {RERUN}") from None
     try:
-        return doc["/**"]["ros__parameters"]
+        shared = doc["/**"]["ros__parameters"]
     except (KeyError, TypeError):
         raise ReportError(
             f"{path}: not a parameter file of mstrack run (no '/**: ros__parameters:'); {RERUN}"
         ) from None
+    try:
+        world = doc["world"]["ros__parameters"]
+    except (KeyError, TypeError):
+        world = {}
+    return shared, world if isinstance(world, dict) else {}
 
 
 def _geometry(shared: Any, source: str) -> dict[str, Any]:

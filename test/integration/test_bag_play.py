@@ -186,3 +186,60 @@ def test_a_bag_is_not_played_onto_the_topics_of_a_live_run(tmp_path, capfd):
         kill_leftovers(str(tmp_path))
     assert run.returncode == 130, run_err
     assert "the sensor process" not in run_err, run_err  # none ended before the stop
+
+
+def test_a_live_publisher_that_appears_while_a_loop_plays_stops_it(tmp_path, capfd):
+    """A bag played with --loop into an empty domain, and then a node there starts to publish
+    one of its topics: the player had looked for live publishers once, at the start, and
+    played on beside it, forever. It stops (exit 2, naming the topic and the new node), its
+    own publishers not counted in the seconds before."""
+    import threading
+
+    import rclpy
+    from rclpy.context import Context
+    from std_msgs.msg import String
+
+    string = "std_msgs/msg/String"
+    bag = BagWriter(tmp_path / "bag")
+    for topic in ("/text", "/other"):
+        bag.add_topic(TopicSpec(topic, string, "", (offered_qos(),)))
+    data = bytes(STORE.serialize_cdr(STORE.types[string](data="x"), string))
+    for k in range(20):  # 1 s a pass
+        bag.write("/text" if k % 2 else "/other", 50_000_000 * k, data)
+    bag.close()
+    context = Context()
+    rclpy.init(context=context)
+    done = threading.Event()
+    seen_player = threading.Event()
+
+    def intrude() -> None:
+        """Once the player publishes (its look at the start is over), wait 2 s more, then
+        publish /text; SIGINT this process if the player has not stopped 20 s later."""
+        node = rclpy.create_node("intruder", context=context)
+        try:
+            while not done.is_set() and not node.get_publishers_info_by_topic("/text"):
+                done.wait(0.05)
+            seen_player.set()
+            if done.wait(2.0):
+                return
+            node.create_publisher(String, "/text", 10)
+            if not done.wait(20.0):
+                os.kill(os.getpid(), signal.SIGINT)  # the old player: stop its endless loop
+        finally:
+            node.destroy_node()
+
+    thread = threading.Thread(target=intrude)
+    thread.start()
+    try:
+        code = play(tmp_path / "bag", None, rate=1.0, loop=True, delay_s=0.0)
+    finally:
+        done.set()
+        thread.join()
+        rclpy.shutdown(context=context)
+    out, err = capfd.readouterr()
+    assert seen_player.is_set()
+    assert code == 2, (out, err)
+    assert "then stopped" in out, out
+    assert err.startswith("mstrack bag play: error: /text already has a live publisher"), err
+    assert "(/intruder)" in err, err
+    assert "--allow-live-publishers to play onto it anyway" in err, err

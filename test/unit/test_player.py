@@ -40,8 +40,9 @@ def test_playback_qos_follows_what_every_recorded_publisher_offered():
 
 
 class _Endpoint:
-    def __init__(self, node_name: str, node_namespace: str = "/") -> None:
+    def __init__(self, node_name: str, node_namespace: str = "/", gid: bytes = b"") -> None:
         self.node_name, self.node_namespace = node_name, node_namespace
+        self.endpoint_gid = list(gid)
 
 
 class _Graph:
@@ -58,7 +59,7 @@ def test_live_publishers_are_the_played_topics_that_others_publish_but_rosout():
     graph = _Graph(
         {
             "/mstrack/sensor_0/observation": [_Endpoint("world")],
-            "/clock": [_Endpoint("world"), _Endpoint("other", "/ns")],
+            "/clock": [_Endpoint("world"), _Endpoint("other", "/ns", b"\x02")],
             "/rosout": [_Endpoint("world"), _Endpoint("rviz")],  # every node publishes it
             "/mstrack/markers": [_Endpoint("world")],  # not played
             "/mstrack/target": [_Endpoint("_NODE_NAME_UNKNOWN_", "_NODE_NAMESPACE_UNKNOWN_")],
@@ -69,6 +70,10 @@ def test_live_publishers_are_the_played_topics_that_others_publish_but_rosout():
         "/mstrack/sensor_0/observation": ["/world"],
         "/clock": ["/ns/other", "/world"],
         "/mstrack/target": ["a node whose name has not arrived"],
+    }
+    # the player's own publishers, by endpoint gid, while it plays
+    assert live_publishers(graph, ["/clock"], own_gids=frozenset({b"\x02"})) == {
+        "/clock": ["/world"]
     }
 
 

@@ -11,7 +11,10 @@ from the playback position in the bag's own timeline, as `ros2 bag play --clock`
 Before it makes its publishers, the player watches the ROS graph and refuses to publish onto
 a topic that a live publisher already publishes (`live_publishers`): a running world's
 observations, say, whose subscribers would take the bag's as their own (a live sensor node
-takes the bag's end of run and ends), unless asked to (`allow_live_publishers`).
+takes the bag's end of run and ends), unless asked to (`allow_live_publishers`). It goes on
+watching while it plays (`ForeignPublisherWatch`, every WATCH_PERIOD_S between messages): a
+publisher that appears later, a run started beside a `--loop`, stops the playback the same
+way.
 """
 
 from __future__ import annotations
@@ -48,6 +51,9 @@ LIVE_PUBLISHERS_WAIT_S = GRAPH_SETTLE_S
 # their nodes to arrive (a name came 82 ms after its endpoint in one trace)
 SIGHTED_SETTLE_S = 1.0
 ALLOW_LIVE_OPTION = "--allow-live-publishers"
+# how often the graph is looked at while playing (one look asks each played topic once):
+# Fast DDS's discovery takes up to 3 s anyway
+WATCH_PERIOD_S = 0.5
 
 
 def playback_qos(offered: Iterable[Qos]) -> QoSProfile:
@@ -77,14 +83,21 @@ def due_s(timestamp_ns: int, first_ns: int, rate: float) -> float:
     return max(0, timestamp_ns - first_ns) / 1e9 / rate
 
 
-def live_publishers(node: Node, topics: Iterable[str]) -> dict[str, list[str]]:
+def live_publishers(
+    node: Node, topics: Iterable[str], own_gids: frozenset[bytes] = frozenset()
+) -> dict[str, list[str]]:
     """{topic: the names of the nodes that publish it} of `topics` (SHARED_TOPICS aside)
-    that have a publisher in the graph as `node` sees it now."""
+    that have a publisher in the graph as `node` sees it now, but those whose endpoint gids
+    are `own_gids`."""
     live = {}
     for topic in topics:
         if topic in SHARED_TOPICS:
             continue
-        infos = node.get_publishers_info_by_topic(topic)
+        infos = [
+            i
+            for i in node.get_publishers_info_by_topic(topic)
+            if bytes(i.endpoint_gid) not in own_gids
+        ]
         if infos:
             live[topic] = sorted({_node_name(i.node_namespace, i.node_name) for i in infos})
     return live
@@ -113,20 +126,52 @@ def live_publishers_problem(live: dict[str, list[str]], domain: str) -> str:
 
 
 def _wait_for_live_publishers(
-    session: ToolSession, topics: list[str], wait_s: float
+    session: ToolSession,
+    topics: list[str],
+    wait_s: float,
+    own_gids: frozenset[bytes] = frozenset(),
 ) -> dict[str, list[str]]:
-    """The live publishers of `topics` (`live_publishers`) SIGHTED_SETTLE_S after the first
-    is seen, else after `wait_s` of discovery (or a stop signal): empty."""
+    """The live publishers of `topics` (`live_publishers`, but `own_gids`) SIGHTED_SETTLE_S
+    after the first is seen, else after `wait_s` of discovery (or a stop signal): empty."""
     end = time.monotonic() + wait_s
     sighted = False
     while session.stop.running():
-        live = live_publishers(session.node, topics)
+        live = live_publishers(session.node, topics, own_gids)
         if live and not sighted:
             sighted, end = True, time.monotonic() + SIGHTED_SETTLE_S
         if time.monotonic() >= end:
             return live
         session.spin_for(min(DISCOVERY_PERIOD_S, max(0.0, end - time.monotonic())))
     return {}
+
+
+class ForeignPublisherWatch:
+    """Watches the played topics while the player publishes them: `sighted()` is True once a
+    publisher that is not the player's own has appeared on one (looked for at most every
+    WATCH_PERIOD_S). The player's own are its node's publishers in the graph when the watch
+    starts, after they are made and after the look before them found no other."""
+
+    def __init__(self, node: Node, topics: list[str]) -> None:
+        self.node = node
+        self.topics = [t for t in topics if t not in SHARED_TOPICS]
+        name, namespace = node.get_name(), node.get_namespace()
+        self.own_gids = frozenset(
+            bytes(i.endpoint_gid)
+            for topic in self.topics
+            for i in node.get_publishers_info_by_topic(topic)
+            if i.node_name == name and i.node_namespace == namespace
+        )
+        self._next_look = time.monotonic() + WATCH_PERIOD_S
+        self._sighted = False
+
+    def sighted(self) -> bool:
+        """Whether a foreign publisher of a played topic has been seen (a look is taken if
+        WATCH_PERIOD_S has passed since the last)."""
+        now = time.monotonic()
+        if not self._sighted and now >= self._next_look:
+            self._next_look = now + WATCH_PERIOD_S
+            self._sighted = bool(live_publishers(self.node, self.topics, self.own_gids))
+        return self._sighted
 
 
 @dataclass
@@ -137,6 +182,7 @@ class PlayResult:
     passes: int = 0  # whole passes over the bag
     wall_s: float = 0.0
     short_pass: int | None = None  # the messages a whole pass read, if fewer than indexed
+    live: dict[str, list[str]] | None = None  # a live publisher that appeared: {topic: nodes}
 
 
 def play(
@@ -158,9 +204,10 @@ def play(
     bag whose played topics include `/clock` already is then exit code 2. A topic to be
     played (or `/clock` with `clock_hz`) that a live publisher already publishes, found
     within LIVE_PUBLISHERS_WAIT_S of discovery, is exit code 2 before any publisher is made,
-    unless `allow_live_publishers`. A whole pass that reads fewer messages than the bag's
-    index counts (a damaged chunk, which the reader skips without a word) is said, and the
-    exit code is then 1."""
+    unless `allow_live_publishers`; one that appears while the bag plays stops it, exit
+    code 2 too (looked for every WATCH_PERIOD_S; not with `allow_live_publishers`). A whole
+    pass that reads fewer messages than the bag's index counts (a damaged chunk, which the
+    reader skips without a word) is said, and the exit code is then 1."""
     if not rate > 0:
         return _bad(f"--rate {rate}: allowed: a number > 0")
     if clock_hz is not None and not 0 < clock_hz <= MAX_CLOCK_HZ:
@@ -197,9 +244,9 @@ def play(
         if not chosen or reader.message_count == 0:
             print(f"mstrack bag play: {bag_dir} has no messages to play", file=sys.stderr)
             return 0
+        played = [*classes, *([CLOCK_TOPIC] if clock_hz is not None else [])]
         with ToolSession("mstrack_player") as session:
             if not allow_live_publishers:
-                played = [*classes, *([CLOCK_TOPIC] if clock_hz is not None else [])]
                 live = _wait_for_live_publishers(session, played, LIVE_PUBLISHERS_WAIT_S)
                 if live:
                     return _bad(live_publishers_problem(live, os.environ.get("ROS_DOMAIN_ID", "0")))
@@ -217,6 +264,7 @@ def play(
             if clock_hz is not None:
                 clock_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
                 clock = (session.node.create_publisher(Clock, CLOCK_TOPIC, clock_qos), clock_hz)
+            watch = None if allow_live_publishers else ForeignPublisherWatch(session.node, played)
             result = PlayResult()
             start = time.monotonic()
             try:
@@ -224,7 +272,14 @@ def play(
                 indexed = sum(c.msgcount for c in chosen)
                 while session.stop.running():
                     before = result.messages
-                    if not _play_once(session, reader, chosen, publishers, rate, result, clock):
+                    if not _play_once(
+                        session, reader, chosen, publishers, rate, result, clock, watch
+                    ):
+                        if watch is not None and watch.sighted():
+                            live = _wait_for_live_publishers(
+                                session, played, SIGHTED_SETTLE_S, watch.own_gids
+                            )
+                            result.live = live if session.stop.running() else None
                         break
                     result.passes += 1
                     if result.messages - before < indexed and result.short_pass is None:
@@ -234,7 +289,7 @@ def play(
             except (KeyboardInterrupt, ExternalShutdownException):
                 pass
             result.wall_s = time.monotonic() - start
-            stopped = not session.stop.running()
+            stopped = not session.stop.running() or result.live is not None
             n = result.passes
             print(
                 f"played {result.messages} messages of {len(publishers)} "
@@ -245,6 +300,13 @@ def play(
             )
             for pub in publishers.values():
                 session.node.destroy_publisher(pub)
+        if result.live:
+            return _bad(live_publishers_problem(result.live, os.environ.get("ROS_DOMAIN_ID", "0")))
+        if result.live is not None:  # gone again before its nodes were named: stopped all the same
+            return _bad(
+                "a live publisher appeared on a played topic and was gone again: stopped; "
+                f"allowed: {ALLOW_LIVE_OPTION} to play on anyway"
+            )
         if result.short_pass is not None:
             print(
                 f"mstrack bag play: error: a pass over {bag_dir} read {result.short_pass} of "
@@ -259,10 +321,21 @@ def play(
 
 
 def _play_once(
-    session, reader, connections, publishers, rate: float, result: PlayResult, clock=None
+    session,
+    reader,
+    connections,
+    publishers,
+    rate: float,
+    result: PlayResult,
+    clock=None,
+    watch: ForeignPublisherWatch | None = None,
 ) -> bool:
     """One pass over the bag, ticking `clock` (publisher, Hz) if given; False if a stop
-    signal ended it."""
+    signal ended it, or `watch` sighted a foreign publisher."""
+
+    def go_on() -> bool:
+        return session.stop.running() and (watch is None or not watch.sighted())
+
     first = reader.start_time
     start = time.monotonic()
     next_tick = start
@@ -282,10 +355,10 @@ def _play_once(
     for conn, timestamp, raw in reader.messages(connections=connections):
         due = start + due_s(timestamp, first, rate)
         while (wait := due - (now := time.monotonic())) > 0:
-            if not session.stop.running():
+            if not go_on():
                 return False
             time.sleep(max(0.0, min(wait, WAIT_SLICE_S, tick(now) - now)))
-        if not session.stop.running():
+        if not go_on():
             return False
         tick(time.monotonic())
         publishers[conn.topic].publish(bytes(raw))

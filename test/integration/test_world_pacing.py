@@ -168,3 +168,28 @@ def test_a_late_report_of_the_final_round_takes_nobody_back():
         rejoined, dropped = sorted(world.rejoined), dict(world.dropped)
     assert rejoined == []
     assert dropped == {"report after its step's reports closed": 1}
+
+
+def test_a_period_too_short_for_the_rounds_is_overrun_with_no_node_failed(capfd):
+    """Sensor nodes that take 40 ms to answer an observation (a loaded machine) and a period
+    of 20 ms: no report could come within half a period, and every healthy node was counted
+    failed. The steps overrun their period instead (the lockstep's deadline), no node fails,
+    and the summary says how many steps overran and the least period they needed."""
+    nodes, steps, period, answer_s = 3, 6, 0.02, 0.04
+    scenario = _scenario(nodes, steps, period, deadline=5.0)
+    with nodes_in_process(scenario, nodes, max_nodes=nodes) as (world, sensors, executor, _):
+        for sensor in sensors:
+            answer = sensor.obs_sub.callback
+
+            def slow(msg, answer=answer) -> None:
+                time.sleep(answer_s)
+                answer(msg)
+
+            sensor.obs_sub.callback = slow
+        assert spin_until_done(executor, world.done, guard_s=120.0), "the world did not finish"
+        failed = sorted(world.failed)
+        assert failed == [], "a node slow by the machine's load, not dead, was counted failed"
+        figures = world._real_time_figures()
+    assert figures["overrun_steps"] == steps  # the final round aside
+    assert figures["least_period_all_s"] >= 2 * answer_s  # reports by half the period
+    assert "real time not kept: 6 of 6 steps overran step_period_s 0.02 s" in capfd.readouterr().err

@@ -33,6 +33,23 @@ def test_a_run_summary_shows_failures_always_and_absences_when_there_are_any(tmp
     assert line.endswith("joined_late=[3]  rejoined_nodes=[4]"), line
 
 
+def test_a_real_time_run_that_overran_its_period_says_so_and_the_period_it_needed(tmp_path, capsys):
+    run = {"failed_nodes": [], "step_period_s": 0.2, "behind_real_time_s": 0.0}
+    (tmp_path / "summary.json").write_text(json.dumps({**run, "overrun_steps": 0}))
+    _print_summary(tmp_path)
+    assert capsys.readouterr().err == ""  # kept its period: nothing to say
+    run.update(overrun_steps=60, behind_real_time_s=6.17)
+    run.update(least_period_9_in_10_s=0.1383, least_period_all_s=0.1644, step_period_s=0.01)
+    (tmp_path / "summary.json").write_text(json.dumps(run))
+    _print_summary(tmp_path)
+    assert capsys.readouterr().err == (
+        "mstrack run: real time not kept: 60 steps overran step_period_s 0.01 s and the run "
+        "fell 6.17 s behind (those steps waited for the nodes as in lockstep: no node counted "
+        "failed for it); its steps needed 0.1383 s (9 in 10; all 0.1644 s): allowed: --set "
+        "step_period_s=0.1383 or more on this machine as loaded now, or 0 (lockstep)\n"
+    )
+
+
 def test_a_source_run_shows_the_source_figures_and_not_the_point_targets(tmp_path, capsys):
     """A source run (summary with source_error_m): source_error_m and visible, not the
     point-target PCRLB, NEES and coverage; collisions with obstacles; rejoined nodes."""

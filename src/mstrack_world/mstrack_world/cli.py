@@ -457,7 +457,26 @@ def _print_summary(out: Path) -> None:
     present = [k for k in keys if s.get(k) is not None]
     present = [k for k in present if s[k] or k not in NODE_LISTS[1:]]
     print("  ".join(f"{k}={shown(s[k])}" for k in present))
+    if s.get("overrun_steps"):
+        print(_real_time_not_kept(s), file=sys.stderr)
     print(f"wrote {path} and {out / 'run.npz'}")
+
+
+def _real_time_not_kept(s: dict) -> str:
+    """What a real-time run whose steps overran their period says (summary `s`)."""
+    least = s.get("least_period_9_in_10_s")
+    need = (
+        f"; its steps needed {least:g} s (9 in 10; all {s['least_period_all_s']:g} s): "
+        f"allowed: --set step_period_s={least:g} or more on this machine as loaded now, or 0 "
+        "(lockstep)"
+        if least is not None
+        else ""
+    )
+    return (
+        f"mstrack run: real time not kept: {s['overrun_steps']} steps overran step_period_s "
+        f"{s['step_period_s']:g} s and the run fell {s['behind_real_time_s']:g} s behind "
+        f"(those steps waited for the nodes as in lockstep: no node counted failed for it){need}"
+    )
 
 
 def _subcommand_parser(parser: argparse.ArgumentParser, args: argparse.Namespace):

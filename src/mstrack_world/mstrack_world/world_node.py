@@ -13,7 +13,12 @@ periods after step 1 began (a steady-clock timer); step 0, the first round of me
 between the processes, keeps the lockstep's deadline. A step's reports close half a
 period after it began and its controls one period after, or earlier once every live node
 has answered; the next step then waits for its slot, or starts at once if that has
-passed. The nodes are the same; only the world's pacing differs.
+passed. The nodes are the same; only the world's pacing differs. A phase whose share of the
+period, counted from when the world opens it, is shorter than the slowest round of answers
+so far (a period too short for the machine, or a world already late) cannot be answered in
+time by anyone: it gets the lockstep's deadline instead, so that the run falls behind real
+time rather than counting healthy nodes failed (`overrun_steps`, said at the end with the
+least period the steps needed).
 """
 
 from __future__ import annotations
@@ -170,6 +175,9 @@ class WorldNode(Node):
         self.pace_origin = 0.0  # real time: steady-clock time of step 0's slot
         self.step_began = 0.0  # steady-clock time the current step began
         self.behind_real_time_s = 0.0  # real time: the latest start after a step's slot
+        self.overrun_steps: set[int] = set()  # real time: a phase had the lockstep's deadline
+        self.step_needs_s: list[float] = []  # real time: what each fully answered step needed
+        self.reports_in_s: float | None = None  # this step's reports, after it began
         self.phase_times: deque[float] = deque(maxlen=50)
         self.phase_start = 0.0
         self.startup_timeout_s = float(world["startup_timeout_s"])
@@ -504,14 +512,24 @@ class WorldNode(Node):
         return min(self.deadline_s, max(self.min_deadline_s, 20.0 * max(self.phase_times)))
 
     def _open_phase(self) -> None:
+        """Set the deadline of the phase that begins now: in real time reports by half the
+        period, controls by its end, unless that leaves less than the slowest fully answered
+        phase so far took (the step overruns its period: the lockstep's deadline)."""
         self.phase_start = time.monotonic()
-        if (
-            self.period and self.step > 0
-        ):  # real time: reports by half the period, controls by its end
+        self.phase_deadline = self.phase_start + self._deadline()
+        if self.period and self.step > 0:
             share = 1.0 if self.phase == "cmds" else 0.5
-            self.phase_deadline = self.step_began + share * self.period
-        else:
-            self.phase_deadline = self.phase_start + self._deadline()
+            paced = self.step_began + share * self.period
+            if not self.phase_times or paced - self.phase_start >= max(self.phase_times):
+                self.phase_deadline = paced
+            elif self.step not in self.overrun_steps:
+                self.overrun_steps.add(self.step)
+                self.get_logger().info(
+                    f"step {self.step} overruns its period: {paced - self.phase_start:.3g} s "
+                    f"left for the {self.phase}, a round took up to {max(self.phase_times):.3g} "
+                    "s; it has the lockstep's deadline",
+                    throttle_duration_sec=5.0,
+                )
 
     def _slot(self, step: int) -> float:
         """Real time: the steady-clock time at which `step` (>= 1) is due to start."""
@@ -612,6 +630,7 @@ class WorldNode(Node):
 
     def _close_reports(self, timed_out: bool = False) -> None:
         self._phase_done(timed_out)
+        self.reports_in_s = None if timed_out else time.monotonic() - self.step_began
         self.last_reporters = set(self.reports)
         self.catching_up -= self.last_reporters
         missing = [int(j) for j in np.flatnonzero(self.live) if int(j) not in self.reports]
@@ -629,6 +648,10 @@ class WorldNode(Node):
 
     def _finish_step(self, timed_out: bool = False) -> None:
         self._phase_done(timed_out)
+        if self.period and self.step > 0 and not timed_out and self.reports_in_s is not None:
+            # reports by half the period, controls by its end
+            took = time.monotonic() - self.step_began
+            self.step_needs_s.append(max(2.0 * self.reports_in_s, took))
         self._mark_failed([j for j in self.reports if j not in self.controls])
         u = np.zeros((self.n, 2))
         for j, uj in self.controls.items():
@@ -756,6 +779,7 @@ class WorldNode(Node):
             return
         self.phase = "done"
         self.write_outputs()
+        self._say_overruns()
         if self.failed or self.absent_at_start or self.dropped or self.sensor_invalid_total():
             self.get_logger().info(
                 f"absent at the start {self.absent_at_start}, failed nodes "
@@ -765,6 +789,39 @@ class WorldNode(Node):
             )
         if not self.done.done():
             self.done.set_result(self.step)
+
+    def _real_time_figures(self) -> dict[str, float | int | None]:
+        """The summary's real-time figures: how far behind the run fell, how many steps
+        overran their period, and the least period that would have kept 9 in 10 and all of
+        the fully answered steps in time (None without one)."""
+        needs = np.array(self.step_needs_s)
+        return {
+            "behind_real_time_s": round(self.behind_real_time_s, 4),
+            "overrun_steps": len(self.overrun_steps),
+            "least_period_9_in_10_s": round(float(np.quantile(needs, 0.9)), 4)
+            if needs.size
+            else None,
+            "least_period_all_s": round(float(needs.max()), 4) if needs.size else None,
+        }
+
+    def _say_overruns(self) -> None:
+        """Real time: warn that the run fell behind, if a step overran its period."""
+        if not self.overrun_steps:
+            return
+        f = self._real_time_figures()
+        least = (
+            f"; the fully answered steps needed up to {f['least_period_all_s']:g} s, 9 in 10 "
+            f"of them {f['least_period_9_in_10_s']:g} s: a step_period_s of at least that keeps "
+            "such a run in time on this machine as loaded now"
+            if f["least_period_all_s"] is not None
+            else ""
+        )
+        self.get_logger().warn(
+            f"real time not kept: {len(self.overrun_steps)} of {self.step} steps overran "
+            f"step_period_s {self.period:g} s (a round of answers took longer than its share "
+            f"of the period: the lockstep's deadline instead, no node failed for it) and the "
+            f"run fell up to {self.behind_real_time_s:.3g} s behind{least}"
+        )
 
     def sensor_drop_totals(self) -> dict[str, int]:
         """Invalid messages the sensor nodes dropped, by reason, summed over nodes."""
@@ -805,9 +862,7 @@ class WorldNode(Node):
                 ),
                 "step_deadline_s": round(self._deadline(), 4),
                 "step_period_s": self.period,
-                **(
-                    {"behind_real_time_s": round(self.behind_real_time_s, 4)} if self.period else {}
-                ),
+                **(self._real_time_figures() if self.period else {}),
                 # every step recorded: also after a Ctrl-C in the drain that follows
                 "complete": len(arrays["t"]) == self.steps,
             },

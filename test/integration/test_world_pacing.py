@@ -190,6 +190,7 @@ def test_a_period_too_short_for_the_rounds_is_overrun_with_no_node_failed(capfd)
         failed = sorted(world.failed)
         assert failed == [], "a node slow by the machine's load, not dead, was counted failed"
         figures = world._real_time_figures()
-    assert figures["overrun_steps"] == steps  # the final round aside
+    assert figures["overrun_steps"] == steps - 1  # step 0 has the lockstep's deadline anyway
     assert figures["least_period_all_s"] >= 2 * answer_s  # reports by half the period
-    assert "real time not kept: 6 of 6 steps overran step_period_s 0.02 s" in capfd.readouterr().err
+    err = capfd.readouterr().err
+    assert "real time not kept: 5 of the 5 steps after step 0 overran step_period_s 0.02 s" in err

@@ -175,7 +175,8 @@ class WorldNode(Node):
         self.pace_origin = 0.0  # real time: steady-clock time of step 0's slot
         self.step_began = 0.0  # steady-clock time the current step began
         self.behind_real_time_s = 0.0  # real time: the latest start after a step's slot
-        self.overrun_steps: set[int] = set()  # real time: a phase had the lockstep's deadline
+        self.lenient_steps: set[int] = set()  # real time: a phase had the lockstep's deadline
+        self.overrun_steps: set[int] = set()  # real time: lenient, and ended after its period
         self.step_needs_s: list[float] = []  # real time: what each fully answered step needed
         self.reports_in_s: float | None = None  # this step's reports, after it began
         self.phase_times: deque[float] = deque(maxlen=50)
@@ -514,7 +515,7 @@ class WorldNode(Node):
     def _open_phase(self) -> None:
         """Set the deadline of the phase that begins now: in real time reports by half the
         period, controls by its end, unless that leaves less than the slowest fully answered
-        phase so far took (the step overruns its period: the lockstep's deadline)."""
+        phase so far took (then the lockstep's deadline: the step may overrun its period)."""
         self.phase_start = time.monotonic()
         self.phase_deadline = self.phase_start + self._deadline()
         if self.period and self.step > 0:
@@ -522,12 +523,12 @@ class WorldNode(Node):
             paced = self.step_began + share * self.period
             if not self.phase_times or paced - self.phase_start >= max(self.phase_times):
                 self.phase_deadline = paced
-            elif self.step not in self.overrun_steps:
-                self.overrun_steps.add(self.step)
+            elif self.step not in self.lenient_steps:
+                self.lenient_steps.add(self.step)
                 self.get_logger().info(
-                    f"step {self.step} overruns its period: {paced - self.phase_start:.3g} s "
-                    f"left for the {self.phase}, a round took up to {max(self.phase_times):.3g} "
-                    "s; it has the lockstep's deadline",
+                    f"step {self.step}: {paced - self.phase_start:.3g} s left for the "
+                    f"{self.phase}, a round took up to {max(self.phase_times):.3g} s: it has "
+                    "the lockstep's deadline",
                     throttle_duration_sec=5.0,
                 )
 
@@ -648,9 +649,11 @@ class WorldNode(Node):
 
     def _finish_step(self, timed_out: bool = False) -> None:
         self._phase_done(timed_out)
+        took = time.monotonic() - self.step_began
+        if self.step in self.lenient_steps and took > self.period:
+            self.overrun_steps.add(self.step)
         if self.period and self.step > 0 and not timed_out and self.reports_in_s is not None:
             # reports by half the period, controls by its end
-            took = time.monotonic() - self.step_began
             self.step_needs_s.append(max(2.0 * self.reports_in_s, took))
         self._mark_failed([j for j in self.reports if j not in self.controls])
         u = np.zeros((self.n, 2))
@@ -817,7 +820,8 @@ class WorldNode(Node):
             else ""
         )
         self.get_logger().warn(
-            f"real time not kept: {len(self.overrun_steps)} of {self.step} steps overran "
+            f"real time not kept: {len(self.overrun_steps)} of the {self.steps - 1} steps "
+            "after step 0 overran "
             f"step_period_s {self.period:g} s (a round of answers took longer than its share "
             f"of the period: the lockstep's deadline instead, no node failed for it) and the "
             f"run fell up to {self.behind_real_time_s:.3g} s behind{least}"

@@ -79,6 +79,33 @@ def test_ten_percent_killed_at_random_steps_and_an_active_node_restarted(run_dir
     assert "sensor process of node 12 (SIGKILL)" not in res.stderr  # --quiet
 
 
+def test_a_rejoin_in_a_fast_lockstep_run_takes_part_from_the_step_it_was_started_at(run_dir):
+    """--kill 2@5 --rejoin 2@10 in a 40-step lockstep run of 4 nodes: the process started
+    again took seconds to come up, and the run, some 20 steps a second, was over before it
+    joined (in 120 steps it joined at step 84 of a rejoin at 20): the rejoin came to nothing.
+    The world now holds its next step until the started node is connected, so that it takes
+    part from within a few steps of the one it was started at, to the end."""
+    res = mstrack(
+        "run", CONFIG, "--nodes", "4", "--steps", "40", "--kill", "2@5", "--rejoin", "2@10",
+        "--out", str(run_dir),
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    started = re.search(r"starting the process of node 2 again at step (\d+)", res.stderr)
+    assert started, res.stderr
+    assert "did not take part again before the run ended" not in res.stderr, res.stderr
+    summary, arrays = _load(run_dir)
+    assert summary["failed_nodes"] == [2] and summary["rejoined_nodes"] == [2], summary
+    alive = arrays["alive"][:, 2]
+    back = int(np.flatnonzero(~alive)[-1]) + 1
+    # the launcher sees a step a little after the world began it, and the world takes a step
+    # or two more before the line that says the node was started reaches it
+    assert int(started.group(1)) < back <= int(started.group(1)) + 5, (started.group(0), back)
+    assert alive[back:].all()
+    world_log = (run_dir / "logs" / "world.log").read_text()
+    assert "node 2, started again, is up after" in world_log
+    assert f"it takes part from step {back}" in world_log, world_log[-3000:]
+
+
 def test_lossy_radio_keeps_connectivity_and_matches_sim(run_dir, tmp_path):
     """--drop 0.2: connected = 1.0 and coverage >= 0.9, and `mstrack sim --drop 0.2` with the
     same seed drops the same reports and gives the same run."""

@@ -262,10 +262,19 @@ class ProcessGroup:
         """Tell the world that these nodes' process has ended (world node parameter
         `absences_on_stdin`): one that has not started yet starts without them, and at the
         end of the run it does not wait for them to acknowledge the end."""
+        self._tell_world("absent", node_ids)
+
+    def tell_world_rejoin(self, node_ids: range) -> None:
+        """Tell the world that these nodes' process has been started again: in lockstep it
+        holds its next step until they are connected (up to startup_timeout_s)."""
+        self._tell_world("rejoin", node_ids)
+
+    def _tell_world(self, word: str, node_ids: range) -> None:
+        """Write '`word` ID' lines for `node_ids` to the world's stdin."""
         if self.world is None or self.world.stdin is None:
             return
         try:
-            self.world.stdin.write("".join(f"absent {i}\n" for i in node_ids))
+            self.world.stdin.write("".join(f"{word} {i}\n" for i in node_ids))
             self.world.stdin.flush()
         except OSError:  # the world has ended: _watch reports that
             pass
@@ -781,6 +790,7 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                     first = group.owners[p]
                     say(f"mstrack run: starting the process of {ids} again at step {step}")
                     group.sensors[p] = start_sensor(first, min(per, n - first), attempts[p])
+                    group.tell_world_rejoin(_process_nodes(first, per, n))
                     reported.discard(p)
                 else:  # the plan did not do what it says: told even with --quiet
                     print(

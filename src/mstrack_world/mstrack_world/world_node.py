@@ -114,9 +114,11 @@ WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
         bool,
         False,
         description="read 'absent ID' lines on stdin (mstrack run writes one for each node "
-        "whose process has ended): before the start the world starts without that node "
-        "instead of waiting startup_timeout_s for it; at the end it does not wait for it to "
-        "acknowledge the end of the run",
+        "whose process has ended), and 'rejoin ID' lines (one for each node whose process "
+        "it starts again: in lockstep the world holds its next step until that node is "
+        "connected, up to startup_timeout_s): before the start the world starts without an "
+        "absent node instead of waiting startup_timeout_s for it; at the end it does not wait "
+        "for it to acknowledge the end of the run",
     ),
 )
 
@@ -196,6 +198,9 @@ class WorldNode(Node):
         self.joined_late: set[int] = set()  # absent at the start, heard from afterwards
         self.catching_up: set[int] = set()  # came up after the start, not yet in a bundle
         self.absences: queue.SimpleQueue[str] = queue.SimpleQueue()
+        # lockstep: nodes whose process the launcher started again ('rejoin ID'), and when
+        # it said so: the next step is held until each is connected (_holding_for_rejoins)
+        self.rejoins_awaited: dict[int, float] = {}
         if own["absences_on_stdin"]:
             threading.Thread(target=self._read_absences, daemon=True).start()
         self.rejoined: set[int] = set()
@@ -301,15 +306,14 @@ class WorldNode(Node):
             if self.phase != "startup":
                 self.catching_up.add(i)
             if i in self.failed and not self.ready[i] and self.phase != "startup":
-                self.get_logger().info(
-                    f"node {i} said hello again: it rejoins at step {self.step + 1}"
-                )
+                nxt = self.step + (not self._between_steps())
+                self.get_logger().info(f"node {i} said hello again: it rejoins at step {nxt}")
                 self.rejoined.add(i)
             self.ready[i] = True
             return
-        # the step the nodes have the observation of: in real time, while the next step waits
-        # for its slot ("paced"), still the one just done
-        current = self.step - 1 if self.phase == "paced" else self.step
+        # the step the nodes have the observation of: while the next step waits (for its slot
+        # in real time, for a node started again in lockstep), still the one just done
+        current = self.step - 1 if self._between_steps() else self.step
         if self.phase in ("reports", "final") and row[Rep.STEP] == self.step:
             if not np.array_equal(row[Rep.X : Rep.Y + 1], self.world.positions[i]):
                 self._drop("report position differs from the world's")
@@ -344,6 +348,11 @@ class WorldNode(Node):
         else:
             self._drop("report of another step")
 
+    def _between_steps(self) -> bool:
+        """Whether a step is done and the next (self.step) waits to begin: for its slot in
+        real time ("paced"), for a node started again in lockstep ("rejoining")."""
+        return self.phase in ("paced", "rejoining")
+
     def _drop_duplicate_report(self, i: int) -> None:
         """Count a second report of node `i` in one step, and say once per node what most
         likely sent it: a node reports once a step, so two processes run with its node_id
@@ -368,8 +377,8 @@ class WorldNode(Node):
             return
         if self.phase in ("draining", "done"):  # the final round is over: no next step
             return
-        paced = self.phase == "paced"  # the step is done: the world has moved its nodes
-        began = self.pending[2] if paced and self.pending is not None else self.world.positions
+        done = self._between_steps()  # the step is done: the world has moved its nodes
+        began = self.pending[2] if done and self.pending is not None else self.world.positions
         if not np.array_equal(row[Rep.X : Rep.Y + 1], began[i]):
             return
         step = int(row[Rep.STEP])
@@ -423,20 +432,25 @@ class WorldNode(Node):
     def _take_absences(self) -> None:
         """Mark the nodes whose process the launcher says has ended: before the start they
         are not waited for; after it the end of the run does not wait for them (in a step
-        each is waited for one deadline, as any node that stops answering). A malformed line
-        is dropped and logged."""
+        each is waited for one deadline, as any node that stops answering). In lockstep a
+        node whose process the launcher started again is awaited before the next step
+        (`rejoins_awaited`). A malformed line is dropped and logged."""
         while True:
             try:
                 line = self.absences.get_nowait()
             except queue.Empty:
                 return
             parts = line.split()
-            if len(parts) != 2 or parts[0] != "absent" or not parts[1].isdigit():
-                self._drop("malformed absence line", f"{line.strip()[:80]!r}, want 'absent ID'")
+            if len(parts) != 2 or parts[0] not in ("absent", "rejoin") or not parts[1].isdigit():
+                want = "'absent ID' or 'rejoin ID'"
+                self._drop("malformed absence line", f"{line.strip()[:80]!r}, want {want}")
                 continue
             i = int(parts[1])
             if i >= self.n:
                 self._drop("absence of an unknown node id", f"id {i}, ids are 0-{self.n - 1}")
+            elif parts[0] == "rejoin":
+                if not self.period and self.phase not in ("startup", "draining", "done"):
+                    self.rejoins_awaited[i] = time.monotonic()
             elif self.phase == "startup":
                 self.ended_before_start[i] = True
                 self.ready[i] = False
@@ -447,7 +461,29 @@ class WorldNode(Node):
                 # a killed process's reader stays matched until its lease ends (20 s): the
                 # end of the run need not wait for it to acknowledge
                 self.process_ended.add(i)
+                self.rejoins_awaited.pop(i, None)
                 self.get_logger().info(f"node {i}'s process ended (step {self.step})")
+
+    def _holding_for_rejoins(self) -> bool:
+        """Lockstep: whether the next step waits for a node whose process was started again
+        and is not yet connected, for at most startup_timeout_s after the launcher said so
+        (a process takes seconds to come up, and a fast run was over before it did: the
+        rejoin came to nothing). Nodes connected or given up on are no longer awaited."""
+        now = time.monotonic()
+        for i, since in list(self.rejoins_awaited.items()):
+            if self.ready[i] and self._node_connected(i):
+                del self.rejoins_awaited[i]
+                self.get_logger().info(
+                    f"node {i}, started again, is up after {now - since:.3g} s: it takes "
+                    f"part from step {self.step}"
+                )
+            elif now - since > self.startup_timeout_s:
+                del self.rejoins_awaited[i]
+                self.get_logger().warn(
+                    f"node {i}, started again, was not up within startup_timeout_s "
+                    f"({self.startup_timeout_s:g} s): going on without it"
+                )
+        return bool(self.rejoins_awaited) and self.step < self.steps
 
     def _print_progress(self) -> None:
         """`progress k K` on stdout for mstrack run; if nobody reads it any more (mstrack run
@@ -487,6 +523,8 @@ class WorldNode(Node):
             self._finish_step(timed_out=True)
         elif self.phase == "paced" and now >= self._slot(self.step):
             self._begin_step()  # the slot timer's own call is late
+        elif self.phase == "rejoining" and not self._holding_for_rejoins():
+            self._begin_step()
         elif self.phase == "draining" and self._drained():
             self._finish_end()
         elif self.phase == "draining" and now > self.phase_deadline:
@@ -553,14 +591,17 @@ class WorldNode(Node):
         waited = np.flatnonzero(~self.ended_before_start)
         if not self.ready[waited].all() or self.downlink.get_subscription_count() < waited.size:
             return False
-        scan_pubs = self.scan_pubs or [None] * self.n
-        connected = all(
-            self.obs_pubs[i].get_subscription_count() > 0
-            and (scan_pubs[i] is None or scan_pubs[i].get_subscription_count() > 0)
-            and self.cmd_subs[i].get_publisher_count() > 0
-            for i in waited
-        )
+        connected = all(self._node_connected(i) for i in waited)
         return connected and self._observers_connected()
+
+    def _node_connected(self, i: int) -> bool:
+        """Node `i`'s observation (and scan) reader and its control writer are matched."""
+        scan = self.scan_pubs[i] if self.scan_pubs else None
+        return (
+            self.obs_pubs[i].get_subscription_count() > 0
+            and (scan is None or scan.get_subscription_count() > 0)
+            and self.cmd_subs[i].get_publisher_count() > 0
+        )
 
     def _observers_connected(self) -> bool:
         """Every topic of the run has its `observers` extra subscribers."""
@@ -695,6 +736,9 @@ class WorldNode(Node):
             elif now < self._slot(self.step):
                 self.phase = "paced"  # the next step waits for its slot (_on_slot)
                 return
+        elif self._holding_for_rejoins():
+            self.phase = "rejoining"  # the next step waits for them (_on_tick)
+            return
         self._begin_step()
 
     def _mark_failed(self, ids: list[int]) -> None:

@@ -45,8 +45,8 @@ def test_a_real_time_run_that_overran_its_period_says_so_and_the_period_it_neede
     assert capsys.readouterr().err == (
         "mstrack run: real time not kept: 60 steps overran step_period_s 0.01 s and the run "
         "fell 6.17 s behind (those steps waited for the nodes as in lockstep: no node counted "
-        "failed for it); its steps needed 0.1383 s (9 in 10; all 0.1644 s): allowed: --set "
-        "step_period_s=0.1383 or more on this machine as loaded now, or 0 (lockstep)\n"
+        "failed for it); its steps needed up to 0.1644 s (9 in 10 of them 0.1383 s): allowed: "
+        "--set step_period_s=0.1644 or more on this machine as loaded now, or 0 (lockstep)\n"
     )
 
 

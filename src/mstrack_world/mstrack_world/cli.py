@@ -464,16 +464,17 @@ def _print_summary(out: Path) -> None:
 
 def _real_time_not_kept(s: dict) -> str:
     """What a real-time run whose steps overran their period says (summary `s`)."""
-    least = s.get("least_period_9_in_10_s")
+    least = s.get("least_period_all_s")
     need = (
-        f"; its steps needed {least:g} s (9 in 10; all {s['least_period_all_s']:g} s): "
-        f"allowed: --set step_period_s={least:g} or more on this machine as loaded now, or 0 "
-        "(lockstep)"
+        f"; its steps needed up to {least:g} s (9 in 10 of them {s['least_period_9_in_10_s']:g} "
+        f"s): allowed: --set step_period_s={least:g} or more on this machine as loaded now, or "
+        "0 (lockstep)"
         if least is not None
         else ""
     )
+    n = s["overrun_steps"]
     return (
-        f"mstrack run: real time not kept: {s['overrun_steps']} steps overran step_period_s "
+        f"mstrack run: real time not kept: {n} step{'s' if n != 1 else ''} overran step_period_s "
         f"{s['step_period_s']:g} s and the run fell {s['behind_real_time_s']:g} s behind "
         f"(those steps waited for the nodes as in lockstep: no node counted failed for it){need}"
     )

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from mstrack_world.launcher import mapped_shm_names, orphan_port_files
@@ -173,3 +174,36 @@ def interrupt_after_progress(proc: subprocess.Popen, expect: str) -> str:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def terminate_after_progress(
+    proc: subprocess.Popen,
+    expect: str,
+    on_progress: Callable[[], object] | None = None,
+    timeout_s: float = 60.0,
+) -> str:
+    """Wait for the first progress line on the stderr of `proc` (it must contain `expect`),
+    call `on_progress`, send SIGTERM to `proc` alone (as `kill PID` or a supervisor does) and
+    return the rest of its stderr once it exits; SIGKILL its group if anything failed."""
+    try:
+        first = proc.stderr.readline()
+        assert expect in first, first
+        if on_progress is not None:
+            on_progress()
+        proc.send_signal(signal.SIGTERM)
+        return proc.communicate(timeout=timeout_s)[1]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def child_pids(pid: int) -> list[int]:
+    """PIDs of the live children of process `pid` (Linux: /proc/PID/task/*/children)."""
+    children = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            children += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            continue
+    return children

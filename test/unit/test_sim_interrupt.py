@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from helpers_processes import interrupt_after_progress
+from helpers_processes import interrupt_after_progress, terminate_after_progress
 
 from mstrack_world.run_record import RunRecorder
 
@@ -53,6 +53,24 @@ def test_ctrl_c_in_a_sim_writes_what_was_recorded_and_exits_130(tmp_path):
     alone = np.load(whole / "run.npz")
     for key in ("target", "estimate", "nodes", "moves", "active", "det_p"):
         np.testing.assert_array_equal(partial[key], alone[key], err_msg=key)
+
+
+def test_a_sigterm_to_a_sim_writes_what_was_recorded_as_ctrl_c_does(tmp_path):
+    """SIGTERM (`kill PID`, a supervisor, a CI timeout) to `mstrack sim` mid-run: exit 130
+    as `mstrack run` stopped by it, the steps recorded until then written (complete: false),
+    and a line saying so. It used to kill the program (-15) with nothing written."""
+    out = tmp_path / "terminated"
+    proc = _sim(out, 2000)
+    err = terminate_after_progress(proc, "step ")  # once a tenth of the steps is stepped
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    summary = json.loads((out / "summary.json").read_text())
+    steps = summary["steps"]
+    assert summary["complete"] is False and 0 < steps < 2000
+    assert f"mstrack sim: stopped by SIGTERM after step {steps} of 2000; wrote what was" in err
+    partial = np.load(out / "run.npz")
+    assert {partial[k].shape[0] for k in partial.files} == {steps}
+    assert (out / "params.yaml").exists()
 
 
 def test_a_step_cut_while_it_was_added_is_left_out_of_the_record():

@@ -3,6 +3,7 @@ and bad input."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -15,7 +16,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers_processes import interrupt_after_progress
+from helpers_processes import (
+    child_pids,
+    interrupt_after_progress,
+    processes_mentioning,
+    terminate_after_progress,
+)
 
 import mstrack_world.sweep as sweep_module
 from mstrack_node.core.tracker import POLICIES
@@ -325,6 +331,46 @@ def test_ctrl_c_in_a_sweep_ends_it_with_130_keeps_its_runs_and_resume_finishes_i
     assert main(_sweep_command(whole, "--jobs", jobs, "--quiet")[3:]) == 0
     for name in ("sweep.csv", "runs.csv"):
         assert (out / name).read_bytes() == (whole / name).read_bytes(), name
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_a_sigterm_to_a_sweep_ends_its_workers_and_keeps_its_runs(jobs, tmp_path):
+    """SIGTERM to the sweep's own process (`kill PID`) in the middle of a sweep: it ends as
+    on Ctrl-C (exit 130, the line naming the signal, the runs that ended kept for --resume),
+    and its worker processes end with it. It used to die by the signal and leave its workers
+    behind, waiting for ever for a parent that was gone."""
+    out = tmp_path / "sw"
+    proc = subprocess.Popen(
+        _sweep_command(out, "--jobs", jobs),
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+    )
+    workers: list[int] = []
+    try:
+        assert proc.stderr.readline().startswith("sweep noise: 20 runs (5 values")
+        err = terminate_after_progress(
+            proc, "/20 runs ", on_progress=lambda: workers.extend(child_pids(proc.pid))
+        )
+        if jobs == "2":
+            assert len(workers) == 2, workers
+        assert proc.returncode == 130, err
+        assert "Traceback" not in err
+        said = re.search(
+            r"mstrack sweep: stopped by SIGTERM after (\d+) of 20 runs; sweep.csv, runs.csv, "
+            r"sweep.png not written to .*; the (\d+) runs that ended are kept in "
+            r".*runs.partial.jsonl: the same command with --resume",
+            err,
+        )
+        assert said and said[1] == said[2], err
+        assert 2 <= len(read_partial(out / PARTIAL_FILE)) == int(said[1]) < 20
+        left = [pid for pid in workers if pid in processes_mentioning("mstrack_world.cli sweep")]
+        assert not left, f"worker processes {left} outlived their sweep"
+    finally:
+        for pid in workers:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
 
 
 def test_a_resumed_sweep_runs_only_the_runs_not_kept_and_skips_a_cut_line(tmp_path, monkeypatch):

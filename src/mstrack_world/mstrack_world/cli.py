@@ -13,7 +13,6 @@ with quiet_interrupt_while_starting("mstrack", 130):
     import os
     import signal
     import sys
-    import threading
     from dataclasses import replace
     from pathlib import Path
     from typing import TYPE_CHECKING, Any
@@ -41,6 +40,8 @@ if TYPE_CHECKING:
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as `mstrack run` ends on Ctrl-C
 EXIT_FAILED = 1  # a sweep whose worker process died
+# what ends `mstrack sim` and `mstrack sweep` with what was recorded, as it ends `mstrack run`
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def output_folder(text: str) -> Path:
@@ -511,17 +512,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
-def _sigterm_kills() -> None:
-    """SIGTERM as the system's default again (death by the signal), for `sim` and `sweep`,
-    whose own handling is for SIGINT alone and whose workers must die by it."""
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
 def _main(argv: list[str] | None) -> int:
     args = _parse(argv)
-    if args.command in ("sim", "sweep"):
-        _sigterm_kills()
     if args.command == "sweep":
         return _sweep(args)
     if args.command in cli_tools.TOOL_COMMANDS:
@@ -552,13 +544,15 @@ def _main(argv: list[str] | None) -> int:
             write_run_or_rescue,
         )
 
+        stop = _StopSignal(once=True)
+
         def progress(k: int, total: int) -> None:
-            if k == total:  # every step is recorded: a Ctrl-C must not lose the summary now
-                signal.signal(signal.SIGINT, signal.SIG_IGN)
+            if k == total:  # every step is recorded: a stop must not lose the summary now
+                stop.ignore_further()
             if not args.quiet and (k == total or k % max(1, total // 10) == 0):
                 print(f"step {k}/{total}", file=sys.stderr, flush=True)
 
-        previous = signal.signal(signal.SIGINT, _interrupt_once)
+        previous = {s: signal.signal(s, stop) for s in STOP_SIGNALS}
         try:
             summary, arrays = simulate(scenario, progress, interruptible=True)
             where, why_not = write_run_or_rescue(out, summary, arrays)
@@ -566,10 +560,11 @@ def _main(argv: list[str] | None) -> int:
             if why_not is None:  # a run's logs/ beside this record would pass for its own
                 remove_earlier_run_files(out, keep=(*RUN_FILES, PARAMETERS_FILE))
         except KeyboardInterrupt:  # before the first step ended, or while summarizing
-            print(f"\nmstrack sim: interrupted; nothing written to {out}", file=sys.stderr)
+            print(f"\nmstrack sim: {stop.what()}; nothing written to {out}", file=sys.stderr)
             return EXIT_INTERRUPTED
         finally:
-            signal.signal(signal.SIGINT, previous)
+            for s, handler in previous.items():
+                signal.signal(s, handler)
         if why_not is not None:  # the folder went away during the run, the disk is full
             print(
                 f"mstrack sim: error: could not write the record into {out} ({why_not}): it "
@@ -580,7 +575,7 @@ def _main(argv: list[str] | None) -> int:
         _print_summary(out)
         if summary.get("complete") is False:
             print(
-                f"mstrack sim: interrupted after step {summary['steps']} of "
+                f"mstrack sim: {stop.what()} after step {summary['steps']} of "
                 f"{scenario.world['steps']}; wrote what was recorded (complete: false)",
                 file=sys.stderr,
             )
@@ -616,11 +611,32 @@ def _main(argv: list[str] | None) -> int:
     return code
 
 
-def _interrupt_once(signum: int, frame: object) -> None:
-    """SIGINT handler of `mstrack sim`: the first Ctrl-C ends the stepping (KeyboardInterrupt),
-    later ones are ignored, so that they do not cut the writing of what was recorded."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    raise KeyboardInterrupt
+class _StopSignal:
+    """SIGINT and SIGTERM handler of `mstrack sim` and `mstrack sweep`: a Ctrl-C or a SIGTERM
+    ends the stepping (KeyboardInterrupt), and the signal is kept for the message. With
+    `once` (sim), later ones of either are ignored, so that they do not cut the writing of
+    what was recorded. A SIGTERM used to kill both: the sim wrote nothing, and the sweep's
+    worker processes stayed behind, waiting for ever."""
+
+    def __init__(self, once: bool) -> None:
+        self.once = once
+        self.signal: signal.Signals | None = None
+
+    def __call__(self, signum: int, frame: object) -> None:
+        self.signal = signal.Signals(signum)
+        if self.once:
+            self.ignore_further()
+        raise KeyboardInterrupt
+
+    @staticmethod
+    def ignore_further() -> None:
+        """From now on neither stop signal interrupts the program."""
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+
+    def what(self) -> str:
+        """'interrupted' (Ctrl-C), or 'stopped by SIGTERM'."""
+        return "stopped by SIGTERM" if self.signal == signal.SIGTERM else "interrupted"
 
 
 def _sweep(args: argparse.Namespace) -> int:
@@ -651,6 +667,8 @@ def _sweep(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(f"mstrack sweep: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    stop = _StopSignal(once=False)
+    previous = signal.signal(signal.SIGTERM, stop)  # Ctrl-C: Python's KeyboardInterrupt
     try:
         sweep(
             args.kind,
@@ -664,8 +682,12 @@ def _sweep(args: argparse.Namespace) -> int:
             args.resume,
         )
     except (SweepInterruptedError, SweepWorkerError, KeyboardInterrupt) as exc:
-        # KeyboardInterrupt: a Ctrl-C while the files are written
-        what = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
+        # KeyboardInterrupt: a Ctrl-C while the files are written; a SIGTERM to the whole
+        # process group ends the workers too, which may come first (SweepWorkerError)
+        failed = isinstance(exc, SweepWorkerError) and stop.signal is None
+        what = str(exc) if failed else stop.what()
+        if not failed and not isinstance(exc, KeyboardInterrupt):
+            what += f" after {exc.done} of {exc.total} runs"
         held = recorded_run_files(out, SWEEP_FILES)
         kept = f" (the {', '.join(held)} it held before unchanged)" if held else ""
         ended = len(read_partial(out / PARTIAL_FILE))
@@ -680,7 +702,9 @@ def _sweep(args: argparse.Namespace) -> int:
             f"\nmstrack sweep: {what}; {', '.join(SWEEP_FILES)} not written to {out}{kept}{tail}",
             file=sys.stderr,
         )
-        return EXIT_FAILED if isinstance(exc, SweepWorkerError) else EXIT_INTERRUPTED
+        return EXIT_FAILED if failed else EXIT_INTERRUPTED
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     if args.quiet:  # where it went (without --out, runs/sweep-<kind>-K), as `sim --quiet` says
         print(f"wrote {', '.join(str(out / name) for name in SWEEP_FILES)}")
     return 0

@@ -381,7 +381,8 @@ def _progress(done: int, total: int, start: float, before: int) -> None:
 
 
 class SweepInterruptedError(Exception):
-    """Ctrl-C (SIGINT) while a sweep's runs were under way: `done` of `total` had ended, and
+    """Ctrl-C (SIGINT; `mstrack sweep` makes a SIGTERM one too) while a sweep's runs were
+    under way: `done` of `total` had ended, and
     none of them was written (a sweep's files are of all its runs or none)."""
 
     def __init__(self, done: int, total: int) -> None:
@@ -402,8 +403,10 @@ class SweepWorkerError(Exception):
 
 def _ignore_interrupt() -> None:
     """A worker's initializer: Ctrl-C is the parent's to handle, which ends the workers (a
-    worker that died of it left the pool waiting forever for its batch)."""
+    worker that died of it left the pool waiting forever for its batch) by SIGTERM, which
+    kills a worker (the parent's own SIGTERM handler, inherited by the fork, does not)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def execute(
@@ -622,12 +625,14 @@ def write_sweep_files(
         write_csv(temporary["sweep.csv"], kind, rows)
         write_runs_csv(temporary["runs.csv"], kind, values, tasks, results)
         plot(temporary["sweep.png"], kind, rows)
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # the renames go together
+        # the renames go together: neither a Ctrl-C nor a SIGTERM cuts them
+        previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             for name in SWEEP_FILES:
                 os.replace(temporary[name], out / name)
         finally:
-            signal.signal(signal.SIGINT, previous)
+            for s, handler in previous.items():
+                signal.signal(s, handler)
     finally:
         for path in temporary.values():
             path.unlink(missing_ok=True)

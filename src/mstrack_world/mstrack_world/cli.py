@@ -537,12 +537,6 @@ def _main(argv: list[str] | None) -> int:
         return EXIT_BAD_INPUT
     if args.command == "sim":
         from mstrack_world.reference_sim import simulate
-        from mstrack_world.run_record import (
-            PARAMETERS_FILE,
-            remove_earlier_run_files,
-            write_parameters,
-            write_run_or_rescue,
-        )
 
         stop = _StopSignal(once=True)
 
@@ -555,16 +549,15 @@ def _main(argv: list[str] | None) -> int:
         previous = {s: signal.signal(s, stop) for s in STOP_SIGNALS}
         try:
             summary, arrays = simulate(scenario, progress, interruptible=True)
-            where, why_not = write_run_or_rescue(out, summary, arrays)
-            write_parameters(where, scenario)  # what `mstrack report` draws the run with
-            if why_not is None:  # a run's logs/ beside this record would pass for its own
-                remove_earlier_run_files(out, keep=(*RUN_FILES, PARAMETERS_FILE))
+            where, why_not = _write_sim_record(out, scenario, summary, arrays)
         except KeyboardInterrupt:  # before the first step ended, or while summarizing
             print(f"\nmstrack sim: {stop.what()}; nothing written to {out}", file=sys.stderr)
             return EXIT_INTERRUPTED
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
+        if where is None:  # written nowhere, or without its params.yaml: said
+            return 1
         if why_not is not None:  # the folder went away during the run, the disk is full
             print(
                 f"mstrack sim: error: could not write the record into {out} ({why_not}): it "
@@ -611,6 +604,46 @@ def _main(argv: list[str] | None) -> int:
     return code
 
 
+def _write_sim_record(
+    out: Path, scenario: Any, summary: dict[str, Any], arrays: dict[str, Any]
+) -> tuple[Path | None, str | None]:
+    """Write what `mstrack sim` recorded into `out` (else a rescue folder) with its
+    params.yaml: (where it went, why not into `out` or None). None where, after saying why,
+    if it could be written nowhere (a full disk: a traceback) or its params.yaml could not."""
+    from mstrack_world.run_record import (
+        PARAMETERS_FILE,
+        RecordLostError,
+        remove_earlier_run_files,
+        write_failure,
+        write_fix,
+        write_parameters,
+        write_run_or_rescue,
+    )
+
+    try:
+        where, why_not = write_run_or_rescue(out, summary, arrays)
+    except RecordLostError as exc:
+        print(
+            f"mstrack sim: error: the record of {summary['steps']} steps is lost: {exc}",
+            file=sys.stderr,
+        )
+        return None, None
+    try:
+        write_parameters(where, scenario)  # what `mstrack report` draws the run with
+    except OSError as exc:
+        print(
+            f"mstrack sim: error: wrote {where / 'summary.json'} and {where / 'run.npz'}, "
+            f"but {write_failure(exc, where / PARAMETERS_FILE)}, which `mstrack report` draws "
+            f"the run's field and obstacles from; allowed: {write_fix(exc)}, then the same "
+            "command again",
+            file=sys.stderr,
+        )
+        return None, None
+    if why_not is None:  # a run's logs/ beside this record would pass for its own
+        remove_earlier_run_files(out, keep=(*RUN_FILES, PARAMETERS_FILE))
+    return where, why_not
+
+
 class _StopSignal:
     """SIGINT and SIGTERM handler of `mstrack sim` and `mstrack sweep`: a Ctrl-C or a SIGTERM
     ends the stepping (KeyboardInterrupt), and the signal is kept for the message. With
@@ -644,6 +677,7 @@ def _sweep(args: argparse.Namespace) -> int:
         SWEEPS,
         SweepInterruptedError,
         SweepWorkerError,
+        SweepWriteError,
         plan_values,
         sweep,
     )
@@ -681,17 +715,23 @@ def _sweep(args: argparse.Namespace) -> int:
             not args.quiet,
             args.resume,
         )
-    except (SweepInterruptedError, SweepWorkerError, KeyboardInterrupt) as exc:
+    except (SweepInterruptedError, SweepWorkerError, SweepWriteError, KeyboardInterrupt) as exc:
         # KeyboardInterrupt: a Ctrl-C while the files are written; a SIGTERM to the whole
         # process group ends the workers too, which may come first (SweepWorkerError)
-        failed = isinstance(exc, SweepWorkerError) and stop.signal is None
+        failed = isinstance(exc, SweepWriteError) or (
+            isinstance(exc, SweepWorkerError) and stop.signal is None
+        )
         what = str(exc) if failed else stop.what()
+        if isinstance(exc, SweepWriteError):
+            what = f"error: {what}"
         if not failed and not isinstance(exc, KeyboardInterrupt):
             what += f" after {exc.done} of {exc.total} runs"
         held = recorded_run_files(out, SWEEP_FILES)
         kept = f" (the {', '.join(held)} it held before unchanged)" if held else ""
         ended = len(read_partial(out / PARTIAL_FILE))
         again = "the same command with " + ("--resume" if args.out else f"--out {out} --resume")
+        if isinstance(exc, SweepWriteError):
+            again = f"{exc.fix}, then {again}"
         tail = (
             f"; the {ended} runs that ended are kept in {out / PARTIAL_FILE}: {again} runs "
             "only the others"

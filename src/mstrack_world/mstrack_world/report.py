@@ -48,6 +48,7 @@ from mstrack_world.core.obstacles import (  # noqa: E402
     parse_obstacles,
 )
 from mstrack_world.core.scene import ellipse_points, rng_edges  # noqa: E402
+from mstrack_world.run_record import naming_file, write_failure, write_fix  # noqa: E402
 from mstrack_world.scenario import WORLD_PARAMETERS, ScenarioError, load_scenario, shown  # noqa: E402
 
 WORLD_BY_NAME = {spec.name: spec for spec in WORLD_PARAMETERS}
@@ -656,15 +657,13 @@ def write_report(run_dir: Path, out_dir: Path | None = None, gif: bool = True) -
         out.mkdir(parents=True, exist_ok=True)
         for path, draw in zip(written, (snapshot, metrics, animation), strict=False):
             temporary = path.with_name(f".{path.stem}.tmp{path.suffix}")
-            draw(run, temporary)
-            os.replace(temporary, path)
+            with naming_file(temporary, path):
+                draw(run, temporary)
+                os.replace(temporary, path)
         temporary = None
-    except OSError as exc:
+    except OSError as exc:  # a full disk too: its pictures drawn before are kept
         plt.close("all")
-        named = path if exc.filename in (None, str(temporary)) else exc.filename
-        raise ReportError(
-            f"cannot write {named} ({exc.strerror or exc}); allowed: a writable folder"
-        ) from None
+        raise ReportError(f"{write_failure(exc, path)}; allowed: {write_fix(exc)}") from None
     finally:
         if temporary is not None:
             temporary.unlink(missing_ok=True)

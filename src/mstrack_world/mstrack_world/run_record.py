@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
+import shutil
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -358,32 +361,92 @@ def unwritable_reason(out_dir: str | Path) -> str | None:
     return None
 
 
+FULL_DISK = (errno.ENOSPC, errno.EDQUOT)  # no space left on the disk, or over a quota
+
+
+class RecordLostError(Exception):
+    """A run's record could be written neither into its folder nor into a rescue folder
+    (the message names both and why)."""
+
+
+def write_failure(exc: OSError, path: str | Path) -> str:
+    """'cannot write FILE (why)' of a write into `path` that failed with `exc`: FILE is the
+    one the error names, else `path`; on a full disk, with the space left on it."""
+    named = Path(exc.filename) if exc.filename else Path(path)
+    why = exc.strerror or str(exc)
+    if exc.errno in FULL_DISK:
+        free = next((p for p in (named, *named.parents) if p.exists()), None)
+        if free is not None:
+            why += f"; {shutil.disk_usage(free).free / 2**20:.1f} MiB free on its disk now"
+    return f"cannot write {named} ({why})"
+
+
+def write_fix(exc: OSError) -> str:
+    """What would let a write that failed with `exc` succeed."""
+    if exc.errno in FULL_DISK:
+        return "free space on that disk"
+    return "a writable folder"
+
+
+@contextlib.contextmanager
+def naming_file(temporary: Path, final: Path) -> Iterator[None]:
+    """An OSError in the block, which writes `temporary` to be renamed to `final`, names
+    `final` if it names no file or `temporary` (numpy's and the zip module's write errors
+    name none), and `temporary` is removed (half written, it would stay behind, taking space
+    on a disk that is full)."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.filename in (None, str(temporary)):
+            exc.filename = str(final)
+        temporary.unlink(missing_ok=True)
+        raise
+
+
 def write_run_or_rescue(
     out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np.ndarray]
 ) -> tuple[Path, str | None]:
     """`write_run` into `out_dir`, or, if that fails (the folder removed during the run, a
     full disk), into a new folder `$TMPDIR/mstrack-record-*`, so that nothing recorded is
-    lost; (where it went, why not into `out_dir`, or None)."""
+    lost; (where it went, why not into `out_dir`, or None). RecordLostError if neither can
+    be written (the rescue folder is removed again)."""
     try:
         write_run(out_dir, summary, arrays)
         return Path(out_dir), None
     except OSError as exc:
-        rescue = Path(tempfile.mkdtemp(prefix="mstrack-record-"))
-        write_run(rescue, summary, arrays)
+        failed = write_failure(exc, out_dir)
+        rescue = None
+        try:
+            rescue = Path(tempfile.mkdtemp(prefix="mstrack-record-"))
+            write_run(rescue, summary, arrays)
+        except OSError as again:
+            if rescue is not None:
+                shutil.rmtree(rescue, ignore_errors=True)
+            raise RecordLostError(
+                f"{failed}, nor into a rescue folder: {write_failure(again, tempfile.gettempdir())}"
+                f"; allowed: {write_fix(exc)}, or another output folder"
+            ) from exc
         return rescue, str(exc.strerror or exc)
 
 
 def write_run(out_dir: str | Path, summary: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
     """Write summary.json and run.npz into out_dir, each atomically (temp file, rename), and
     remove the pictures of a run they replace (REPORT_FILES: `mstrack report` of the earlier
-    run, which would otherwise stand next to this run's record as if they were of it)."""
+    run, which would otherwise stand next to this run's record as if they were of it). An
+    OSError names the file it could not write and leaves no temporary file."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / ".run.npz.tmp.npz"
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, out / "run.npz")
     tmp_json = out / ".summary.json.tmp"
-    tmp_json.write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
+    with naming_file(tmp, out / "run.npz"):
+        np.savez_compressed(tmp, **arrays)
+    try:  # both made before either replaces the earlier run's, which stays whole else
+        with naming_file(tmp_json, out / "summary.json"):
+            tmp_json.write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, out / "run.npz")
     os.replace(tmp_json, out / "summary.json")
     for name in REPORT_FILES:
         (out / name).unlink(missing_ok=True)
@@ -394,7 +457,8 @@ def write_parameters(out_dir: str | Path, scenario: Scenario) -> None:
     one for its processes; `mstrack report` takes the field, radii and obstacles from it)."""
     out = Path(out_dir)
     tmp = out / f".{PARAMETERS_FILE}.tmp"
-    tmp.write_text(yaml.safe_dump(scenario.ros_parameters(), sort_keys=False))
+    with naming_file(tmp, out / PARAMETERS_FILE):
+        tmp.write_text(yaml.safe_dump(scenario.ros_parameters(), sort_keys=False))
     os.replace(tmp, out / PARAMETERS_FILE)
 
 

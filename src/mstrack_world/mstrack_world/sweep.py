@@ -37,7 +37,14 @@ from typing import Any
 import numpy as np
 from scipy.stats import t as student_t
 
-from mstrack_world.run_record import PARTIAL_FILE, SWEEP_FILES, read_partial
+from mstrack_world.run_record import (
+    PARTIAL_FILE,
+    SWEEP_FILES,
+    naming_file,
+    read_partial,
+    write_failure,
+    write_fix,
+)
 from mstrack_world.scenario import (
     WORLD_PARAMETERS,
     Scenario,
@@ -401,6 +408,16 @@ class SweepWorkerError(Exception):
         self.done, self.total = done, total
 
 
+class SweepWriteError(Exception):
+    """A file of the sweep could not be written (a full disk) after `done` of `total` runs
+    had ended; those PARTIAL_FILE holds are kept, the workers have been ended. `fix`: what
+    would let the write succeed."""
+
+    def __init__(self, exc: OSError, path: Path, done: int, total: int) -> None:
+        super().__init__(f"{write_failure(exc, path)} after {done} of {total} runs")
+        self.done, self.total, self.fix = done, total, write_fix(exc)
+
+
 def _ignore_interrupt() -> None:
     """A worker's initializer: Ctrl-C is the parent's to handle, which ends the workers (a
     worker that died of it left the pool waiting forever for its batch) by SIGTERM, which
@@ -448,6 +465,11 @@ def execute(
             _end_workers(pool)
             pool = None
         raise SweepInterruptedError(done, len(tasks)) from None
+    except OSError:  # `on_rows` could not write (a full disk): nothing more can be kept
+        if pool is not None:
+            _end_workers(pool)
+            pool = None
+        raise
     except BrokenProcessPool:  # the executor has ended the other workers
         raise SweepWorkerError(done, len(tasks)) from None
     finally:
@@ -622,9 +644,12 @@ def write_sweep_files(
     out.mkdir(parents=True, exist_ok=True)
     temporary = {name: out / f".{name}.tmp{Path(name).suffix}" for name in SWEEP_FILES}
     try:
-        write_csv(temporary["sweep.csv"], kind, rows)
-        write_runs_csv(temporary["runs.csv"], kind, values, tasks, results)
-        plot(temporary["sweep.png"], kind, rows)
+        with naming_file(temporary["sweep.csv"], out / "sweep.csv"):
+            write_csv(temporary["sweep.csv"], kind, rows)
+        with naming_file(temporary["runs.csv"], out / "runs.csv"):
+            write_runs_csv(temporary["runs.csv"], kind, values, tasks, results)
+        with naming_file(temporary["sweep.png"], out / "sweep.png"):
+            plot(temporary["sweep.png"], kind, rows)
         # the renames go together: neither a Ctrl-C nor a SIGTERM cuts them
         previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
@@ -676,20 +701,30 @@ def sweep(
     # written anew with the kept runs alone: without a line a kill cut short, which the
     # next one appended would extend
     tmp = out / f".{PARTIAL_FILE}.tmp"
-    tmp.write_text("".join(partial_line(k, r) for k, r in kept.items()))
-    os.replace(tmp, partial)
     fresh: dict[int, dict[str, Any]] = {}
-    with open(partial, "a") as record:
+    writing = partial
+    try:
+        try:
+            tmp.write_text("".join(partial_line(k, r) for k, r in kept.items()))
+        except OSError:
+            tmp.unlink(missing_ok=True)  # the file it was made from is left as it was
+            raise
+        os.replace(tmp, partial)
+        with open(partial, "a") as record:
 
-        def keep(rows: list[tuple[int, Any]]) -> None:
-            fresh.update(rows)
-            record.writelines(partial_line(keys[index], row) for index, row in rows)
-            record.flush()
+            def keep(rows: list[tuple[int, Any]]) -> None:
+                fresh.update(rows)
+                record.writelines(partial_line(keys[index], row) for index, row in rows)
+                record.flush()
 
-        execute(remaining, jobs, progress, on_rows=keep)
-    results = [fresh[t.index] if t.index in fresh else kept[keys[t.index]] for t in tasks]
-    rows = aggregate(values, tasks, results)
-    write_sweep_files(out, kind, values, tasks, results, rows)
+            execute(remaining, jobs, progress, on_rows=keep)
+        results = [fresh[t.index] if t.index in fresh else kept[keys[t.index]] for t in tasks]
+        rows = aggregate(values, tasks, results)
+        writing = out
+        write_sweep_files(out, kind, values, tasks, results, rows)
+    except OSError as exc:  # a full disk: a traceback, the runs written before kept
+        done = len(tasks) - len(remaining) + len(fresh)
+        raise SweepWriteError(exc, writing, done, len(tasks)) from exc
     partial.unlink(missing_ok=True)
     if progress:
         reused = f" ({len(tasks) - len(remaining)} of them from {PARTIAL_FILE})" if kept else ""

@@ -61,6 +61,7 @@ with quiet_interrupt_while_starting("world_node", 0):
     from mstrack_world.core.world import World
     from mstrack_world.reference_sim import node_exits, planner_clearance, world_scans
     from mstrack_world.run_record import (
+        RecordLostError,
         RunRecorder,
         recorded_run_files,
         summarize,
@@ -812,7 +813,12 @@ class WorldNode(Node):
                 "complete": len(arrays["t"]) == self.steps,
             },
         )
-        where, why_not = write_run_or_rescue(self.output_dir, summary, arrays)
+        try:
+            where, why_not = write_run_or_rescue(self.output_dir, summary, arrays)
+        except RecordLostError as exc:  # a full disk, its temporary folder's too
+            self.write_failed = True
+            self.get_logger().error(f"the record of {len(arrays['t'])} steps is lost: {exc}")
+            return
         if why_not is not None:  # nothing recorded is lost, and the exit code is 1
             self.write_failed = True
             self.get_logger().error(

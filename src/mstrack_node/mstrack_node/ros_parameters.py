@@ -134,6 +134,11 @@ def _options(argv: list[str], names: tuple[str, ...]) -> list[str]:
     return values
 
 
+def parameter_files(argv: list[str]) -> list[str]:
+    """The `--params-file`s of the command line `argv`, in order."""
+    return _options(argv, ("--params-file",))
+
+
 def node_section_keys(params_file: str, node_name: str, wildcard: bool = False) -> set[str]:
     """The parameter names that the section of `node_name` (`world:` or `/world:`; with
     `wildcard` also `/**:`) of a ROS 2 parameter file sets; empty if it cannot be read."""
@@ -170,7 +175,7 @@ def refuse_unknown_parameters(node: Node, argv: list[str]) -> None:
     would run as if it were not there. Names the nearest declared ones, and all of them."""
     name = node.get_name()
     given = {a.partition(":=")[0] for a in _options(argv, ("-p", "--param"))}
-    for params_file in _options(argv, ("--params-file",)):
+    for params_file in parameter_files(argv):
         given |= node_section_keys(params_file, name, wildcard=True)
     # qos_overrides.* are declared only for publishers that allow them (rclpy's feature)
     unknown = sorted(
@@ -197,7 +202,7 @@ def shadowed_command_line_parameters(argv: list[str], node_name: str) -> list[Pa
     file's `world: step_period_s: 0.0`. Given as overrides, the command line wins."""
     node = _node_name(argv, node_name)
     in_section: set[str] = set()
-    for params_file in _options(argv, ("--params-file",)):
+    for params_file in parameter_files(argv):
         in_section |= node_section_keys(params_file, node)
     found: dict[str, Parameter] = {}
     for assignment in _options(argv, ("-p", "--param")):

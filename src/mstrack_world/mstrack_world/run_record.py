@@ -8,7 +8,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -318,23 +318,27 @@ def check_run_dir(
         )
 
 
-def remove_earlier_run_files(out_dir: str | Path, keep: tuple[str, ...] = ()) -> list[str]:
+def remove_earlier_run_files(
+    out_dir: str | Path, keep: tuple[str, ...] = (), spare: Collection[Path] = ()
+) -> list[str]:
     """Remove the files an earlier run left in `out_dir` but `keep` (the new run's, already
-    written): RUN_FILES, PARAMETERS_FILE, REPORT_FILES, FASTDDS_PROFILE_FILE and
-    LOGS_FOLDER/*.log (and LOGS_FOLDER once empty), so that they do not stand beside the
-    new run's files as if they were of it (an `--overwrite` with fewer nodes kept the extra
-    nodes' logs; `mstrack sim` over a run's folder kept its logs/). Never a bag (a run over
-    one is refused before) nor a file mstrack does not write. The names removed, in order."""
+    written) and `spare` (files in use: the parameter file a world reads): RUN_FILES,
+    PARAMETERS_FILE, REPORT_FILES, FASTDDS_PROFILE_FILE and LOGS_FOLDER/*.log (and
+    LOGS_FOLDER once empty), so that they do not stand beside the new run's files as if
+    they were of it (an `--overwrite` with fewer nodes kept the extra nodes' logs; `mstrack
+    sim` over a run's folder kept its logs/). Never a bag (a run over one is refused before)
+    nor a file mstrack does not write. The names removed, in order."""
     out = Path(out_dir)
+    spared = {Path(p).resolve() for p in spare}
     removed = []
-    for name in (*RUN_FILES, PARAMETERS_FILE, *REPORT_FILES, FASTDDS_PROFILE_FILE):
-        if name not in keep and (out / name).is_file():
-            (out / name).unlink()
+    names = (*RUN_FILES, PARAMETERS_FILE, *REPORT_FILES, FASTDDS_PROFILE_FILE)
+    logs = earlier_run_logs(out) if LOGS_FOLDER not in keep else []
+    for name in [n for n in names if n not in keep] + logs:
+        path = out / name
+        if path.is_file() and path.resolve() not in spared:
+            path.unlink()
             removed.append(name)
     if LOGS_FOLDER not in keep:
-        for log in earlier_run_logs(out):
-            (out / log).unlink()
-            removed.append(log)
         with contextlib.suppress(OSError):  # it holds something else, or is not there
             (out / LOGS_FOLDER).rmdir()
     return removed

@@ -28,6 +28,7 @@ with quiet_interrupt_while_starting("world_node", 0):
     import threading
     import time
     from collections import Counter, deque
+    from pathlib import Path
 
     import numpy as np
     from diagnostic_msgs.msg import DiagnosticArray
@@ -51,6 +52,7 @@ with quiet_interrupt_while_starting("world_node", 0):
     from mstrack_node.ros_parameters import (
         ParameterError,
         declare_parameters,
+        parameter_files,
         refuse_unknown_parameters,
         shadowed_command_line_parameters,
     )
@@ -61,9 +63,12 @@ with quiet_interrupt_while_starting("world_node", 0):
     from mstrack_world.core.world import World
     from mstrack_world.reference_sim import node_exits, planner_clearance, world_scans
     from mstrack_world.run_record import (
+        LOGS_FOLDER,
+        RUN_FILES,
         RecordLostError,
         RunRecorder,
         recorded_run_files,
+        remove_earlier_run_files,
         summarize,
         unwritable_reason,
         virtual_record,
@@ -145,6 +150,8 @@ class WorldNode(Node):
             raise ParameterError(str(exc)) from None
         self.tracker = self.scenario.tracker
         self.output_dir = own["output_dir"]
+        self.overwrite = bool(own["overwrite"])
+        self.parameter_files = [Path(p) for p in parameter_files(argv or [])]
         self.write_failed = False  # the record went elsewhere (write_outputs): exit code 1
         held = recorded_run_files(self.output_dir) if self.output_dir else []
         if held and not own["overwrite"]:  # nothing recorded is replaced unless asked for
@@ -819,12 +826,46 @@ class WorldNode(Node):
             self.write_failed = True
             self.get_logger().error(f"the record of {len(arrays['t'])} steps is lost: {exc}")
             return
+        if why_not is None and self.overwrite:
+            self.remove_earlier_run_files()
         if why_not is not None:  # nothing recorded is lost, and the exit code is 1
             self.write_failed = True
             self.get_logger().error(
                 f"could not write the record into {self.output_dir} ({why_not}): it is in "
                 f"{where} instead (summary.json, run.npz)"
             )
+
+    def remove_earlier_run_files(self) -> None:
+        """With `overwrite`, once this run's record is written: the files of the earlier
+        run output_dir held (its logs/, params.yaml, report pictures) go, but the parameter
+        file this world reads and, if its output goes into output_dir's logs/ (a launcher's
+        run), those logs. A world started by hand kept them beside its own record."""
+        in_use = [*self.parameter_files, *files_written_by(OUTPUT_FDS)]
+        logs = (Path(self.output_dir) / LOGS_FOLDER).resolve()
+        own_logs = any(p.resolve().parent == logs for p in in_use)
+        keep = (*RUN_FILES, LOGS_FOLDER) if own_logs else RUN_FILES
+        removed = remove_earlier_run_files(self.output_dir, keep=keep, spare=in_use)
+        if removed:
+            self.get_logger().info(
+                f"overwrite: removed the earlier run's {', '.join(removed)} from {self.output_dir}"
+            )
+
+
+OUTPUT_FDS = (1, 2)  # stdout and stderr: a launcher's logs/world.log
+
+
+def files_written_by(fds: tuple[int, ...]) -> list[Path]:
+    """The files the file descriptors `fds` of this process write to (Linux: /proc); none
+    for a terminal, a pipe or where /proc is not there."""
+    files = []
+    for fd in fds:
+        try:
+            target = Path(os.readlink(f"/proc/self/fd/{fd}"))
+        except OSError:
+            continue
+        if target.is_file():
+            files.append(target)
+    return files
 
 
 def _finite_rows(points: np.ndarray) -> np.ndarray:

@@ -250,6 +250,10 @@ SHARED_NAMES = {spec.name for spec in SHARED_PARAMETERS}
         (CONFIG, {"target_path_gain": 0.5}, "world.target_path_gain: 0.5 without a target_path"),
         (SOURCE_FILE, {"nodes": 5}, "world.positions: 20 numbers for 5 nodes (the positions "),
         (SOURCE_FILE, {"layout": "grid"}, "world.positions: 20 numbers with layout grid"),
+        # a grid setting with layout positions, even at its default value
+        (SOURCE_FILE, {"layout_spacing": 25.0}, "world.layout_spacing: 25.0 ("),
+        (SOURCE_FILE, {"layout_origin": [5.0, 5.0]}, "world.layout_origin: [5.0, 5.0] ("),
+        (SOURCE_FILE, {"layout_columns": 0}, "world.layout_columns: 0 ("),
     ],
 )
 def test_a_setting_that_would_have_no_effect_is_refused_from_the_file_and_from_set(
@@ -281,6 +285,35 @@ def test_settings_that_act_are_still_accepted():
     load_scenario(SOURCE_FILE, {"nodes": 5, "positions": positions[:10]})
     grid = {"layout": "grid", "positions": [], "nodes": 4, "layout_origin": [40.0, 40.0]}
     load_scenario(SOURCE_FILE, {**grid, "layout_spacing": 20.0})
+
+
+def test_a_grid_setting_with_layout_positions_is_refused_naming_where_it_was_given(tmp_path):
+    """layout_spacing, layout_origin and layout_columns were silently ignored with layout
+    positions: refused, whether from the file or --set, naming the source and what is
+    allowed. A grid setting of a file whose layout --set replaces stays accepted (it was for
+    the file's grid), and so does the params.yaml a run of layout positions writes."""
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(SOURCE_FILE, {"layout_spacing": 20.0})
+    assert str(err.value) == (
+        "world.layout_spacing: 20.0 (--set) with layout positions, which places the nodes at "
+        "`positions` and ignores it; allowed: no layout_spacing with layout positions, or "
+        "layout grid to place the nodes on that grid"
+    )
+    doc = yaml.safe_load(SOURCE_FILE.read_text())
+    doc["world"]["ros__parameters"]["layout_columns"] = 3
+    path = write(tmp_path, doc)
+    with pytest.raises(ScenarioError, match=re.escape(f"world.layout_columns: 3 ({path})")):
+        load_scenario(path)
+    # --set layout=positions over config/point_target.yaml's grid (spacing, origin)
+    pairs = {"nodes": 2, "positions": [50.0, 50.0, 60.0, 60.0]}
+    load_scenario(CONFIG, {"layout": "positions", **pairs})
+    with pytest.raises(ScenarioError, match=re.escape("world.layout_origin: [1.0, 1.0] (--set)")):
+        load_scenario(CONFIG, {"layout": "positions", **pairs, "layout_origin": [1.0, 1.0]})
+    params = load_scenario(SOURCE_FILE).ros_parameters()
+    assert not {"layout_spacing", "layout_origin", "layout_columns"} & set(
+        params["world"]["ros__parameters"]
+    )
+    load_scenario(write(tmp_path, params, "params.yaml"))
 
 
 def test_target_outside_field_is_reported():

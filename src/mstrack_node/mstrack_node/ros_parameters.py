@@ -139,6 +139,16 @@ def parameter_files(argv: list[str]) -> list[str]:
     return _options(argv, ("--params-file",))
 
 
+def command_line_sources(argv: list[str], node_name: str) -> list[tuple[str, set[str]]]:
+    """(where, the parameter names it gives the node) of each `--params-file` of the command
+    line `argv` (its section of the node and its `/**`), then of its `-p` assignments ("-p"),
+    in the order they apply (`shadowed_command_line_parameters` makes `-p` win)."""
+    node = _node_name(argv, node_name)
+    sources = [(f, node_section_keys(f, node, wildcard=True)) for f in parameter_files(argv)]
+    assigned = {a.partition(":=")[0] for a in _options(argv, ("-p", "--param"))}
+    return [*sources, ("-p", assigned)]
+
+
 def node_section_keys(params_file: str, node_name: str, wildcard: bool = False) -> set[str]:
     """The parameter names that the section of `node_name` (`world:` or `/world:`; with
     `wildcard` also `/**:`) of a ROS 2 parameter file sets; empty if it cannot be read."""

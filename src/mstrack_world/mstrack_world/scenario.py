@@ -29,6 +29,8 @@ from mstrack_world.core.obstacles import ObstacleField, ObstacleSyntaxError, par
 from mstrack_world.core.plume import PlumeParams, substeps, wind_problem
 from mstrack_world.core.world import WorldParams, disc_graph_connected, grid_layout
 
+# what places the nodes on a grid: layout 'positions' ignores them (check_layout_sources)
+GRID_SETTINGS = ("layout_spacing", "layout_origin", "layout_columns")
 # the policies a gas source's node step has (core/tracker.py, `_source_step`)
 SOURCE_POLICIES = ("paper", "static")
 MAX_PLUME_SUBSTEPS = 1000  # more sub-steps per step than this: the scenario is refused
@@ -289,10 +291,12 @@ class Scenario:
         )
 
     def ros_parameters(self) -> dict[str, dict[str, Any]]:
-        """The scenario as a ROS 2 parameter file mapping, overrides applied."""
+        """The scenario as a ROS 2 parameter file mapping, overrides applied, without the
+        grid settings a layout 'positions' ignores (a file that gave them is refused)."""
+        ignored = GRID_SETTINGS if self.world["layout"] == "positions" else ()
         return {
             "/**": {"ros__parameters": dict(self.shared)},
-            "world": {"ros__parameters": dict(self.world)},
+            "world": {"ros__parameters": {k: v for k, v in self.world.items() if k not in ignored}},
         }
 
 
@@ -459,6 +463,8 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
     shared = _validated(SHARED_PARAMETERS, shared_in, "/**")
     world = _validated(WORLD_PARAMETERS, world_in, "world")
     scenario = Scenario(path=path, shared=shared, world=world)
+    file_keys = set(_section(doc, "world", path))
+    check_layout_sources(world, [(path, file_keys), ("--set", set(overrides or {}))])
     check_consistency(scenario)
     return scenario
 
@@ -498,6 +504,26 @@ def check_positions(w: dict[str, Any]) -> None:
             "its grid (layout_spacing, layout_origin, layout_columns) and ignores them; "
             "allowed: layout positions to place the nodes there, or positions [] with grid"
         )
+
+
+def check_layout_sources(world: dict[str, Any], sources: list[tuple[str, set[str]]]) -> None:
+    """ScenarioError if layout 'positions' goes with a grid setting (GRID_SETTINGS), which it
+    ignores, given by the source that chose the layout or a later one. `sources`: (name, the
+    keys it gives) in the order they apply, each winning over those before; checked here,
+    where what was given is still known (a loaded scenario holds every default too). A grid
+    setting of a source before the one that chose positions is not refused: that choice
+    replaced the grid it was for (`--set layout=positions` on config/point_target.yaml)."""
+    if world["layout"] != "positions":
+        return
+    chose = max((i for i, (_, keys) in enumerate(sources) if "layout" in keys), default=0)
+    for name, keys in sources[chose:]:
+        for key in GRID_SETTINGS:
+            if key in keys:
+                raise ScenarioError(
+                    f"world.{key}: {shown(world[key])} ({name}) with layout positions, which "
+                    f"places the nodes at `positions` and ignores it; allowed: no {key} with "
+                    "layout positions, or layout grid to place the nodes on that grid"
+                )
 
 
 def check_consistency(s: Scenario) -> None:

@@ -51,6 +51,7 @@ with quiet_interrupt_while_starting("world_node", 0):
     from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
     from mstrack_node.ros_parameters import (
         ParameterError,
+        command_line_sources,
         declare_parameters,
         parameter_files,
         refuse_unknown_parameters,
@@ -74,7 +75,13 @@ with quiet_interrupt_while_starting("world_node", 0):
         virtual_record,
         write_run_or_rescue,
     )
-    from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency
+    from mstrack_world.scenario import (
+        WORLD_PARAMETERS,
+        Scenario,
+        ScenarioError,
+        check_consistency,
+        check_layout_sources,
+    )
     from mstrack_world.visualization import WorldVisualization
 
 WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
@@ -144,7 +151,8 @@ class WorldNode(Node):
         own = declare_parameters(self, WORLD_NODE_PARAMETERS)
         refuse_unknown_parameters(self, argv or [])
         self.scenario = Scenario(path=own["scenario_name"], shared=shared, world=world)
-        try:
+        try:  # a grid setting with layout positions: refused where it is given
+            check_layout_sources(world, command_line_sources(argv or [], wire.WORLD_NODE_NAME))
             check_consistency(self.scenario)
         except ScenarioError as exc:
             raise ParameterError(str(exc)) from None

@@ -31,19 +31,29 @@ def _sim(out: Path, steps: int) -> subprocess.Popen:
     )
 
 
-def test_ctrl_c_in_a_sim_writes_what_was_recorded_and_exits_130(tmp_path):
-    """It used to end in a traceback and write nothing."""
-    out = tmp_path / "interrupted"
-    proc = _sim(out, 2000)
-    err = interrupt_after_progress(proc, "step ")  # once a tenth of the steps is stepped
+def _record_of_a_stopped_sim(
+    proc: subprocess.Popen, err: str, out: Path, said: str
+) -> tuple[int, np.lib.npyio.NpzFile]:
+    """(steps, run.npz) of a sim of 2000 steps stopped midway, checked: exit code 130, no
+    traceback, `said` ('interrupted', ...) in its line, the steps recorded written and
+    marked incomplete."""
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     summary = json.loads((out / "summary.json").read_text())
     steps = summary["steps"]
     assert summary["complete"] is False and 0 < steps < 2000
-    assert f"interrupted after step {steps} of 2000" in err
+    assert f"mstrack sim: {said} after step {steps} of 2000; wrote what was recorded" in err
     partial = np.load(out / "run.npz")
     assert {partial[k].shape[0] for k in partial.files} == {steps}
+    return steps, partial
+
+
+def test_ctrl_c_in_a_sim_writes_what_was_recorded_and_exits_130(tmp_path):
+    """It used to end in a traceback and write nothing."""
+    out = tmp_path / "interrupted"
+    proc = _sim(out, 2000)
+    err = interrupt_after_progress(proc, "step ")  # once a tenth of the steps is stepped
+    steps, partial = _record_of_a_stopped_sim(proc, err, out, "interrupted")
     # the same steps of the run that was not interrupted
     whole = tmp_path / "whole"
     proc = _sim(whole, steps)
@@ -62,14 +72,7 @@ def test_a_sigterm_to_a_sim_writes_what_was_recorded_as_ctrl_c_does(tmp_path):
     out = tmp_path / "terminated"
     proc = _sim(out, 2000)
     err = terminate_after_progress(proc, "step ")  # once a tenth of the steps is stepped
-    assert proc.returncode == 130, err
-    assert "Traceback" not in err
-    summary = json.loads((out / "summary.json").read_text())
-    steps = summary["steps"]
-    assert summary["complete"] is False and 0 < steps < 2000
-    assert f"mstrack sim: stopped by SIGTERM after step {steps} of 2000; wrote what was" in err
-    partial = np.load(out / "run.npz")
-    assert {partial[k].shape[0] for k in partial.files} == {steps}
+    _record_of_a_stopped_sim(proc, err, out, "stopped by SIGTERM")
     assert (out / "params.yaml").exists()
 
 

@@ -291,6 +291,23 @@ def _sweep_command(out: Path, *extra: str) -> list[str]:
     ]
 
 
+def _runs_kept_by_a_stopped_sweep(proc: subprocess.Popen, err: str, out: Path, said: str) -> int:
+    """The runs a sweep of 20 stopped midway kept in PARTIAL_FILE, checked: exit code 130, no
+    traceback, `said` ('interrupted', ...) in its line, which counts the runs kept."""
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    line = re.search(
+        rf"mstrack sweep: {said} after (\d+) of 20 runs; sweep.csv, runs.csv, sweep.png not "
+        r"written to .*; the (\d+) runs that ended are kept in .*runs.partial.jsonl: the same "
+        "command with --resume",
+        err,
+    )
+    assert line and line[1] == line[2], err
+    kept = len(read_partial(out / PARTIAL_FILE))
+    assert 2 <= kept == int(line[1]) < 20
+    return kept
+
+
 @pytest.mark.parametrize("jobs", ["1", "2"])
 def test_ctrl_c_in_a_sweep_ends_it_with_130_keeps_its_runs_and_resume_finishes_it(jobs, tmp_path):
     """Ctrl-C (SIGINT to the terminal's process group) in the middle of a sweep: exit 130
@@ -313,18 +330,9 @@ def test_ctrl_c_in_a_sweep_ends_it_with_130_keeps_its_runs_and_resume_finishes_i
     )
     assert proc.stderr.readline().startswith("sweep noise: 20 runs (5 values")  # its size
     err = interrupt_after_progress(proc, "/20 runs ")  # once a tenth of the runs has ended
-    assert proc.returncode == 130, err
-    assert "Traceback" not in err
-    said = re.search(
-        r"interrupted after (\d+) of 20 runs; sweep.csv, runs.csv, sweep.png not written to "
-        r".*\(the sweep.csv, runs.csv, sweep.png it held before unchanged\); the (\d+) runs "
-        r"that ended are kept in .*runs.partial.jsonl: the same command with --resume",
-        err,
-    )
-    assert said and said[1] == said[2], err
+    _runs_kept_by_a_stopped_sweep(proc, err, out, "interrupted")
+    assert "(the sweep.csv, runs.csv, sweep.png it held before unchanged)" in err
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.name != PARTIAL_FILE} == held
-    kept = read_partial(out / PARTIAL_FILE)
-    assert 2 <= len(kept) == int(said[1]) < 20
     assert main(_sweep_command(out, "--jobs", jobs, "--resume", "--quiet")[3:]) == 0
     assert not (out / PARTIAL_FILE).exists()
     whole = tmp_path / "whole"
@@ -355,16 +363,7 @@ def test_a_sigterm_to_a_sweep_ends_its_workers_and_keeps_its_runs(jobs, tmp_path
         )
         if jobs == "2":
             assert len(workers) == 2, workers
-        assert proc.returncode == 130, err
-        assert "Traceback" not in err
-        said = re.search(
-            r"mstrack sweep: stopped by SIGTERM after (\d+) of 20 runs; sweep.csv, runs.csv, "
-            r"sweep.png not written to .*; the (\d+) runs that ended are kept in "
-            r".*runs.partial.jsonl: the same command with --resume",
-            err,
-        )
-        assert said and said[1] == said[2], err
-        assert 2 <= len(read_partial(out / PARTIAL_FILE)) == int(said[1]) < 20
+        _runs_kept_by_a_stopped_sweep(proc, err, out, "stopped by SIGTERM")
         left = [pid for pid in workers if pid in processes_mentioning("mstrack_world.cli sweep")]
         assert not left, f"worker processes {left} outlived their sweep"
     finally:

@@ -249,6 +249,12 @@ def test_sensor_node_rejects_out_of_range_parameter():
             ["--params-file", "config/source_obstacles.yaml", "-p", "nodes:=5"],
             "world.positions: 20 numbers for 5 nodes",
         ),
+        (
+            # layout positions ignored it in silence (25.0: the default value)
+            "mstrack_world.world_node",
+            ["--params-file", "config/source_obstacles.yaml", "-p", "layout_spacing:=25.0"],
+            "world.layout_spacing: 25.0 (-p) with layout positions",
+        ),
     ],
     ids=[
         "no_node_id",
@@ -265,6 +271,7 @@ def test_sensor_node_rejects_out_of_range_parameter():
         "safe_distance_within_the_margin",
         "path_without_gain",
         "positions_beyond_the_nodes",
+        "grid_setting_with_positions",
     ],
 )
 def test_nodes_started_by_hand_name_a_missing_or_impossible_parameter(

@@ -169,3 +169,49 @@ def test_a_report_on_a_full_disk_names_the_picture_and_what_would_fix_it(
     assert f"mstrack report: error: cannot write {out}/metrics.png ({FULL}; " in err, err
     assert err.rstrip().endswith("allowed: free space on that disk")
     assert (out / "snapshot.png").exists() and not list(out.glob(".*"))
+
+
+def test_a_sweep_whose_runs_would_not_fit_on_the_disk_is_refused_before_it_runs(
+    tmp_path, monkeypatch, capsys
+):
+    """The space a sweep needs was not checked: with too little free it ran until the disk
+    was full. Now exit 2 before any run, naming the need, the space free and what helps."""
+    from collections import namedtuple
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(sweep_module.shutil, "disk_usage", lambda path: usage(10**6, 0, 10**5))
+    monkeypatch.setattr(sweep_module, "execute", _full_disk)  # no run may start
+    out = tmp_path / "sw"
+    assert main(_sweep(out, "--jobs", "1")) == 2
+    err = capsys.readouterr().err
+    said = re.fullmatch(
+        rf"mstrack sweep: error: --out {out}: its 20 runs need up to ([\d.]+) MiB on its disk "
+        r"until the sweep's files are written, more than the 0.1 MiB free there; allowed: free "
+        "space on that disk, another --out, or fewer --seeds\n",
+        err,
+    )
+    assert said and float(said[1]) >= 1.0, err
+    assert not (out / PARTIAL_FILE).exists()
+
+
+def test_the_disk_space_a_sweep_is_checked_for_is_at_least_what_it_writes(tmp_path, monkeypatch):
+    """The estimate is an upper bound: its runs' lines in PARTIAL_FILE and the three files,
+    measured when they all stand on the disk, take no more."""
+    checked: list[int] = []
+    check, write = sweep_module.check_sweep_disk, sweep_module.write_sweep_files
+    written: list[int] = []
+
+    def check_and_keep(out: Path, keys: list[str], tasks: list) -> None:
+        checked.append(sweep_module.sweep_disk_bytes(keys, tasks))
+        check(out, keys, tasks)
+
+    def write_and_measure(out: Path, *args: object) -> None:
+        write(out, *args)
+        names = (*SWEEP_FILES, PARTIAL_FILE)
+        written.append(sum((out / name).stat().st_size for name in names))
+
+    monkeypatch.setattr(sweep_module, "check_sweep_disk", check_and_keep)
+    monkeypatch.setattr(sweep_module, "write_sweep_files", write_and_measure)
+    assert main(_sweep(tmp_path / "sw", "--jobs", "1")) == 0
+    assert len(checked) == len(written) == 1
+    assert written[0] <= checked[0] <= 4 * written[0] + sweep_module.SWEEP_FIXED_BYTES

@@ -715,6 +715,9 @@ def _sweep(args: argparse.Namespace) -> int:
             not args.quiet,
             args.resume,
         )
+    except ScenarioError as exc:  # too little space on the disk of --out: nothing ran
+        print(f"mstrack sweep: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except (SweepInterruptedError, SweepWorkerError, SweepWriteError, KeyboardInterrupt) as exc:
         # KeyboardInterrupt: a Ctrl-C while the files are written; a SIGTERM to the whole
         # process group ends the workers too, which may come first (SweepWorkerError)

@@ -23,6 +23,7 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import signal
 import sys
 import time
@@ -265,6 +266,37 @@ def check_seed_memory(
             f"their results are written ({bytes_per_run} bytes a run), more than the "
             f"{free / gib:.3g} GiB available now; allowed: at most "
             f"{free // (runs_per_seed * bytes_per_run)} here"
+        )
+
+
+# what a sweep writes besides its runs' lines and rows: sweep.png (measured 100 KB) and
+# sweep.csv (about 0.4 KB a value and policy)
+SWEEP_FIXED_BYTES = 2**20
+FLOAT_TEXT = 24  # the longest text of a float in its files: repr(-1.2345678901234567e-300)
+
+
+def sweep_disk_bytes(keys: list[str], tasks: list[Task]) -> int:
+    """An upper bound of the disk space the runs of `tasks` (their PARTIAL_FILE `keys`)
+    take until the sweep's files are written: each run's line in PARTIAL_FILE (its key and
+    every measure a run may have, each the longest float) and its row of runs.csv, which
+    stand on the disk together at the end, and SWEEP_FIXED_BYTES."""
+    names = [k for k, _ in MEASURES] + [*EXTRA, *SOURCE_EXTRA, *OBSTACLE_EXTRA]
+    measures = sum(len(json.dumps(name)) + 2 + FLOAT_TEXT for name in names)
+    row = len(names) * (FLOAT_TEXT + 1)
+    lines = sum(len(k) + len(t.policy) + FLOAT_TEXT + 60 for k, t in zip(keys, tasks, strict=True))
+    return lines + len(tasks) * (measures + row) + SWEEP_FIXED_BYTES
+
+
+def check_sweep_disk(out: Path, keys: list[str], tasks: list[Task]) -> None:
+    """ScenarioError if the disk of `out` has less free space than `sweep_disk_bytes`: the
+    sweep would end on a full disk (its runs written until then kept)."""
+    need, free = sweep_disk_bytes(keys, tasks), shutil.disk_usage(out).free
+    if need > free:
+        mib = 2.0**20
+        raise ScenarioError(
+            f"--out {out}: its {len(tasks)} runs need up to {need / mib:.1f} MiB on its disk "
+            f"until the sweep's files are written, more than the {free / mib:.1f} MiB free "
+            "there; allowed: free space on that disk, another --out, or fewer --seeds"
         )
 
 
@@ -698,6 +730,7 @@ def sweep(
     digest, code = file_sha256(config), code_sha256()
     keys = [task_key(t, digest, code) for t in tasks]
     remaining = [t for t in tasks if keys[t.index] not in kept]
+    check_sweep_disk(out, [keys[t.index] for t in remaining], remaining)
     # written anew with the kept runs alone: without a line a kill cut short, which the
     # next one appended would extend
     tmp = out / f".{PARTIAL_FILE}.tmp"

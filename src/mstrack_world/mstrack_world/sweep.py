@@ -23,6 +23,7 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import signal
 import sys
 import time
@@ -37,7 +38,14 @@ from typing import Any
 import numpy as np
 from scipy.stats import t as student_t
 
-from mstrack_world.run_record import PARTIAL_FILE, SWEEP_FILES, read_partial
+from mstrack_world.run_record import (
+    PARTIAL_FILE,
+    SWEEP_FILES,
+    naming_file,
+    read_partial,
+    write_failure,
+    write_fix,
+)
 from mstrack_world.scenario import (
     WORLD_PARAMETERS,
     Scenario,
@@ -261,6 +269,37 @@ def check_seed_memory(
         )
 
 
+# what a sweep writes besides its runs' lines and rows: sweep.png (measured 100 KB) and
+# sweep.csv (about 0.4 KB a value and policy)
+SWEEP_FIXED_BYTES = 2**20
+FLOAT_TEXT = 24  # the longest text of a float in its files: repr(-1.2345678901234567e-300)
+
+
+def sweep_disk_bytes(keys: list[str], tasks: list[Task]) -> int:
+    """An upper bound of the disk space the runs of `tasks` (their PARTIAL_FILE `keys`)
+    take until the sweep's files are written: each run's line in PARTIAL_FILE (its key and
+    every measure a run may have, each the longest float) and its row of runs.csv, which
+    stand on the disk together at the end, and SWEEP_FIXED_BYTES."""
+    names = [k for k, _ in MEASURES] + [*EXTRA, *SOURCE_EXTRA, *OBSTACLE_EXTRA]
+    measures = sum(len(json.dumps(name)) + 2 + FLOAT_TEXT for name in names)
+    row = len(names) * (FLOAT_TEXT + 1)
+    lines = sum(len(k) + len(t.policy) + FLOAT_TEXT + 60 for k, t in zip(keys, tasks, strict=True))
+    return lines + len(tasks) * (measures + row) + SWEEP_FIXED_BYTES
+
+
+def check_sweep_disk(out: Path, keys: list[str], tasks: list[Task]) -> None:
+    """ScenarioError if the disk of `out` has less free space than `sweep_disk_bytes`: the
+    sweep would end on a full disk (its runs written until then kept)."""
+    need, free = sweep_disk_bytes(keys, tasks), shutil.disk_usage(out).free
+    if need > free:
+        mib = 2.0**20
+        raise ScenarioError(
+            f"--out {out}: its {len(tasks)} runs need up to {need / mib:.1f} MiB on its disk "
+            f"until the sweep's files are written, more than the {free / mib:.1f} MiB free "
+            "there; allowed: free space on that disk, another --out, or fewer --seeds"
+        )
+
+
 def plan_values(
     kind: str,
     config: str,
@@ -381,7 +420,8 @@ def _progress(done: int, total: int, start: float, before: int) -> None:
 
 
 class SweepInterruptedError(Exception):
-    """Ctrl-C (SIGINT) while a sweep's runs were under way: `done` of `total` had ended, and
+    """Ctrl-C (SIGINT; `mstrack sweep` makes a SIGTERM one too) while a sweep's runs were
+    under way: `done` of `total` had ended, and
     none of them was written (a sweep's files are of all its runs or none)."""
 
     def __init__(self, done: int, total: int) -> None:
@@ -400,10 +440,22 @@ class SweepWorkerError(Exception):
         self.done, self.total = done, total
 
 
+class SweepWriteError(Exception):
+    """A file of the sweep could not be written (a full disk) after `done` of `total` runs
+    had ended; those PARTIAL_FILE holds are kept, the workers have been ended. `fix`: what
+    would let the write succeed."""
+
+    def __init__(self, exc: OSError, path: Path, done: int, total: int) -> None:
+        super().__init__(f"{write_failure(exc, path)} after {done} of {total} runs")
+        self.done, self.total, self.fix = done, total, write_fix(exc)
+
+
 def _ignore_interrupt() -> None:
     """A worker's initializer: Ctrl-C is the parent's to handle, which ends the workers (a
-    worker that died of it left the pool waiting forever for its batch)."""
+    worker that died of it left the pool waiting forever for its batch) by SIGTERM, which
+    kills a worker (the parent's own SIGTERM handler, inherited by the fork, does not)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def execute(
@@ -445,6 +497,11 @@ def execute(
             _end_workers(pool)
             pool = None
         raise SweepInterruptedError(done, len(tasks)) from None
+    except OSError:  # `on_rows` could not write (a full disk): nothing more can be kept
+        if pool is not None:
+            _end_workers(pool)
+            pool = None
+        raise
     except BrokenProcessPool:  # the executor has ended the other workers
         raise SweepWorkerError(done, len(tasks)) from None
     finally:
@@ -619,15 +676,20 @@ def write_sweep_files(
     out.mkdir(parents=True, exist_ok=True)
     temporary = {name: out / f".{name}.tmp{Path(name).suffix}" for name in SWEEP_FILES}
     try:
-        write_csv(temporary["sweep.csv"], kind, rows)
-        write_runs_csv(temporary["runs.csv"], kind, values, tasks, results)
-        plot(temporary["sweep.png"], kind, rows)
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # the renames go together
+        with naming_file(temporary["sweep.csv"], out / "sweep.csv"):
+            write_csv(temporary["sweep.csv"], kind, rows)
+        with naming_file(temporary["runs.csv"], out / "runs.csv"):
+            write_runs_csv(temporary["runs.csv"], kind, values, tasks, results)
+        with naming_file(temporary["sweep.png"], out / "sweep.png"):
+            plot(temporary["sweep.png"], kind, rows)
+        # the renames go together: neither a Ctrl-C nor a SIGTERM cuts them
+        previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             for name in SWEEP_FILES:
                 os.replace(temporary[name], out / name)
         finally:
-            signal.signal(signal.SIGINT, previous)
+            for s, handler in previous.items():
+                signal.signal(s, handler)
     finally:
         for path in temporary.values():
             path.unlink(missing_ok=True)
@@ -668,23 +730,34 @@ def sweep(
     digest, code = file_sha256(config), code_sha256()
     keys = [task_key(t, digest, code) for t in tasks]
     remaining = [t for t in tasks if keys[t.index] not in kept]
+    check_sweep_disk(out, [keys[t.index] for t in remaining], remaining)
     # written anew with the kept runs alone: without a line a kill cut short, which the
     # next one appended would extend
     tmp = out / f".{PARTIAL_FILE}.tmp"
-    tmp.write_text("".join(partial_line(k, r) for k, r in kept.items()))
-    os.replace(tmp, partial)
     fresh: dict[int, dict[str, Any]] = {}
-    with open(partial, "a") as record:
+    writing = partial
+    try:
+        try:
+            tmp.write_text("".join(partial_line(k, r) for k, r in kept.items()))
+        except OSError:
+            tmp.unlink(missing_ok=True)  # the file it was made from is left as it was
+            raise
+        os.replace(tmp, partial)
+        with open(partial, "a") as record:
 
-        def keep(rows: list[tuple[int, Any]]) -> None:
-            fresh.update(rows)
-            record.writelines(partial_line(keys[index], row) for index, row in rows)
-            record.flush()
+            def keep(rows: list[tuple[int, Any]]) -> None:
+                fresh.update(rows)
+                record.writelines(partial_line(keys[index], row) for index, row in rows)
+                record.flush()
 
-        execute(remaining, jobs, progress, on_rows=keep)
-    results = [fresh[t.index] if t.index in fresh else kept[keys[t.index]] for t in tasks]
-    rows = aggregate(values, tasks, results)
-    write_sweep_files(out, kind, values, tasks, results, rows)
+            execute(remaining, jobs, progress, on_rows=keep)
+        results = [fresh[t.index] if t.index in fresh else kept[keys[t.index]] for t in tasks]
+        rows = aggregate(values, tasks, results)
+        writing = out
+        write_sweep_files(out, kind, values, tasks, results, rows)
+    except OSError as exc:  # a full disk: a traceback, the runs written before kept
+        done = len(tasks) - len(remaining) + len(fresh)
+        raise SweepWriteError(exc, writing, done, len(tasks)) from exc
     partial.unlink(missing_ok=True)
     if progress:
         reused = f" ({len(tasks) - len(remaining)} of them from {PARTIAL_FILE})" if kept else ""

@@ -33,6 +33,7 @@ with quiet_interrupt_while_starting("world_node", 0):
     import threading
     import time
     from collections import Counter, deque
+    from pathlib import Path
 
     import numpy as np
     from diagnostic_msgs.msg import DiagnosticArray
@@ -55,7 +56,9 @@ with quiet_interrupt_while_starting("world_node", 0):
     from mstrack_node.parameters import SHARED_PARAMETERS, ParamSpec
     from mstrack_node.ros_parameters import (
         ParameterError,
+        command_line_sources,
         declare_parameters,
+        parameter_files,
         refuse_unknown_parameters,
         shadowed_command_line_parameters,
     )
@@ -66,14 +69,24 @@ with quiet_interrupt_while_starting("world_node", 0):
     from mstrack_world.core.world import World
     from mstrack_world.reference_sim import node_exits, planner_clearance, world_scans
     from mstrack_world.run_record import (
+        LOGS_FOLDER,
+        RUN_FILES,
+        RecordLostError,
         RunRecorder,
         recorded_run_files,
+        remove_earlier_run_files,
         summarize,
         unwritable_reason,
         virtual_record,
         write_run_or_rescue,
     )
-    from mstrack_world.scenario import WORLD_PARAMETERS, Scenario, ScenarioError, check_consistency
+    from mstrack_world.scenario import (
+        WORLD_PARAMETERS,
+        Scenario,
+        ScenarioError,
+        check_consistency,
+        check_layout_sources,
+    )
     from mstrack_world.visualization import WorldVisualization
 
 WORLD_NODE_PARAMETERS: tuple[ParamSpec, ...] = (
@@ -145,12 +158,15 @@ class WorldNode(Node):
         own = declare_parameters(self, WORLD_NODE_PARAMETERS)
         refuse_unknown_parameters(self, argv or [])
         self.scenario = Scenario(path=own["scenario_name"], shared=shared, world=world)
-        try:
+        try:  # a grid setting with layout positions: refused where it is given
+            check_layout_sources(world, command_line_sources(argv or [], wire.WORLD_NODE_NAME))
             check_consistency(self.scenario)
         except ScenarioError as exc:
             raise ParameterError(str(exc)) from None
         self.tracker = self.scenario.tracker
         self.output_dir = own["output_dir"]
+        self.overwrite = bool(own["overwrite"])
+        self.parameter_files = [Path(p) for p in parameter_files(argv or [])]
         self.write_failed = False  # the record went elsewhere (write_outputs): exit code 1
         held = recorded_run_files(self.output_dir) if self.output_dir else []
         if held and not own["overwrite"]:  # nothing recorded is replaced unless asked for
@@ -915,13 +931,52 @@ class WorldNode(Node):
                 "complete": len(arrays["t"]) == self.steps,
             },
         )
-        where, why_not = write_run_or_rescue(self.output_dir, summary, arrays)
+        try:
+            where, why_not = write_run_or_rescue(self.output_dir, summary, arrays)
+        except RecordLostError as exc:  # a full disk, its temporary folder's too
+            self.write_failed = True
+            self.get_logger().error(f"the record of {len(arrays['t'])} steps is lost: {exc}")
+            return
+        if why_not is None and self.overwrite:
+            self.remove_earlier_run_files()
         if why_not is not None:  # nothing recorded is lost, and the exit code is 1
             self.write_failed = True
             self.get_logger().error(
                 f"could not write the record into {self.output_dir} ({why_not}): it is in "
                 f"{where} instead (summary.json, run.npz)"
             )
+
+    def remove_earlier_run_files(self) -> None:
+        """With `overwrite`, once this run's record is written: the files of the earlier
+        run output_dir held (its logs/, params.yaml, report pictures) go, but the parameter
+        file this world reads and, if its output goes into output_dir's logs/ (a launcher's
+        run), those logs. A world started by hand kept them beside its own record."""
+        in_use = [*self.parameter_files, *files_written_by(OUTPUT_FDS)]
+        logs = (Path(self.output_dir) / LOGS_FOLDER).resolve()
+        own_logs = any(p.resolve().parent == logs for p in in_use)
+        keep = (*RUN_FILES, LOGS_FOLDER) if own_logs else RUN_FILES
+        removed = remove_earlier_run_files(self.output_dir, keep=keep, spare=in_use)
+        if removed:
+            self.get_logger().info(
+                f"overwrite: removed the earlier run's {', '.join(removed)} from {self.output_dir}"
+            )
+
+
+OUTPUT_FDS = (1, 2)  # stdout and stderr: a launcher's logs/world.log
+
+
+def files_written_by(fds: tuple[int, ...]) -> list[Path]:
+    """The files the file descriptors `fds` of this process write to (Linux: /proc); none
+    for a terminal, a pipe or where /proc is not there."""
+    files = []
+    for fd in fds:
+        try:
+            target = Path(os.readlink(f"/proc/self/fd/{fd}"))
+        except OSError:
+            continue
+        if target.is_file():
+            files.append(target)
+    return files
 
 
 def _finite_rows(points: np.ndarray) -> np.ndarray:

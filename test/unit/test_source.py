@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mstrack_node.core.estimation import predict
+from mstrack_node.core.linalg import det2
 from mstrack_node.core.source import (
     MIX_GATE,
     PlumeModel,
@@ -347,6 +348,40 @@ def test_mode_moments_take_the_heavier_mode_and_a_broad_cloud_whole():
     broad = rng.normal([50.0, 50.0, 0.0, 0.0], [8.0, 8.0, 1.0, 1.0], (2000, 4))[None]
     mean, _ = mode_moments(broad, w, np.array([np.sqrt(128.0)]))
     assert np.linalg.norm(mean[0, :2] - broad[0, :, :2].mean(axis=0)) < 2.0
+
+
+def test_mode_moments_of_a_mode_of_one_heavy_particle_stay_honest():
+    """The collapse of config/source_obstacles.yaml seed 1 step 84: two particles in the old
+    trail, 22 m behind the cloud around the source, one of them holding 0.89 of the weight
+    after a reading it fits by chance. The mode is that particle, and its weighted
+    covariance was ~0 (det P_pos 2.7e-17): a source 1.5 m from it lay 1e8 sd off. Now the
+    covariance holds the cell each particle stands for, and that source lies within the
+    99.9 % gate."""
+    rng = np.random.default_rng(84)
+    cloud = rng.normal([162.0, 45.0, 1.3, -0.4], [1.5, 1.5, 0.3, 0.3], (4998, 4))
+    trail = np.array([[140.0, 55.3, -0.3, 0.1], [140.6, 54.9, -0.2, 0.0]])
+    particles = np.concatenate([cloud, trail])[None]
+    w = np.full((1, 5000), 0.11 / 4999)
+    w[0, 4998] = 0.89
+    spread = np.sqrt(
+        np.einsum("n,ni->i", w[0], (particles[0, :, :2] - w[0] @ particles[0, :, :2]) ** 2).sum()
+    )
+    mean, cov = mode_moments(particles, w, np.array([spread]))
+    assert np.linalg.norm(mean[0, :2] - trail[0, :2]) < 1.0  # the mode is the heavy particle
+    off = trail[0, :2] + np.array([1.5, 0.0]) - mean[0, :2]
+    nees = off @ np.linalg.solve(cov[0, :2, :2], off)
+    assert nees < 13.8, (nees, cov[0, :2, :2])  # chi-square(2) 99.9 %
+    assert det2(cov[:, :2, :2])[0] > 1e-2
+
+
+def test_a_well_sampled_mode_keeps_its_covariance():
+    """Where the mode holds many particles the resolution term is small against the
+    posterior's own spread (5 % here): a broad cloud keeps its covariance."""
+    rng = np.random.default_rng(3)
+    cloud = rng.normal([50.0, 50.0, 0.0, 0.0], [0.8, 0.8, 0.5, 0.5], (5000, 4))[None]
+    w = np.full((1, 5000), 1.0 / 5000)
+    _, cov = mode_moments(cloud, w, np.array([np.sqrt(1.28)]))
+    assert np.allclose(np.diag(cov[0])[:2], 0.64, rtol=0.1)
 
 
 def test_source_update_of_a_batch_is_the_update_of_each_row():

@@ -244,7 +244,12 @@ def mode_moments(
     is the position sd of all particles, so that a broad unimodal cloud is taken whole.
     For a multimodal posterior (a ring of sources around a lone sensor, a source ahead and
     one behind on a trail) the result is one hypothesis, where the mean of all would lie
-    between them, where no source is."""
+    between them, where no source is.
+
+    Beyond the paper, the position block gains the resolution of the particle set near the
+    mode (`particle_resolution_variance`): a mode of one or two heavy particles otherwise
+    has a covariance of ~0 (measured: det P_pos 2.7e-17, 22.8 m from the source, on
+    config/source_obstacles.yaml seed 1 step 84, one particle holding 0.89 of the weight)."""
     b = particles.shape[0]
     mean, cov = np.zeros((b, 4)), np.zeros((b, 4, 4))
     for i in range(b):
@@ -267,7 +272,19 @@ def mode_moments(
         mean[i] = wn @ particles[i]
         d = particles[i] - mean[i]
         cov[i] = (wn[:, None] * d).T @ d
+        cov[i, :2, :2] += particle_resolution_variance(radius, int(near.sum())) * np.eye(2)
     return mean, symmetrize(cov) + 1e-9 * np.eye(4)
+
+
+def particle_resolution_variance(radius: float, count: int) -> float:
+    """Per-axis variance (m^2) that `count` particles in a disc of `radius` cannot resolve:
+    each stands for a cell of area a = pi radius^2 / count, and a position uniform over a
+    square cell of area a has variance a / 12 per axis (Sheppard's correction of moments
+    taken from grouped values). The weighted covariance of the particles omits it: where
+    the weight falls on a few particles, the source may lie anywhere in their cells, and
+    their own spread says nothing of that. Beyond the paper (whose eq. 12 gives the
+    covariance of a linearised update, not the moments of particles)."""
+    return float(np.pi * radius**2 / max(count, 1) / 12.0)
 
 
 MIX_GATE_PROB = 0.99  # a particle within this probability gate is "near" a hypothesis

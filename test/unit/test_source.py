@@ -16,6 +16,8 @@ from mstrack_node.core.source import (
     density_jacobian,
     information_gain,
     information_hypotheses,
+    is_still,
+    make_still,
     mix_in_hypothesis,
     mode_moments,
     particle_generators,
@@ -215,6 +217,35 @@ def test_information_hypotheses_are_systematic_draws_moved_one_step():
     )
 
 
+def filter_step(
+    particles: np.ndarray,
+    log_w: np.ndarray,
+    sensors: np.ndarray,
+    z: np.ndarray,
+    model: PlumeModel,
+    k: int,
+    switch_prob: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One step of a lone node's source filter (batch of one, node 0, accel_psd 0.1, speed
+    prior sd 2) on readings z (M,) at sensors (M,2) of noise variance 0.05: the prediction
+    (from step 1 on), then the correction. Returns particles, log weights and the mean."""
+    rngs = particle_generators(np.array([0]), k)
+    if k > 0:
+        particles = predict_particles(particles, 1.0, 0.1, 0.0, FIELD, rngs, switch_prob, 2.0)
+    m = sensors.shape[0]
+    particles, log_w, mean, _, _ = source_update(
+        particles,
+        log_w,
+        sensors[None],
+        z[None],
+        np.full((1, m), 0.05),
+        np.ones((1, m), bool),
+        model,
+        rngs,
+    )
+    return particles, log_w, mean
+
+
 def test_correction_tracks_a_moving_source_from_a_wrong_start():
     """Five sensors around a source moving at 1.5 m/s (the world's grid plume, noise sd
     0.22): from particles around a 3.6 m wrong start with zero velocity the error falls
@@ -234,19 +265,7 @@ def test_correction_tracks_a_moving_source_from_a_wrong_start():
         model = replace(MODEL, emitted=k + 1)
         sensors = s + offs
         z = plume.sample(sensors) + rng.normal(0, np.sqrt(0.05), 5)
-        rngs = particle_generators(np.array([0]), k)
-        if k > 0:
-            particles = predict_particles(particles, 1.0, 0.1, 0.0, FIELD, rngs)
-        particles, log_w, mean, _, _ = source_update(
-            particles,
-            log_w,
-            sensors[None],
-            z[None],
-            np.full((1, 5), 0.05),
-            np.ones((1, 5), bool),
-            model,
-            rngs,
-        )
+        particles, log_w, mean = filter_step(particles, log_w, sensors, z, model, k)
         errors.append(float(np.linalg.norm(mean[0, :2] - s)))
         plume.diffuse()
         s = s + v
@@ -382,6 +401,82 @@ def test_a_well_sampled_mode_keeps_its_covariance():
     w = np.full((1, 5000), 1.0 / 5000)
     _, cov = mode_moments(cloud, w, np.array([np.sqrt(1.28)]))
     assert np.allclose(np.diag(cov[0])[:2], 0.64, rtol=0.1)
+
+
+def test_still_hypotheses_stay_and_switch_at_the_rate():
+    """predict_particles with the still model: a still particle that does not switch stays
+    where it is, exactly; each model switches with probability switch_prob; a switched
+    still particle starts with velocity of sd start_speed_sd, a switched moving one stops."""
+    n = 20_000
+    rngs = particle_generators(np.array([0]), 1)
+    moving = np.tile([50.0, 50.0, 1.0, 0.0], (n, 1))
+    particles = make_still(np.concatenate([moving, moving])[None], 0.5)
+    assert is_still(particles).sum() == n
+    out = predict_particles(particles, 1.0, 0.1, 0.0, FIELD, rngs, 0.1, 2.0)[0]
+    was_still, now_still = is_still(particles[0]), is_still(out)
+    stayed = was_still & now_still
+    assert np.array_equal(out[stayed], particles[0, stayed])
+    assert (was_still & ~now_still).mean() * 2 == pytest.approx(0.1, abs=0.01)
+    assert (~was_still & now_still).mean() * 2 == pytest.approx(0.1, abs=0.01)
+    started = out[was_still & ~now_still, 2:]
+    assert started.std(axis=0) == pytest.approx([2.0, 2.0], rel=0.1)
+    before = predict_particles(particles, 1.0, 0.1, 0.0, FIELD, particle_generators([0], 1))
+    assert not is_still(before[0]).any()  # switch_prob 0: the constant-velocity model alone
+
+
+def test_still_particles_of_a_batch_are_those_of_each_row():
+    """Batch of all = batch of one, bit for bit, with the still model on."""
+    rng = np.random.default_rng(8)
+    ids = np.array([2, 5, 7])
+    particles = make_still(rng.normal(50.0, 2.0, (3, 300, 4)), 0.5)
+    both = predict_particles(particles, 1.0, 0.1, 0.1, FIELD, particle_generators(ids, 4), 0.2, 2.0)
+    for i, node in enumerate(ids):
+        one = predict_particles(
+            particles[i : i + 1], 1.0, 0.1, 0.1, FIELD, particle_generators([node], 4), 0.2, 2.0
+        )
+        assert np.array_equal(both[i : i + 1], one)
+
+
+def still_source_errors(switch_prob: float, steps: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    """Errors and speed estimates of a source filter on a still source (the world's grid
+    plume, 15 steps of emission before the start, noise sd 0.22) from a start 5.5 m off on
+    the side of the nearest sensor, 6 m from the source (config/source_obstacles.yaml with
+    target_speed 0, seed 1: its track started 5.5-6.3 m off there)."""
+    plume = Plume(PlumeParams(FIELD, 2.0, 1.0, 100.0), 1.0)
+    s = np.array([40.0, 50.0])
+    plume.emit(s)
+    for _ in range(15):
+        plume.diffuse()
+        plume.emit(s)
+    rng = np.random.default_rng(0)
+    sensors = np.array([[46.0, 50.0], [58.0, 38.0], [58.0, 62.0], [70.0, 50.0], [34.0, 56.0]])
+    start, cov = np.array([[45.5, 50.0, 0.0, 0.0]]), np.diag([4.0, 4.0, 4.0, 4.0])[None]
+    particles = sample_particles(start, cov, 2000, particle_generators(np.array([0]), 10_000))
+    particles = make_still(particles, 0.5) if switch_prob > 0.0 else particles
+    log_w = np.zeros((1, 2000))
+    errors, speeds = [], []
+    for k in range(steps):
+        z = plume.sample(sensors) + rng.normal(0, np.sqrt(0.05), 5)
+        model = replace(MODEL, emitted=k + 17)
+        particles, log_w, mean = filter_step(particles, log_w, sensors, z, model, k, switch_prob)
+        errors.append(float(np.linalg.norm(mean[0, :2] - s)))
+        speeds.append(float(np.linalg.norm(mean[0, 2:])))
+        plume.diffuse()
+        plume.emit(s)
+    return np.array(errors), np.array(speeds)
+
+
+def test_a_still_source_is_held_with_the_still_model():
+    """Constant-velocity model alone (switch 0, the filter before): the speed estimate grows
+    to 1.5-3 m/s and the estimate drifts off, 15-30 m over steps 15-29 (measured). With
+    the still model (switch 0.05, config/source_obstacles.yaml) the estimate settles on the
+    source: RMS error over steps 15-29 below 1.5 m, speed below 0.3 m/s."""
+    errors, speeds = still_source_errors(0.05)
+    late = errors[15:]
+    assert np.sqrt((late**2).mean()) < 1.5, errors
+    assert speeds[15:].max() < 0.3, speeds
+    cv_errors, _ = still_source_errors(0.0)
+    assert np.sqrt((cv_errors[15:] ** 2).mean()) > 5.0, cv_errors  # the defect, for contrast
 
 
 def test_source_update_of_a_batch_is_the_update_of_each_row():

@@ -256,6 +256,16 @@ SHARED_PARAMETERS: tuple[ParamSpec, ...] = (
         "point target: the moments of the mixture; 0: none)",
     ),
     ParamSpec(
+        "still_switch",
+        float,
+        0.0,
+        0.0,
+        0.5,
+        "beyond the paper: the source filter's per-step probability that a hypothesis "
+        "switches between a still source and a moving one (core/source.py, "
+        "predict_particles; 0: the constant-velocity model alone)",
+    ),
+    ParamSpec(
         "wake_spread",
         float,
         0.0,

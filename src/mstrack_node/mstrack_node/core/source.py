@@ -18,7 +18,11 @@ which lets a node hand its estimate off as mean and covariance (the report row),
 grid, while the particles, which can hold several hypotheses, stay in the node. Beyond the
 paper, a node keeps a share of its prior near a neighbour's track that contradicts its own
 (`mix_in_hypothesis`): its particles otherwise all lie on its own side, and the two tracks
-never meet.
+never meet. Also beyond it, the state's motion model is a pair (`predict_particles`): the
+constant-velocity model of eq. (11) and a still source, between which a hypothesis switches
+with probability `still_switch` a step; with eq. (11) alone no hypothesis of a source that
+stands stays still. And the covariance of the estimate holds the resolution of the particles
+near it (`particle_resolution_variance`), which a mode of a few heavy particles lacks.
 Departures: the plume of the last M steps only (older mass is spread out and weak near
 the source), a straight back-trajectory, free space (borders and obstacles reflect the real
 plume; measurements carry a model-error variance (rel_error * rho_hat)^2 for that).
@@ -158,6 +162,19 @@ def reflect_particles(particles: np.ndarray, field: tuple[float, float, float, f
     return out
 
 
+def is_still(particles: np.ndarray) -> np.ndarray:
+    """Which particles (...,4) are of the still model: velocity exactly zero (...)."""
+    return (particles[..., 2] == 0.0) & (particles[..., 3] == 0.0)
+
+
+def make_still(particles: np.ndarray, share: float) -> np.ndarray:
+    """Particles (B,N,4) whose first round(share N) have the still model (velocity 0):
+    a new track's prior over the two models (`predict_particles`)."""
+    out = particles.copy()
+    out[:, : int(round(share * particles.shape[1])), 2:] = 0.0
+    return out
+
+
 def predict_particles(
     particles: np.ndarray,
     dt: float,
@@ -165,10 +182,20 @@ def predict_particles(
     turn_sd: float,
     field: tuple[float, float, float, float],
     rngs: list[np.random.Generator],
+    switch_prob: float = 0.0,
+    start_speed_sd: float = 0.0,
 ) -> np.ndarray:
     """Sampled time update of particles (B,N,4), the model `predict` takes the moments of
     (eq. 11): the velocity turns by N(0, turn_sd^2) rad, the source moves dt with it, and the
-    white-noise acceleration of `accel_psd` adds N(0, W); then the field walls reflect."""
+    white-noise acceleration of `accel_psd` adds N(0, W); then the field walls reflect.
+
+    With switch_prob > 0, beyond the paper, a second model: a still source (particles of
+    velocity exactly 0, `is_still`), which stays where it is. Each step a particle changes
+    model with probability switch_prob (a jump-Markov pair, the sampled form of interacting
+    multiple models): a still one starts with velocity N(0, start_speed_sd^2), a moving
+    one stops where the constant-velocity step took it. Without it, W spreads the velocity
+    of every hypothesis by accel_psd dt a step, and a still source has no hypothesis that
+    stays still (measured: a standing source's track speeding up to 1-3 m/s and drifting)."""
     n = particles.shape[1]
     turn = turn_sd * _normals(rngs, (n,))
     c, s_ = np.cos(turn), np.sin(turn)
@@ -177,6 +204,16 @@ def predict_particles(
     chol = np.linalg.cholesky(process_noise(dt, accel_psd) + 1e-12 * np.eye(4))
     noise = _normals(rngs, (n, 4)) @ chol.T
     moved = np.concatenate([particles[..., :2] + dt * turned, turned], axis=-1) + noise
+    if switch_prob > 0.0:
+        still = is_still(particles)
+        uniform = np.stack([g.random(n) for g in rngs]) if rngs else np.ones(still.shape)
+        switch = uniform < switch_prob
+        start = start_speed_sd * _normals(rngs, (n, 2))
+        stays = still & ~switch
+        moved[stays] = particles[stays]
+        starts = still & switch
+        moved[starts] = np.concatenate([particles[starts][:, :2], start[starts]], axis=-1)
+        moved[~still & switch, 2:] = 0.0
     return reflect_particles(moved, field)
 
 
@@ -367,7 +404,9 @@ def source_update(
     out, out_w = particles.copy(), log_w - log_w.max(axis=1, keepdims=True)
     for i in np.flatnonzero(ess < RESAMPLE_BELOW_ESS * n):
         pick = systematic_indices(w[i], rngs[i].random(), n)
-        out[i] = particles[i, pick] + PARTICLE_JITTER * rngs[i].standard_normal((n, 4))
+        jitter = PARTICLE_JITTER * rngs[i].standard_normal((n, 4))
+        jitter[is_still(particles[i, pick]), 2:] = 0.0  # a still copy stays of the still model
+        out[i] = particles[i, pick] + jitter
         out_w[i] = 0.0
     return out, out_w, mean, cov, best
 

@@ -106,6 +106,7 @@ from mstrack_node.core.sensing import amplitude, linearization_variance
 from mstrack_node.core.source import (
     PlumeModel,
     information_hypotheses,
+    make_still,
     mix_in_hypothesis,
     particle_generators,
     predict_particles,
@@ -118,6 +119,7 @@ from mstrack_node.core.source import (
 )
 
 MAX_VIRTUAL = 8  # virtual nodes a node keeps (the nearest)
+STILL_SHARE = 0.5  # a new source track's prior share of the still model (still_switch > 0)
 
 
 @dataclass(frozen=True)
@@ -162,6 +164,7 @@ class TrackerParams:
     quality_amplitude: float = 10.0  # a of the point sensing model in the source's Q (eq. 24)
     information_weight: float = 0.0  # weight of the information term in the source's Q
     neighbour_mix: float = 0.0  # prior share of a neighbour's contradicting track (both kinds)
+    still_switch: float = 0.0  # source filter: per-step probability of a still <-> moving switch
     wake_spread: float = 0.0  # sd of the predicted position's major axis added to wake_radius
     policy: str = "paper"
 
@@ -768,7 +771,14 @@ def _source_step(
     if np.any(has):
         h = np.flatnonzero(has)
         particles[h] = predict_particles(
-            particles[h], p.dt, p.accel_psd, p.turn_sd, p.field, [rngs[i] for i in h]
+            particles[h],
+            p.dt,
+            p.accel_psd,
+            p.turn_sd,
+            p.field,
+            [rngs[i] for i in h],
+            p.still_switch,
+            p.speed_prior_sd,
         )
     # a neighbour's track that contradicts the own keeps some prior mass in the own
     # particles: tracks started apart (a ring read as one side) otherwise never meet
@@ -829,6 +839,8 @@ def _source_step(
     fresh = np.flatnonzero(adopt | start)  # a new track: particles drawn from its Gaussian
     if fresh.size:
         drawn = sample_particles(mean[fresh], cov[fresh], count, [rngs[i] for i in fresh])
+        if p.still_switch > 0.0:  # half of them still: the switching chain's stationary share
+            drawn = make_still(drawn, STILL_SHARE)
         particles[fresh] = reflect_particles(drawn, p.field)
         log_w[fresh] = 0.0
 

@@ -31,9 +31,11 @@
     neighbour_mix: 0.1      # beyond the paper: prior share a node's filter keeps near a
                             # neighbour's track that contradicts its own (core/source.py,
                             # mix_in_hypothesis); set once, not tuned
-    still_switch: 0.05      # beyond the paper: per step, a source hypothesis switches between
+    still_switch: 0.0       # beyond the paper: per step, a source hypothesis switches between
                             # still and moving with this probability (core/source.py,
-                            # predict_particles); set once (a sojourn of 20 steps), not tuned
+                            # predict_particles); 0: constant velocity alone. 0.05 holds a
+                            # source that stands (README) but, on seed 19, held a still
+                            # track on the car's old trail, 111 m off, as the network estimate
     wake_spread: 2.0        # beyond the paper: active nodes also wake idle neighbours 2 sd of the
                             # estimate's major axis beyond wake_radius (a lone node's early track
                             # is broad); set once (2 sd), checked on seeds 31-50, not tuned

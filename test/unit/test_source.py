@@ -469,7 +469,7 @@ def still_source_errors(switch_prob: float, steps: int = 30) -> tuple[np.ndarray
 def test_a_still_source_is_held_with_the_still_model():
     """Constant-velocity model alone (switch 0, the filter before): the speed estimate grows
     to 1.5-3 m/s and the estimate drifts off, 15-30 m over steps 15-29 (measured). With
-    the still model (switch 0.05, config/source_obstacles.yaml) the estimate settles on the
+    the still model (switch 0.05; config/source_obstacles.yaml keeps 0) the estimate settles on the
     source: RMS error over steps 15-29 below 1.5 m, speed below 0.3 m/s."""
     errors, speeds = still_source_errors(0.05)
     late = errors[15:]

@@ -6,9 +6,15 @@ machine is using (mstrack_world.domains), so concurrent test runs never hear eac
 
 The ROS 2 wheels from PyPI do not set AMENT_PREFIX_PATH, so the venv (where `make .venv`
 installs the packages' ament index markers and share/ files) is put in front of it.
+
+A SIGINT ignored by the test process (a background job of a non-interactive shell, as with
+`nohup make test &`) would be ignored by every child too, and the Ctrl-C tests would send
+theirs in vain: the tests get Python's own handler back, so that their children start with
+the default and install theirs.
 """
 
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -17,6 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def pytest_configure(config):
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     if not os.environ.get("ROS_DOMAIN_ID"):
         from mstrack_world.domains import free_domain_id

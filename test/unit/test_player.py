@@ -6,8 +6,10 @@ import pytest
 from helpers_bags import BEST_EFFORT, RELIABLE, TRANSIENT_LOCAL, VOLATILE, offered_qos
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
+from mstrack_world import player
 from mstrack_world.player import (
     ALLOW_LIVE_OPTION,
+    LIVE_PUBLISHERS_WAIT_S,
     SHARED_TOPICS,
     due_s,
     live_publishers,
@@ -75,6 +77,48 @@ def test_live_publishers_are_the_played_topics_that_others_publish_but_rosout():
     assert live_publishers(graph, ["/clock"], own_gids=frozenset({b"\x02"})) == {
         "/clock": ["/world"]
     }
+
+
+class _DiscoveringSession:
+    """A tool session on a fake clock whose graph learns each publisher at its own second."""
+
+    class _Running:
+        def running(self) -> bool:
+            return True
+
+    def __init__(self, appears_at_s: dict[str, tuple[float, str]]) -> None:
+        self.now_s, self.appears_at_s, self.stop = 0.0, appears_at_s, self._Running()
+        self.node = self
+
+    def monotonic(self) -> float:
+        return self.now_s
+
+    def spin_for(self, seconds: float) -> None:
+        self.now_s += max(seconds, 1e-3)
+
+    def get_publishers_info_by_topic(self, topic: str) -> list[_Endpoint]:
+        at_s, node = self.appears_at_s.get(topic, (float("inf"), ""))
+        return [_Endpoint(node)] if self.now_s >= at_s else []
+
+
+def test_a_sighting_does_not_cut_short_the_wait_for_the_rest_of_a_live_system(monkeypatch):
+    """A live sensor node discovered at 0.2 s and its world at 2.5 s (Fast DDS took up to
+    3.1 s to show a running process to a new one): both are named. The wait ended 1 s
+    after the first sighting, and the refusal named the sensor's topics only."""
+    session = _DiscoveringSession(
+        {"/mstrack/sensor_0/cmd_vel": (0.2, "sensor_0"), "/clock": (2.5, "world")}
+    )
+    monkeypatch.setattr(player.time, "monotonic", session.monotonic)
+    topics = ["/clock", "/mstrack/sensor_0/cmd_vel", "/mstrack/estimate"]
+    live = player._wait_for_live_publishers(session, topics, LIVE_PUBLISHERS_WAIT_S)
+    assert live == {"/mstrack/sensor_0/cmd_vel": ["/sensor_0"], "/clock": ["/world"]}
+    assert session.now_s == pytest.approx(LIVE_PUBLISHERS_WAIT_S, abs=0.2)
+    late = _DiscoveringSession({"/clock": (3.9, "world")})  # first seen near the wait's end
+    monkeypatch.setattr(player.time, "monotonic", late.monotonic)
+    assert player._wait_for_live_publishers(late, topics, LIVE_PUBLISHERS_WAIT_S) == {
+        "/clock": ["/world"]
+    }
+    assert late.now_s >= 3.9 + player.SIGHTED_SETTLE_S - 0.01  # its own system's settle time
 
 
 def test_the_refusal_names_the_topics_their_nodes_and_the_way_round():

@@ -131,14 +131,16 @@ def _wait_for_live_publishers(
     wait_s: float,
     own_gids: frozenset[bytes] = frozenset(),
 ) -> dict[str, list[str]]:
-    """The live publishers of `topics` (`live_publishers`, but `own_gids`) SIGHTED_SETTLE_S
-    after the first is seen, else after `wait_s` of discovery (or a stop signal): empty."""
+    """The live publishers of `topics` (`live_publishers`, but `own_gids`) after `wait_s` of
+    discovery, or SIGHTED_SETTLE_S after the first is seen if that is later; empty on a stop
+    signal. A sighting does not cut the wait short: another process of the same system may
+    be discovered seconds after the first."""
     end = time.monotonic() + wait_s
     sighted = False
     while session.stop.running():
         live = live_publishers(session.node, topics, own_gids)
         if live and not sighted:
-            sighted, end = True, time.monotonic() + SIGHTED_SETTLE_S
+            sighted, end = True, max(end, time.monotonic() + SIGHTED_SETTLE_S)
         if time.monotonic() >= end:
             return live
         session.spin_for(min(DISCOVERY_PERIOD_S, max(0.0, end - time.monotonic())))

@@ -372,6 +372,44 @@ def test_a_sigterm_to_a_sweep_ends_its_workers_and_keeps_its_runs(jobs, tmp_path
                 os.kill(pid, signal.SIGKILL)
 
 
+def _wait_for_ever() -> None:
+    signal.pause()
+
+
+def test_a_second_ctrl_c_while_the_workers_are_ended_ends_them_all(monkeypatch):
+    """A second Ctrl-C lands while a stopping sweep terminates its workers, right after the
+    first: it used to cut that loop with a KeyboardInterrupt and leave the second worker
+    waiting for ever. Now it is ignored there, and every worker ends."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    pool = ProcessPoolExecutor(2, mp_context=get_context("fork"))
+    futures = [pool.submit(_wait_for_ever) for _ in range(2)]
+    workers = list(pool._processes.values())
+    terminate = type(workers[0]).terminate
+
+    def terminate_and_ctrl_c(process) -> None:
+        terminate(process)
+        signal.raise_signal(signal.SIGINT)
+
+    monkeypatch.setattr(type(workers[0]), "terminate", terminate_and_ctrl_c)
+    try:
+        try:
+            sweep_module._end_workers(pool)
+        except KeyboardInterrupt:
+            pytest.fail("the second Ctrl-C cut the ending of the workers")
+        for worker in workers:
+            worker.join(timeout=10)
+        assert not any(worker.is_alive() for worker in workers)
+    finally:
+        monkeypatch.undo()
+        for worker in workers:
+            if worker.is_alive():
+                worker.kill()
+        del futures
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back
+
+
 def test_a_resumed_sweep_runs_only_the_runs_not_kept_and_skips_a_cut_line(tmp_path, monkeypatch):
     """The kept runs of this scenario file, overrides, policy and seed are not run again; a
     last line cut short by a kill is skipped (and dropped from the file, which the next

@@ -26,10 +26,12 @@ import os
 import shutil
 import signal
 import sys
+import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -559,14 +561,32 @@ def partial_line(key: str, result: dict[str, Any]) -> str:
     return json.dumps({"key": key, "result": {k: _plain(v) for k, v in result.items()}}) + "\n"
 
 
+@contextmanager
+def stop_signals_ignored() -> Iterator[None]:
+    """Ctrl-C and SIGTERM ignored inside (in the main thread; elsewhere none arrive): for
+    the steps of a stop or a write that a second signal must not cut in two."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
 def _end_workers(pool: ProcessPoolExecutor) -> None:
-    """Terminate the pool's worker processes (their batches are dropped) and shut it down."""
-    workers = list(getattr(pool, "_processes", {}).values())  # no public way before 3.14
-    pool.shutdown(wait=False, cancel_futures=True)
-    for worker in workers:
-        worker.terminate()
-    for worker in workers:
-        worker.join()
+    """Terminate the pool's worker processes (their batches are dropped) and shut it down.
+    A second Ctrl-C or SIGTERM meanwhile is ignored: it cut the loop, and the workers not
+    yet terminated waited for ever."""
+    with stop_signals_ignored():
+        workers = list(getattr(pool, "_processes", {}).values())  # no public way before 3.14
+        pool.shutdown(wait=False, cancel_futures=True)
+        for worker in workers:
+            worker.terminate()
+        for worker in workers:
+            worker.join()
 
 
 def aggregate(
@@ -682,14 +702,9 @@ def write_sweep_files(
             write_runs_csv(temporary["runs.csv"], kind, values, tasks, results)
         with naming_file(temporary["sweep.png"], out / "sweep.png"):
             plot(temporary["sweep.png"], kind, rows)
-        # the renames go together: neither a Ctrl-C nor a SIGTERM cuts them
-        previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
+        with stop_signals_ignored():  # the renames go together
             for name in SWEEP_FILES:
                 os.replace(temporary[name], out / name)
-        finally:
-            for s, handler in previous.items():
-                signal.signal(s, handler)
     finally:
         for path in temporary.values():
             path.unlink(missing_ok=True)

@@ -120,3 +120,34 @@ def test_a_record_that_cannot_be_written_at_the_end_goes_to_a_new_folder(
     assert json.loads((rescue / "summary.json").read_text())["steps"] == 5
     assert (rescue / "run.npz").exists() and out.read_text() == "in the way"
     assert f"it is in {rescue} instead" in capfd.readouterr().err
+
+
+def test_a_record_that_fits_neither_its_folder_nor_a_rescue_folder_is_said_lost(
+    tmp_path, monkeypatch, capfd
+):
+    """Neither the run's folder nor the temporary folder can take the record (both paths
+    blocked by files): the world says in one error line that the record of its 5 steps is
+    lost, names both places and what would help, leaves no rescue folder, and ends with
+    code 1 (write_failed), with no traceback."""
+    import tempfile
+
+    blocked_tmp = tmp_path / "tmp"
+    blocked_tmp.write_text("not a folder")
+    out = tmp_path / "run"
+    scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": 5})
+    values = {**scenario.world, **scenario.shared, "use_sim_time": False, "output_dir": str(out)}
+    with monkeypatch.context() as patch, new_context_and_executor() as (context, executor):
+        patch.setattr(tempfile, "tempdir", str(blocked_tmp))  # pytest's capture needs it after
+        world = WorldNode(context=context, parameter_overrides=ros_parameters(values))
+        for node in (world, *(sensor_node(scenario, context, i) for i in range(NODES))):
+            executor.add_node(node)
+        out.write_text("in the way")
+        assert spin_until_done(executor, world.done, 60.0), "the run did not finish"
+        assert world.write_failed
+    err = capfd.readouterr().err
+    (line,) = [x for x in err.splitlines() if "the record of 5 steps is lost" in x]
+    assert str(out) in line and str(blocked_tmp) in line, line
+    assert "nor into a rescue folder" in line and "allowed: " in line, line
+    assert "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "tmp"]
+    assert out.read_text() == "in the way" and blocked_tmp.read_text() == "not a folder"

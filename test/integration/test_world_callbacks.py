@@ -96,26 +96,34 @@ def test_two_sensor_nodes_with_one_node_id_are_named():
         assert world.dropped["duplicate report"] > 0 and not world.failed
 
 
+def _five_steps_into_a_blocked_folder(out, temporary_folder, monkeypatch) -> WorldNode:
+    """A 5-step lockstep run whose output folder `out` is blocked by a file once it has
+    started, with `temporary_folder` as the rescue folders' parent while it runs (pytest's
+    capture needs the real one afterwards); the ended world node."""
+    import tempfile
+
+    scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": 5})
+    values = {**scenario.world, **scenario.shared, "use_sim_time": False, "output_dir": str(out)}
+    with monkeypatch.context() as patch, new_context_and_executor() as (context, executor):
+        patch.setattr(tempfile, "tempdir", str(temporary_folder))
+        world = WorldNode(context=context, parameter_overrides=ros_parameters(values))
+        for node in (world, *(sensor_node(scenario, context, i) for i in range(NODES))):
+            executor.add_node(node)
+        out.write_text("in the way")  # the folder cannot be made now
+        assert spin_until_done(executor, world.done, 60.0), "the run did not finish"
+    return world
+
+
 def test_a_record_that_cannot_be_written_at_the_end_goes_to_a_new_folder(
     tmp_path, monkeypatch, capfd
 ):
     """A folder that became unwritable during the run (removed, a full disk): the world died
     in write_run with a traceback and the whole record was lost. Now it writes the record
     into a new folder, says where, and ends with code 1."""
-    import tempfile
-
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
     (tmp_path / "tmp").mkdir()
     out = tmp_path / "run"
-    scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": 5})
-    values = {**scenario.world, **scenario.shared, "use_sim_time": False, "output_dir": str(out)}
-    with new_context_and_executor() as (context, executor):
-        world = WorldNode(context=context, parameter_overrides=ros_parameters(values))
-        for node in (world, *(sensor_node(scenario, context, i) for i in range(NODES))):
-            executor.add_node(node)
-        out.write_text("in the way")  # the folder cannot be made now
-        assert spin_until_done(executor, world.done, 60.0), "the run did not finish"
-        assert world.write_failed
+    world = _five_steps_into_a_blocked_folder(out, tmp_path / "tmp", monkeypatch)
+    assert world.write_failed
     (rescue,) = (tmp_path / "tmp").iterdir()
     assert json.loads((rescue / "summary.json").read_text())["steps"] == 5
     assert (rescue / "run.npz").exists() and out.read_text() == "in the way"
@@ -129,21 +137,11 @@ def test_a_record_that_fits_neither_its_folder_nor_a_rescue_folder_is_said_lost(
     blocked by files): the world says in one error line that the record of its 5 steps is
     lost, names both places and what would help, leaves no rescue folder, and ends with
     code 1 (write_failed), with no traceback."""
-    import tempfile
-
     blocked_tmp = tmp_path / "tmp"
     blocked_tmp.write_text("not a folder")
     out = tmp_path / "run"
-    scenario = load_scenario("config/point_target.yaml", {"nodes": NODES, "steps": 5})
-    values = {**scenario.world, **scenario.shared, "use_sim_time": False, "output_dir": str(out)}
-    with monkeypatch.context() as patch, new_context_and_executor() as (context, executor):
-        patch.setattr(tempfile, "tempdir", str(blocked_tmp))  # pytest's capture needs it after
-        world = WorldNode(context=context, parameter_overrides=ros_parameters(values))
-        for node in (world, *(sensor_node(scenario, context, i) for i in range(NODES))):
-            executor.add_node(node)
-        out.write_text("in the way")
-        assert spin_until_done(executor, world.done, 60.0), "the run did not finish"
-        assert world.write_failed
+    world = _five_steps_into_a_blocked_folder(out, blocked_tmp, monkeypatch)
+    assert world.write_failed
     err = capfd.readouterr().err
     (line,) = [x for x in err.splitlines() if "the record of 5 steps is lost" in x]
     assert str(out) in line and str(blocked_tmp) in line, line

@@ -384,7 +384,8 @@ def test_a_second_ctrl_c_while_the_workers_are_ended_ends_them_all(monkeypatch):
     from multiprocessing import get_context
 
     pool = ProcessPoolExecutor(2, mp_context=get_context("fork"))
-    futures = [pool.submit(_wait_for_ever) for _ in range(2)]
+    for _ in range(2):
+        pool.submit(_wait_for_ever)
     workers = list(pool._processes.values())
     terminate = type(workers[0]).terminate
 
@@ -406,7 +407,6 @@ def test_a_second_ctrl_c_while_the_workers_are_ended_ends_them_all(monkeypatch):
         for worker in workers:
             if worker.is_alive():
                 worker.kill()
-        del futures
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back
 
 

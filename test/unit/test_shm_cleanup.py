@@ -75,6 +75,21 @@ def test_processes_that_exited_uncleanly_are_the_ended_ones_with_a_nonzero_code(
         running.wait()
 
 
+def test_a_killed_sensor_process_that_rejoin_replaced_still_counts_as_unclean():
+    """A sensor process killed from outside and started again by --rejoin: the run's end
+    looked only at the new process, which exits cleanly, and did not clean the shared
+    memory the killed one may have left (`make test`: a segment left after
+    test_a_sensor_process_dead_before_the_start_is_not_waited_for_and_can_join_later)."""
+    killed = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    killed.kill()
+    killed.wait()
+    again = subprocess.Popen([sys.executable, "-c", "pass"])
+    again.wait()
+    group = ProcessGroup(sensors=[again], owners=[0], replaced=[killed])
+    assert group.ended_uncleanly() == [killed]
+    assert ProcessGroup(sensors=[again], owners=[0]).ended_uncleanly() == []
+
+
 def test_the_run_tells_of_sensor_processes_that_ended_badly_after_it(tmp_path):
     """After the run: a sensor process that exited with a code other than 0 (not already
     told of) and any process `stop` had to SIGKILL are named, with their logs; a clean exit

@@ -222,6 +222,8 @@ class ProcessGroup:
 
     world: subprocess.Popen | None = None
     sensors: list[subprocess.Popen] = field(default_factory=list)
+    # ended sensor processes that --rejoin started again: their exit still counts at the end
+    replaced: list[subprocess.Popen] = field(default_factory=list)
     owners: list[int] = field(default_factory=list)  # first node id of each sensor process
     observers: list[subprocess.Popen] = field(default_factory=list)
     logs: list[IO] = field(default_factory=list)
@@ -239,6 +241,12 @@ class ProcessGroup:
 
     def all(self) -> list[subprocess.Popen]:
         return ([self.world] if self.world else []) + self.sensors
+
+    def ended_uncleanly(self) -> list[subprocess.Popen]:
+        """`exited_uncleanly` of every process the run started: also the sensor processes
+        that --rejoin replaced, whose participants a kill from outside may have left in
+        /dev/shm, and the observers."""
+        return exited_uncleanly(self.all() + self.replaced + self.observers)
 
     def note_port_files(self) -> None:
         """Add the Fast DDS port files the live processes of the run map to `port_files`
@@ -547,7 +555,7 @@ def launch(
         try:
             group.note_port_files()
             group.stop()  # every process of the run has ended after it
-            unclean = exited_uncleanly(group.all() + group.observers)
+            unclean = group.ended_uncleanly()
             if group.killed or faults.kills or unclean:
                 clean_shared_memory(group.port_files)
             for line in late_exits(group, per, n):
@@ -789,6 +797,7 @@ def _watch(group, steps, quiet, faults, per, n, start_sensor, say, logs) -> int:
                     attempts[p] = attempts.get(p, 0) + 1
                     first = group.owners[p]
                     say(f"mstrack run: starting the process of {ids} again at step {step}")
+                    group.replaced.append(group.sensors[p])
                     group.sensors[p] = start_sensor(first, min(per, n - first), attempts[p])
                     group.tell_world_rejoin(_process_nodes(first, per, n))
                     reported.discard(p)

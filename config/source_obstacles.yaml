@@ -31,11 +31,12 @@
     neighbour_mix: 0.1      # beyond the paper: prior share a node's filter keeps near a
                             # neighbour's track that contradicts its own (core/source.py,
                             # mix_in_hypothesis); set once, not tuned
-    still_switch: 0.0       # beyond the paper: per step, a source hypothesis switches between
+    still_switch: 0.05      # beyond the paper: per step, a source hypothesis switches between
                             # still and moving with this probability (core/source.py,
-                            # predict_particles); 0: constant velocity alone. 0.05 holds a
-                            # source that stands (README) but, on seed 19, held a still
-                            # track on the car's old trail, 111 m off, as the network estimate
+                            # predict_particles); 0: constant velocity alone, under which a
+                            # source that stands is lost (README). With 0.05 a node can hold
+                            # a narrow still track on the car's old trail (seed 19: 111 m
+                            # off); the world's network_estimate consensus passes over it
     wake_spread: 2.0        # beyond the paper: active nodes also wake idle neighbours 2 sd of the
                             # estimate's major axis beyond wake_radius (a lone node's early track
                             # is broad); set once (2 sd), checked on seeds 31-50, not tuned
@@ -74,6 +75,8 @@ world:
     target_path_gain: 0.2
     target_clearance: 3.0   # m
     source_burn_in_steps: 10
+    network_estimate: consensus  # the narrowest of the tracks that agree with the most others
+    consensus_radius: 5.0   # m: half the sensing radius; set once, not tuned
     density_every: 10
     step_deadline_s: 30.0   # s: generous; an active node step takes 76 ms of CPU (median, seed 2)
     step_period_s: 0.0      # s: 0 lockstep; > 0 real time, a step every step_period_s

@@ -186,6 +186,31 @@ def test_fisher_plan_of_one_node_is_the_best_candidate_by_brute_force():
     assert np.linalg.norm(u[0]) > 0
 
 
+def test_fisher_plan_plans_around_the_world_s_network_estimate():
+    """Under `consensus` the planner takes the narrowest of three agreeing tracks, not a
+    narrower one alone 40 m away: its plan is the one `narrowest` makes once that lone
+    track is the widest (the other rows' covariances play no other part in the plan)."""
+    p = TrackerParams()
+    pos = np.array([[50.0, 55.0], [55.0, 65.0], [65.0, 55.0], [95.0, 60.0], [70.0, 70.0]])
+    rows = _reports(pos, [True, True, True, True, False], [0.0, 0.0, 0.0, 0.0], 1.0)
+    c = ReportColumns
+    rows[:4, c.MEAN] = [
+        [60.0, 60.0, 1, 0],
+        [61.0, 59.0, 1, 0],
+        [58.0, 62.0, 1, 0],
+        [100.0, 60, 0, 1],
+    ]
+    for i, var in enumerate([2.0, 3.0, 4.0, 0.5]):
+        rows[i, c.COV] = np.diag([var, var, 1.0, 1.0]).reshape(16)
+    lone_widest = rows.copy()
+    lone_widest[3, c.COV] = np.diag([9.0, 9.0, 1.0, 1.0]).reshape(16)
+    ids, u = fisher_plan(p, rows, None, "consensus", 5.0)
+    ids_w, u_w = fisher_plan(p, lone_widest)
+    np.testing.assert_array_equal(ids, ids_w)
+    np.testing.assert_array_equal(u, u_w)
+    assert not np.array_equal(fisher_plan(p, rows)[1], u)  # narrowest: around the lone one
+
+
 def test_no_active_node_no_plan():
     """Without any track the planner moves nobody."""
     ids, u = fisher_plan(TrackerParams(), _reports(np.zeros((3, 2)), [False] * 3, np.zeros(4), 1))

@@ -388,6 +388,14 @@ def test_an_unknown_measurement_update_names_the_known_ones():
         load_scenario(CONFIG, {"measurement_update": "ukf"})
 
 
+def test_an_unknown_network_estimate_names_the_known_ones():
+    """network_estimate must be narrowest or consensus; a median is refused with both named."""
+    with pytest.raises(ScenarioError, match=r"network_estimate.*one of narrowest, consensus"):
+        load_scenario(CONFIG, {"network_estimate": "median"})
+    with pytest.raises(ScenarioError, match=r"consensus_radius.*-1.*\[0, 10000\]"):
+        load_scenario(CONFIG, {"consensus_radius": -1.0})
+
+
 def run_sim(config, capsys, *extra):
     """`mstrack sim CONFIG` for one step: (exit code, lines on stderr)."""
     from mstrack_world.cli import main

@@ -9,7 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE
+from mstrack_node.core.tracker import NodeState
 from mstrack_world.reference_sim import simulate
+from mstrack_world.run_record import RunRecorder
 from mstrack_world.scenario import load_scenario
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "source_obstacles.yaml"
@@ -46,3 +49,29 @@ def test_every_key_of_a_sim_summary_is_in_the_readme_s_metrics_table():
     sources = load_scenario(CONFIG, {"steps": 3, "source_particles": 200})
     keys = {key for scenario in (points, sources) for key in simulate(scenario)[0]}
     assert keys - documented == set()
+
+
+def test_the_recorder_takes_the_network_estimate_by_the_scenario_s_rule():
+    """`network_estimate: consensus` reaches the record: of three tracks near (50, 50) and a
+    narrower one alone at (90, 50), the recorded estimate and its covariance are those of
+    the narrowest of the three, where the default records the lone one."""
+    mean = np.array([[50.0, 50, 0, 0], [52.0, 51, 0, 0], [49.0, 47, 0, 0], [90.0, 50, 0, 0]])
+    cov = np.tile(np.eye(4), (4, 1, 1)) * np.array([3.0, 2.0, 4.0, 0.1])[:, None, None]
+    state = NodeState(np.ones(4, bool), mean, cov, np.full((4, MAX_WAKE), NO_WAKE))
+    recorded = {}
+    for rule in ("narrowest", "consensus"):
+        scenario = load_scenario(CONFIG, {"network_estimate": rule})
+        recorder = RunRecorder.for_scenario(scenario, 4)
+        recorder.add(0.0, np.zeros(4), mean[:, :2], np.zeros((4, 2)), state, np.ones(4, bool))
+        recorded[rule] = recorder.arrays()
+    assert recorded["narrowest"]["best_node"][0] == 3
+    assert recorded["consensus"]["best_node"][0] == 1
+    np.testing.assert_array_equal(recorded["consensus"]["estimate_state"][0], mean[1])
+    np.testing.assert_array_equal(recorded["consensus"]["estimate_cov"][0], cov[1])
+
+
+def test_a_run_s_summary_names_its_network_estimate_rule():
+    """summary.json says which rule chose the estimate it scores."""
+    for rule in ("narrowest", "consensus"):
+        overrides = {"steps": 3, "source_particles": 200, "network_estimate": rule}
+        assert simulate(load_scenario(CONFIG, overrides))[0]["network_estimate"] == rule

@@ -23,6 +23,7 @@ from mstrack_node.core.tracker import (
     compose_reports,
     neighbours_from_reports,
     network_estimate,
+    network_track,
     node_step,
 )
 from mstrack_world.core.world import World
@@ -298,6 +299,55 @@ def test_network_estimate_picks_smallest_det_with_lowest_id_on_ties():
     np.testing.assert_array_equal(mean, [4.0, 5.0, 6.0, 7.0])
     mean, det_p, index = network_estimate(NodeState.initial(3))
     assert index == -1 and np.isnan(det_p) and np.all(np.isnan(mean))
+
+
+def _track_by_counting(active, mean, cov, rule, radius):
+    """network_track by explicit loops: each track's count of tracks within `radius`, the
+    narrowest of the best-supported (or of all, for narrowest), lowest id on ties."""
+    best, best_key = -1, None
+    tracks = [i for i in range(len(active)) if active[i]]
+    for i in tracks:
+        near = sum(1 for j in tracks if np.hypot(*(mean[i, :2] - mean[j, :2])) <= radius)
+        p = cov[i, :2, :2]
+        det = p[0, 0] * p[1, 1] - p[0, 1] * p[1, 0]
+        key = (-near if rule == "consensus" else 0, det, i)
+        if best_key is None or key < best_key:
+            best, best_key = i, key
+    return best
+
+
+@pytest.mark.parametrize("rule", ["narrowest", "consensus"])
+def test_network_track_matches_counting_by_loops(rule):
+    """On 300 random networks of 1-12 nodes, tracks in two or three clusters with random
+    widths (some equal, for ties), the chosen track is the brute-force count's."""
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        n = int(rng.integers(1, 13))
+        active = rng.random(n) < 0.7
+        centres = rng.uniform(0.0, 40.0, (3, 2))
+        mean = np.zeros((n, 4))
+        mean[:, :2] = centres[rng.integers(0, 3, n)] + rng.normal(0.0, 2.0, (n, 2))
+        scale = rng.choice([0.5, 1.0, 2.0], n)
+        a = rng.normal(size=(n, 4, 4))
+        cov = scale[:, None, None] * (a @ np.swapaxes(a, 1, 2) + np.eye(4))
+        expected = _track_by_counting(active, mean, cov, rule, 5.0)
+        assert network_track(active, mean, cov, rule, 5.0) == expected
+
+
+def test_consensus_passes_over_one_narrow_track_away_from_the_others():
+    """Three tracks agreeing near (50, 50) and one narrower alone at (90, 50) (a track on
+    old gas): narrowest takes the lone one, consensus the narrowest of the three."""
+    mean = np.array([[50.0, 50, 0, 0], [52.0, 51, 0, 0], [49.0, 47, 0, 0], [90.0, 50, 0, 0]])
+    cov = np.tile(np.eye(4), (4, 1, 1)) * np.array([3.0, 2.0, 4.0, 0.1])[:, None, None]
+    state = NodeState(np.ones(4, bool), mean, cov, np.full((4, MAX_WAKE), NO_WAKE))
+    assert network_estimate(state)[2] == 3
+    est, det_p, index = network_estimate(state, "consensus", 5.0)
+    assert index == 1 and det_p == pytest.approx(4.0)
+    np.testing.assert_array_equal(est, mean[1])
+    # within 45 m every track agrees with every other: the narrowest again
+    assert network_estimate(state, "consensus", 45.0)[2] == 3
+    with pytest.raises(ValueError, match="'median'.*narrowest, consensus"):
+        network_estimate(state, "median")
 
 
 def test_track_start_in_a_sliver_stays_near_the_target():

@@ -79,7 +79,13 @@ def _start(scenario: Scenario) -> _Run:
     ]
     ids = np.arange(n, dtype=float)
     return _Run(
-        scenario, world, ids, NodeState.initial(n), RunRecorder(n), radios, np.ones(n, bool)
+        scenario,
+        world,
+        ids,
+        NodeState.initial(n),
+        RunRecorder.for_scenario(scenario, n),
+        radios,
+        np.ones(n, bool),
     )
 
 
@@ -152,9 +158,9 @@ def _step_all(
         for i, (r, _, scans) in enumerate(observed):
             u = moves_of[i]
             if params.motion_policy == "fisher":
-                u = apply_plan(
-                    r.ids, u, *fisher_plan(params, reports[i], planner_clearance(r.world))
-                )
+                rule = (r.recorder.estimate_rule, r.recorder.consensus_radius)
+                plan = fisher_plan(params, reports[i], planner_clearance(r.world), *rule)
+                u = apply_plan(r.ids, u, *plan)
             _record(r, k, params, scans, u)
         if progress is not None:
             progress(k + 1, steps)

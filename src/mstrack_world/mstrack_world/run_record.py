@@ -42,7 +42,15 @@ class RunRecorder:
     """Accumulates one row per step; the same for the reference simulator and the ROS world."""
 
     node_count: int
+    estimate_rule: str = "narrowest"  # `network_estimate`'s rule and radius (the world's)
+    consensus_radius: float = 5.0
     rows: dict[str, list[np.ndarray]] = field(default_factory=dict)
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario, node_count: int) -> RunRecorder:
+        """The recorder of a run of `scenario`, with its world's network-estimate rule."""
+        world = scenario.world
+        return cls(node_count, world["network_estimate"], float(world["consensus_radius"]))
 
     def add(
         self,
@@ -57,7 +65,7 @@ class RunRecorder:
         """Record step k: true target state [x, y, vx, vy], node positions at the start of
         the step, the moves the world applied, and every node's state after the step;
         `extras` (obstacles: `virtual`, `clearance`, `collisions`) are recorded as given."""
-        mean, det_p, best = network_estimate(state)
+        mean, det_p, best = network_estimate(state, self.estimate_rule, self.consensus_radius)
         cov = state.cov[best] if best >= 0 else np.full((4, 4), np.nan)
         node_det = np.where(state.has_estimate, det2(state.cov[:, :2, :2]), np.nan)
         node_est = np.where(state.has_estimate[:, None], state.mean[:, :2], np.nan)
@@ -196,6 +204,7 @@ def summarize(
         "steps": steps,
         "dt_s": sh["dt"],
         "policy": effective_policy(sh),
+        "network_estimate": scenario.world["network_estimate"],
         **metrics,
         "pcrlb_rmse_m": rmse_bound,
         "rmse_over_pcrlb": (

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from mstrack_node.core.tracker import TrackerParams
+from mstrack_node.core.tracker import NETWORK_ESTIMATES, TrackerParams
 from mstrack_node.parameters import (
     SHARED_PARAMETERS,
     ParamSpec,
@@ -109,6 +109,23 @@ WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
         0,
         1_000_000,
         "steps before source_error_m starts counting",
+    ),
+    ParamSpec(
+        "network_estimate",
+        str,
+        "narrowest",
+        description="which node's track is the network's estimate (summary.json, "
+        "/mstrack/estimate): narrowest, the smallest det P_pos; consensus, the narrowest of "
+        "the tracks that agree with the most others (core/tracker.py, network_estimate)",
+        choices=NETWORK_ESTIMATES,
+    ),
+    ParamSpec(
+        "consensus_radius",
+        float,
+        5.0,
+        0.0,
+        1e4,
+        "network_estimate consensus: two tracks agree within this distance (m)",
     ),
     ParamSpec(
         "density_every", int, 10, 1, 1_000_000, "run.npz keeps the density field every N steps"

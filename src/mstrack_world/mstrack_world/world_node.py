@@ -202,7 +202,7 @@ class WorldNode(Node):
         self.startup_timeout_s = float(world["startup_timeout_s"])
         self.world = World(self.scenario.world_params, self.scenario.initial_positions())
         self.n = self.world.positions.shape[0]
-        self.recorder = RunRecorder(self.n)
+        self.recorder = RunRecorder.for_scenario(self.scenario, self.n)
         self.done = Future()
         self.dropped: Counter[str] = Counter()
         self.ready = np.zeros(self.n, bool)  # said hello (or reported) since it last missed a step
@@ -720,7 +720,9 @@ class WorldNode(Node):
             # the centralized reference: the world overrides the active nodes' controls
             rows = np.array([self.reports[j] for j in sorted(self.reports)])
             clearance = planner_clearance(self.world)
-            u = apply_plan(np.arange(self.n), u, *fisher_plan(self.tracker, rows, clearance))
+            rule = (self.recorder.estimate_rule, self.recorder.consensus_radius)
+            plan = fisher_plan(self.tracker, rows, clearance, *rule)
+            u = apply_plan(np.arange(self.n), u, *plan)
         alive = np.zeros(self.n, bool)
         alive[list(self.reports)] = True
         positions, target = self.world.positions.copy(), self.world.target_state

@@ -1135,13 +1135,43 @@ def _reportable_tracks(state: NodeState) -> NodeState:
     return new
 
 
-def network_estimate(state: NodeState) -> tuple[np.ndarray, float, int]:
-    """The network's estimate: the active node with the smallest det P_pos (lowest id on ties).
+NETWORK_ESTIMATES = ("narrowest", "consensus")  # the rules `network_estimate` knows
 
-    Returns (mean (4,), det P_pos, index) or (NaNs, NaN, -1) when no node is active.
-    """
-    if not np.any(state.has_estimate):
+
+def network_track(
+    active: np.ndarray,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    rule: str = "narrowest",
+    consensus_radius: float = 5.0,
+) -> int:
+    """Index of the track that is the network's estimate among the tracks (mean (N,4), cov
+    (N,4,4)) of the active nodes (N,), or -1 when none is active (not in the paper, which
+    has no network-wide estimate). `rule`:
+    - "narrowest": the track with the smallest det P_pos;
+    - "consensus": among the tracks that agree with the most others (another track's
+      position within `consensus_radius` of theirs, themselves included), the narrowest;
+      one overconfident track far from the rest is not the network's estimate.
+    Ties go to the lowest id."""
+    if rule not in NETWORK_ESTIMATES:
+        raise ValueError(f"network estimate rule {rule!r}; allowed: {', '.join(NETWORK_ESTIMATES)}")
+    if not np.any(active):
+        return -1
+    dets = np.where(active, det2(cov[:, :2, :2]), np.inf)
+    if rule == "consensus":
+        tracks = np.flatnonzero(active)
+        pos = mean[tracks, :2]
+        support = (planar_norm(pos[:, None, :] - pos[None, :, :]) <= consensus_radius).sum(axis=1)
+        dets[tracks[support < support.max()]] = np.inf
+    return int(np.argmin(dets))
+
+
+def network_estimate(
+    state: NodeState, rule: str = "narrowest", consensus_radius: float = 5.0
+) -> tuple[np.ndarray, float, int]:
+    """The network's estimate (`network_track`): (mean (4,), det P_pos, index), or (NaNs,
+    NaN, -1) when no node is active."""
+    i = network_track(state.has_estimate, state.mean, state.cov, rule, consensus_radius)
+    if i < 0:
         return np.full(4, np.nan), float("nan"), -1
-    dets = np.where(state.has_estimate, det2(state.cov[:, :2, :2]), np.inf)
-    i = int(np.argmin(dets))
-    return state.mean[i].copy(), float(dets[i]), i
+    return state.mean[i].copy(), float(det2(state.cov[i, :2, :2])), i

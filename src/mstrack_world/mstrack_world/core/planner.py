@@ -4,8 +4,8 @@ at the network's predicted estimate.
 
 It is an implementable centralized planner: it uses only what the world hears on the radio
 at step k, the nodes' reports (positions, measurements, noise, roles, and the posteriors of
-step k-1), never the true target. It takes the network estimate of step k-1 (smallest det
-P_pos), predicts it to k, fuses every report of step k into it with the nodes' own
+step k-1), never the true target. It takes the network estimate of step k-1 (the world's
+`network_estimate` rule), predicts it to k, fuses every report of step k into it with the nodes' own
 measurement update (`fuse_measurements`: a centralized update, no one-hop limit), and
 predicts to k+1. Both the reference simulator and the ROS world node call
 `fisher_plan` with the report rows of step k and override the controls of the nodes it
@@ -38,7 +38,7 @@ from mstrack_msgs_py.records import ReportColumns
 from mstrack_node.core.estimation import Readings, predict
 from mstrack_node.core.linalg import det2, inv2, outer
 from mstrack_node.core.sensing import amplitude_jacobian, linearization_variance
-from mstrack_node.core.tracker import TrackerParams, fuse_measurements
+from mstrack_node.core.tracker import TrackerParams, fuse_measurements, network_track
 
 ROUNDS = 3
 _DIRECTIONS = 16
@@ -71,13 +71,16 @@ def fisher_plan(
     p: TrackerParams,
     reports: np.ndarray,
     path_clearance: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    estimate_rule: str = "narrowest",
+    consensus_radius: float = 5.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The planner's displacements for the report rows (N, ReportColumns.WIDTH) of a step.
 
     Returns (ids (A,), u (A,2)): the ids of the nodes it moves (the active ones, ascending)
     and their displacements; empty when no node holds a track. `path_clearance(starts,
     ends)` (C,) of C segments, the obstacles' (`ObstacleField.segment_clearance`), keeps
-    the steps clear of them; standing still is always allowed.
+    the steps clear of them; standing still is always allowed. `estimate_rule` and
+    `consensus_radius` choose the network estimate (`network_track`), as the world's do.
     """
     c = ReportColumns
     rows = reports[np.argsort(reports[:, c.ID], kind="stable")]
@@ -85,8 +88,8 @@ def fisher_plan(
     if not np.any(active):
         return np.zeros(0), np.zeros((0, 2))
     cov_all = rows[:, c.COV].reshape(-1, 4, 4)
-    dets = np.where(active, det2(cov_all[:, :2, :2]), np.inf)
-    best = int(np.argmin(dets))  # the network estimate (lowest id on ties), of step k-1
+    # the network estimate of step k-1
+    best = network_track(active, rows[:, c.MEAN], cov_all, estimate_rule, consensus_radius)
     mean, cov = rows[best : best + 1, c.MEAN], cov_all[best : best + 1]
     pos = rows[:, c.X : c.Y + 1]
     var = rows[:, c.NOISE_VAR]

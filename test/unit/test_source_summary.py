@@ -5,15 +5,17 @@ the summary must not report that bound (nor a ratio to it) for them."""
 from __future__ import annotations
 
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from mstrack_msgs_py.records import MAX_WAKE, NO_WAKE
-from mstrack_node.core.tracker import NodeState
 from mstrack_world.reference_sim import simulate
 from mstrack_world.run_record import RunRecorder
 from mstrack_world.scenario import load_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_tracker import lone_narrow_track  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "source_obstacles.yaml"
 
@@ -55,9 +57,8 @@ def test_the_recorder_takes_the_network_estimate_by_the_scenario_s_rule():
     """`network_estimate: consensus` reaches the record: of three tracks near (50, 50) and a
     narrower one alone at (90, 50), the recorded estimate and its covariance are those of
     the narrowest of the three, where the default records the lone one."""
-    mean = np.array([[50.0, 50, 0, 0], [52.0, 51, 0, 0], [49.0, 47, 0, 0], [90.0, 50, 0, 0]])
-    cov = np.tile(np.eye(4), (4, 1, 1)) * np.array([3.0, 2.0, 4.0, 0.1])[:, None, None]
-    state = NodeState(np.ones(4, bool), mean, cov, np.full((4, MAX_WAKE), NO_WAKE))
+    state = lone_narrow_track()
+    mean, cov = state.mean, state.cov
     recorded = {}
     for rule in ("narrowest", "consensus"):
         scenario = load_scenario(CONFIG, {"network_estimate": rule})

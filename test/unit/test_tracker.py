@@ -334,12 +334,19 @@ def test_network_track_matches_counting_by_loops(rule):
         assert network_track(active, mean, cov, rule, 5.0) == expected
 
 
-def test_consensus_passes_over_one_narrow_track_away_from_the_others():
-    """Three tracks agreeing near (50, 50) and one narrower alone at (90, 50) (a track on
-    old gas): narrowest takes the lone one, consensus the narrowest of the three."""
+def lone_narrow_track() -> NodeState:
+    """Four active nodes: three tracks agreeing near (50, 50), det P 9, 4, 16 (node 1 the
+    narrowest), and a narrower one (det P 0.01) alone at (90, 50), as a track on old gas."""
     mean = np.array([[50.0, 50, 0, 0], [52.0, 51, 0, 0], [49.0, 47, 0, 0], [90.0, 50, 0, 0]])
     cov = np.tile(np.eye(4), (4, 1, 1)) * np.array([3.0, 2.0, 4.0, 0.1])[:, None, None]
-    state = NodeState(np.ones(4, bool), mean, cov, np.full((4, MAX_WAKE), NO_WAKE))
+    return NodeState(np.ones(4, bool), mean, cov, np.full((4, MAX_WAKE), NO_WAKE))
+
+
+def test_consensus_passes_over_one_narrow_track_away_from_the_others():
+    """Of `lone_narrow_track`: narrowest takes the lone one, consensus the narrowest of
+    the three."""
+    state = lone_narrow_track()
+    mean = state.mean
     assert network_estimate(state)[2] == 3
     est, det_p, index = network_estimate(state, "consensus", 5.0)
     assert index == 1 and det_p == pytest.approx(4.0)

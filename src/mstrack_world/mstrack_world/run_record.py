@@ -18,6 +18,7 @@ import yaml
 
 from mstrack_node.core.linalg import det2
 from mstrack_node.core.tracker import (
+    CONSENSUS_RADIUS_M,
     NodeState,
     Scans,
     TrackerParams,
@@ -43,7 +44,7 @@ class RunRecorder:
 
     node_count: int
     estimate_rule: str = "narrowest"  # `network_estimate`'s rule and radius (the world's)
-    consensus_radius: float = 5.0
+    consensus_radius: float = CONSENSUS_RADIUS_M
     rows: dict[str, list[np.ndarray]] = field(default_factory=dict)
 
     @classmethod

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from mstrack_node.core.tracker import NETWORK_ESTIMATES, TrackerParams
+from mstrack_node.core.tracker import CONSENSUS_RADIUS_M, NETWORK_ESTIMATES, TrackerParams
 from mstrack_node.parameters import (
     SHARED_PARAMETERS,
     ParamSpec,
@@ -122,7 +122,7 @@ WORLD_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "consensus_radius",
         float,
-        5.0,
+        CONSENSUS_RADIUS_M,
         0.0,
         1e4,
         "network_estimate consensus: two tracks agree within this distance (m)",

@@ -1136,6 +1136,7 @@ def _reportable_tracks(state: NodeState) -> NodeState:
 
 
 NETWORK_ESTIMATES = ("narrowest", "consensus")  # the rules `network_estimate` knows
+CONSENSUS_RADIUS_M = 5.0  # the default `consensus_radius` (m)
 
 
 def network_track(
@@ -1143,7 +1144,7 @@ def network_track(
     mean: np.ndarray,
     cov: np.ndarray,
     rule: str = "narrowest",
-    consensus_radius: float = 5.0,
+    consensus_radius: float = CONSENSUS_RADIUS_M,
 ) -> int:
     """Index of the track that is the network's estimate among the tracks (mean (N,4), cov
     (N,4,4)) of the active nodes (N,), or -1 when none is active (not in the paper, which
@@ -1167,7 +1168,7 @@ def network_track(
 
 
 def network_estimate(
-    state: NodeState, rule: str = "narrowest", consensus_radius: float = 5.0
+    state: NodeState, rule: str = "narrowest", consensus_radius: float = CONSENSUS_RADIUS_M
 ) -> tuple[np.ndarray, float, int]:
     """The network's estimate (`network_track`): (mean (4,), det P_pos, index), or (NaNs,
     NaN, -1) when no node is active."""

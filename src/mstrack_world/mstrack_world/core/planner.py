@@ -38,7 +38,12 @@ from mstrack_msgs_py.records import ReportColumns
 from mstrack_node.core.estimation import Readings, predict
 from mstrack_node.core.linalg import det2, inv2, outer
 from mstrack_node.core.sensing import amplitude_jacobian, linearization_variance
-from mstrack_node.core.tracker import TrackerParams, fuse_measurements, network_track
+from mstrack_node.core.tracker import (
+    CONSENSUS_RADIUS_M,
+    TrackerParams,
+    fuse_measurements,
+    network_track,
+)
 
 ROUNDS = 3
 _DIRECTIONS = 16
@@ -72,7 +77,7 @@ def fisher_plan(
     reports: np.ndarray,
     path_clearance: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     estimate_rule: str = "narrowest",
-    consensus_radius: float = 5.0,
+    consensus_radius: float = CONSENSUS_RADIUS_M,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The planner's displacements for the report rows (N, ReportColumns.WIDTH) of a step.
 

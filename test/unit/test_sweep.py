@@ -376,6 +376,19 @@ def _wait_for_ever() -> None:
     signal.pause()
 
 
+def _ended(worker) -> bool:
+    """The worker process is gone. `is_alive()` alone can say True of an ended worker: the
+    pool's manager thread reaps it too, and the Process object that lost that race finds
+    no child to wait for (seen 9 times in 200 under load)."""
+    if not worker.is_alive():
+        return True
+    try:
+        os.kill(worker.pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
 def test_a_second_ctrl_c_while_the_workers_are_ended_ends_them_all(monkeypatch):
     """A second Ctrl-C lands while a stopping sweep terminates its workers, right after the
     first: it used to cut that loop with a KeyboardInterrupt and leave the second worker
@@ -401,7 +414,7 @@ def test_a_second_ctrl_c_while_the_workers_are_ended_ends_them_all(monkeypatch):
             pytest.fail("the second Ctrl-C cut the ending of the workers")
         for worker in workers:
             worker.join(timeout=10)
-        assert not any(worker.is_alive() for worker in workers)
+        assert all(_ended(worker) for worker in workers)
     finally:
         monkeypatch.undo()
         for worker in workers:

@@ -423,6 +423,31 @@ def test_a_second_ctrl_c_while_the_workers_are_ended_ends_them_all(monkeypatch):
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back
 
 
+def test_signals_are_ignored_inside_in_the_main_thread_and_left_alone_in_another():
+    """signal.signal works only in the main thread: a sweep called from another thread
+    (where no signal is delivered) must not fail on the guard, and must not change the
+    main thread's handlers."""
+    import threading
+
+    with sweep_module.stop_signals_ignored():
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_IGN
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    seen: list[object] = []
+
+    def in_a_thread() -> None:
+        try:
+            with sweep_module.stop_signals_ignored():
+                seen.append(signal.getsignal(signal.SIGINT))
+        except ValueError as exc:  # "signal only works in main thread"
+            seen.append(exc)
+
+    thread = threading.Thread(target=in_a_thread)
+    thread.start()
+    thread.join(timeout=10)
+    assert seen == [signal.default_int_handler]
+
+
 def test_a_resumed_sweep_runs_only_the_runs_not_kept_and_skips_a_cut_line(tmp_path, monkeypatch):
     """The kept runs of this scenario file, overrides, policy and seed are not run again; a
     last line cut short by a kill is skipped (and dropped from the file, which the next

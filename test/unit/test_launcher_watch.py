@@ -59,8 +59,9 @@ def stand_ins(tmp_path):
             text=True,
         )
         made.append(world)
-        group = ProcessGroup(world=world, owners=list(range(sensors)))
-        group.sensors = [sensor() for _ in range(sensors)]
+        group = ProcessGroup(
+            world=world, sensors=[sensor() for _ in range(sensors)], owners=list(range(sensors))
+        )
         started: list[tuple[int, int, int, subprocess.Popen]] = []
 
         def start_sensor(first: int, count: int, attempt: int) -> subprocess.Popen:

@@ -11,6 +11,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import warnings
 from pathlib import Path
 
@@ -427,8 +428,6 @@ def test_signals_are_ignored_inside_in_the_main_thread_and_left_alone_in_another
     """signal.signal works only in the main thread: a sweep called from another thread
     (where no signal is delivered) must not fail on the guard, and must not change the
     main thread's handlers."""
-    import threading
-
     with sweep_module.stop_signals_ignored():
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
         assert signal.getsignal(signal.SIGTERM) is signal.SIG_IGN
